@@ -1,0 +1,1 @@
+"""Network data and device models (pure), the integrator, and the plant server process."""

@@ -1,0 +1,1 @@
+"""The Rerun bridge, the dashboard blueprint and static report figures. Only this package imports rerun."""
