@@ -1,0 +1,275 @@
+"""The persistent plant integrator: holds set points over a control period, returns local measurements.
+
+    plant = Plant(load_case("cigre-mv"), events=[LoadStep(0.5, "Bus 4", 5.0, 0.8)])
+    m = plant.advance(1e-3, v_n=...)      # V_n set points held for 1 ms, volts (LL RMS)
+    m.q_var, m.q_dot, m.v_pilot_pu, ...
+
+The plant starts at its steady operating point (a settle followed by a Newton polish of the state
+equations), so a run has no artificial start-up transient. Integration is classical RK4 with a fixed
+step chosen from the spectral radius of the state Jacobian (re-chosen after every grid event) and
+sub-divided so that control periods and event times fall on step boundaries. Deterministic: the same
+inputs give the same trajectory bit for bit. Simulated time only; real-time pacing lives elsewhere.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from voltswarm.plant import model as mdl
+from voltswarm.plant.case import Case
+from voltswarm.plant.events import GridEvent, IidgTrip, LineSwitch, LoadStep
+from voltswarm.plant.network import Network
+from voltswarm.plant.steady import polish
+
+F64 = NDArray[np.float64]
+_EPS_T = 1e-9
+
+
+@dataclass(frozen=True)
+class Measurements:
+    """What the plant reports after a step. Per-IIDG arrays are indexed like case.iidgs.
+
+    All IIDG quantities are local to the IIDG (its own dq frame): powers in W/var, voltages in V
+    (LL RMS), currents in A (power-invariant dq), ω in rad/s. Bus voltages in per unit of vn_kv.
+    """
+
+    t: float
+    iidg: F64
+    v_bus: NDArray[np.complex128]
+    alive: NDArray[np.bool_]
+    pilot: int
+
+    p_w = property(lambda self: self.iidg[:, mdl.M_P], doc="filtered active power P, W")
+    q_var = property(lambda self: self.iidg[:, mdl.M_Q], doc="filtered reactive power Q, var")
+    q_dot = property(lambda self: self.iidg[:, mdl.M_QDOT], doc="dQ/dt of the filtered Q, var/s")
+    p_inst = property(lambda self: self.iidg[:, mdl.M_PINST], doc="instantaneous p̃, W")
+    q_inst = property(lambda self: self.iidg[:, mdl.M_QINST], doc="instantaneous q̃, var")
+    v_od = property(lambda self: self.iidg[:, mdl.M_VOD], doc="terminal voltage, d axis, V")
+    v_oq = property(lambda self: self.iidg[:, mdl.M_VOQ], doc="terminal voltage, q axis, V")
+    i_od = property(lambda self: self.iidg[:, mdl.M_IOD], doc="output current, d axis, A")
+    i_oq = property(lambda self: self.iidg[:, mdl.M_IOQ], doc="output current, q axis, A")
+    omega = property(lambda self: self.iidg[:, mdl.M_W], doc="droop frequency ω, rad/s")
+    v_term = property(lambda self: self.iidg[:, mdl.M_VT], doc="terminal voltage magnitude, V")
+
+    @property
+    def v_bus_pu(self) -> F64:
+        return np.abs(self.v_bus)
+
+    @property
+    def v_bus_deg(self) -> F64:
+        return np.degrees(np.angle(self.v_bus))
+
+    @property
+    def v_pilot_pu(self) -> float:
+        return float(abs(self.v_bus[self.pilot]))
+
+
+class Plant:
+    """A case's islanded microgrid, integrated persistently. See the module docstring."""
+
+    def __init__(self, case: Case, events: Iterable[GridEvent] = (), *, h_max: float | None = None,
+                 safety: float = 1.5) -> None:
+        self.case = case
+        self.net = Network(case)
+        self.n = len(case.iidgs)
+        self.par = mdl.param_matrix(case.iidgs, case.w0)
+        self.u = np.array([[g.vn_set_v, g.wn_rad_s] for g in case.iidgs], dtype=np.float64)
+        self.alive = np.ones(self.n, dtype=bool)
+        self.br_on = self.net.br_on0.copy()
+        self.y_load = self.net.y_load0.copy()
+        self.pilot = case.bus_index(case.pilot_bus)
+        self.events = sorted(events, key=lambda e: e.t)
+        self._validate_events(self.events)
+        self._next = 0
+        self._h_user = h_max
+        self._safety = safety
+        self.t = 0.0
+        m = self.n * mdl.NS
+        self.x = np.zeros(m)
+        self._scratch = np.zeros(5 * m + 4 * self.n)
+        self._work = np.zeros(4 * self.n)
+        self._meas = np.zeros((self.n, mdl.NMEAS))
+        self._vbus = np.zeros((self.net.n_bus, 2))
+        self._nsub: dict[float, int] = {}
+        self._rebuild()
+        self._initial_guess()
+        self.x = self.settle()
+        self._choose_step()
+        while self._next < len(self.events) and self.events[self._next].t <= _EPS_T:
+            self.apply(self.events[self._next])
+            self._next += 1
+
+    # -- set-up ---------------------------------------------------------------------------------
+    def _validate_events(self, events: Sequence[GridEvent]) -> None:
+        names = {ln.name for ln in self.case.lines} | {t.name for t in self.case.transformers}
+        for ev in events:
+            if ev.t < 0 or not math.isfinite(ev.t):
+                raise ValueError(f"event {ev!r}: time must be finite and ≥ 0 s")
+            if isinstance(ev, LoadStep):
+                self.case.bus_index(ev.bus)
+                if not (0 < ev.pf <= 1) or ev.s_mva < 0:
+                    raise ValueError(f"event {ev!r}: need s_mva ≥ 0 and 0 < pf ≤ 1")
+            elif isinstance(ev, LineSwitch) and ev.line not in names:
+                raise KeyError(f"event {ev!r}: case {self.case.name!r} has no line or transformer {ev.line!r}")
+            elif isinstance(ev, IidgTrip):
+                self.case.iidg_index(ev.iidg)
+
+    def _rebuild(self) -> None:
+        red = self.net.reduce(self.br_on, self.y_load, self.alive)
+        self.zr = np.ascontiguousarray(red.zs.real)
+        self.zi = np.ascontiguousarray(red.zs.imag)
+        self.zmr = np.ascontiguousarray(red.zmon.real)
+        self.zmi = np.ascontiguousarray(red.zmon.imag)
+        self.energized = red.energized
+        live = np.flatnonzero(self.alive)
+        if live.size == 0:
+            raise RuntimeError("every IIDG has tripped: the island is dead")
+        self.ref = int(live[0])
+
+    def _initial_guess(self) -> None:
+        """Voltage sources V_n behind the coupling impedances, solved on the quasi-static network."""
+        w0 = self.case.w0
+        zc = np.array([complex(g.rc_ohm, g.xc_ohm) for g in self.case.iidgs])
+        zs = self.zr + 1j * self.zi
+        i0 = np.linalg.solve(zs + np.diag(zc), self.u[:, 0].astype(np.complex128))
+        v0 = self.u[:, 0].astype(np.complex128)
+        s0 = v0 * np.conj(i0)
+        for i in range(self.n):
+            b = i * mdl.NS
+            self.x[b + mdl.VOD] = v0[i].real
+            self.x[b + mdl.IOD] = i0[i].real
+            self.x[b + mdl.IOQ] = i0[i].imag
+            self.x[b + mdl.P] = s0[i].real
+            self.x[b + mdl.Q] = s0[i].imag
+            self.x[b + mdl.ILD] = i0[i].real
+            self.x[b + mdl.ILQ] = i0[i].imag + w0 * self.par[i, mdl.CF] * v0[i].real
+        self._choose_step()
+
+    def _unknowns(self) -> NDArray[np.int64]:
+        idx = []
+        for i in range(self.n):
+            if not self.alive[i]:
+                continue
+            for k in range(mdl.NS):
+                if k == mdl.DELTA and i == self.ref:
+                    continue
+                if self.par[i, mdl.IDEAL] > 0.5 and k in (mdl.GAMD, mdl.GAMQ, mdl.ILD, mdl.ILQ):
+                    continue
+                idx.append(i * mdl.NS + k)
+        return np.array(idx, dtype=np.int64)
+
+    def f(self, x: F64) -> F64:
+        """State derivative at x with the current set points and network."""
+        dx = np.empty_like(x)
+        mdl.rhs(x, dx, self.par, self.u, self.zr, self.zi, self.alive, self.ref, self._work)
+        return dx
+
+    def settle(self, seconds: float = 2.0) -> F64:
+        """Integrate with the current inputs for `seconds`, then polish to an exact equilibrium."""
+        x = self.x.copy()
+        nsteps = max(1, math.ceil(seconds / self.h))
+        mdl.rk4(x, self.par, self.u, self.zr, self.zi, self.alive, self.ref, seconds / nsteps, nsteps,
+                self._scratch)
+        return polish(self.f, x, self._unknowns())
+
+    def _choose_step(self) -> None:
+        if self._h_user is not None:
+            self.h = self._h_user
+        else:
+            rho = float(np.max(np.abs(np.linalg.eigvals(self.jacobian()))))
+            self.h = self._safety / rho
+        self._nsub.clear()
+
+    def jacobian(self) -> F64:
+        """Finite-difference Jacobian of the state equations at the current state, over the live states."""
+        idx = self._unknowns()
+        x0 = self.x
+        f0 = self.f(x0)
+        jac = np.empty((idx.size, idx.size))
+        for col, k in enumerate(idx):
+            dk = 1e-7 * max(1.0, abs(x0[k]))
+            x1 = x0.copy()
+            x1[k] += dk
+            jac[:, col] = (self.f(x1)[idx] - f0[idx]) / dk
+        return jac
+
+    # -- running --------------------------------------------------------------------------------
+    def set_inputs(self, v_n: F64 | None = None, w_n: F64 | None = None) -> None:
+        """Set the V_n (V, LL RMS) and ω_n (rad/s) set points of every IIDG; None keeps the current ones."""
+        if v_n is not None:
+            self.u[:, 0] = v_n
+        if w_n is not None:
+            self.u[:, 1] = w_n
+
+    def advance(self, dt: float, v_n: F64 | None = None, w_n: F64 | None = None) -> Measurements:
+        """Hold the set points for dt seconds (events inside dt split the interval) and measure."""
+        self.set_inputs(v_n, w_n)
+        t_end = self.t + dt
+        while self._next < len(self.events) and self.events[self._next].t < t_end - _EPS_T:
+            ev = self.events[self._next]
+            if ev.t > self.t + _EPS_T:
+                self._integrate(ev.t - self.t)
+                self.t = ev.t
+            self.apply(ev)
+            self._next += 1
+        self._integrate(t_end - self.t)
+        self.t = t_end
+        while self._next < len(self.events) and self.events[self._next].t <= self.t + _EPS_T:
+            self.apply(self.events[self._next])
+            self._next += 1
+        return self.measure()
+
+    def _integrate(self, span: float) -> None:
+        if span <= _EPS_T:
+            return
+        key = round(span, 12)
+        n = self._nsub.get(key)
+        if n is None:
+            n = max(1, math.ceil(span / self.h - 1e-9))
+            self._nsub[key] = n
+        mdl.rk4(self.x, self.par, self.u, self.zr, self.zi, self.alive, self.ref, span / n, n, self._scratch)
+
+    def measure(self) -> Measurements:
+        mdl.measure(self.x, self.par, self.u, self.zr, self.zi, self.zmr, self.zmi, self.alive, self.ref,
+                    self._meas, self._vbus, self._work)
+        vb = self._vbus[:, 0] + 1j * self._vbus[:, 1]
+        return Measurements(t=self.t, iidg=self._meas.copy(), v_bus=vb, alive=self.alive.copy(), pilot=self.pilot)
+
+    def apply(self, ev: GridEvent) -> None:
+        """Apply a grid event now (the network is re-reduced and the step re-chosen)."""
+        if isinstance(ev, LoadStep):
+            p, q = ev.pq()
+            self.y_load[self.case.bus_index(ev.bus)] += complex(p, -q) / self.case.s_base_mva
+        elif isinstance(ev, LineSwitch):
+            names = [x.name for x in (*self.case.lines, *self.case.transformers)]
+            self.br_on[names.index(ev.line)] = ev.in_service
+        elif isinstance(ev, IidgTrip):
+            i = self.case.iidg_index(ev.iidg)
+            if not self.alive[i]:
+                return
+            self.alive[i] = False
+            b = i * mdl.NS
+            self.x[b + 1:b + mdl.NS] = 0.0
+            if i == self.ref and self.alive.any():
+                new_ref = int(np.flatnonzero(self.alive)[0])
+                self.x[mdl.DELTA::mdl.NS] -= self.x[new_ref * mdl.NS + mdl.DELTA]
+        self._rebuild()
+        self._choose_step()
+
+    # -- convenience ----------------------------------------------------------------------------
+    def state(self, iidg: int) -> dict[str, float]:
+        """The 13 states of one IIDG by name (see voltswarm.plant.model)."""
+        b = iidg * mdl.NS
+        return {name: float(self.x[b + k]) for k, name in enumerate(mdl.STATE_NAMES)}
+
+    def terminal_voltages(self) -> NDArray[np.complex128]:
+        """IIDG terminal voltages v_o in the common frame (V, LL RMS)."""
+        d = self.x[mdl.DELTA::mdl.NS]
+        v = self.x[mdl.VOD::mdl.NS] + 1j * self.x[mdl.VOQ::mdl.NS]
+        out: NDArray[np.complex128] = v * np.exp(1j * d)
+        return out

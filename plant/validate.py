@@ -1,0 +1,116 @@
+"""Validation of the plant against an independent reference: pandapower's Newton–Raphson power flow.
+
+The plant is run to its steady state; the IIDGs' terminal P and Q become pandapower sgens (one IIDG is
+the ext_grid at the plant's terminal voltage, the angle reference) on `to_pandapower(case)`. If the
+dynamic model and its network are right, every bus voltage magnitude and angle agree.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from voltswarm.plant.case import Case
+from voltswarm.plant.pandapower_io import Injections, lv_bus_name, to_pandapower
+from voltswarm.plant.simulator import Plant
+
+VM_TOL_PCT = 0.1
+VA_TOL_DEG = 0.1
+
+
+@dataclass(frozen=True)
+class BusRow:
+    bus: str
+    vm_plant_pu: float
+    vm_pp_pu: float
+    va_plant_deg: float
+    va_pp_deg: float
+
+    @property
+    def vm_error_pct(self) -> float:
+        return abs(self.vm_plant_pu - self.vm_pp_pu) / self.vm_pp_pu * 100.0
+
+    @property
+    def va_error_deg(self) -> float:
+        return abs(self.va_plant_deg - self.va_pp_deg)
+
+
+@dataclass(frozen=True)
+class Report:
+    case: str
+    rows: tuple[BusRow, ...]
+    drift: float
+    p_slack_plant_mw: float
+    p_slack_pp_mw: float
+    notes: tuple[str, ...] = field(default=())
+
+    @property
+    def max_vm_error_pct(self) -> float:
+        return max(r.vm_error_pct for r in self.rows)
+
+    @property
+    def max_va_error_deg(self) -> float:
+        return max(r.va_error_deg for r in self.rows)
+
+    @property
+    def passed(self) -> bool:
+        return self.max_vm_error_pct <= VM_TOL_PCT and self.max_va_error_deg <= VA_TOL_DEG
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "case": self.case, "passed": self.passed, "max_vm_error_pct": self.max_vm_error_pct,
+            "max_va_error_deg": self.max_va_error_deg, "vm_tol_pct": VM_TOL_PCT, "va_tol_deg": VA_TOL_DEG,
+            "steady_drift": self.drift, "p_slack_plant_mw": self.p_slack_plant_mw,
+            "p_slack_pandapower_mw": self.p_slack_pp_mw,
+            "buses": [{"bus": r.bus, "vm_plant_pu": r.vm_plant_pu, "vm_pandapower_pu": r.vm_pp_pu,
+                       "va_plant_deg": r.va_plant_deg, "va_pandapower_deg": r.va_pp_deg,
+                       "vm_error_pct": r.vm_error_pct, "va_error_deg": r.va_error_deg} for r in self.rows],
+        }
+
+    def table(self) -> str:
+        lines = [f"case {self.case}: plant steady state vs pandapower Newton-Raphson",
+                 f"{'bus':<18} {'|V| plant':>10} {'|V| pp':>10} {'err %':>8} {'θ plant °':>10} {'θ pp °':>10} {'err °':>8}"]
+        for r in self.rows:
+            lines.append(f"{r.bus:<18} {r.vm_plant_pu:>10.5f} {r.vm_pp_pu:>10.5f} {r.vm_error_pct:>8.5f} "
+                         f"{r.va_plant_deg:>10.4f} {r.va_pp_deg:>10.4f} {r.va_error_deg:>8.5f}")
+        verdict = "PASS" if self.passed else "FAIL"
+        lines.append(f"max |ΔV| {self.max_vm_error_pct:.2e} % (tol {VM_TOL_PCT}), max |Δθ| "
+                     f"{self.max_va_error_deg:.2e} ° (tol {VA_TOL_DEG}); slack P plant {self.p_slack_plant_mw:.6f} "
+                     f"MW, pandapower {self.p_slack_pp_mw:.6f} MW; {verdict}")
+        return "\n".join(lines)
+
+
+def validate(case: Case, settle_s: float = 1.0, dt: float = 1e-3) -> Report:
+    """Run `case` to steady state, then compare every bus with pandapower's power flow."""
+    import pandapower as pp
+
+    plant = Plant(case)
+    x0 = plant.x.copy()
+    for _ in range(round(settle_s / dt)):
+        m = plant.advance(dt)
+    scale = np.maximum(np.abs(x0), 1.0)
+    drift = float(np.max(np.abs(plant.x - x0) / scale))
+    ref = plant.ref
+    vo = plant.terminal_voltages()
+    g_ref = case.iidgs[ref]
+    inj = Injections(
+        pq={g.name: (float(m.p_inst[k]) / 1e6, float(m.q_inst[k]) / 1e6) for k, g in enumerate(case.iidgs)
+            if m.alive[k] and k != ref},
+        slack=g_ref.name, slack_vm_pu=float(abs(vo[ref])) / g_ref.vn_v, slack_va_deg=float(np.degrees(np.angle(vo[ref]))),
+    )
+    net = to_pandapower(case, inj)
+    pp.runpp(net, algorithm="nr", calculate_voltage_angles=True, tolerance_mva=1e-9 * case.s_base_mva, max_iteration=50)
+    by_name = {str(n): i for i, n in net.bus.name.items()}
+    rows = []
+    for k, b in enumerate(case.buses):
+        i = by_name[b.name]
+        rows.append(BusRow(b.name, float(m.v_bus_pu[k]), float(net.res_bus.vm_pu[i]), float(m.v_bus_deg[k]),
+                           float(net.res_bus.va_degree[i])))
+    for k, g in enumerate(case.iidgs):
+        i = by_name[lv_bus_name(g)]
+        rows.append(BusRow(lv_bus_name(g), float(abs(vo[k])) / g.vn_v, float(net.res_bus.vm_pu[i]),
+                           float(np.degrees(np.angle(vo[k]))), float(net.res_bus.va_degree[i])))
+    return Report(case=case.name, rows=tuple(rows), drift=drift, p_slack_plant_mw=float(m.p_inst[ref]) / 1e6,
+                  p_slack_pp_mw=float(net.res_ext_grid.p_mw.iloc[0]))
