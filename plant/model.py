@@ -205,3 +205,11 @@ def measure(x: F64, par: F64, u: F64, zr: F64, zi: F64, zmr: F64, zmi: F64, aliv
             vi += zmr[k, j] * ici[j] + zmi[k, j] * icr[j]
         vbus[k, 0] = vr
         vbus[k, 1] = vi
+
+
+@njit
+def advance(x: F64, par: F64, u: F64, zr: F64, zi: F64, zmr: F64, zmi: F64, alive: NDArray[np.bool_], ref: int,
+            h: float, nsteps: int, scratch: F64, out: F64, vbus: F64) -> None:
+    """rk4 then measure in one call (one dispatch per control period)."""
+    rk4(x, par, u, zr, zi, alive, ref, h, nsteps, scratch)
+    measure(x, par, u, zr, zi, zmr, zmi, alive, ref, out, vbus, scratch[5 * x.shape[0]:])

@@ -40,7 +40,7 @@ class Measurements:
 
     t: float
     iidg: F64
-    v_bus: NDArray[np.complex128]
+    v_bus_reim: F64
     alive: NDArray[np.bool_]
     pilot: int
 
@@ -57,6 +57,12 @@ class Measurements:
     v_term = property(lambda self: self.iidg[:, mdl.M_VT], doc="terminal voltage magnitude, V")
 
     @property
+    def v_bus(self) -> NDArray[np.complex128]:
+        """Bus voltages, per unit, common frame."""
+        out: NDArray[np.complex128] = self.v_bus_reim[:, 0] + 1j * self.v_bus_reim[:, 1]
+        return out
+
+    @property
     def v_bus_pu(self) -> F64:
         return np.abs(self.v_bus)
 
@@ -66,7 +72,7 @@ class Measurements:
 
     @property
     def v_pilot_pu(self) -> float:
-        return float(abs(self.v_bus[self.pilot]))
+        return float(np.hypot(*self.v_bus_reim[self.pilot]))
 
 
 class Plant:
@@ -217,28 +223,40 @@ class Plant:
                 self.t = ev.t
             self.apply(ev)
             self._next += 1
-        self._integrate(t_end - self.t)
+        span = t_end - self.t
         self.t = t_end
-        while self._next < len(self.events) and self.events[self._next].t <= self.t + _EPS_T:
-            self.apply(self.events[self._next])
-            self._next += 1
-        return self.measure()
+        if self._next < len(self.events) and self.events[self._next].t <= self.t + _EPS_T:
+            self._integrate(span)
+            while self._next < len(self.events) and self.events[self._next].t <= self.t + _EPS_T:
+                self.apply(self.events[self._next])
+                self._next += 1
+            return self.measure()
+        h, n = self._substeps(span)
+        mdl.advance(self.x, self.par, self.u, self.zr, self.zi, self.zmr, self.zmi, self.alive, self.ref, h, n,
+                    self._scratch, self._meas, self._vbus)
+        return Measurements(t=self.t, iidg=self._meas.copy(), v_bus_reim=self._vbus.copy(), alive=self.alive.copy(),
+                            pilot=self.pilot)
 
-    def _integrate(self, span: float) -> None:
-        if span <= _EPS_T:
-            return
+    def _substeps(self, span: float) -> tuple[float, int]:
+        """(h, n): n equal RK4 steps covering span, h ≤ the chosen step."""
         key = round(span, 12)
         n = self._nsub.get(key)
         if n is None:
             n = max(1, math.ceil(span / self.h - 1e-9))
             self._nsub[key] = n
-        mdl.rk4(self.x, self.par, self.u, self.zr, self.zi, self.alive, self.ref, span / n, n, self._scratch)
+        return span / n, n
+
+    def _integrate(self, span: float) -> None:
+        if span > _EPS_T:
+            h, n = self._substeps(span)
+            mdl.rk4(self.x, self.par, self.u, self.zr, self.zi, self.alive, self.ref, h, n, self._scratch)
 
     def measure(self) -> Measurements:
+        """Measurements at the current state, without advancing."""
         mdl.measure(self.x, self.par, self.u, self.zr, self.zi, self.zmr, self.zmi, self.alive, self.ref,
                     self._meas, self._vbus, self._work)
-        vb = self._vbus[:, 0] + 1j * self._vbus[:, 1]
-        return Measurements(t=self.t, iidg=self._meas.copy(), v_bus=vb, alive=self.alive.copy(), pilot=self.pilot)
+        return Measurements(t=self.t, iidg=self._meas.copy(), v_bus_reim=self._vbus.copy(), alive=self.alive.copy(),
+                            pilot=self.pilot)
 
     def apply(self, ev: GridEvent) -> None:
         """Apply a grid event now (the network is re-reduced and the step re-chosen)."""

@@ -1,0 +1,107 @@
+"""The `voltswarm` command line: one argparse parser with a subcommand per job.
+
+Exit status everywhere: 0 success, 1 a check or expectation failed, 2 bad input (the message names the
+file, key and what to do), 3 the job could not complete.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable
+
+from voltswarm import __version__
+from voltswarm.errors import InputError
+
+EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_CRASH = 0, 1, 2, 3
+
+
+def _validate(args: argparse.Namespace) -> int:
+    from voltswarm.plant.case import load_case
+    from voltswarm.plant.validate import validate
+
+    case = load_case(args.case)
+    try:
+        report = validate(case, settle_s=args.settle)
+    except RuntimeError as exc:
+        print(f"error: case {args.case}: {exc}", file=sys.stderr)
+        return EXIT_CRASH
+    if args.json:
+        print(json.dumps(report.to_json(), indent=2))
+    else:
+        print(report.table())
+    return EXIT_OK if report.passed else EXIT_FAILED
+
+
+def _cases(args: argparse.Namespace) -> int:
+    from voltswarm.plant.case import CASES_DIR, builtin_cases, load_case
+
+    for name in builtin_cases():
+        case = load_case(name)
+        print(f"{name:<12} {len(case.buses):>3} buses {len(case.iidgs):>3} IIDGs  {CASES_DIR / (name + '.toml')}")
+        if args.verbose:
+            print(f"  {case.description}")
+            for note in case.notes:
+                print(f"  - {note}")
+    return EXIT_OK
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from voltswarm.bench import plant as bench_plant
+
+    benches: dict[str, Callable[[argparse.Namespace], int]] = {"plant": lambda a: bench_plant.main(args=a)}
+    return benches[args.what](args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="voltswarm",
+        description="Runtime and testbed for distributed secondary voltage control of inverter-based microgrids.",
+        epilog="Exit status: 0 ok, 1 a check failed, 2 bad input, 3 could not complete.",
+    )
+    parser.add_argument("--version", action="version", version=f"voltswarm {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("validate", help="run a case to steady state and compare every bus with pandapower",
+                       description="Run the plant of CASE to its steady state and compare every bus voltage "
+                       "(magnitude and angle) with pandapower's Newton-Raphson power flow of the same network "
+                       "with the IIDGs' injections. Exit 1 beyond 0.1 %% / 0.1 degrees.")
+    p.add_argument("case", metavar="CASE", help="built-in case (cigre-mv, pogaku-4dg) or a case .toml file")
+    p.add_argument("--json", action="store_true", help="print max_vm_error_pct, max_va_error_deg and per-bus rows")
+    p.add_argument("--settle", type=float, default=1.0, metavar="S",
+                   help="seconds to run the plant after its start before comparing (default 1)")
+    p.set_defaults(func=_validate)
+
+    p = sub.add_parser("cases", help="list the built-in cases", description="List the built-in cases.")
+    p.add_argument("-v", "--verbose", action="store_true", help="also print each case's description and notes")
+    p.set_defaults(func=_cases)
+
+    p = sub.add_parser("bench", help="benchmarks measured against a baseline in the same call",
+                       description="Benchmarks: each prints our figure next to a baseline run side by side.")
+    bsub = p.add_subparsers(dest="what", metavar="WHAT", required=True)
+    from voltswarm.bench import plant as bench_plant
+
+    bp = bsub.add_parser("plant", help="real-time factor of the plant alone vs scipy solve_ivp",
+                         description=bench_plant.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    bench_plant.build_parser(bp)
+    p.set_defaults(func=_bench)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        code: int = args.func(args)
+        return code
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
