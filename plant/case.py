@@ -172,6 +172,11 @@ class Case:
         """Nominal angular frequency, rad/s."""
         return 2.0 * math.pi * self.f_hz
 
+    def branches(self) -> list[tuple[str, str, str, bool]]:
+        """(name, bus, bus, in_service) of every line, then every transformer: the network's branch order."""
+        return [(x.name, x.from_bus, x.to_bus, x.in_service) for x in self.lines] + [
+            (x.name, x.hv_bus, x.lv_bus, x.in_service) for x in self.transformers]
+
     def bus_index(self, name: str) -> int:
         for k, b in enumerate(self.buses):
             if b.name == name:
@@ -264,13 +269,16 @@ def _consistency(case: Case) -> list[Problem]:
         problems.append(Problem("bus", "a case needs at least one [[bus]]"))
     if not case.iidgs:
         problems.append(Problem("iidg", "a case needs at least one [[iidg]] (an island needs a grid-forming source)"))
-    for table, items in (("bus", case.buses), ("line", case.lines), ("transformer", case.transformers),
-                         ("load", case.loads), ("iidg", case.iidgs)):
+    tables: tuple[tuple[str, tuple[Bus, ...] | tuple[Line, ...] | tuple[Transformer, ...] | tuple[Load, ...]
+                        | tuple[Iidg, ...]], ...] = (
+        ("bus", case.buses), ("line", case.lines), ("transformer", case.transformers), ("load", case.loads),
+        ("iidg", case.iidgs))
+    for table, items in tables:
         seen: set[str] = set()
-        for k, item in enumerate(items):
-            if item.name in seen:
-                problems.append(Problem(join(join(table, k), "name"), f"duplicate name {item.name!r}"))
-            seen.add(item.name)
+        for k, name in enumerate(x.name for x in items):
+            if name in seen:
+                problems.append(Problem(join(join(table, k), "name"), f"duplicate name {name!r}"))
+            seen.add(name)
 
     def ref(path: str, name: str) -> None:
         if name not in known:
@@ -301,9 +309,8 @@ def _consistency(case: Case) -> list[Problem]:
             problems.append(Problem(f"line[{k}]", "joins buses of different vn_kv; use a [[transformer]]"))
     # every in-service bus must be reachable from an IIDG, or its voltage is undefined
     adj: dict[str, set[str]] = {b: set() for b in known}
-    for br in [*case.lines, *case.transformers]:
-        if br.in_service:
-            a, b = (br.from_bus, br.to_bus) if isinstance(br, Line) else (br.hv_bus, br.lv_bus)
+    for _, a, b, on in case.branches():
+        if on:
             adj[a].add(b)
             adj[b].add(a)
     reach: set[str] = set()
@@ -313,9 +320,9 @@ def _consistency(case: Case) -> list[Problem]:
         if b not in reach:
             reach.add(b)
             stack.extend(adj[b] - reach)
-    for k, b in enumerate(case.buses):
-        if b.name not in reach:
-            problems.append(Problem(f"bus[{k}]", f"bus {b.name!r} is not connected to any IIDG; remove it or "
+    for k, bus in enumerate(case.buses):
+        if bus.name not in reach:
+            problems.append(Problem(f"bus[{k}]", f"bus {bus.name!r} is not connected to any IIDG; remove it or "
                                     "connect it with an in-service line"))
     return problems
 

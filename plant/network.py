@@ -15,7 +15,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-
 from voltswarm.plant.case import Case
 
 Complex = NDArray[np.complex128]
@@ -72,7 +71,7 @@ class Network:
         self.br_to = np.array(br_t, dtype=np.int64)
         self.br_y = np.array(br_y, dtype=np.complex128)
         self.br_sh = np.array(br_sh, dtype=np.complex128)
-        self.br_on0 = np.array([x.in_service for x in (*case.lines, *case.transformers)], dtype=bool)
+        self.br_on0: Bool = np.array([on for *_, on in case.branches()], dtype=np.bool_)
         self.n_lines = len(case.lines)
         y_load = np.zeros(nb, dtype=np.complex128)
         for ld in case.loads:

@@ -19,7 +19,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-
 from voltswarm.plant import model as mdl
 from voltswarm.plant.case import Case
 from voltswarm.plant.events import GridEvent, IidgTrip, LineSwitch, LoadStep
@@ -85,7 +84,7 @@ class Plant:
         self.n = len(case.iidgs)
         self.par = mdl.param_matrix(case.iidgs, case.w0)
         self.u = np.array([[g.vn_set_v, g.wn_rad_s] for g in case.iidgs], dtype=np.float64)
-        self.alive = np.ones(self.n, dtype=bool)
+        self.alive = np.ones(self.n, dtype=np.bool_)
         self.br_on = self.net.br_on0.copy()
         self.y_load = self.net.y_load0.copy()
         self.pilot = case.bus_index(case.pilot_bus)
@@ -112,7 +111,7 @@ class Plant:
 
     # -- set-up ---------------------------------------------------------------------------------
     def _validate_events(self, events: Sequence[GridEvent]) -> None:
-        names = {ln.name for ln in self.case.lines} | {t.name for t in self.case.transformers}
+        names = {name for name, *_ in self.case.branches()}
         for ev in events:
             if ev.t < 0 or not math.isfinite(ev.t):
                 raise ValueError(f"event {ev!r}: time must be finite and ≥ 0 s")
@@ -264,7 +263,7 @@ class Plant:
             p, q = ev.pq()
             self.y_load[self.case.bus_index(ev.bus)] += complex(p, -q) / self.case.s_base_mva
         elif isinstance(ev, LineSwitch):
-            names = [x.name for x in (*self.case.lines, *self.case.transformers)]
+            names = [name for name, *_ in self.case.branches()]
             self.br_on[names.index(ev.line)] = ev.in_service
         elif isinstance(ev, IidgTrip):
             i = self.case.iidg_index(ev.iidg)

@@ -6,9 +6,9 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from voltswarm.plant.case import CASES_DIR, case_from_dict, load_case, save_case
 
 from voltswarm.errors import CaseError
-from voltswarm.plant.case import CASES_DIR, case_from_dict, load_case, save_case
 
 
 def _data(name: str = "pogaku-4dg") -> dict:
@@ -82,7 +82,6 @@ def test_every_problem_is_reported_at_once():
 def test_cigre_lines_match_pandapower_benchmark(cigre):
     """Acceptance 2: the exported net carries pandapower's own CIGRE MV line data for the modeled feeder."""
     import pandapower.networks as pn
-
     from voltswarm.plant.pandapower_io import line_table, to_pandapower
 
     ours = line_table(to_pandapower(cigre))
@@ -98,7 +97,6 @@ def test_from_pandapower_rebuilds_the_builtin_case(cigre):
     import dataclasses
 
     import pandapower.networks as pn
-
     from voltswarm.plant.pandapower_io import from_pandapower
 
     net = pn.create_cigre_network_mv(with_der=False)
@@ -110,3 +108,9 @@ def test_from_pandapower_rebuilds_the_builtin_case(cigre):
     for a, b in zip(case.loads, cigre.loads, strict=True):
         assert (a.p_mw, a.q_mvar) == pytest.approx((b.p_mw, b.q_mvar), rel=1e-12)
     assert [ln.name for ln in case.lines if not ln.in_service] == ["Line 6-7", "Line 11-4"]
+
+
+def test_reference_pages_are_up_to_date():
+    from voltswarm import docgen
+
+    assert docgen.main(["--check"]) == 0, "run: python -m voltswarm.docgen"
