@@ -1,0 +1,278 @@
+"""The secondary-control laws, stepped at the control period dt (s) on the agent's reference model.
+
+Every law is a frozen config with the same interface (`Law`): `step_all` advances N agents at once
+from a `SwarmView`; `step` advances one agent from a `NeighbourView` through the same code.
+
+Discretization (all laws on the double integrator): u is computed from the state at the start of
+the step and held over dt; x is propagated exactly, x1 += dt·x2 + dt²/2·u, x2 += dt·u; ρ is
+integrated by forward Euler, ρ += dt·ρ̇, *after* u was computed with the old ρ.
+
+Signals: v_i = BᵀPζ̄_i = k1·ζ̄_i,1 + k2·ζ̄_i,2 in pu/s² (K = BᵀP = [k1, k2]); ρ is dimensionless,
+so ρ̇ = v² is in pu²/s⁴ per s: the adaptation speed depends on the units of x (NOTES-control §2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar, Protocol
+
+import numpy as np
+
+from .consensus import (
+    AgentState,
+    Array,
+    NeighbourView,
+    SwarmState,
+    SwarmView,
+    check_dt,
+    neighbour_term,
+    pinning_term,
+    propagate,
+    weight_sum,
+    zeta_bar,
+)
+from .riccati import DEFAULT_GAIN, M_from_gain
+
+
+class Law(Protocol):
+    """What the engine needs from a law. `secondary` False means no secondary control at all: the
+    caller keeps V_n at its pre-activation value instead of running the realization."""
+
+    name: ClassVar[str]
+    secondary: ClassVar[bool]
+
+    def init_state(self, n: int) -> SwarmState: ...
+    def init_agent(self) -> AgentState: ...
+    def step_all(self, state: SwarmState, view: SwarmView, dt: float) -> SwarmState: ...
+    def step(self, state: AgentState, view: NeighbourView, dt: float) -> AgentState: ...
+    def check(self, dt: float) -> list[str]: ...
+
+
+class _LawBase:
+    """The per-agent path and the defaults shared by every law."""
+
+    name: ClassVar[str]
+    secondary: ClassVar[bool] = True
+
+    def _rho0(self) -> float:
+        return 0.0
+
+    def init_state(self, n: int) -> SwarmState:
+        """N agents at rest (x = 0) with the law's initial ρ."""
+        return SwarmState.zeros(n, self._rho0())
+
+    def init_agent(self) -> AgentState:
+        return self.init_state(1).agent(0)
+
+    def step_all(self, state: SwarmState, view: SwarmView, dt: float) -> SwarmState:
+        raise NotImplementedError
+
+    def step(self, state: AgentState, view: NeighbourView, dt: float) -> AgentState:
+        """One agent, one step: the one-agent case of `step_all`."""
+        return self.step_all(state.as_swarm(), view.as_swarm(), dt).agent(0)
+
+    def check(self, dt: float) -> list[str]:
+        """Problems of this configuration at control period dt (s), as sentences; empty if none."""
+        return []
+
+
+def _check_gain(gain: tuple[float, float]) -> None:
+    M_from_gain(*gain)  # raises ValueError with the reason if K is no LQR gain
+
+
+def _check_nonneg(**values: float) -> None:
+    for key, val in values.items():
+        if not (np.isfinite(val) and val >= 0.0):
+            raise ValueError(f"{key} must be a finite number ≥ 0; got {val!r}")
+
+
+def _check_pos(**values: float) -> None:
+    for key, val in values.items():
+        if not (np.isfinite(val) and val > 0.0):
+            raise ValueError(f"{key} must be a finite number > 0; got {val!r}")
+
+
+def _new_state(state: SwarmState, u: Array, rho: Array, dt: float) -> SwarmState:
+    return SwarmState(propagate(state.x, u, dt), rho, u)
+
+
+@dataclass(frozen=True)
+class PaperLaw(_LawBase):
+    """Eq. (29) exactly: ρ̇ = (BᵀPζ̄)², u = −ρ·BᵀPζ̄, ρ(0) = rho0 ≥ 0. No safeguard of any kind.
+
+    The reference a researcher reproduces. In discrete time it diverges under fast link switching
+    (NOTES-control §3); an agent that loses all its links gets u = 0 and drifts on its last velocity.
+    """
+
+    name: ClassVar[str] = "paper"
+    gain: tuple[float, float] = DEFAULT_GAIN
+    rho0: float = 1.0
+
+    def __post_init__(self) -> None:
+        _check_gain(self.gain)
+        _check_nonneg(rho0=self.rho0)
+
+    def _rho0(self) -> float:
+        return self.rho0
+
+    def step_all(self, state: SwarmState, view: SwarmView, dt: float) -> SwarmState:
+        dt = check_dt(dt)
+        v = zeta_bar(state.x, view) @ np.asarray(self.gain)
+        u = -state.rho * v
+        return _new_state(state, u, state.rho + dt * v * v, dt)
+
+
+@dataclass(frozen=True)
+class SafeguardedLaw(_LawBase):
+    """Eq. (29) with four safeguards (NOTES-control §3); the default law.
+
+    1. ζ̄_i is divided by the local weight sum s_i = Σ_j a_ij + ι_i when s_i > 0, so the eigenvalues
+       of the normalized L̄ lie in (0, 2] whatever the degree, weights and graph size: the sampled
+       loop's gain no longer grows with the number of links.
+    2. ρ ≤ ρ_max = rho_cap_c/(k2·dt): sampled stability needs roughly ρ·λmax·k2·dt < 2, and with
+       λmax ≤ 2 the default c = 0.5 keeps that product ≤ 1 (a factor 2 of margin). Without the cap a
+       link coming back makes ζ̄ jump, ρ jumps with it, and the loop goes unstable.
+    3. Dead-zone: ρ̇ = max(0, |v| − deadzone)² (continuous at the edge, ≈ v² for large v). ρ̇ ≥ 0
+       otherwise integrates every persistent disagreement and all noise. The default 0.05 pu/s²
+       corresponds to a normalized disagreement of 0.05/k1 ≈ 8e-4 pu in x1 or 0.05/k2 ≈ 4e-3 pu/s
+       in x2 at the default gain; size it above the noise of the channel (one too small does not help).
+    4. An agent with s_i = 0 (no live link, not pinned) applies u = −k_d·x2 (k_d = `damping`,
+       default k2 = 12 s⁻¹, a time constant of 1/k2 ≈ 83 ms) and holds ρ. With u = 0 it would drift
+       on its last velocity, with u frozen it would run away.
+    rho0 defaults to 10 (NOTES-control §3): fast from the first step, and below ρ_max for dt ≤ 4 ms.
+    """
+
+    name: ClassVar[str] = "safeguarded"
+    gain: tuple[float, float] = DEFAULT_GAIN
+    rho0: float = 10.0
+    rho_cap_c: float = 0.5
+    deadzone: float = 0.05
+    damping: float | None = None
+
+    def __post_init__(self) -> None:
+        _check_gain(self.gain)
+        _check_nonneg(rho0=self.rho0, deadzone=self.deadzone)
+        _check_pos(rho_cap_c=self.rho_cap_c)
+        if self.damping is not None:
+            _check_nonneg(damping=self.damping)
+
+    def _rho0(self) -> float:
+        return self.rho0
+
+    @property
+    def k_d(self) -> float:
+        """Local damping gain when isolated, s⁻¹."""
+        return self.gain[1] if self.damping is None else self.damping
+
+    def rho_max(self, dt: float) -> float:
+        """The cap on ρ at control period dt (s): rho_cap_c/(k2·dt)."""
+        return self.rho_cap_c / (self.gain[1] * check_dt(dt))
+
+    def step_all(self, state: SwarmState, view: SwarmView, dt: float) -> SwarmState:
+        cap = self.rho_max(dt)
+        s = weight_sum(view)
+        linked = s > 0.0
+        v = (zeta_bar(state.x, view) / np.where(linked, s, 1.0)[:, None]) @ np.asarray(self.gain)
+        rho = np.minimum(state.rho, cap)
+        u = np.where(linked, -rho * v, -self.k_d * state.x[:, 1])
+        rho_dot = np.where(linked, np.maximum(0.0, np.abs(v) - self.deadzone) ** 2, 0.0)
+        return _new_state(state, u, np.minimum(rho + dt * rho_dot, cap), dt)
+
+    def check(self, dt: float) -> list[str]:
+        problems = []
+        if self.k_d * dt >= 2.0:
+            problems.append(
+                f"damping k_d·dt = {self.k_d * dt:g} ≥ 2: an isolated agent's x2 would diverge; "
+                "lower damping or dt"
+            )
+        if self.rho0 > self.rho_max(dt):
+            problems.append(f"rho0 = {self.rho0:g} > ρ_max = {self.rho_max(dt):g} at dt = {dt:g} s: capped")
+        return problems
+
+
+@dataclass(frozen=True)
+class FixedGainLaw(_LawBase):
+    """Linear consensus on the same information: u = −k·BᵀPζ̄ (k dimensionless, no adaptation).
+
+    With `normalize` (default) ζ̄ is divided by the local weight sum like the safeguarded law, and an
+    agent with no link and no pinning gets u = 0. The state's ρ reports k.
+    Default k = 20: on the paper's ring with one leader the slowest normalized mode (λ ≈ 0.087) gets
+    c = kλ ≈ 1.7, about critically damped for K = [60, 12]; k·2·k2·dt = 0.48 at dt = 1 ms.
+    """
+
+    name: ClassVar[str] = "fixed"
+    gain: tuple[float, float] = DEFAULT_GAIN
+    k: float = 20.0
+    normalize: bool = True
+
+    def __post_init__(self) -> None:
+        _check_gain(self.gain)
+        _check_nonneg(k=self.k)
+
+    def _rho0(self) -> float:
+        return self.k
+
+    def step_all(self, state: SwarmState, view: SwarmView, dt: float) -> SwarmState:
+        dt = check_dt(dt)
+        z = zeta_bar(state.x, view)
+        if self.normalize:
+            s = weight_sum(view)
+            z = z / np.where(s > 0.0, s, 1.0)[:, None]
+        u = -self.k * (z @ np.asarray(self.gain))
+        return _new_state(state, u, np.full(state.n, self.k), dt)
+
+    def check(self, dt: float) -> list[str]:
+        if self.normalize and 2.0 * self.k * self.gain[1] * dt >= 2.0:
+            product = 2.0 * self.k * self.gain[1] * dt
+            return [f"k·λmax·k2·dt = {product:g} ≥ 2 (λmax = 2): may be unstable; lower k or dt"]
+        return []
+
+
+@dataclass(frozen=True)
+class DapiLaw(_LawBase):
+    """Distributed-averaging integral control after Simpson-Porco et al. 2015 (paper ref. [6]).
+
+    Their voltage DAPI gives each unit one integrator driven by the disagreement of normalized
+    reactive powers with its neighbours and by a local voltage error. Here the same structure acts
+    on the normalized reactive-power reference x1 = ΔQ/α (first-order, not the paper's double
+    integrator), with the leader's pinning to x1_ref (from its PI on the pilot voltage) in place of
+    the local voltage error:
+
+        ẋ1_i = −k_a Σ_j a_ij (x1_i − x1_j) − k_p ι_i (x1_i − x1_ref),     x2_i ≡ ẋ1_i.
+
+    Forward Euler: r = the right-hand side at the old state, x1 += dt·r, x2 = r. u and ρ are 0
+    (there is no second-order input and nothing adapts). No normalization: the sampled loop needs
+    dt·max(k_a, k_p)·λmax(L̄) < 2. Defaults k_a = k_p = 20 s⁻¹ (ring of four: slowest mode
+    20·0.186 ≈ 3.7 s⁻¹, settling ≈ 1 s).
+    """
+
+    name: ClassVar[str] = "dapi"
+    k_a: float = 20.0
+    k_p: float = 20.0
+
+    def __post_init__(self) -> None:
+        _check_nonneg(k_a=self.k_a, k_p=self.k_p)
+
+    def step_all(self, state: SwarmState, view: SwarmView, dt: float) -> SwarmState:
+        dt = check_dt(dt)
+        r = -self.k_a * neighbour_term(state.x, view)[:, 0] - self.k_p * pinning_term(state.x, view)[:, 0]
+        x = np.column_stack([state.x[:, 0] + dt * r, r])
+        return SwarmState(x, np.zeros(state.n), np.zeros(state.n))
+
+
+@dataclass(frozen=True)
+class DroopOnly(_LawBase):
+    """No secondary control: x stays 0, u = 0, ρ = 0; the caller keeps V_n at V_n0 (`secondary` False)."""
+
+    name: ClassVar[str] = "droop"
+    secondary: ClassVar[bool] = False
+
+    def step_all(self, state: SwarmState, view: SwarmView, dt: float) -> SwarmState:
+        check_dt(dt)
+        return SwarmState.zeros(state.n)
+
+
+LAWS: dict[str, type[_LawBase]] = {
+    cls.name: cls for cls in (PaperLaw, SafeguardedLaw, FixedGainLaw, DapiLaw, DroopOnly)
+}
+"""Every law by its scenario name: paper, safeguarded, fixed, dapi, droop."""

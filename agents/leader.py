@@ -1,0 +1,86 @@
+"""The leader: the reference x_r = [x1_ref, 0] from a PI on the pilot-voltage error (eq. 19).
+
+Units: voltages in pu of the pilot bus's nominal voltage; x1_ref in pu of x1 = ΔQ/α (so kp is in pu
+of x1 per pu of voltage and ki in the same per second).
+
+Sign: e = V_ref − V_pilot. A pilot voltage below V_ref (e > 0) asks for more reactive power, so
+x1_ref increases with positive kp, ki. (Eq. 19 writes K_p(V_pilot − V_ref), i.e. negative gains
+in the paper's convention; the behaviour is the same.)
+
+Discretization at the leader's period dt (s): forward Euler on the integrator, I += dt·ki·e.
+Anti-windup by clamping (conditional integration): while e pushes the output beyond a limit the
+integrator moves at most up to where the output reaches it, never further, and I itself is kept
+within [out_min, out_max]. So the integrator is bounded by the output range whatever the error
+history, and the output leaves the limit as soon as the error changes sign. More than one leader:
+one `LeaderPI` and `LeaderState` each. When the leader starts (activation time) is the caller's
+business: before it, do not step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .consensus import check_dt
+
+
+@dataclass(frozen=True)
+class LeaderState:
+    """Integrator I and output x1_ref (both pu of x1); saturated = +1 at out_max, −1 at out_min, else 0."""
+
+    integral: float = 0.0
+    x1_ref: float = 0.0
+    saturated: int = 0
+
+    @property
+    def x_ref(self) -> NDArray[np.float64]:
+        """The reference x_r = [x1_ref (pu), 0 (pu/s)] the pinned agents track."""
+        return np.array([self.x1_ref, 0.0])
+
+
+@dataclass(frozen=True)
+class LeaderPI:
+    """PI from the pilot-voltage error (pu) to x1_ref (pu of x1), with output limits and clamping.
+
+    Defaults are a starting point, not a tuning: kp = 1 and ki = 10 s⁻¹ turn a 1 % voltage error into
+    0.01 pu of x1 at once plus 0.1 pu/s; a scenario sets them for its grid (the loop gain is
+    ki times the pilot's voltage sensitivity to x1, pu of voltage per pu of x1).
+    """
+
+    kp: float = 1.0
+    ki: float = 10.0
+    out_min: float = -1.0
+    out_max: float = 1.0
+
+    def __post_init__(self) -> None:
+        for key in ("kp", "ki"):
+            val = getattr(self, key)
+            if not (np.isfinite(val) and val >= 0.0):
+                raise ValueError(f"leader {key} must be a finite number ≥ 0; got {val!r}")
+        if not (np.isfinite(self.out_min) and np.isfinite(self.out_max) and self.out_min < self.out_max):
+            raise ValueError(f"leader limits need out_min < out_max; got [{self.out_min}, {self.out_max}]")
+
+    def init(self, integral: float = 0.0) -> LeaderState:
+        """The state at activation (I = integral, clamped to the output range)."""
+        i = float(np.clip(integral, self.out_min, self.out_max))
+        return LeaderState(i, i, 0)
+
+    def step(self, state: LeaderState, v_ref_pu: float, v_pilot_pu: float, dt: float) -> LeaderState:
+        """One step of dt (s): new integrator and output x1_ref from the error V_ref − V_pilot (pu)."""
+        dt = check_dt(dt)
+        e = float(v_ref_pu) - float(v_pilot_pu)
+        if not np.isfinite(e):
+            raise ValueError(f"voltage error not finite (V_ref = {v_ref_pu!r}, V_pilot = {v_pilot_pu!r})")
+        integral = state.integral + dt * self.ki * e
+        # integrate at most up to where the output reaches the limit, never further out
+        high = max(state.integral, self.out_max - self.kp * e)
+        low = min(state.integral, self.out_min - self.kp * e)
+        held_high, held_low = e > 0.0 and integral >= high, e < 0.0 and integral <= low
+        if held_high or held_low:
+            integral = high if held_high else low
+        integral = float(np.clip(integral, self.out_min, self.out_max))
+        y = self.kp * e + integral
+        sat = 1 if held_high or y >= self.out_max else (-1 if held_low or y <= self.out_min else 0)
+        return LeaderState(integral, float(np.clip(y, self.out_min, self.out_max)), sat)
