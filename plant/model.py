@@ -26,6 +26,7 @@ from typing import Any, TypeVar, cast
 import numba
 import numpy as np
 from numpy.typing import NDArray
+
 from voltswarm.plant.case import Iidg
 
 F64 = NDArray[np.float64]

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+
 from voltswarm.plant.case import Case
 
 Complex = NDArray[np.complex128]

@@ -11,9 +11,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from voltswarm.plant.case import IIDG_FIELDS, Case, Iidg, case_from_dict
-
 from voltswarm.errors import CaseError, Problem
+from voltswarm.plant.case import IIDG_FIELDS, Case, Iidg, case_from_dict
 
 
 @dataclass(frozen=True)

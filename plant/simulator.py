@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+
 from voltswarm.plant import model as mdl
 from voltswarm.plant.case import Case
 from voltswarm.plant.events import GridEvent, IidgTrip, LineSwitch, LoadStep

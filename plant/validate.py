@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
 from voltswarm.plant.case import Case
 from voltswarm.plant.pandapower_io import Injections, lv_bus_name, to_pandapower
 from voltswarm.plant.simulator import Plant

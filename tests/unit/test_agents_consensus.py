@@ -4,6 +4,7 @@ the exact double-integrator step against the analytic solution."""
 import numpy as np
 import pytest
 from scipy.linalg import expm
+
 from voltswarm.agents.consensus import (
     AgentState,
     NeighbourView,

@@ -3,6 +3,7 @@ paper's ring, and the documented discrete-time failure of eq. (29) under fast sw
 
 import numpy as np
 import pytest
+
 from voltswarm.agents.consensus import AgentState, NeighbourView, SwarmView
 from voltswarm.agents.laws import LAWS, DapiLaw, DroopOnly, FixedGainLaw, PaperLaw, SafeguardedLaw
 

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from voltswarm.agents.leader import LeaderPI
 
 DT = 1e-3

@@ -3,6 +3,7 @@ feedback, hold when isolated and bumpless re-entry."""
 
 import numpy as np
 import pytest
+
 from voltswarm.agents.consensus import AgentState
 from voltswarm.agents.realization import TrackerConfig, apply_limit
 

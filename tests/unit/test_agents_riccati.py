@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from voltswarm.agents.riccati import DEFAULT_GAIN, A, B, M_from_gain, are_residual, gain_from_M, solve_are
 
 _G = np.random.default_rng(7).normal(size=(2, 2))

@@ -6,9 +6,9 @@ import tomllib
 from pathlib import Path
 
 import pytest
-from voltswarm.plant.case import CASES_DIR, case_from_dict, load_case, save_case
 
 from voltswarm.errors import CaseError
+from voltswarm.plant.case import CASES_DIR, case_from_dict, load_case, save_case
 
 
 def _data(name: str = "pogaku-4dg") -> dict:
@@ -82,6 +82,7 @@ def test_every_problem_is_reported_at_once():
 def test_cigre_lines_match_pandapower_benchmark(cigre):
     """Acceptance 2: the exported net carries pandapower's own CIGRE MV line data for the modeled feeder."""
     import pandapower.networks as pn
+
     from voltswarm.plant.pandapower_io import line_table, to_pandapower
 
     ours = line_table(to_pandapower(cigre))
@@ -97,6 +98,7 @@ def test_from_pandapower_rebuilds_the_builtin_case(cigre):
     import dataclasses
 
     import pandapower.networks as pn
+
     from voltswarm.plant.pandapower_io import from_pandapower
 
     net = pn.create_cigre_network_mv(with_der=False)
