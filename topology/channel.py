@@ -1,0 +1,506 @@
+"""The channel model applied in each agent's receive path: delay, loss, sample-and-hold, noisy weights.
+
+Per directed link l (sender j → receiver i, see `links.LinkIndex`), at control steps k (t = k·dt):
+
+- Publishing: a sender publishes its state x_j(k) at the steps with k % c == 0, c = comm_period_s/dt
+  (every step by default). `ChannelPlan.publishes(k)` says when; both engines use it.
+- Delay: the packet sent at step s arrives at step s + d_l, d_l = ceil(delay/dt) whole steps (never
+  shorter than asked). With d_l = 0 the sample of step k is seen at step k. Delays are uniform
+  (`delay_s`), drawn per directed link uniformly in `random_delay_s` (τ_ij ≠ τ_ji in general), and/or
+  set per link by `link_delays` (both directions, or one way); later settings override earlier ones.
+- Link state: a packet is dropped if its link is down at its arrival step (a link outage also loses
+  the packets in flight on it). The up state comes from `schedule.LinkCursor` (or from link commands).
+- Loss: a packet that arrives on an up link is lost with probability p, decided by a counter-based draw
+  keyed on (seed, sender, receiver, send step): the same packet has the same fate in every engine.
+- Sample and hold: the receiver keeps the last delivered sample of each neighbour and its send step.
+  A packet older than the held one (possible only in real time) is counted but does not replace it.
+- Weight: a_ij(k) = 1 + ε_ij(k) if link l is up at k and something was ever delivered on it, else 0
+  (the paper's time-varying graph). ε is uniform in [−x, x) (x = `noise`, a fraction: 0.1 = ±10 %),
+  redrawn every control step and keyed on (seed, undirected pair, k), so a_ij(k) = a_ji(k) whenever
+  both directions are up, and a_ij ≥ 0 because x ≤ 1. The held sample survives an outage: when the link
+  comes back, the old sample is used (with its send step) until a new one arrives.
+- Counters per directed link: sent (packets that reached their arrival step), delivered, dropped_loss,
+  dropped_down, rejected (malformed messages, per-agent path only), late (arrived after their arrival
+  step: real-time only). sent = delivered + dropped_loss + dropped_down.
+
+Two paths, one set of decisions. `NetworkChannel` steps all links of the network at once (the
+in-process engine): a ring buffer of the states published in the last 2^⌈log2(d_max+1)⌉ steps, stored
+component-major as (dim, depth·N), and per-link held samples; a step costs a few array operations over
+the 2E links and touches only the links that deliver.
+`Receiver` is one agent's link layer (each agent process): messages (sender, step, x) arrive one by one
+in any order, are buffered until their arrival step and then go through the same decisions. Every
+random decision is a pure function of (seed, link, step) (see `draws`), never of processing order, so
+for a seed both paths give bit-identical views and counters.
+
+With the default `ChannelConfig()` (no delay, loss or noise, c = 1) and all links up, the channel is an
+exact pass-through: at step k every neighbour's sample is x_j(k), sent at k, with weight 1.0.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from . import draws
+from .links import LinkIndex
+from .steps import check_dt, steps_exact
+
+BoolArray = NDArray[np.bool_]
+IntArray = NDArray[np.int64]
+FloatArray = NDArray[np.float64]
+
+
+class ChannelError(ValueError):
+    """The channel configuration is invalid; `problems` names each field."""
+
+    def __init__(self, problems: Sequence[str]) -> None:
+        self.problems = list(problems)
+        msg = self.problems[0] if len(self.problems) == 1 else (
+            f"{len(self.problems)} problems: " + "; ".join(self.problems))
+        super().__init__(msg)
+
+
+@dataclass(frozen=True)
+class LinkDelay:
+    """The delay (s) of the link a–b in both directions, or only a → b if one_way."""
+
+    a: str
+    b: str
+    delay_s: float
+    one_way: bool = False
+
+
+@dataclass(frozen=True)
+class ChannelConfig:
+    """What the emulated network does to packets; the defaults are an exact pass-through.
+
+    delay_s: uniform delay of every link (s, ≥ 0); random_delay_s: (min, max) s, a delay drawn per
+    directed link (overrides delay_s); link_delays: per-link delays (override both);
+    loss_probability: p in [0, 1]; comm_period_s: publishing period (s, a whole multiple of dt;
+    None = every control step); noise: x in [0, 1], a_ij = 1 + U[−x, x) (0.1 = ±10 %).
+    """
+
+    delay_s: float = 0.0
+    random_delay_s: tuple[float, float] | None = None
+    link_delays: tuple[LinkDelay, ...] = ()
+    loss_probability: float = 0.0
+    comm_period_s: float | None = None
+    noise: float = 0.0
+
+    @property
+    def is_pass_through(self) -> bool:
+        return (self.delay_s == 0.0 and self.random_delay_s is None and not self.link_delays
+                and self.loss_probability == 0.0 and self.comm_period_s is None and self.noise == 0.0)
+
+
+@dataclass(frozen=True)
+class CommCounters:
+    """Packet counts; sent = delivered + dropped_loss + dropped_down; rejected and late apart."""
+
+    sent: int = 0
+    delivered: int = 0
+    dropped_loss: int = 0
+    dropped_down: int = 0
+    rejected: int = 0
+    late: int = 0
+
+    @property
+    def dropped(self) -> int:
+        return self.dropped_loss + self.dropped_down
+
+    def as_dict(self) -> dict[str, int]:
+        """The `comm` block of summary.json: sent, delivered, dropped, rejected."""
+        return {"sent": self.sent, "delivered": self.delivered, "dropped": self.dropped, "rejected": self.rejected}
+
+    def __add__(self, other: CommCounters) -> CommCounters:
+        return CommCounters(*(getattr(self, f) + getattr(other, f) for f in _COUNTER_FIELDS))
+
+
+_COUNTER_FIELDS = ("sent", "delivered", "dropped_loss", "dropped_down", "rejected", "late")
+
+
+def _num(value: object, what: str, lo: float, hi: float, problems: list[str]) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        problems.append(f"{what} = {value!r}: must be a finite number")
+        return 0.0
+    if not lo <= value <= hi:
+        problems.append(f"{what} = {value!r}: must lie in [{lo:g}, {hi:g}]")
+        return 0.0
+    return float(value)
+
+
+def _delay_steps(delay_s: FloatArray | float, dt: float) -> IntArray:
+    return np.maximum(0, np.ceil(np.asarray(delay_s, dtype=np.float64) / dt - 1e-6)).astype(np.int64)
+
+
+@dataclass(frozen=True, eq=False)
+class ChannelPlan:
+    """A channel configuration compiled for a link index, dt (s) and seed: per-link delays in steps."""
+
+    links: LinkIndex
+    dt: float
+    key: int
+    delay_steps: IntArray  # (2E,) per directed link
+    comm_period: int  # c: senders publish at steps k with k % c == 0
+    loss_probability: float
+    noise: float
+    max_delay: int = field(init=False)
+    uniform_delay: int | None = field(init=False)  # the common delay if all links share one
+
+    def __post_init__(self) -> None:
+        d = np.array(self.delay_steps, dtype=np.int64)
+        d.setflags(write=False)
+        object.__setattr__(self, "delay_steps", d)
+        object.__setattr__(self, "max_delay", int(d.max()) if d.size else 0)
+        same = d.size == 0 or bool(np.all(d == d[0]))
+        object.__setattr__(self, "uniform_delay", (int(d[0]) if d.size else 0) if same else None)
+
+    @classmethod
+    def build(cls, links: LinkIndex, config: ChannelConfig, *, dt: float, seed: int = 0) -> ChannelPlan:
+        """Compile `config`; raises ChannelError naming every invalid field."""
+        dt = check_dt(dt)
+        key = draws.seed_key(seed)
+        problems: list[str] = []
+        delay = np.full(links.n_links, _num(config.delay_s, "delay_s", 0.0, math.inf, problems))
+        if config.random_delay_s is not None:
+            rd = config.random_delay_s
+            if not (isinstance(rd, tuple | list) and len(rd) == 2):
+                problems.append(f"random_delay_s = {rd!r}: must be a pair (min, max) of seconds")
+            else:
+                lo = _num(rd[0], "random_delay_s[0]", 0.0, math.inf, problems)
+                hi = _num(rd[1], "random_delay_s[1]", 0.0, math.inf, problems)
+                if hi < lo:
+                    problems.append(f"random_delay_s = {tuple(rd)!r}: min must not exceed max")
+                u = draws.uniform(key, draws.DELAY, draws.pair(links.sender, links.receiver))
+                delay = lo + (hi - lo) * u
+        for pos, ld in enumerate(config.link_delays):
+            where = f"link_delays[{pos}]"
+            d = _num(ld.delay_s, f"{where}.delay_s", 0.0, math.inf, problems)
+            try:
+                if ld.one_way:
+                    delay[links.directed(ld.a, ld.b)] = d
+                else:
+                    e = links.edge(ld.a, ld.b)
+                    delay[[e, e + links.n_edges]] = d
+            except ValueError as exc:
+                problems.append(f"{where}: {exc}")
+        p = _num(config.loss_probability, "loss_probability", 0.0, 1.0, problems)
+        x = _num(config.noise, "noise", 0.0, 1.0, problems)
+        c = 1
+        if config.comm_period_s is not None:
+            try:
+                c = steps_exact(_num(config.comm_period_s, "comm_period_s", 0.0, math.inf, problems), dt,
+                                "comm_period_s")
+            except ValueError as exc:
+                problems.append(str(exc))
+        if problems:
+            raise ChannelError(problems)
+        return cls(links, dt, key, _delay_steps(delay, dt), c, p, x)
+
+    def publishes(self, k: int) -> bool:
+        """Whether senders publish their state at step k."""
+        return k % self.comm_period == 0
+
+    def lost(self, sender: IntArray, receiver: IntArray, sent_step: ArrayLike) -> BoolArray:
+        """Loss decisions of packets (agent indices sender → receiver, send step): True = lost."""
+        if self.loss_probability <= 0.0:
+            return np.zeros(np.broadcast_shapes(np.shape(sender), np.shape(sent_step)), dtype=bool)
+        return draws.uniform(self.key, draws.LOSS, draws.pair(sender, receiver), sent_step) < self.loss_probability
+
+    def weights(self, sender: IntArray, receiver: IntArray, k: int) -> FloatArray:
+        """a_ij(k) = 1 + ε for links that are up and have delivered; ε symmetric in (i, j)."""
+        if self.noise <= 0.0:
+            return np.ones(np.shape(sender))
+        u = draws.uniform(self.key, draws.NOISE, draws.pair(np.minimum(sender, receiver), np.maximum(sender, receiver)), k)
+        return 1.0 + self.noise * (2.0 * u - 1.0)
+
+
+_A = TypeVar("_A", bound=NDArray[Any])
+
+
+def _ro(a: _A) -> _A:
+    v = a.view()
+    v.setflags(write=False)
+    return v
+
+
+@dataclass(frozen=True, eq=False)
+class ReceiverView:
+    """What agent `agent` sees at step k, one row per incoming link (in increasing sender index).
+
+    samples (m, dim): the last delivered x_j (zeros if none); sent_step (m,): its send step (−1 if
+    none); weights (m,): a_ij(k), 0 if the link is down at k or nothing was ever delivered;
+    up (m,): the link state at k.
+    """
+
+    step: int
+    agent: str
+    senders: tuple[str, ...]
+    links: IntArray
+    samples: FloatArray
+    sent_step: IntArray
+    weights: FloatArray
+    up: BoolArray
+
+
+@dataclass(frozen=True, eq=False)
+class NetworkView:
+    """What every agent sees at step k, one row per directed link l (sender[l] → receiver[l]).
+
+    Same fields as ReceiverView over all 2E links. The arrays are read-only views of the channel's
+    state, valid until its next `advance`; copy what you keep. For agents.consensus.SwarmView use
+    (n_agents, receiver, samples, weights).
+    """
+
+    step: int
+    links: LinkIndex
+    samples: FloatArray
+    sent_step: IntArray
+    weights: FloatArray
+    up: BoolArray
+
+    @property
+    def sender(self) -> IntArray:
+        return self.links.sender
+
+    @property
+    def receiver(self) -> IntArray:
+        return self.links.receiver
+
+    @property
+    def n_agents(self) -> int:
+        return self.links.n_agents
+
+    def for_agent(self, agent: str) -> ReceiverView:
+        """The rows of one receiver, as its `Receiver` would report them (copies)."""
+        idx = self.links.incoming(agent)
+        return ReceiverView(
+            self.step, agent, tuple(self.links.ids[j] for j in self.links.sender[idx]), idx,
+            self.samples[idx].copy(), self.sent_step[idx].copy(), self.weights[idx].copy(), self.up[idx].copy(),
+        )
+
+    def weight_matrix(self) -> FloatArray:
+        """A (N, N) with A[i, j] = a_ij(k) (receiver i, sender j), for L(k) = graphs.laplacian(A)."""
+        a = np.zeros((self.n_agents, self.n_agents))
+        a[self.links.receiver, self.links.sender] = self.weights
+        return a
+
+
+def _check_dim(dim: int) -> None:
+    if isinstance(dim, bool) or not isinstance(dim, int) or dim < 1:
+        raise ValueError(f"the state width dim must be an integer ≥ 1; got {dim!r}")
+
+
+class NetworkChannel:
+    """All links at once, for the in-process engine. Call `advance(k, x, up)` for k = k0, k0+1, ..."""
+
+    def __init__(self, plan: ChannelPlan, dim: int = 2) -> None:
+        _check_dim(dim)
+        self.plan = plan
+        n_l, n = plan.links.n_links, plan.links.n_agents
+        self.dim = dim
+        self._depth = 1 << plan.max_delay.bit_length()  # a power of two > max delay
+        self._ring = np.zeros((dim, self._depth * n))  # published x_j(s) at [:, (s mod depth)·N + j]
+        self._xt = np.zeros((dim, n_l))  # held samples, component-major (fast gathers)
+        self._sent_step = np.full(n_l, -1, dtype=np.int64)
+        self._ever = np.zeros(n_l, dtype=bool)
+        self._w = np.zeros(n_l)
+        self._up = np.ones(n_l, dtype=bool)
+        self._count = {f: np.zeros(n_l, dtype=np.int64) for f in ("sent", "delivered", "dropped_loss", "dropped_down")}
+        self._k0: int | None = None
+        self._k = -1
+        self._all = np.ones(n_l, dtype=bool)
+        self._phase = plan.delay_steps % plan.comm_period  # packets arrive on l at k ≡ d_l (mod c)
+
+    def advance(self, k: int, x: ArrayLike, up: ArrayLike) -> NetworkView:
+        """Publish x (N, dim) = every agent's state at step k (if `plan.publishes(k)`), deliver the
+        packets arriving at k on links up at k (`up`, (2E,) bool), and return the view at k."""
+        if self._k0 is None:
+            if k < 0:
+                raise ValueError(f"steps start at 0 or later; got {k}")
+            self._k0 = k
+        elif k != self._k + 1:
+            raise ValueError(f"NetworkChannel.advance must be called for consecutive steps: {self._k} then {k}")
+        plan, links = self.plan, self.plan.links
+        xa = np.asarray(x, dtype=np.float64)
+        if xa.shape != (links.n_agents, self.dim):
+            raise ValueError(f"x must have shape ({links.n_agents}, {self.dim}); got {xa.shape}")
+        ua = np.asarray(up, dtype=bool)
+        if ua.shape != (links.n_links,):
+            raise ValueError(f"up must have one entry per directed link, shape ({links.n_links},); got {ua.shape}")
+        self._up[:] = ua
+        depth, n = self._depth, links.n_agents
+        if plan.publishes(k):
+            slot = (k & (depth - 1)) * n
+            self._ring[:, slot : slot + n] = xa.T
+        arrive = self._arrivals(k)
+        if arrive is not None:
+            c = self._count
+            s = k - plan.delay_steps  # (2E,) send step of what arrives now on each link
+            on = ua & arrive
+            c["sent"] += arrive
+            c["dropped_down"] += arrive & ~ua
+            if plan.loss_probability > 0.0:
+                live = np.flatnonzero(on)
+                lost = np.zeros_like(on)
+                lost[live] = plan.lost(links.sender[live], links.receiver[live], s[live])
+                c["dropped_loss"] += lost
+                on &= ~lost
+            c["delivered"] += on
+            ok = np.flatnonzero(on)  # only the delivered links are touched below
+            s_ok = s[ok]
+            flat = links.sender[ok] + (s_ok & (depth - 1)) * n
+            for comp in range(self.dim):
+                self._xt[comp, ok] = self._ring[comp][flat]
+            self._sent_step[ok] = s_ok
+            self._ever[ok] = True
+        act = ua & self._ever
+        if plan.noise > 0.0:
+            idx = np.flatnonzero(act)
+            self._w[:] = 0.0
+            self._w[idx] = plan.weights(links.sender[idx], links.receiver[idx], k)
+        else:
+            np.copyto(self._w, act, casting="unsafe")
+        self._k = k
+        return NetworkView(k, links, _ro(self._xt.T), _ro(self._sent_step), _ro(self._w), _ro(self._up))
+
+    def _arrivals(self, k: int) -> BoolArray | None:
+        """Links on which a packet sent at a publishing step s ≥ k0 arrives at k = s + d_l (None: none)."""
+        plan = self.plan
+        assert self._k0 is not None
+        if plan.uniform_delay is not None:
+            s0 = k - plan.uniform_delay
+            return self._all if (s0 >= self._k0 and plan.publishes(s0)) else None
+        started = k - plan.max_delay >= self._k0  # every link's send step is ≥ k0
+        if plan.comm_period == 1:
+            return self._all if started else (k - plan.delay_steps >= self._k0)
+        mask = self._phase == k % plan.comm_period
+        if not started:
+            mask &= k - plan.delay_steps >= self._k0
+        return mask if mask.any() else None
+
+    def link_counters(self) -> dict[str, IntArray]:
+        """Per directed link counts (2E,) of sent, delivered, dropped_loss, dropped_down (copies)."""
+        return {f: c.copy() for f, c in self._count.items()}
+
+    def counters(self) -> CommCounters:
+        """Totals over all links (rejected and late are 0 in this path)."""
+        return CommCounters(**{f: int(c.sum()) for f, c in self._count.items()})
+
+    def counters_by_agent(self) -> dict[str, CommCounters]:
+        """Totals per receiving agent."""
+        links = self.plan.links
+        per = {f: np.bincount(links.receiver, weights=c, minlength=links.n_agents) for f, c in self._count.items()}
+        return {a: CommCounters(**{f: int(v[i]) for f, v in per.items()}) for i, a in enumerate(links.ids)}
+
+
+class Receiver:
+    """One agent's link layer: `receive` messages in any order, then `advance(k, up)` every step."""
+
+    def __init__(self, plan: ChannelPlan, agent: str, dim: int = 2) -> None:
+        _check_dim(dim)
+        links = plan.links
+        self.plan = plan
+        self.agent = agent
+        self.dim = dim
+        self._me = links.agent(agent)
+        self.links = links.incoming(self._me)
+        self._snd = links.sender[self.links]
+        self.senders = tuple(links.ids[j] for j in self._snd)
+        self._pos = {a: p for p, a in enumerate(self.senders)}
+        self._delay = plan.delay_steps[self.links]
+        m = self.links.size
+        self._pending: list[dict[int, FloatArray]] = [{} for _ in range(m)]
+        self._x = np.zeros((m, dim))
+        self._sent_step = np.full(m, -1, dtype=np.int64)
+        self._ever = np.zeros(m, dtype=bool)
+        self._count = {f: np.zeros(m, dtype=np.int64) for f in ("sent", "delivered", "dropped_loss", "dropped_down")}
+        self.rejected = 0
+        self.late = 0
+        self.last_rejection: str | None = None
+        self._k: int | None = None
+
+    def receive(self, sender: object, step: object, x: object) -> bool:
+        """Take one message (sender id, send step, state x (dim,)); False if rejected as malformed."""
+        pos = self._pos.get(sender) if isinstance(sender, str) else None
+        if pos is None:
+            return self._reject(f"sender {sender!r} is not a neighbour of agent {self.agent!r}")
+        if isinstance(step, bool) or not isinstance(step, int | np.integer) or step < 0:
+            return self._reject(f"step {step!r} from {sender!r} is not an integer ≥ 0")
+        try:
+            arr = np.array(x, dtype=np.float64)
+        except (TypeError, ValueError):
+            arr = np.zeros(0)
+        if arr.shape != (self.dim,) or not np.all(np.isfinite(arr)):
+            return self._reject(f"state from {sender!r} at step {step} is not {self.dim} finite numbers")
+        s = int(step)
+        if s in self._pending[pos]:
+            return self._reject(f"duplicate message from {sender!r} for step {s}")
+        self._pending[pos][s] = arr
+        return True
+
+    def _reject(self, problem: str) -> bool:
+        self.rejected += 1
+        self.last_rejection = problem
+        return False
+
+    def advance(self, k: int, up: ArrayLike) -> ReceiverView:
+        """Deliver what arrives at step k on the incoming links and return the view at k.
+
+        `up`: the state at k of this agent's incoming links ((m,) bool, in `self.links` order) or of
+        every directed link ((2E,) bool). Steps must be consecutive from the first call.
+        """
+        if self._k is not None and k != self._k + 1:
+            raise ValueError(f"Receiver.advance must be called for consecutive steps: {self._k} then {k}")
+        ua = np.asarray(up, dtype=bool)
+        m = self.links.size
+        if ua.shape == (self.plan.links.n_links,):
+            ua = ua[self.links]
+        elif ua.shape != (m,):
+            raise ValueError(f"up must have shape ({m},) or ({self.plan.links.n_links},); got {ua.shape}")
+        pos_l: list[int] = []
+        s_l: list[int] = []
+        x_l: list[FloatArray] = []
+        for pos in range(m):
+            pend = self._pending[pos]
+            if pend:
+                lim = k - int(self._delay[pos])
+                for s in sorted(s for s in pend if s <= lim):
+                    pos_l.append(pos)
+                    s_l.append(s)
+                    x_l.append(pend.pop(s))
+        if pos_l:
+            pa, sa = np.array(pos_l, dtype=np.int64), np.array(s_l, dtype=np.int64)
+            lost = self.plan.lost(self._snd[pa], np.full(pa.size, self._me), sa)
+            for pos, s, xs, ls in zip(pos_l, s_l, x_l, lost.tolist(), strict=True):
+                self._count["sent"][pos] += 1
+                if s + self._delay[pos] < k:
+                    self.late += 1
+                if not ua[pos]:
+                    self._count["dropped_down"][pos] += 1
+                elif ls:
+                    self._count["dropped_loss"][pos] += 1
+                else:
+                    self._count["delivered"][pos] += 1
+                    if s > self._sent_step[pos]:
+                        self._x[pos] = xs
+                        self._sent_step[pos] = s
+                        self._ever[pos] = True
+        w = np.zeros(m)
+        act = np.flatnonzero(ua & self._ever)
+        w[act] = self.plan.weights(self._snd[act], np.full(act.size, self._me), k)
+        self._k = k
+        return ReceiverView(k, self.agent, self.senders, self.links, self._x.copy(), self._sent_step.copy(), w, ua.copy())
+
+    def link_counters(self) -> dict[str, IntArray]:
+        """Per incoming link counts (m,) of sent, delivered, dropped_loss, dropped_down (copies)."""
+        return {f: c.copy() for f, c in self._count.items()}
+
+    @property
+    def counters(self) -> CommCounters:
+        return CommCounters(**{f: int(c.sum()) for f, c in self._count.items()}, rejected=self.rejected, late=self.late)
