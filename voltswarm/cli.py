@@ -73,6 +73,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds to run the plant after its start before comparing (default 1)")
     p.set_defaults(func=_validate)
 
+    from voltswarm import runcmd
+
+    p = sub.add_parser("run", help="run a scenario: exit 0 if every expectation held, 1 if one failed",
+                       description="Run a scenario and write DIR/summary.json and DIR/trace.csv. Exit 0 when the "
+                       "run completed and every expectation held, 1 when one failed, 2 on bad input, 3 when the run "
+                       "could not complete.")
+    runcmd.add_arguments(p)
+    p.set_defaults(func=runcmd.main)
+
     p = sub.add_parser("cases", help="list the built-in cases", description="List the built-in cases.")
     p.add_argument("-v", "--verbose", action="store_true", help="also print each case's description and notes")
     p.set_defaults(func=_cases)

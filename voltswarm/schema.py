@@ -69,13 +69,16 @@ def _type_ok(kind: Any, value: Any) -> bool:
         return isinstance(value, list) and all(isinstance(v, str) for v in value)
     if kind == "table":
         return isinstance(value, dict)
+    if kind == "list":
+        return isinstance(value, list)
     raise TypeError(f"unknown field kind {kind!r}")
 
 
 def _kind_name(kind: Any) -> str:
     if isinstance(kind, type):
         return _TYPE_NAMES[kind]
-    return {"list[float]": "a list of numbers", "list[str]": "a list of strings", "table": "a table"}[kind]
+    return {"list[float]": "a list of numbers", "list[str]": "a list of strings", "table": "a table",
+            "list": "a list"}[kind]
 
 
 def _range_problem(f: Field, value: float) -> str | None:

@@ -1,0 +1,356 @@
+"""Scenario files: what to run, as validated data (format: docs/scenario-reference.md, generated).
+
+`load_scenario(path, overrides)` reads a TOML scenario, applies `--set key.path=value` overrides
+(validated like the file), checks every key against its declaration and every cross-reference
+(agents, IIDGs, buses, lines, links), and returns a typed, frozen `Scenario`. Every problem is
+reported at once as a `ScenarioError` naming the file and the key path; nothing is replaced by a
+guess. Times are in seconds, voltages in per unit unless a key says otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from voltswarm.errors import Problem, ScenarioError
+from voltswarm.schema import Field, check_table, join, table_list
+
+LAWS = ("safeguarded", "paper", "fixed", "dapi", "droop")
+GRID_EVENT_KINDS = ("load_step", "load_off", "line_trip", "line_reclose", "iidg_trip")
+LINK_EVENT_KINDS = ("toggle", "link_down", "agent_down", "random_links", "random_graph")
+EXPECT_KINDS = ("band", "ratio", "spread", "rho_bounded", "excluded", "metric", "diverged")
+METRICS = ("v_pilot_error_pct", "settling_s", "sharing_spread_pct", "rho_max", "overshoot_pct",
+           "final_error_pct", "v_pilot_final_pu")
+
+
+def _pos(lo: float = 0.0) -> dict[str, Any]:
+    return {"lo": lo, "lo_open": True}
+
+
+SCENARIO_FIELDS = (
+    Field("name", str, "", "short name, copied to summary.json"),
+    Field("description", str, "", "what the scenario shows", default=""),
+    Field("duration_s", float, "s", "simulated duration", **_pos()),
+    Field("seed", int, "", "seed of every random choice (graph, switching, loss, noise, delays)", default=0, lo=0),
+    Field("trace_period_s", float, "s", "period of trace.csv rows (a multiple of the control period)",
+          default=0.01, **_pos()),
+    Field("band_pct", float, "%", "settling band of the pilot voltage around V_ref (the settling_s metric)",
+          default=0.5, **_pos()),
+)
+PLANT_FIELDS = (
+    Field("model", str, "", "grid: the electrical plant of a case; double-integrator: the paper's agent model "
+          "(20) with no grid", choices=("grid", "double-integrator")),
+    Field("case", str, "", "grid: built-in case name or case file (relative to the scenario file)", default=""),
+    Field("n_agents", int, "", "double-integrator: number of agents, ids \"1\"..\"N\"", default=0, lo=0),
+    Field("leaders", "list[str]", "", "double-integrator: ids of the agents that see the reference (ι = 1)",
+          default=[]),
+)
+REFERENCE_FIELDS = (
+    Field("kind", str, "", "shape of x_r = [x1_ref, 0] for the double-integrator plant", choices=("step", "profile")),
+    Field("t_s", float, "s", "step: time of the step", default=0.0, lo=0),
+    Field("value", float, "pu", "step: x1_ref after the step (0 before)", default=1.0),
+    Field("times_s", "list[float]", "s", "profile: increasing times", default=[], lo=0),
+    Field("values", "list[float]", "pu", "profile: x1_ref at those times (linear in between, held after)", default=[]),
+)
+GRID_EVENT_FIELDS = (
+    Field("kind", str, "", "what happens", choices=GRID_EVENT_KINDS),
+    Field("t_s", float, "s", "when", lo=0),
+    Field("bus", str, "", "load_step / load_off: bus of the load", default=""),
+    Field("s_mva", float, "MVA", "load_step / load_off: apparent power at nominal voltage", default=0.0, lo=0),
+    Field("pf", float, "", "load_step / load_off: power factor", default=1.0, lo=0, lo_open=True, hi=1),
+    Field("lagging", bool, "", "load_step / load_off: inductive (true) or capacitive", default=True),
+    Field("line", str, "", "line_trip / line_reclose: line or transformer name of the case", default=""),
+    Field("iidg", str, "", "iidg_trip: IIDG name of the case", default=""),
+)
+CONTROLLER_FIELDS = (
+    Field("law", str, "", "secondary control law (docs/controllers.md)", default="safeguarded", choices=LAWS),
+    Field("gain", "list[float]", "", "K = BᵀP = [k1, k2] (k2² > 2·k1); or give m", default=[60.0, 12.0]),
+    Field("m", "list[float]", "", "M of the Riccati equation (30) as [m11, m12, m22] (symmetric, > 0); "
+          "overrides gain", default=[]),
+    Field("rho0", float, "", "ρ(0); 0 means the law's default (paper 1, safeguarded 10)", default=0.0, lo=0),
+    Field("rho_cap_c", float, "", "safeguarded: ρ ≤ rho_cap_c/(k2·dt)", default=0.5, **_pos()),
+    Field("deadzone", float, "pu/s²", "safeguarded: adaptation dead-zone on |BᵀPζ̄|", default=0.05, lo=0),
+    Field("damping", float, "1/s", "safeguarded: k_d of u = −k_d·x2 when isolated; 0 means k2", default=0.0, lo=0),
+    Field("k_fixed", float, "", "fixed: the constant gain k of u = −k·BᵀPζ̄", default=20.0, **_pos()),
+    Field("normalize", bool, "", "fixed: divide ζ̄ by the local weight sum", default=True),
+    Field("dapi_ka", float, "1/s", "dapi: consensus gain", default=20.0, **_pos()),
+    Field("dapi_kp", float, "1/s", "dapi: pinning gain", default=20.0, **_pos()),
+    Field("control_period_s", float, "s", "local loop period dt (plant exchange, law step)", default=0.001,
+          **_pos()),
+    Field("comm_period_s", float, "s", "period of neighbour messages (a multiple of dt; the receiver holds the "
+          "last sample)", default=0.01, **_pos()),
+    Field("activation_s", float, "s", "time the secondary control starts (droop only before)", default=0.0, lo=0),
+    Field("isolated", str, "", "grid: an agent with no live link and no pinning holds its last V_n (hold, "
+          "the paper's scenario 4) or keeps tracking its virtual state (track)", default="hold",
+          choices=("hold", "track")),
+)
+LEADER_FIELDS = (
+    Field("v_ref_pu", float, "pu", "pilot voltage reference V_ref", default=1.0, **_pos()),
+    Field("kp", float, "pu/pu", "PI proportional gain: x1_ref per pu of V_ref − V_pilot (see docs/controllers.md "
+          "on tuning it to the island's V–Q sensitivity)", default=0.2, lo=0),
+    Field("ki", float, "1/s", "PI integral gain", default=0.5, lo=0),
+    Field("out_min", float, "pu", "lower limit of x1_ref (anti-windup clamp)", default=-1.0),
+    Field("out_max", float, "pu", "upper limit of x1_ref", default=1.0),
+)
+TRACKER_FIELDS = (
+    Field("kp", float, "", "PI gain on the Q error (var per var)", default=0.2, lo=0),
+    Field("ki", float, "1/s", "PI integral gain", default=5.0, lo=0),
+    Field("vn_limit_pct", float, "%", "V_n limits ± this much around the IIDG's nominal voltage", default=10.0,
+          **_pos()),
+)
+AGENT_FIELDS = (
+    Field("id", str, "", "agent id, used in graphs, links and the trace (x1_<id>, ...)"),
+    Field("iidg", str, "", "the case's IIDG this agent controls"),
+    Field("leader", bool, "", "sees the reference x_r (ι = 1, eq. 26): runs the PI on the pilot voltage",
+          default=False),
+    Field("alpha_mvar", float, "Mvar", "participation factor α; 0 means the case's value", default=0.0, lo=0),
+    Field("droop_v_per_var", float, "V/var", "override of the IIDG's Q–V droop m; 0 means the case's",
+          default=0.0, lo=0),
+)
+NETWORK_FIELDS = (
+    Field("graph", str, "", "communication graph", default="ring",
+          choices=("ring", "line", "complete", "random", "edges")),
+    Field("edges", "list", "", "graph = edges: [[\"1\", \"2\"], ...]", default=[]),
+    Field("mean_degree", float, "", "graph = random: mean degree of the random connected graph", default=4.0,
+          lo=1),
+    Field("delay_s", float, "s", "delay of every link", default=0.0, lo=0),
+    Field("delay_max_s", float, "s", "if > delay_s: each link's delay drawn uniformly in [delay_s, delay_max_s] "
+          "(non-uniform delays)", default=0.0, lo=0),
+    Field("loss", float, "", "probability that a packet is lost", default=0.0, lo=0, hi=1, hi_open=True),
+    Field("weight_noise_pct", float, "%", "multiplicative noise on a_ij: a_ij = 1 + ε, ε uniform in ±x %",
+          default=0.0, lo=0, hi=100, hi_open=True),
+)
+LINK_DELAY_FIELDS = (
+    Field("link", "list[str]", "", "the link [a, b] (both directions)"),
+    Field("delay_s", float, "s", "its delay", lo=0),
+)
+LINK_EVENT_FIELDS = (
+    Field("kind", str, "", "toggle: a link up/down every period; link_down: a link down at t (up at "
+          "up_s); agent_down: all links of an agent; random_links / random_graph: random switching",
+          choices=LINK_EVENT_KINDS),
+    Field("link", "list[str]", "", "toggle, link_down: the link [a, b]", default=[]),
+    Field("agent", str, "", "agent_down: the agent", default=""),
+    Field("t_s", float, "s", "link_down, agent_down: time it goes down; toggle, random_*: start", default=0.0,
+          lo=0),
+    Field("up_s", float, "s", "link_down, agent_down: time it comes back; toggle, random_*: time the switching "
+          "stops (links up again); 0 means never", default=0.0, lo=0),
+    Field("period_s", float, "s", "toggle: the link changes state every period_s", default=0.0, lo=0),
+    Field("dwell_min_s", float, "s", "random_*: shortest dwell between changes", default=0.0, lo=0),
+    Field("dwell_max_s", float, "s", "random_*: longest dwell", default=0.0, lo=0),
+    Field("mean_degree", float, "", "random_graph: mean degree of each drawn random connected graph",
+          default=4.0, lo=1),
+)
+EXPECT_FIELDS = (
+    Field("name", str, "", "what the check claims, in words"),
+    Field("kind", str, "", "band: |v_pilot − V_ref| ≤ tol_pct after after_s; ratio: ΔQ_a/ΔQ_b = value ± tol_pct; "
+          "spread: x1 spread over agents ≤ max; rho_bounded: ρ ≤ max; excluded: agent out of the consensus; "
+          "metric: a summary metric within [min, max]; diverged: the run diverged (or not)", choices=EXPECT_KINDS),
+    Field("after_s", float, "s", "band: from this time to the end", default=0.0, lo=0),
+    Field("tol_pct", float, "%", "band, ratio: tolerance", default=0.5, lo=0),
+    Field("a", str, "", "ratio: numerator agent", default=""),
+    Field("b", str, "", "ratio: denominator agent", default=""),
+    Field("value", float, "", "ratio: expected ΔQ_a/ΔQ_b", default=1.0),
+    Field("agents", "list[str]", "", "spread: agents (default: those in the consensus at the end)", default=[]),
+    Field("agent", str, "", "excluded: the agent", default=""),
+    Field("metric", str, "", "metric: which summary metric", default="", choices=("", *METRICS)),
+    Field("min", float, "", "metric: lower bound", default=-math.inf),
+    Field("max", float, "", "spread (%), rho_bounded, metric: upper bound", default=math.inf),
+    Field("expected", bool, "", "diverged: true if the scenario is meant to show a divergence", default=True),
+)
+
+SECTIONS = {"scenario", "plant", "grid_events", "controller", "agents", "network", "expect"}
+
+
+@dataclass(frozen=True)
+class Reference:
+    kind: str
+    t_s: float
+    value: float
+    times_s: tuple[float, ...]
+    values: tuple[float, ...]
+
+    def at(self, t: float) -> float:
+        """x1_ref (pu) at time t (s)."""
+        if self.kind == "step":
+            return self.value if t >= self.t_s - 1e-12 else 0.0
+        if t <= self.times_s[0]:
+            return self.values[0]
+        return float(_interp(t, self.times_s, self.values))
+
+
+def _interp(t: float, xs: Sequence[float], ys: Sequence[float]) -> float:
+    for k in range(1, len(xs)):
+        if t <= xs[k]:
+            w = (t - xs[k - 1]) / (xs[k] - xs[k - 1]) if xs[k] > xs[k - 1] else 1.0
+            return ys[k - 1] + w * (ys[k] - ys[k - 1])
+    return ys[-1]
+
+
+@dataclass(frozen=True)
+class Agent:
+    id: str
+    iidg: str
+    leader: bool
+    alpha_mvar: float
+    droop_v_per_var: float
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario. Sections are plain frozen mappings of checked values, one per TOML table."""
+
+    source: str
+    meta: dict[str, Any]
+    plant: dict[str, Any]
+    reference: Reference | None
+    grid_events: tuple[dict[str, Any], ...]
+    controller: dict[str, Any]
+    leader: dict[str, Any]
+    tracker: dict[str, Any]
+    agents: tuple[Agent, ...]
+    network: dict[str, Any]
+    link_delays: tuple[dict[str, Any], ...]
+    link_events: tuple[dict[str, Any], ...]
+    expect: tuple[dict[str, Any], ...]
+    raw: dict[str, Any]
+
+    @property
+    def name(self) -> str:
+        return str(self.meta["name"])
+
+    @property
+    def grid(self) -> bool:
+        return bool(self.plant["model"] == "grid")
+
+    @property
+    def agent_ids(self) -> tuple[str, ...]:
+        return tuple(a.id for a in self.agents)
+
+    def __hash__(self) -> int:
+        return hash(self.source)
+
+
+def parse_override(item: str) -> tuple[list[str], Any]:
+    """`a.b.c=VALUE` → (["a", "b", "c"], value); VALUE is a TOML value, or a bare string."""
+    if "=" not in item:
+        raise ScenarioError("--set", Problem(item, "expected KEY=VALUE, e.g. --set controller.law=paper"))
+    key, text = item.split("=", 1)
+    path = [p for p in key.strip().split(".")]
+    if not key.strip() or any(not p for p in path):
+        raise ScenarioError("--set", Problem(item, "the key must be a dotted path like controller.rho0"))
+    try:
+        value = tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = text
+    return path, value
+
+
+def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    """Apply --set overrides; an integer path segment indexes an array of tables (agents.2.leader)."""
+    problems: list[Problem] = []
+    for item in overrides:
+        path, value = parse_override(item)
+        node: Any = data
+        for k, part in enumerate(path[:-1]):
+            if isinstance(node, list):
+                if not part.isdigit() or int(part) >= len(node):
+                    problems.append(Problem(item, f"{'.'.join(path[:k])} has {len(node)} entries; "
+                                            f"{part!r} is not an index of it"))
+                    break
+                node = node[int(part)]
+            else:
+                node = node.setdefault(part, {})
+                if not isinstance(node, dict | list):
+                    problems.append(Problem(item, f"{'.'.join(path[:k + 1])} is a value, not a table"))
+                    break
+        else:
+            last = path[-1]
+            if isinstance(node, list):
+                problems.append(Problem(item, "cannot replace a whole entry of an array of tables; set one key"))
+            else:
+                node[last] = value
+    if problems:
+        raise ScenarioError("--set", problems)
+    return data
+
+
+def load_scenario(path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
+    """Read, override and validate a scenario file; ScenarioError lists every problem with its key."""
+    p = Path(path)
+    if not p.is_file():
+        raise ScenarioError(str(path), "no such scenario file; give the path of a .toml scenario "
+                            "(the shipped ones are in scenarios/)")
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ScenarioError(str(p), f"not valid TOML: {exc}") from None
+    data = apply_overrides(data, overrides)
+    return scenario_from_dict(data, source=str(p), base_dir=p.parent)
+
+
+def scenario_from_dict(data: dict[str, Any], source: str = "<dict>", base_dir: Path | None = None) -> Scenario:
+    from voltswarm.scenario_checks import check_references
+
+    problems: list[Problem] = []
+    for key in data:
+        if key not in SECTIONS:
+            problems.append(Problem(key, f"unknown table; a scenario has {', '.join(sorted(SECTIONS))}"))
+
+    def table(key: str, spec: tuple[Field, ...], where: dict[str, Any], path: str, required: bool = False,
+              subtables: tuple[str, ...] = ()) -> dict[str, Any]:
+        sub = where.get(key)
+        if sub is None:
+            if required:
+                problems.append(Problem(path, f"missing [{path}] table"))
+            sub = {}
+        elif not isinstance(sub, dict):
+            problems.append(Problem(path, "must be a table"))
+            sub = {}
+        return check_table({k: v for k, v in sub.items() if k not in subtables}, spec, path, problems)
+
+    meta = table("scenario", SCENARIO_FIELDS, data, "scenario", required=True)
+    plant_raw = data.get("plant") if isinstance(data.get("plant"), dict) else {}
+    plant = table("plant", PLANT_FIELDS, data, "plant", required=True, subtables=("reference",))
+    reference = None
+    if "reference" in plant_raw:
+        ref = table("reference", REFERENCE_FIELDS, plant_raw, "plant.reference", required=True)
+        if len(ref) == len(REFERENCE_FIELDS):
+            reference = Reference(ref["kind"], ref["t_s"], ref["value"], tuple(ref["times_s"]), tuple(ref["values"]))
+    ctrl_raw = data.get("controller") if isinstance(data.get("controller"), dict) else {}
+    controller = table("controller", CONTROLLER_FIELDS, data, "controller", subtables=("leader", "tracker"))
+    leader = table("leader", LEADER_FIELDS, ctrl_raw, "controller.leader")
+    tracker = table("tracker", TRACKER_FIELDS, ctrl_raw, "controller.tracker")
+    net_raw = data.get("network") if isinstance(data.get("network"), dict) else {}
+    network = table("network", NETWORK_FIELDS, data, "network", subtables=("delay", "events"))
+
+    def rows(value: Any, spec: tuple[Field, ...], path: str) -> list[dict[str, Any]]:
+        out = []
+        for k, row in enumerate(table_list(value, path, problems)):
+            vals = check_table(row, spec, join(path, k), problems)
+            if len(vals) == len(spec):
+                out.append(vals)
+        return out
+
+    grid_events = rows(data.get("grid_events"), GRID_EVENT_FIELDS, "grid_events")
+    agent_rows = rows(data.get("agents"), AGENT_FIELDS, "agents")
+    link_delays = rows(net_raw.get("delay"), LINK_DELAY_FIELDS, "network.delay")
+    link_events = rows(net_raw.get("events"), LINK_EVENT_FIELDS, "network.events")
+    expect = rows(data.get("expect"), EXPECT_FIELDS, "expect")
+    if problems:
+        raise ScenarioError(source, problems)
+    if plant["model"] == "double-integrator":
+        agents = tuple(Agent(str(k), "", str(k) in plant["leaders"], 0.0, 0.0) for k in range(1, plant["n_agents"] + 1))
+    else:
+        agents = tuple(Agent(**a) for a in agent_rows)
+    sc = Scenario(source=source, meta=meta, plant=plant, reference=reference, grid_events=tuple(grid_events),
+                  controller=controller, leader=leader, tracker=tracker, agents=agents, network=network,
+                  link_delays=tuple(link_delays), link_events=tuple(link_events), expect=tuple(expect), raw=data)
+    problems = check_references(sc, agent_rows, base_dir)
+    if problems:
+        raise ScenarioError(source, problems)
+    return sc
+
