@@ -172,7 +172,7 @@ def run(sc: Scenario, base_dir: Path | None = None, progress: Callable[[float, f
     law = make_law(ctrl)
     warnings = law.check(dt)
     iota = np.array([1.0 if a.leader else 0.0 for a in sc.agents])
-    leaders = np.flatnonzero(iota > 0)
+    leaders = [int(i) for i in np.flatnonzero(iota > 0)]
     state = law.init_state(n)
     grid = _Grid(sc, base_dir) if sc.grid else None
     pi = LeaderPI(sc.leader["kp"], sc.leader["ki"], sc.leader["out_min"], sc.leader["out_max"])
@@ -191,7 +191,7 @@ def run(sc: Scenario, base_dir: Path | None = None, progress: Callable[[float, f
     def record(r: int, t: float, up: NDArray[np.bool_]) -> None:
         rec_t[r] = t
         rec["x1"][r], rec["x2"][r], rec["rho"][r] = state.x[:, 0], state.x[:, 1], state.rho
-        rec_ref[r] = x_ref[leaders[0], 0] if leaders.size else 0.0
+        rec_ref[r] = x_ref[leaders[0], 0] if leaders else 0.0
         rec_links[r] = up[:e] & up[e:]
         if grid is not None:
             rec["dq"][r] = (grid.m.q_var[grid.col] - grid.q0[grid.col]) / 1e6
@@ -291,7 +291,7 @@ def run(sc: Scenario, base_dir: Path | None = None, progress: Callable[[float, f
     return RunResult(summary=summary, trace=trace, passed=passed)
 
 
-def _consensus(n: int, links: Any, up: NDArray[np.bool_], leaders: NDArray[np.int64]) -> NDArray[np.bool_]:
+def _consensus(n: int, links: Any, up: NDArray[np.bool_], leaders: list[int]) -> NDArray[np.bool_]:
     """Agents connected to a leader through links up in both directions at the end."""
     e = links.n_edges
     both = up[:e] & up[e:]

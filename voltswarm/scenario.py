@@ -313,18 +313,22 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<dict>", base_dir: P
         return check_table({k: v for k, v in sub.items() if k not in subtables}, spec, path, problems)
 
     meta = table("scenario", SCENARIO_FIELDS, data, "scenario", required=True)
-    plant_raw = data.get("plant") if isinstance(data.get("plant"), dict) else {}
+    def section(key: str) -> dict[str, Any]:
+        sub = data.get(key)
+        return sub if isinstance(sub, dict) else {}
+
+    plant_raw = section("plant")
     plant = table("plant", PLANT_FIELDS, data, "plant", required=True, subtables=("reference",))
     reference = None
     if "reference" in plant_raw:
         ref = table("reference", REFERENCE_FIELDS, plant_raw, "plant.reference", required=True)
         if len(ref) == len(REFERENCE_FIELDS):
             reference = Reference(ref["kind"], ref["t_s"], ref["value"], tuple(ref["times_s"]), tuple(ref["values"]))
-    ctrl_raw = data.get("controller") if isinstance(data.get("controller"), dict) else {}
+    ctrl_raw = section("controller")
     controller = table("controller", CONTROLLER_FIELDS, data, "controller", subtables=("leader", "tracker"))
     leader = table("leader", LEADER_FIELDS, ctrl_raw, "controller.leader")
     tracker = table("tracker", TRACKER_FIELDS, ctrl_raw, "controller.tracker")
-    net_raw = data.get("network") if isinstance(data.get("network"), dict) else {}
+    net_raw = section("network")
     network = table("network", NETWORK_FIELDS, data, "network", subtables=("delay", "events"))
 
     def rows(value: Any, spec: tuple[Field, ...], path: str) -> list[dict[str, Any]]:

@@ -48,7 +48,7 @@ class Field:
 
     def range_text(self) -> str:
         if self.choices:
-            return " | ".join(repr(c) for c in self.choices)
+            return ", ".join(repr(c) for c in self.choices)
         lo = "" if self.lo is None else f"{'>' if self.lo_open else '≥'} {self.lo:g}"
         hi = "" if self.hi is None else f"{'<' if self.hi_open else '≤'} {self.hi:g}"
         return ", ".join(p for p in (lo, hi) if p)
