@@ -47,7 +47,7 @@ class Record:
 
 
 def _tail(rec: Record) -> NDArray[np.bool_]:
-    mask: NDArray[np.bool_] = rec.t >= rec.t[-1] - TAIL_S + 1e-12
+    mask: NDArray[np.bool_] = rec.t >= rec.t[-1] - TAIL_S - 1e-9
     if not mask.any():
         mask[-1] = True
     return mask
