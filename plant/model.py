@@ -71,6 +71,17 @@ def _injections(x: F64, alive: NDArray[np.bool_], c: F64, s: F64, icr: F64, ici:
 
 
 @njit
+def _row(zr: F64, zi: F64, k: int, icr: F64, ici: F64) -> tuple[float, float]:
+    """Row k of the complex product (zr + j·zi)·(icr + j·ici): (re, im)."""
+    vr = 0.0
+    vi = 0.0
+    for j in range(icr.shape[0]):
+        vr += zr[k, j] * icr[j] - zi[k, j] * ici[j]
+        vi += zr[k, j] * ici[j] + zi[k, j] * icr[j]
+    return vr, vi
+
+
+@njit
 def rhs(x: F64, dx: F64, par: F64, u: F64, zr: F64, zi: F64, alive: NDArray[np.bool_], ref: int,
         work: F64) -> None:
     """dx = f(x, u). u[i] = (V_n, ω_n) set points of IIDG i (V, rad/s); zr + j·zi = zs (Ω)."""
@@ -87,11 +98,7 @@ def rhs(x: F64, dx: F64, par: F64, u: F64, zr: F64, zi: F64, alive: NDArray[np.b
             for k in range(NS):
                 dx[b + k] = 0.0
             continue
-        vr = 0.0
-        vi = 0.0
-        for j in range(n):
-            vr += zr[i, j] * icr[j] - zi[i, j] * ici[j]
-            vi += zr[i, j] * ici[j] + zi[i, j] * icr[j]
+        vr, vi = _row(zr, zi, i, icr, ici)
         vbd = vr * c[i] + vi * s[i]
         vbq = -vr * s[i] + vi * c[i]
         vod = x[b + VOD]
@@ -174,11 +181,7 @@ def measure(x: F64, par: F64, u: F64, zr: F64, zi: F64, zmr: F64, zmi: F64, aliv
     _injections(x, alive, c, s, icr, ici)
     for i in range(n):
         b = i * NS
-        vr = 0.0
-        vi = 0.0
-        for j in range(n):
-            vr += zr[i, j] * icr[j] - zi[i, j] * ici[j]
-            vi += zr[i, j] * ici[j] + zi[i, j] * icr[j]
+        vr, vi = _row(zr, zi, i, icr, ici)
         vod = x[b + VOD]
         voq = x[b + VOQ]
         iod = x[b + IOD] if alive[i] else 0.0
@@ -198,13 +201,7 @@ def measure(x: F64, par: F64, u: F64, zr: F64, zi: F64, zmr: F64, zmi: F64, aliv
         out[i, M_VBD] = vr * c[i] + vi * s[i]
         out[i, M_VBQ] = -vr * s[i] + vi * c[i]
     for k in range(zmr.shape[0]):
-        vr = 0.0
-        vi = 0.0
-        for j in range(n):
-            vr += zmr[k, j] * icr[j] - zmi[k, j] * ici[j]
-            vi += zmr[k, j] * ici[j] + zmi[k, j] * icr[j]
-        vbus[k, 0] = vr
-        vbus[k, 1] = vi
+        vbus[k, 0], vbus[k, 1] = _row(zmr, zmi, k, icr, ici)
 
 
 @njit

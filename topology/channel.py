@@ -39,7 +39,6 @@ exact pass-through: at step k every neighbour's sample is x_j(k), sent at k, wit
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
@@ -47,6 +46,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import draws
+from .errors import TopologyError
 from .links import LinkIndex
 from .steps import check_dt, steps_exact
 
@@ -55,14 +55,8 @@ IntArray = NDArray[np.int64]
 FloatArray = NDArray[np.float64]
 
 
-class ChannelError(ValueError):
+class ChannelError(TopologyError):
     """The channel configuration is invalid; `problems` names each field."""
-
-    def __init__(self, problems: Sequence[str]) -> None:
-        self.problems = list(problems)
-        msg = self.problems[0] if len(self.problems) == 1 else (
-            f"{len(self.problems)} problems: " + "; ".join(self.problems))
-        super().__init__(msg)
 
 
 @dataclass(frozen=True)

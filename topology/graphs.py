@@ -23,17 +23,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import draws
+from .errors import TopologyError
 
 Agents = int | Sequence[str]
 
 
-class GraphError(ValueError):
+class GraphError(TopologyError):
     """A graph is malformed; `problems` lists every problem found."""
-
-    def __init__(self, problems: Sequence[str]) -> None:
-        self.problems = list(problems)
-        many = f"{len(self.problems)} problems: " + "; ".join(self.problems)
-        super().__init__(self.problems[0] if len(self.problems) == 1 else many)
 
 
 def agent_ids(agents: Agents) -> tuple[str, ...]:

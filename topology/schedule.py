@@ -46,6 +46,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import draws
+from .errors import TopologyError
 from .graphs import Graph, random_connected
 from .links import LinkIndex
 from .steps import check_dt, check_time, step_at, steps_ceil, steps_floor
@@ -55,14 +56,8 @@ BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.int64]
 
 
-class ScheduleError(ValueError):
+class ScheduleError(TopologyError):
     """One or more link events are invalid; `problems` names each event by its position."""
-
-    def __init__(self, problems: Sequence[str]) -> None:
-        self.problems = list(problems)
-        msg = self.problems[0] if len(self.problems) == 1 else (
-            f"{len(self.problems)} problems: " + "; ".join(self.problems))
-        super().__init__(msg)
 
 
 @dataclass(frozen=True)

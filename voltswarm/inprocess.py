@@ -44,6 +44,8 @@ from voltswarm.plant.simulator import Plant
 from voltswarm.scenario import Scenario
 from voltswarm.scenario_checks import resolve_case_path
 from voltswarm.topology.channel import ChannelConfig, ChannelPlan, LinkDelay, NetworkChannel
+from voltswarm.topology.graphs import Graph
+from voltswarm.topology.links import LinkIndex
 
 F64 = NDArray[np.float64]
 DIVERGED = 1e6  # |x| beyond this (pu) counts as divergence
@@ -254,7 +256,7 @@ def run(sc: Scenario, base_dir: Path | None = None, progress: Callable[[float, f
     used = r_last + 1
     sl = slice(0, used)
     final_up = cursor.advance(k_done) if k_done <= n_steps else up
-    in_cons = _consensus(n, links, final_up, leaders)
+    in_cons = _consensus(ids, links, final_up, leaders)
     alive = np.ones(n, dtype=bool) if grid is None else grid.m.alive[grid.col].copy()
     disturbance = ctrl["activation_s"] if law.secondary else 0.0
     if grid is not None:
@@ -291,20 +293,10 @@ def run(sc: Scenario, base_dir: Path | None = None, progress: Callable[[float, f
     return RunResult(summary=summary, trace=trace, passed=passed)
 
 
-def _consensus(n: int, links: Any, up: NDArray[np.bool_], leaders: list[int]) -> NDArray[np.bool_]:
+def _consensus(ids: tuple[str, ...], links: LinkIndex, up: NDArray[np.bool_], leaders: list[int]) -> NDArray[np.bool_]:
     """Agents connected to a leader through links up in both directions at the end."""
     e = links.n_edges
-    both = up[:e] & up[e:]
-    adj: list[list[int]] = [[] for _ in range(n)]
-    for (i, j), on in zip(links.edges, both, strict=True):
-        if on:
-            adj[int(i)].append(int(j))
-            adj[int(j)].append(int(i))
-    seen = np.zeros(n, dtype=bool)
-    stack = [int(i) for i in leaders]
-    while stack:
-        a = stack.pop()
-        if not seen[a]:
-            seen[a] = True
-            stack.extend(adj[a])
-    return seen
+    g = Graph(ids, tuple((int(i), int(j)) for i, j in links.edges[up[:e] & up[e:]]))
+    lead = {ids[i] for i in leaders}
+    members = {a for comp in g.components() if lead & set(comp) for a in comp}
+    return np.array([a in members for a in ids], dtype=bool)
