@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import traceback
 from pathlib import Path
@@ -33,6 +34,11 @@ def _progress(t: float, total: float) -> None:
     sys.stderr.flush()
 
 
+def _terminate(signum: int, _frame: object) -> None:
+    """SIGTERM ends the run like Ctrl-C: what was recorded is written, exit status 3."""
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def main(args: argparse.Namespace) -> int:
     from voltswarm import inprocess, record
     from voltswarm.scenario import load_scenario
@@ -49,6 +55,7 @@ def main(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise InputError("--out", f"cannot create {out}: {exc.strerror}") from None
     tty = sys.stderr.isatty() and not args.quiet
+    signal.signal(signal.SIGTERM, _terminate)
     try:
         res = inprocess.run(sc, base_dir=Path(args.scenario).resolve().parent, progress=_progress if tty else None)
     except InputError:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import os
 import json
 import subprocess
 import sys
@@ -146,3 +147,26 @@ def test_missing_file_and_bad_option(tmp_path: Path):
     assert res.returncode == 2 and "--engine" in res.stderr
     res = run(str(ROOT / "scenarios/paper-s1.toml"), "--set", "nonsense")
     assert res.returncode == 2 and "KEY=VALUE" in res.stderr
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_a_stopped_run_keeps_what_it_recorded(sig: str, tmp_path: Path):
+    """SIGTERM or Ctrl-C mid-run: exit 3, summary.json says so, trace.csv has the rows up to the stop."""
+    import signal
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "run", str(ROOT / "scenarios/di-100.toml"),
+                             "--out", str(tmp_path), "--set", "scenario.duration_s=500", "-q"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        time.sleep(4.0)
+        proc.send_signal(getattr(signal, sig))
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 3, err
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["completed"] is False and 0 < summary["sim_s"] < 500
+    rows = (tmp_path / "trace.csv").read_text().splitlines()
+    assert len(rows) > 10 and float(rows[-1].split(",")[0]) == pytest.approx(summary["sim_s"], abs=0.021)
