@@ -61,10 +61,10 @@ def make_law(ctrl: dict[str, Any]) -> Law:
         gain = (float(ctrl["gain"][0]), float(ctrl["gain"][1]))
     law = ctrl["law"]
     if law == "paper":
-        return PaperLaw(gain, rho0=ctrl["rho0"] or 1.0)
+        return PaperLaw(gain) if ctrl["rho0"] is None else PaperLaw(gain, rho0=ctrl["rho0"])
     if law == "safeguarded":
-        return SafeguardedLaw(gain, rho0=ctrl["rho0"] or 10.0, rho_cap_c=ctrl["rho_cap_c"], deadzone=ctrl["deadzone"],
-                              damping=ctrl["damping"] or None)
+        safe = SafeguardedLaw(gain, rho_cap_c=ctrl["rho_cap_c"], deadzone=ctrl["deadzone"], damping=ctrl["damping"])
+        return safe if ctrl["rho0"] is None else dataclasses.replace(safe, rho0=ctrl["rho0"])
     if law == "fixed":
         return FixedGainLaw(gain, k=ctrl["k_fixed"], normalize=ctrl["normalize"])
     if law == "dapi":
@@ -110,14 +110,14 @@ class _Grid:
         iidgs = list(case.iidgs)
         self.col = [case.iidg_index(a.iidg) for a in sc.agents]
         for a, i in zip(sc.agents, self.col, strict=True):
-            if a.droop_v_per_var > 0:
+            if a.droop_v_per_var is not None:
                 iidgs[i] = dataclasses.replace(iidgs[i], nq_v_per_var=a.droop_v_per_var)
         self.case: Case = dataclasses.replace(case, iidgs=tuple(iidgs))
         self.plant = Plant(self.case, events=grid_events(sc))
         self.m = self.plant.measure()
         self.q0 = self.m.q_var.copy()
         g = [self.case.iidgs[i] for i in self.col]
-        self.alpha = np.array([(a.alpha_mvar or gi.alpha_mvar) * 1e6 for a, gi in zip(sc.agents, g, strict=True)])
+        self.alpha = np.array([(gi.alpha_mvar if a.alpha_mvar is None else a.alpha_mvar) * 1e6 for a, gi in zip(sc.agents, g, strict=True)])
         tr, pct = sc.tracker, sc.tracker["vn_limit_pct"] / 100.0
         self.trackers = [TrackerConfig(alpha=float(al), n_q=gi.nq_v_per_var, x_c=gi.xc_ohm, v_nom=gi.vn_v,
                                        kp=tr["kp"], ki=tr["ki"], vn_min=gi.vn_v * (1 - pct), vn_max=gi.vn_v * (1 + pct))

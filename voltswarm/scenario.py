@@ -71,10 +71,11 @@ CONTROLLER_FIELDS = (
     Field("gain", "list[float]", "", "K = BᵀP = [k1, k2] (k2² > 2·k1); or give m", default=[60.0, 12.0]),
     Field("m", "list[float]", "", "M of the Riccati equation (30) as [m11, m12, m22] (symmetric, > 0); "
           "overrides gain", default=[]),
-    Field("rho0", float, "", "ρ(0); 0 means the law's default (paper 1, safeguarded 10)", default=0.0, lo=0),
+    Field("rho0", float, "", "ρ(0) ≥ 0; if absent, the law's own (paper 1, safeguarded 10)", default=None, lo=0),
     Field("rho_cap_c", float, "", "safeguarded: ρ ≤ rho_cap_c/(k2·dt)", default=0.5, **_pos()),
     Field("deadzone", float, "pu/s²", "safeguarded: adaptation dead-zone on |BᵀPζ̄|", default=0.05, lo=0),
-    Field("damping", float, "1/s", "safeguarded: k_d of u = −k_d·x2 when isolated; 0 means k2", default=0.0, lo=0),
+    Field("damping", float, "1/s", "safeguarded: k_d of u = −k_d·x2 when isolated; if absent, k2", default=None,
+          lo=0),
     Field("k_fixed", float, "", "fixed: the constant gain k of u = −k·BᵀPζ̄", default=20.0, **_pos()),
     Field("normalize", bool, "", "fixed: divide ζ̄ by the local weight sum", default=True),
     Field("dapi_ka", float, "1/s", "dapi: consensus gain", default=20.0, **_pos()),
@@ -107,9 +108,10 @@ AGENT_FIELDS = (
     Field("iidg", str, "", "the case's IIDG this agent controls"),
     Field("leader", bool, "", "sees the reference x_r (ι = 1, eq. 26): runs the PI on the pilot voltage",
           default=False),
-    Field("alpha_mvar", float, "Mvar", "participation factor α; 0 means the case's value", default=0.0, lo=0),
-    Field("droop_v_per_var", float, "V/var", "override of the IIDG's Q–V droop m; 0 means the case's",
-          default=0.0, lo=0),
+    Field("alpha_mvar", float, "Mvar", "participation factor α; if absent, the case's value", default=None,
+          lo=0, lo_open=True),
+    Field("droop_v_per_var", float, "V/var", "override of the IIDG's Q–V droop m; if absent, the case's",
+          default=None, lo=0),
 )
 NETWORK_FIELDS = (
     Field("graph", str, "", "communication graph", default="ring",
@@ -195,8 +197,8 @@ class Agent:
     id: str
     iidg: str
     leader: bool
-    alpha_mvar: float
-    droop_v_per_var: float
+    alpha_mvar: float | None
+    droop_v_per_var: float | None
 
 
 @dataclass(frozen=True)
@@ -347,7 +349,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<dict>", base_dir: P
     if problems:
         raise ScenarioError(source, problems)
     if plant["model"] == "double-integrator":
-        agents = tuple(Agent(str(k), "", str(k) in plant["leaders"], 0.0, 0.0) for k in range(1, plant["n_agents"] + 1))
+        agents = tuple(Agent(str(k), "", str(k) in plant["leaders"], None, None) for k in range(1, plant["n_agents"] + 1))
     else:
         agents = tuple(Agent(**a) for a in agent_rows)
     sc = Scenario(source=source, meta=meta, plant=plant, reference=reference, grid_events=tuple(grid_events),
