@@ -117,7 +117,8 @@ class _Grid:
         self.m = self.plant.measure()
         self.q0 = self.m.q_var.copy()
         g = [self.case.iidgs[i] for i in self.col]
-        self.alpha = np.array([(gi.alpha_mvar if a.alpha_mvar is None else a.alpha_mvar) * 1e6 for a, gi in zip(sc.agents, g, strict=True)])
+        self.alpha = np.array([(gi.alpha_mvar if a.alpha_mvar is None else a.alpha_mvar) * 1e6
+                               for a, gi in zip(sc.agents, g, strict=True)])
         tr, pct = sc.tracker, sc.tracker["vn_limit_pct"] / 100.0
         self.trackers = [TrackerConfig(alpha=float(al), n_q=gi.nq_v_per_var, x_c=gi.xc_ohm, v_nom=gi.vn_v,
                                        kp=tr["kp"], ki=tr["ki"], vn_min=gi.vn_v * (1 - pct), vn_max=gi.vn_v * (1 + pct))
