@@ -101,7 +101,11 @@ def validate(case: Case, settle_s: float = 1.0, dt: float = 1e-3) -> Report:
         slack=g_ref.name, slack_vm_pu=float(abs(vo[ref])) / g_ref.vn_v, slack_va_deg=float(np.degrees(np.angle(vo[ref]))),
     )
     net = to_pandapower(case, inj)
-    pp.runpp(net, algorithm="nr", calculate_voltage_angles=True, tolerance_mva=1e-9 * case.s_base_mva, max_iteration=50)
+    try:
+        pp.runpp(net, algorithm="nr", calculate_voltage_angles=True, tolerance_mva=1e-9 * case.s_base_mva,
+                 max_iteration=50)
+    except pp.LoadflowNotConverged as exc:
+        raise RuntimeError(f"pandapower's Newton-Raphson did not converge on the plant's operating point: {exc}") from None
     by_name = {str(n): i for i, n in net.bus.name.items()}
     rows = []
     for k, b in enumerate(case.buses):

@@ -170,3 +170,30 @@ def test_a_stopped_run_keeps_what_it_recorded(sig: str, tmp_path: Path):
     assert summary["completed"] is False and 0 < summary["sim_s"] < 500
     rows = (tmp_path / "trace.csv").read_text().splitlines()
     assert len(rows) > 10 and float(rows[-1].split(",")[0]) == pytest.approx(summary["sim_s"], abs=0.021)
+
+
+def test_a_users_own_case_file_next_to_the_scenario(tmp_path: Path):
+    """A scenario names its case by a path relative to itself; the user's case is validated and run."""
+    from voltswarm.plant.case import load_case, save_case
+
+    case = load_case("pogaku-4dg")
+    save_case(case, tmp_path / "mygrid.toml")
+    scen = tmp_path / "s.toml"
+    scen.write_text(
+        '[scenario]\nname = "mine"\nduration_s = 3.0\n'
+        '[plant]\nmodel = "grid"\ncase = "mygrid.toml"\n'
+        '[[grid_events]]\nkind = "load_step"\nt_s = 0.3\nbus = "Bus 2"\ns_mva = 0.02\npf = 0.9\n'
+        '[controller]\nactivation_s = 0.35\n'
+        '[controller.leader]\nv_ref_pu = 0.95\n'
+        + "".join(f'[[agents]]\nid = "{k}"\niidg = "DG{k}"\nleader = {"true" if k == 1 else "false"}\n' for k in range(1, 5))
+        + '[network]\ngraph = "line"\n'
+        '[[expect]]\nname = "runs to the end without diverging"\nkind = "diverged"\nexpected = false\n'
+    )
+    res = run(str(scen), "--out", str(tmp_path / "o"), "-q")
+    assert res.returncode == 0, res.stdout + res.stderr
+    summary = json.loads((tmp_path / "o/summary.json").read_text())
+    assert summary["sim_s"] == pytest.approx(3.0) and summary["metrics"]["v_pilot_final_pu"] > 0.8
+    bad = scen.read_text().replace('iidg = "DG3"', 'iidg = "DG7"')
+    scen.write_text(bad)
+    res = run(str(scen), "--out", str(tmp_path / "o"), "-q")
+    assert res.returncode == 2 and "agents[2].iidg" in res.stderr and "DG7" in res.stderr
