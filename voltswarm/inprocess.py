@@ -217,6 +217,8 @@ def run(sc: Scenario, base_dir: Path | None = None, progress: Callable[[float, f
             t = k * dt
             up = cursor.advance(k)
             view = channel.advance(k, state.x, up)
+            if sc.reference is not None:
+                x_ref[:, 0] = sc.reference.at(t)
             if k >= k_act and law.secondary:
                 if k == k_act and grid is not None:
                     x = state.x.copy()
@@ -228,15 +230,11 @@ def run(sc: Scenario, base_dir: Path | None = None, progress: Callable[[float, f
                         ls = lead.get(i) or pi.init(float(state.x[i, 0]))
                         lead[i] = pi.step(ls, sc.leader["v_ref_pu"], grid.m.v_pilot_pu, dt)
                         x_ref[i] = (lead[i].x1_ref, 0.0)
-                elif sc.reference is not None:
-                    x_ref[:, 0] = sc.reference.at(t)
                 sv = SwarmView(n, links.receiver, view.samples, view.weights, iota, x_ref)
                 state = law.step_all(state, sv, dt)
                 if grid is not None:
                     isolated = weight_sum(sv) == 0.0
                     state = grid.realize(state, isolated, hold, dt)
-            elif sc.reference is not None:
-                x_ref[:, 0] = sc.reference.at(t)
             if grid is not None:
                 grid.step(dt)
             k_done = k + 1
