@@ -56,8 +56,13 @@ def param_matrix(iidgs: tuple[Iidg, ...], w0: float) -> F64:
 
 
 @njit
-def _injections(x: F64, alive: NDArray[np.bool_], c: F64, s: F64, icr: F64, ici: F64) -> None:
-    n = c.shape[0]
+def _injections(x: F64, alive: NDArray[np.bool_], work: F64) -> tuple[F64, F64, F64, F64]:
+    """cos δ, sin δ and the common-frame output currents (re, im) of every IIDG, in slices of work."""
+    n = work.shape[0] // 4
+    c = work[0:n]
+    s = work[n:2 * n]
+    icr = work[2 * n:3 * n]
+    ici = work[3 * n:4 * n]
     for j in range(n):
         b = j * NS
         c[j] = np.cos(x[b + DELTA])
@@ -68,6 +73,7 @@ def _injections(x: F64, alive: NDArray[np.bool_], c: F64, s: F64, icr: F64, ici:
         else:
             icr[j] = 0.0
             ici[j] = 0.0
+    return c, s, icr, ici
 
 
 @njit
@@ -86,11 +92,7 @@ def rhs(x: F64, dx: F64, par: F64, u: F64, zr: F64, zi: F64, alive: NDArray[np.b
         work: F64) -> None:
     """dx = f(x, u). u[i] = (V_n, ω_n) set points of IIDG i (V, rad/s); zr + j·zi = zs (Ω)."""
     n = par.shape[0]
-    c = work[0:n]
-    s = work[n:2 * n]
-    icr = work[2 * n:3 * n]
-    ici = work[3 * n:4 * n]
-    _injections(x, alive, c, s, icr, ici)
+    c, s, icr, ici = _injections(x, alive, work[:4 * n])
     wref = u[ref, 1] - par[ref, MP] * x[ref * NS + P]
     for i in range(n):
         b = i * NS
@@ -174,11 +176,7 @@ def measure(x: F64, par: F64, u: F64, zr: F64, zi: F64, zmr: F64, zmi: F64, aliv
             ref: int, out: F64, vbus: F64, work: F64) -> None:
     """Local measurements of every IIDG (rows, M_* columns) and bus voltages (pu, common frame, re/im)."""
     n = par.shape[0]
-    c = work[0:n]
-    s = work[n:2 * n]
-    icr = work[2 * n:3 * n]
-    ici = work[3 * n:4 * n]
-    _injections(x, alive, c, s, icr, ici)
+    c, s, icr, ici = _injections(x, alive, work[:4 * n])
     for i in range(n):
         b = i * NS
         vr, vi = _row(zr, zi, i, icr, ici)
