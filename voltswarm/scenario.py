@@ -16,10 +16,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from voltswarm.agents import laws
 from voltswarm.errors import Problem, ScenarioError
 from voltswarm.schema import Field, check_table, join, table_list
 
-LAWS = ("safeguarded", "paper", "fixed", "dapi", "droop")
+LAWS = tuple(laws.LAWS)
 GRID_EVENT_KINDS = ("load_step", "load_off", "line_trip", "line_reclose", "iidg_trip")
 LINK_EVENT_KINDS = ("toggle", "link_down", "agent_down", "random_links", "random_graph")
 EXPECT_KINDS = ("band", "ratio", "spread", "rho_bounded", "excluded", "metric", "diverged")
