@@ -73,7 +73,6 @@ class Network:
         self.br_y = np.array(br_y, dtype=np.complex128)
         self.br_sh = np.array(br_sh, dtype=np.complex128)
         self.br_on0: Bool = np.array([on for *_, on in case.branches()], dtype=np.bool_)
-        self.n_lines = len(case.lines)
         y_load = np.zeros(nb, dtype=np.complex128)
         for ld in case.loads:
             if ld.in_service:

@@ -280,11 +280,6 @@ class Plant:
         self._choose_step()
 
     # -- convenience ----------------------------------------------------------------------------
-    def state(self, iidg: int) -> dict[str, float]:
-        """The 13 states of one IIDG by name (see voltswarm.plant.model)."""
-        b = iidg * mdl.NS
-        return {name: float(self.x[b + k]) for k, name in enumerate(mdl.STATE_NAMES)}
-
     def terminal_voltages(self) -> NDArray[np.complex128]:
         """IIDG terminal voltages v_o in the common frame (V, LL RMS)."""
         d = self.x[mdl.DELTA::mdl.NS]

@@ -64,6 +64,12 @@ def _settle_time(t: F64, inside: NDArray[np.bool_], t0: float) -> float | None:
     return float(max(0.0, t[first] - t0))
 
 
+def _spread(xs: F64) -> float:
+    """(max − min) / |mean| · 100; inf when the mean is 0."""
+    mean = float(np.mean(xs))
+    return float((xs.max() - xs.min()) / abs(mean) * 100.0) if mean != 0 else math.inf
+
+
 def compute(rec: Record) -> dict[str, Any]:
     tail = _tail(rec)
     finite = bool(np.all(np.isfinite(rec.x1))) and not rec.diverged
@@ -75,9 +81,8 @@ def compute(rec: Record) -> dict[str, Any]:
     if rec.rho.size:
         out["rho_max"] = float(np.nanmax(np.where(np.isfinite(rec.rho), rec.rho, np.inf)))
     if cons.sum() >= 1 and finite:
-        xs = x1_end[cons]
-        mean = float(np.mean(xs))
-        out["sharing_spread_pct"] = float((xs.max() - xs.min()) / abs(mean) * 100.0) if mean != 0 else None
+        spread = _spread(x1_end[cons])
+        out["sharing_spread_pct"] = spread if math.isfinite(spread) else None
     if rec.v_pilot is not None and rec.v_ref is not None:
         vp = rec.v_pilot
         out["v_pilot_final_pu"] = float(vp[-1])
@@ -86,8 +91,8 @@ def compute(rec: Record) -> dict[str, Any]:
         out["settling_s"] = _settle_time(rec.t, inside, rec.disturbance_t)
     elif rec.v_pilot is None and finite:
         ref = rec.x_ref
-        step = float(ref[-1] - ref[rec.t < rec.disturbance_t - 1e-12][-1]) if (rec.t < rec.disturbance_t - 1e-12).any() \
-            else float(ref[-1])
+        before = rec.t < rec.disturbance_t - 1e-12
+        step = float(ref[-1] - (ref[before][-1] if before.any() else 0.0))
         if step != 0:
             err = rec.x1 - ref[:, None]
             inside = np.all(np.abs(err[:, cons if cons.any() else slice(None)]) <= 0.02 * abs(step), axis=1)
@@ -128,9 +133,7 @@ def evaluate(expect: tuple[dict[str, Any], ...], rec: Record, metrics: dict[str,
             passed = limit[0] <= value <= limit[1]
         elif kind == "spread":
             cols = [idx[a] for a in ex["agents"]] if ex["agents"] else list(np.flatnonzero(rec.in_consensus & rec.alive))
-            xs = np.mean(rec.x1[tail][:, cols], axis=0)
-            mean = float(np.mean(xs))
-            value = float((xs.max() - xs.min()) / abs(mean) * 100.0) if mean != 0 else math.inf
+            value = _spread(np.mean(rec.x1[tail][:, cols], axis=0))
             limit = ex["max"]
             passed = value <= limit
         elif kind == "rho_bounded":

@@ -219,7 +219,6 @@ class Scenario:
     link_delays: tuple[dict[str, Any], ...]
     link_events: tuple[dict[str, Any], ...]
     expect: tuple[dict[str, Any], ...]
-    raw: dict[str, Any]
 
     @property
     def name(self) -> str:
@@ -232,9 +231,6 @@ class Scenario:
     @property
     def agent_ids(self) -> tuple[str, ...]:
         return tuple(a.id for a in self.agents)
-
-    def __hash__(self) -> int:
-        return hash(self.source)
 
 
 def parse_override(item: str) -> tuple[list[str], Any]:
@@ -355,7 +351,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<dict>", base_dir: P
         agents = tuple(Agent(**a) for a in agent_rows)
     sc = Scenario(source=source, meta=meta, plant=plant, reference=reference, grid_events=tuple(grid_events),
                   controller=controller, leader=leader, tracker=tracker, agents=agents, network=network,
-                  link_delays=tuple(link_delays), link_events=tuple(link_events), expect=tuple(expect), raw=data)
+                  link_delays=tuple(link_delays), link_events=tuple(link_events), expect=tuple(expect))
     problems = check_references(sc, agent_rows, base_dir)
     if problems:
         raise ScenarioError(source, problems)

@@ -7,6 +7,8 @@ import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from voltswarm.errors import InputError, Problem
 
 if TYPE_CHECKING:
@@ -70,8 +72,6 @@ def check_references(sc: Scenario, agent_rows: list[dict[str, Any]], base_dir: P
                 add(Problem("plant.reference.times_s", "must be strictly increasing"))
         if sc.grid_events:
             add(Problem("grid_events", "grid events need the grid plant (plant.model = \"grid\")"))
-        if ctrl["isolated"] != "hold":
-            pass  # only meaningful on the grid; harmless here
     seen: set[str] = set()
     for k, a in enumerate(agent_rows):
         if a["id"] in seen:
@@ -91,7 +91,7 @@ def check_references(sc: Scenario, agent_rows: list[dict[str, Any]], base_dir: P
         else:
             try:
                 solve_are([[m[0], m[1]], [m[1], m[2]]])
-            except (ValueError, Exception) as exc:  # scipy raises LinAlgError or ValueError
+            except (ValueError, np.linalg.LinAlgError) as exc:
                 add(Problem("controller.m", f"not a valid M: {exc}"))
     elif len(ctrl["gain"]) != 2:
         add(Problem("controller.gain", "give K as [k1, k2]"))
