@@ -16,6 +16,7 @@ by identity); a step returns new objects and never changes its inputs.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,7 +37,8 @@ def _frozen(a: ArrayLike, shape: tuple[int, ...], what: str) -> NDArray[np.float
 
 
 def _check_weights(w: Array, what: str) -> None:
-    if w.size and not (np.all(np.isfinite(w)) and np.min(w) >= 0.0):
+    """Every weight finite and ≥ 0 (one pass: NaN fails `>=`, inf fails the finite sum)."""
+    if w.size and not (bool((w >= 0.0).all()) and math.isfinite(float(w.sum()))):
         raise ValueError(f"{what} must be finite and ≥ 0; got min {np.min(w)!r}")
 
 
@@ -158,7 +160,8 @@ class NeighbourView:
         object.__setattr__(self, "iota", float(self.iota))
         object.__setattr__(self, "x_ref", _frozen(self.x_ref, (2,), "NeighbourView.x_ref"))
         _check_weights(w, "NeighbourView.weights (a_ij)")
-        _check_weights(np.array([self.iota]), "NeighbourView.iota (ι_i)")
+        if not (math.isfinite(self.iota) and self.iota >= 0.0):
+            raise ValueError(f"NeighbourView.iota (ι_i) must be finite and ≥ 0; got {self.iota!r}")
 
     def as_swarm(self) -> SwarmView:
         k = self.weights.size

@@ -1,37 +1,96 @@
 """The secondary-control laws, stepped at the control period dt (s) on the agent's reference model.
 
 Every law is a frozen config with the same interface (`Law`): `step_all` advances N agents at once
-from a `SwarmView`; `step` advances one agent from a `NeighbourView` through the same code.
+from a `SwarmView` (numpy arrays), `step` advances one agent from a `NeighbourView` (Python floats,
+about 20 times faster for one agent). Both run the law's one `_update`, written with arithmetic
+operators and the three functions of `Ops` only, on arrays or on floats: IEEE double arithmetic is the
+same in numpy and in Python, and the neighbour sums are taken in the same order (increasing sender),
+so both paths give the same bits.
 
 Discretization (all laws on the double integrator): u is computed from the state at the start of
 the step and held over dt; x is propagated exactly, x1 += dt·x2 + dt²/2·u, x2 += dt·u; ρ is
 integrated by forward Euler, ρ += dt·ρ̇, *after* u was computed with the old ρ.
 
 Signals: v_i = BᵀPζ̄_i = k1·ζ̄_i,1 + k2·ζ̄_i,2 in pu/s² (K = BᵀP = [k1, k2]); ρ is dimensionless,
-so ρ̇ = v² is in pu²/s⁴ per s: the adaptation speed depends on the units of x (NOTES-control §2).
+so ρ̇ = v² is in pu²/s⁴ per s: the adaptation speed depends on the units of x (docs/adaptive-law.md).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-from typing import ClassVar, Protocol
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 
 from .consensus import (
     AgentState,
-    Array,
     NeighbourView,
     SwarmState,
     SwarmView,
     check_dt,
     neighbour_term,
     pinning_term,
-    propagate,
     weight_sum,
-    zeta_bar,
 )
 from .riccati import DEFAULT_GAIN, M_from_gain
+
+Num = Any  # a float (one agent) or an (N,) float array (N agents)
+
+
+class Ops:
+    """where / minimum / maximum on arrays (numpy) or on floats, with numpy's semantics (NaN propagates)."""
+
+    def __init__(self, vector: bool) -> None:
+        self.vector = vector
+
+    def where(self, cond: Num, a: Num, b: Num) -> Num:
+        return np.where(cond, a, b) if self.vector else (a if cond else b)
+
+    def minimum(self, a: Num, b: Num) -> Num:
+        if self.vector:
+            return np.minimum(a, b)
+        return a if (a <= b or math.isnan(a)) else b
+
+    def maximum(self, a: Num, b: Num) -> Num:
+        if self.vector:
+            return np.maximum(a, b)
+        return a if (a >= b or math.isnan(a)) else b
+
+    def full(self, like: Num, value: float) -> Num:
+        return np.full(np.shape(like), value) if self.vector else value
+
+
+VECTOR, SCALAR = Ops(True), Ops(False)
+
+
+@dataclass(frozen=True)
+class Terms:
+    """What an agent's law sees of its neighbourhood: ζ_i = Σ_j a_ij (x_i − x_j) (n1, n2), the pinning
+    term ι_i (x_i − x_r) (p1, p2), and the local weight sum s_i = Σ_j a_ij + ι_i. Arrays or floats."""
+
+    n1: Num
+    n2: Num
+    p1: Num
+    p2: Num
+    s: Num
+
+
+def _vector_terms(x: np.ndarray, view: SwarmView) -> Terms:
+    n, p = neighbour_term(x, view), pinning_term(x, view)
+    return Terms(n[:, 0], n[:, 1], p[:, 0], p[:, 1], weight_sum(view))
+
+
+def _scalar_terms(x1: float, x2: float, view: NeighbourView) -> Terms:
+    """The same sums as `_vector_terms` for one agent, in the same order (bincount adds in link order)."""
+    n1 = n2 = s = 0.0
+    for w, (y1, y2) in zip(view.weights.tolist(), view.samples.tolist(), strict=True):
+        n1 += w * (x1 - y1)
+        n2 += w * (x2 - y2)
+        s += w
+    iota = view.iota
+    xr1, xr2 = view.x_ref.tolist()
+    return Terms(n1, n2, iota * (x1 - xr1), iota * (x2 - xr2), s + iota)
 
 
 class Law(Protocol):
@@ -48,8 +107,13 @@ class Law(Protocol):
     def check(self, dt: float) -> list[str]: ...
 
 
+def _propagate(x1: Num, x2: Num, u: Num, dt: float) -> tuple[Num, Num]:
+    """Exact step of the double integrator (20) over dt (s) with u (pu/s²) held."""
+    return x1 + dt * x2 + 0.5 * dt * dt * u, x2 + dt * u
+
+
 class _LawBase:
-    """The per-agent path and the defaults shared by every law."""
+    """Both paths and the defaults shared by every law; a law defines `_update`."""
 
     name: ClassVar[str]
     secondary: ClassVar[bool] = True
@@ -62,14 +126,24 @@ class _LawBase:
         return SwarmState.zeros(n, self._rho0())
 
     def init_agent(self) -> AgentState:
-        return self.init_state(1).agent(0)
+        return AgentState(np.zeros(2), self._rho0(), 0.0)
 
-    def step_all(self, state: SwarmState, view: SwarmView, dt: float) -> SwarmState:
+    def _update(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
+        """(x1, x2, ρ, u) after one step of dt (s), on arrays or floats (see the module docstring)."""
         raise NotImplementedError
 
+    def step_all(self, state: SwarmState, view: SwarmView, dt: float) -> SwarmState:
+        dt = check_dt(dt)
+        x = state.x
+        x1, x2, rho, u = self._update(x[:, 0], x[:, 1], state.rho, _vector_terms(x, view), dt, VECTOR)
+        return SwarmState(np.column_stack([x1, x2]), rho, u)
+
     def step(self, state: AgentState, view: NeighbourView, dt: float) -> AgentState:
-        """One agent, one step: the one-agent case of `step_all`."""
-        return self.step_all(state.as_swarm(), view.as_swarm(), dt).agent(0)
+        """One agent, one step: the same `_update` on floats."""
+        dt = check_dt(dt)
+        x1, x2 = state.x.tolist()
+        out = self._update(x1, x2, state.rho, _scalar_terms(x1, x2, view), dt, SCALAR)
+        return AgentState(np.array(out[:2]), out[2], out[3])
 
     def check(self, dt: float) -> list[str]:
         """Problems of this configuration at control period dt (s), as sentences; empty if none."""
@@ -92,10 +166,6 @@ def _check_pos(**values: float) -> None:
             raise ValueError(f"{key} must be a finite number > 0; got {val!r}")
 
 
-def _new_state(state: SwarmState, u: Array, rho: Array, dt: float) -> SwarmState:
-    return SwarmState(propagate(state.x, u, dt), rho, u)
-
-
 @dataclass(frozen=True)
 class PaperLaw(_LawBase):
     """Eq. (29) exactly: ρ̇ = (BᵀPζ̄)², u = −ρ·BᵀPζ̄, ρ(0) = rho0 ≥ 0. No safeguard of any kind.
@@ -115,11 +185,11 @@ class PaperLaw(_LawBase):
     def _rho0(self) -> float:
         return self.rho0
 
-    def step_all(self, state: SwarmState, view: SwarmView, dt: float) -> SwarmState:
-        dt = check_dt(dt)
-        v = zeta_bar(state.x, view) @ np.asarray(self.gain)
-        u = -state.rho * v
-        return _new_state(state, u, state.rho + dt * v * v, dt)
+    def _update(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
+        k1, k2 = self.gain
+        v = (t.n1 + t.p1) * k1 + (t.n2 + t.p2) * k2
+        u = -rho * v
+        return (*_propagate(x1, x2, u, dt), rho + dt * v * v, u)
 
 
 @dataclass(frozen=True)
@@ -168,15 +238,17 @@ class SafeguardedLaw(_LawBase):
         """The cap on ρ at control period dt (s): rho_cap_c/(k2·dt)."""
         return self.rho_cap_c / (self.gain[1] * check_dt(dt))
 
-    def step_all(self, state: SwarmState, view: SwarmView, dt: float) -> SwarmState:
+    def _update(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
+        k1, k2 = self.gain
         cap = self.rho_max(dt)
-        s = weight_sum(view)
-        linked = s > 0.0
-        v = (zeta_bar(state.x, view) / np.where(linked, s, 1.0)[:, None]) @ np.asarray(self.gain)
-        rho = np.minimum(state.rho, cap)
-        u = np.where(linked, -rho * v, -self.k_d * state.x[:, 1])
-        rho_dot = np.where(linked, np.maximum(0.0, np.abs(v) - self.deadzone) ** 2, 0.0)
-        return _new_state(state, u, np.minimum(rho + dt * rho_dot, cap), dt)
+        linked = t.s > 0.0
+        sn = ops.where(linked, t.s, 1.0)
+        v = (t.n1 + t.p1) / sn * k1 + (t.n2 + t.p2) / sn * k2
+        r = ops.minimum(rho, cap)
+        u = ops.where(linked, -r * v, -self.k_d * x2)
+        d = ops.maximum(0.0, abs(v) - self.deadzone)
+        rho_dot = ops.where(linked, d * d, 0.0)
+        return (*_propagate(x1, x2, u, dt), ops.minimum(r + dt * rho_dot, cap), u)
 
     def check(self, dt: float) -> list[str]:
         problems = []
@@ -212,14 +284,14 @@ class FixedGainLaw(_LawBase):
     def _rho0(self) -> float:
         return self.k
 
-    def step_all(self, state: SwarmState, view: SwarmView, dt: float) -> SwarmState:
-        dt = check_dt(dt)
-        z = zeta_bar(state.x, view)
+    def _update(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
+        k1, k2 = self.gain
+        z1, z2 = t.n1 + t.p1, t.n2 + t.p2
         if self.normalize:
-            s = weight_sum(view)
-            z = z / np.where(s > 0.0, s, 1.0)[:, None]
-        u = -self.k * (z @ np.asarray(self.gain))
-        return _new_state(state, u, np.full(state.n, self.k), dt)
+            sn = ops.where(t.s > 0.0, t.s, 1.0)
+            z1, z2 = z1 / sn, z2 / sn
+        u = -self.k * (z1 * k1 + z2 * k2)
+        return (*_propagate(x1, x2, u, dt), ops.full(x1, self.k), u)
 
     def check(self, dt: float) -> list[str]:
         if self.normalize and 2.0 * self.k * self.gain[1] * dt >= 2.0:
@@ -253,11 +325,9 @@ class DapiLaw(_LawBase):
     def __post_init__(self) -> None:
         _check_nonneg(k_a=self.k_a, k_p=self.k_p)
 
-    def step_all(self, state: SwarmState, view: SwarmView, dt: float) -> SwarmState:
-        dt = check_dt(dt)
-        r = -self.k_a * neighbour_term(state.x, view)[:, 0] - self.k_p * pinning_term(state.x, view)[:, 0]
-        x = np.column_stack([state.x[:, 0] + dt * r, r])
-        return SwarmState(x, np.zeros(state.n), np.zeros(state.n))
+    def _update(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
+        r = -self.k_a * t.n1 - self.k_p * t.p1
+        return x1 + dt * r, r, ops.full(x1, 0.0), ops.full(x1, 0.0)
 
 
 @dataclass(frozen=True)
@@ -267,9 +337,9 @@ class DroopOnly(_LawBase):
     name: ClassVar[str] = "droop"
     secondary: ClassVar[bool] = False
 
-    def step_all(self, state: SwarmState, view: SwarmView, dt: float) -> SwarmState:
-        check_dt(dt)
-        return SwarmState.zeros(state.n)
+    def _update(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
+        zero = ops.full(x1, 0.0)
+        return zero, zero, zero, zero
 
 
 LAWS: dict[str, type[_LawBase]] = {

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from voltswarm.timebase import step_at
+
 from .consensus import check_dt
 
 
@@ -84,3 +86,29 @@ class LeaderPI:
         y = self.kp * e + integral
         sat = 1 if held_high or y >= self.out_max else (-1 if held_low or y <= self.out_min else 0)
         return LeaderState(integral, float(np.clip(y, self.out_min, self.out_max)), sat)
+
+
+@dataclass(frozen=True)
+class ReferenceProfile:
+    """x1_ref (pu) over time for the double-integrator plant, where no pilot voltage exists.
+
+    kind "step": 0 before t_s (s), `value` from the step k_s = step_at(t_s, dt) on (the project's one
+    time rule, `voltswarm.timebase`); kind "profile": linear through (times_s, values), held before
+    the first and after the last point.
+    """
+
+    kind: str
+    t_s: float = 0.0
+    value: float = 1.0
+    times_s: tuple[float, ...] = ()
+    values: tuple[float, ...] = ()
+
+    def at_step(self, k: int, dt: float) -> float:
+        """x1_ref (pu) at control step k of dt (s)."""
+        if self.kind == "step":
+            return self.value if k >= step_at(self.t_s, dt) else 0.0
+        return float(np.interp(k * dt, self.times_s, self.values))
+
+    def last_change_s(self) -> float:
+        """The time (s) after which the reference no longer changes: the step, or the last profile point."""
+        return self.t_s if self.kind == "step" else (self.times_s[-1] if self.times_s else 0.0)

@@ -15,13 +15,12 @@ import json
 import statistics
 import sys
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from voltswarm.plant import model as mdl
-from voltswarm.plant.case import load_case
-from voltswarm.plant.simulator import Plant
+if TYPE_CHECKING:  # the plant (and numba) load when the bench runs, not when the CLI builds its parser
+    from voltswarm.plant.simulator import Plant
 
 DT = 1e-3
 
@@ -46,6 +45,8 @@ def rtf_plant(plant: Plant, x0: np.ndarray, seconds: float) -> float:
 def rtf_baseline(plant: Plant, x0: np.ndarray, seconds: float) -> float:
     from scipy.integrate import solve_ivp
 
+    from voltswarm.plant import model as mdl
+
     v0 = plant.u[:, 0].copy()
     u = plant.u.copy()
     work = np.zeros(4 * plant.n)
@@ -67,6 +68,9 @@ def rtf_baseline(plant: Plant, x0: np.ndarray, seconds: float) -> float:
 
 
 def run(case: str = "cigre-mv", runs: int = 5, seconds: float = 1.0, baseline_seconds: float = 0.1) -> dict[str, Any]:
+    from voltswarm.plant.case import load_case
+    from voltswarm.plant.simulator import Plant
+
     plant = Plant(load_case(case))
     x0 = plant.x.copy()
     rtf_plant(plant, x0, 0.01)  # warm-up (compilation is cached, but first calls still page in)

@@ -263,12 +263,16 @@ def case_from_dict(data: dict[str, Any], source: str = "<dict>") -> Case:
 def _consistency(case: Case) -> list[Problem]:
     """Cross-references, uniqueness and electrical sanity: every problem at once."""
     problems: list[Problem] = []
-    bus_names = [b.name for b in case.buses]
-    known = set(bus_names)
     if not case.buses:
         problems.append(Problem("bus", "a case needs at least one [[bus]]"))
     if not case.iidgs:
         problems.append(Problem("iidg", "a case needs at least one [[iidg]] (an island needs a grid-forming source)"))
+    problems += _unique_names(case) + _bus_references(case)
+    return problems or _electrical(case)
+
+
+def _unique_names(case: Case) -> list[Problem]:
+    problems: list[Problem] = []
     tables: tuple[tuple[str, tuple[Bus, ...] | tuple[Line, ...] | tuple[Transformer, ...] | tuple[Load, ...]
                         | tuple[Iidg, ...]], ...] = (
         ("bus", case.buses), ("line", case.lines), ("transformer", case.transformers), ("load", case.loads),
@@ -279,6 +283,13 @@ def _consistency(case: Case) -> list[Problem]:
             if name in seen:
                 problems.append(Problem(join(join(table, k), "name"), f"duplicate name {name!r}"))
             seen.add(name)
+    return problems
+
+
+def _bus_references(case: Case) -> list[Problem]:
+    problems: list[Problem] = []
+    bus_names = [b.name for b in case.buses]
+    known = set(bus_names)
 
     def ref(path: str, name: str) -> None:
         if name not in known:
@@ -301,14 +312,17 @@ def _consistency(case: Case) -> list[Problem]:
         ref(f"load[{k}].bus", ld.bus)
     for k, g in enumerate(case.iidgs):
         ref(f"iidg[{k}].bus", g.bus)
-    if problems:
-        return problems
+    return problems
+
+
+def _electrical(case: Case) -> list[Problem]:
+    """Lines join buses of one voltage level, and every bus is reachable from an IIDG."""
+    problems: list[Problem] = []
     vn = {b.name: b.vn_kv for b in case.buses}
     for k, ln in enumerate(case.lines):
         if not math.isclose(vn[ln.from_bus], vn[ln.to_bus], rel_tol=1e-9):
             problems.append(Problem(f"line[{k}]", "joins buses of different vn_kv; use a [[transformer]]"))
-    # every in-service bus must be reachable from an IIDG, or its voltage is undefined
-    adj: dict[str, set[str]] = {b: set() for b in known}
+    adj: dict[str, set[str]] = {b: set() for b in vn}
     for _, a, b, on in case.branches():
         if on:
             adj[a].add(b)

@@ -5,9 +5,11 @@
     m.q_var, m.q_dot, m.v_pilot_pu, ...
 
 The plant starts at its steady operating point (a settle followed by a Newton polish of the state
-equations), so a run has no artificial start-up transient. Integration is classical RK4 with a fixed
-step chosen from the spectral radius of the state Jacobian (re-chosen after every grid event) and
-sub-divided so that control periods and event times fall on step boundaries. Deterministic: the same
+equations), so a run has no artificial start-up transient. The network is evaluated at the frequency of
+the common frame and re-reduced when that has moved by more than W_TOL (checked once per `advance`).
+Integration is classical RK4 with a fixed step chosen from the spectral radius of the state Jacobian
+(re-chosen after every grid event) and sub-divided so that control periods and event times fall on
+step boundaries. Deterministic: the same
 inputs give the same trajectory bit for bit. Simulated time only; real-time pacing lives elsewhere.
 """
 
@@ -20,14 +22,19 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from voltswarm.errors import RunError
 from voltswarm.plant import model as mdl
 from voltswarm.plant.case import Case
 from voltswarm.plant.events import GridEvent, IidgTrip, LineSwitch, LoadStep
-from voltswarm.plant.network import Network
+from voltswarm.plant.network import Network, Reduction
 from voltswarm.plant.steady import polish
 
 F64 = NDArray[np.float64]
 _EPS_T = 1e-9
+_SETTLE_CHUNK = 1e-2  # s, the period at which `settle` re-reduces the network at the frequency
+W_TOL = 1e-3
+"""rad/s: the network is re-reduced when the frame frequency has moved further than this from the
+frequency of its last reduction (checked once per `advance`); see docs/plant.md."""
 
 
 @dataclass(frozen=True)
@@ -87,7 +94,7 @@ class Plant:
         self.u = np.array([[g.vn_set_v, g.wn_rad_s] for g in case.iidgs], dtype=np.float64)
         self.alive = np.ones(self.n, dtype=np.bool_)
         self.br_on = self.net.br_on0.copy()
-        self.y_load = self.net.y_load0.copy()
+        self.loads = self.net.loads0
         self.pilot = case.bus_index(case.pilot_bus)
         self.events = sorted(events, key=lambda e: e.t)
         self._validate_events(self.events)
@@ -104,7 +111,7 @@ class Plant:
         self._nsub: dict[float, int] = {}
         self._rebuild()
         self._initial_guess()
-        self.x = self.settle()
+        self.settle()
         self._choose_step()
         while self._next < len(self.events) and self.events[self._next].t <= _EPS_T:
             self.apply(self.events[self._next])
@@ -126,16 +133,34 @@ class Plant:
                 self.case.iidg_index(ev.iidg)
 
     def _rebuild(self) -> None:
-        red = self.net.reduce(self.br_on, self.y_load, self.alive)
-        self.zr = np.ascontiguousarray(red.zs.real)
-        self.zi = np.ascontiguousarray(red.zs.imag)
-        self.zmr = np.ascontiguousarray(red.zmon.real)
-        self.zmi = np.ascontiguousarray(red.zmon.imag)
-        self.energized = red.energized
+        """After a switching change: the energized buses, the frame reference, the network at its frequency."""
         live = np.flatnonzero(self.alive)
         if live.size == 0:
-            raise RuntimeError("every IIDG has tripped: the island is dead")
+            raise RunError("plant", "every IIDG has tripped: the island is dead")
         self.ref = int(live[0])
+        w = self.frame_w(self.x)
+        self._reduction = Reduction(self.net, self.br_on, self.loads, self.alive, w)
+        self.energized = self._reduction.energized
+        self._reduce(w)
+
+    def _reduce(self, w: float) -> None:
+        """Reduce the network at ω = w rad/s for the kernels."""
+        if not w > 0:
+            raise RunError("plant", f"the island's frequency fell to {w:.4g} rad/s: the P–ω droop (m_p) of the IIDGs "
+                               "is far too steep for the load; check mp_rad_s_per_w")
+        red = self._reduction.at(w)
+        self.zr, self.zi, self.zmr, self.zmi = red.zr, red.zi, red.zmr, red.zmi
+        self.w_net = w
+
+    def _follow_frequency(self, tol: float) -> None:
+        """Re-reduce the network if the frame frequency has moved by more than tol (rad/s) since the last reduction."""
+        w = self.frame_w(self.x)
+        if abs(w - self.w_net) > tol:
+            self._reduce(w)
+
+    def frame_w(self, x: F64) -> float:
+        """ω of the common frame (the reference IIDG's droop frequency) at state x, rad/s."""
+        return float(self.u[self.ref, 1] - self.par[self.ref, mdl.MP] * x[self.ref * mdl.NS + mdl.P])
 
     def _initial_guess(self) -> None:
         """Voltage sources V_n behind the coupling impedances, solved on the quasi-static network."""
@@ -154,6 +179,7 @@ class Plant:
             self.x[b + mdl.Q] = s0[i].imag
             self.x[b + mdl.ILD] = i0[i].real
             self.x[b + mdl.ILQ] = i0[i].imag + w0 * self.par[i, mdl.CF] * v0[i].real
+        self._reduce(self.frame_w(self.x))
         self._choose_step()
 
     def _unknowns(self) -> NDArray[np.int64]:
@@ -169,19 +195,44 @@ class Plant:
                 idx.append(i * mdl.NS + k)
         return np.array(idx, dtype=np.int64)
 
+    def _typical(self) -> F64:
+        """A typical magnitude of every state from the IIDG ratings: 1 rad, S_n, I_n = S_n/V_n, V_n; the
+        integrators' I_n/k_iv and V_n/k_ic (what makes their loop output rated), 1 if that gain is 0."""
+        out = np.ones(self.n * mdl.NS)
+        for i, g in enumerate(self.case.iidgs):
+            s_n, v_n = g.sn_mva * 1e6, g.vn_v
+            i_n = s_n / v_n
+            b = i * mdl.NS
+            out[b + mdl.P] = out[b + mdl.Q] = s_n
+            out[b + mdl.PHID] = out[b + mdl.PHIQ] = i_n / g.kiv if g.kiv > 0 else 1.0
+            out[b + mdl.GAMD] = out[b + mdl.GAMQ] = v_n / g.kic if g.kic > 0 else 1.0
+            out[b + mdl.ILD] = out[b + mdl.ILQ] = out[b + mdl.IOD] = out[b + mdl.IOQ] = i_n
+            out[b + mdl.VOD] = out[b + mdl.VOQ] = v_n
+        return out
+
     def f(self, x: F64) -> F64:
         """State derivative at x with the current set points and network."""
         dx = np.empty_like(x)
         mdl.rhs(x, dx, self.par, self.u, self.zr, self.zi, self.alive, self.ref, self._work)
         return dx
 
-    def settle(self, seconds: float = 2.0) -> F64:
-        """Integrate with the current inputs for `seconds`, then polish to an exact equilibrium."""
-        x = self.x.copy()
-        nsteps = max(1, math.ceil(seconds / self.h))
-        mdl.rk4(x, self.par, self.u, self.zr, self.zi, self.alive, self.ref, seconds / nsteps, nsteps,
-                self._scratch)
-        return polish(self.f, x, self._unknowns())
+    def f_own_frequency(self, x: F64) -> F64:
+        """State derivative at x with the network reduced at x's own frame frequency (for equilibria)."""
+        red = self._reduction.at(self.frame_w(x))
+        dx = np.empty_like(x)
+        mdl.rhs(x, dx, self.par, self.u, red.zr, red.zi, self.alive, self.ref, self._work)
+        return dx
+
+    def settle(self, seconds: float = 2.0) -> None:
+        """Hold the inputs for `seconds` (the clock does not move), re-reducing the network at the frequency
+        every 10 ms so that the settled state is near the equilibrium of the network at its own frequency;
+        then polish it to that exact equilibrium (`f_own_frequency`) and reduce the network there."""
+        h, n = self._substeps(_SETTLE_CHUNK)
+        for _ in range(math.ceil(seconds / _SETTLE_CHUNK)):
+            self._follow_frequency(0.0)
+            mdl.rk4(self.x, self.par, self.u, self.zr, self.zi, self.alive, self.ref, h, n, self._scratch)
+        self.x = polish(self.f_own_frequency, self.x, self._unknowns(), self._typical())
+        self._reduce(self.frame_w(self.x))
 
     def _choose_step(self) -> None:
         if self._h_user is not None:
@@ -213,8 +264,12 @@ class Plant:
             self.u[:, 1] = w_n
 
     def advance(self, dt: float, v_n: F64 | None = None, w_n: F64 | None = None) -> Measurements:
-        """Hold the set points for dt seconds (events inside dt split the interval) and measure."""
+        """Hold the set points for dt seconds (events inside dt split the interval) and measure.
+
+        The network is first re-reduced at the frame frequency if that has moved by more than W_TOL.
+        """
         self.set_inputs(v_n, w_n)
+        self._follow_frequency(W_TOL)
         t_end = self.t + dt
         while self._next < len(self.events) and self.events[self._next].t < t_end - _EPS_T:
             ev = self.events[self._next]
@@ -259,10 +314,12 @@ class Plant:
                             pilot=self.pilot)
 
     def apply(self, ev: GridEvent) -> None:
-        """Apply a grid event now (the network is re-reduced and the step re-chosen)."""
+        """Apply a grid event now (the network is re-reduced at the current frequency and the step re-chosen)."""
         if isinstance(ev, LoadStep):
             p, q = ev.pq()
-            self.y_load[self.case.bus_index(ev.bus)] += complex(p, -q) / self.case.s_base_mva
+            on = 1.0 if ev.on else -1.0  # pq() is signed by `on`; the load itself draws on·(p, q)
+            s_base = self.case.s_base_mva
+            self.loads = self.loads.with_load(self.case.bus_index(ev.bus), on * p / s_base, on * q / s_base, on=ev.on)
         elif isinstance(ev, LineSwitch):
             names = [name for name, *_ in self.case.branches()]
             self.br_on[names.index(ev.line)] = ev.in_service

@@ -1,8 +1,9 @@
 """Validation of the plant against an independent reference: pandapower's Newton–Raphson power flow.
 
 The plant is run to its steady state; the IIDGs' terminal P and Q become pandapower sgens (one IIDG is
-the ext_grid at the plant's terminal voltage, the angle reference) on `to_pandapower(case)`. If the
-dynamic model and its network are right, every bus voltage magnitude and angle agree.
+the ext_grid at the plant's terminal voltage, the angle reference) on `to_pandapower(case)`, exported at
+the plant's frequency (the droop moves it off f_hz). If the dynamic model and its network are right,
+every bus voltage magnitude and angle agree.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from voltswarm.errors import RunError
 from voltswarm.plant.case import Case
 from voltswarm.plant.pandapower_io import Injections, lv_bus_name, to_pandapower
 from voltswarm.plant.simulator import Plant
@@ -99,13 +101,14 @@ def validate(case: Case, settle_s: float = 1.0, dt: float = 1e-3) -> Report:
         pq={g.name: (float(m.p_inst[k]) / 1e6, float(m.q_inst[k]) / 1e6) for k, g in enumerate(case.iidgs)
             if m.alive[k] and k != ref},
         slack=g_ref.name, slack_vm_pu=float(abs(vo[ref])) / g_ref.vn_v, slack_va_deg=float(np.degrees(np.angle(vo[ref]))),
+        f_hz=float(m.omega[ref]) / (2.0 * np.pi),
     )
     net = to_pandapower(case, inj)
     try:
         pp.runpp(net, algorithm="nr", calculate_voltage_angles=True, tolerance_mva=1e-9 * case.s_base_mva,
                  max_iteration=50)
     except pp.LoadflowNotConverged as exc:
-        raise RuntimeError(f"pandapower's Newton-Raphson did not converge on the plant's operating point: {exc}") from None
+        raise RunError("pandapower", f"Newton-Raphson did not converge on the plant's operating point: {exc}") from None
     by_name = {str(n): i for i, n in net.bus.name.items()}
     rows = []
     for k, b in enumerate(case.buses):

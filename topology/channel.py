@@ -45,10 +45,11 @@ from typing import Any, TypeVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from voltswarm.timebase import check_dt, steps_at, steps_exact
+
 from . import draws
 from .errors import TopologyError
 from .links import LinkIndex
-from .steps import check_dt, steps_exact
 
 BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.int64]
@@ -129,7 +130,7 @@ def _num(value: object, what: str, lo: float, hi: float, problems: list[str]) ->
 
 
 def _delay_steps(delay_s: FloatArray | float, dt: float) -> IntArray:
-    return np.maximum(0, np.ceil(np.asarray(delay_s, dtype=np.float64) / dt - 1e-6)).astype(np.int64)
+    return steps_at(delay_s, dt)
 
 
 @dataclass(frozen=True, eq=False)
@@ -408,6 +409,7 @@ class Receiver:
         self.senders = tuple(links.ids[j] for j in self._snd)
         self._pos = {a: p for p, a in enumerate(self.senders)}
         self._delay = plan.delay_steps[self.links]
+        self._delay_l = [int(d) for d in self._delay]
         m = self.links.size
         self._pending: list[dict[int, FloatArray]] = [{} for _ in range(m)]
         self._x = np.zeros((m, dim))
@@ -457,39 +459,43 @@ class Receiver:
             ua = ua[self.links]
         elif ua.shape != (m,):
             raise ValueError(f"up must have shape ({m},) or ({self.plan.links.n_links},); got {ua.shape}")
-        pos_l: list[int] = []
-        s_l: list[int] = []
-        x_l: list[FloatArray] = []
-        for pos in range(m):
-            pend = self._pending[pos]
-            if pend:
-                lim = k - int(self._delay[pos])
-                for s in sorted(s for s in pend if s <= lim):
-                    pos_l.append(pos)
-                    s_l.append(s)
-                    x_l.append(pend.pop(s))
-        if pos_l:
-            pa, sa = np.array(pos_l, dtype=np.int64), np.array(s_l, dtype=np.int64)
-            lost = self.plan.lost(self._snd[pa], np.full(pa.size, self._me), sa)
-            for pos, s, xs, ls in zip(pos_l, s_l, x_l, lost.tolist(), strict=True):
-                self._count["sent"][pos] += 1
-                if s + self._delay[pos] < k:
-                    self.late += 1
-                if not ua[pos]:
-                    self._count["dropped_down"][pos] += 1
-                elif ls:
-                    self._count["dropped_loss"][pos] += 1
-                else:
-                    self._count["delivered"][pos] += 1
-                    if s > self._sent_step[pos]:
-                        self._x[pos] = xs
-                        self._sent_step[pos] = s
-                        self._ever[pos] = True
-        w = np.zeros(m)
-        act = np.flatnonzero(ua & self._ever)
-        w[act] = self.plan.weights(self._snd[act], np.full(act.size, self._me), k)
+        due = [(pos, s) for pos, pend in enumerate(self._pending) if pend
+               for s in sorted(s for s in pend if s <= k - self._delay_l[pos])]
+        if due:
+            self._deliver(k, due, ua.tolist())
+        act = ua & self._ever
+        if self.plan.noise > 0.0:
+            w = np.zeros(m)
+            idx = np.flatnonzero(act)
+            w[idx] = self.plan.weights(self._snd[idx], np.full(idx.size, self._me), k)
+        else:
+            w = act.astype(np.float64)
         self._k = k
         return ReceiverView(k, self.agent, self.senders, self.links, self._x.copy(), self._sent_step.copy(), w, ua.copy())
+
+    def _deliver(self, k: int, due: list[tuple[int, int]], up: list[bool]) -> None:
+        """The packets due at k, in order of link and send step: counted, dropped or taken."""
+        lost = [False] * len(due)
+        if self.plan.loss_probability > 0.0:
+            pa = np.array([p for p, _ in due], dtype=np.int64)
+            sa = np.array([s for _, s in due], dtype=np.int64)
+            lost = self.plan.lost(self._snd[pa], np.full(pa.size, self._me), sa).tolist()
+        c = self._count
+        for (pos, s), ls in zip(due, lost, strict=True):
+            xs = self._pending[pos].pop(s)
+            c["sent"][pos] += 1
+            if s + self._delay_l[pos] < k:
+                self.late += 1
+            if not up[pos]:
+                c["dropped_down"][pos] += 1
+            elif ls:
+                c["dropped_loss"][pos] += 1
+            else:
+                c["delivered"][pos] += 1
+                if s > self._sent_step[pos]:
+                    self._x[pos] = xs
+                    self._sent_step[pos] = s
+                    self._ever[pos] = True
 
     def link_counters(self) -> dict[str, IntArray]:
         """Per incoming link counts (m,) of sent, delivered, dropped_loss, dropped_down (copies)."""

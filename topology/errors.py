@@ -4,9 +4,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from voltswarm.errors import VoltswarmError
 
-class TopologyError(ValueError):
-    """Invalid input; `problems` lists every problem found, each naming the item concerned."""
+
+class TopologyError(VoltswarmError, ValueError):
+    """Invalid input (exit 2 if it reaches the CLI); `problems` lists every problem, each naming its item."""
+
+    exit_code = 2
 
     def __init__(self, problems: Sequence[str]) -> None:
         self.problems = list(problems)

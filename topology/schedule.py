@@ -8,7 +8,7 @@ Combination rule: a link is up at step k iff no event holds it down at k (AND of
 event compiles into transitions (step, target, ±1) of a per-link "down count"; a link is up when its
 count is zero, so events may overlap in any way and their order does not matter.
 
-Times are in seconds and take effect at the first step k with k·dt ≥ t (`steps.step_at`). Intervals
+Times are in seconds and take effect at the first step k with k·dt ≥ t (`voltswarm.timebase.step_at`). Intervals
 are half-open: a link "down at t1, up at t2" is down for the steps k1 ≤ k < k2. Every event is
 compiled once for a run of `n_steps` steps; `LinkCursor.advance(k)` then costs nothing at steps where
 nothing changes and O(changes) otherwise. Random events draw from counter-based hashes (`draws`)
@@ -45,11 +45,12 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from voltswarm.timebase import check_dt, check_time, step_at, steps_at, steps_ceil, steps_floor
+
 from . import draws
 from .errors import TopologyError
 from .graphs import Graph, random_connected
 from .links import LinkIndex
-from .steps import check_dt, check_time, step_at, steps_ceil, steps_floor
 
 Direction = Literal["both", "send", "receive"]
 BoolArray = NDArray[np.bool_]
@@ -269,6 +270,43 @@ def _check_link(link: object) -> tuple[str, str]:
     return (link[0], link[1])
 
 
+def _event_keys(evs: Sequence[LinkEvent], seed: int, problems: list[str]) -> list[int]:
+    """The draw key of each event: its own seed's, or one derived from (seed, its position)."""
+    key = draws.seed_key(seed)
+    keys: list[int] = []
+    for i, ev in enumerate(evs):
+        own = getattr(ev, "seed", None)
+        try:
+            keys.append(draws.subkey(key, i) if own is None else draws.seed_key(own))
+        except ValueError as exc:
+            problems.append(f"events[{i}] ({type(ev).__name__}): seed: {exc}")
+            keys.append(0)
+    return keys
+
+
+def _families(evs: Sequence[LinkEvent], graph: Graph, keys: list[int], problems: list[str]
+              ) -> dict[int, list[IntArray]]:
+    """The family of random graphs of every RandomGraphSwitching event, by event position."""
+    families: dict[int, list[IntArray]] = {}
+    for i, ev in enumerate(evs):
+        if isinstance(ev, RandomGraphSwitching):
+            try:
+                families[i] = _family(ev, graph, keys[i])
+            except ValueError as exc:
+                problems.append(f"events[{i}] (RandomGraphSwitching): {exc}")
+    return families
+
+
+def _link_universe(graph: Graph, families: dict[int, list[IntArray]]) -> tuple[LinkIndex, IntArray, BoolArray]:
+    """The links of the base graph and of every random family: (index, edge keys i·n + j, in the base graph)."""
+    n = graph.n
+    extra = np.unique(np.concatenate([np.zeros(0, np.int64), *[k for f in families.values() for k in f]]))
+    links = LinkIndex.from_graph(graph, np.stack([extra // n, extra % n], axis=1))
+    all_keys = links.edges[:, 0] * n + links.edges[:, 1]
+    base_keys = graph.edge_array[:, 0] * n + graph.edge_array[:, 1]
+    return links, all_keys, np.isin(all_keys, base_keys)
+
+
 def compile_schedule(
     graph: Graph,
     events: Sequence[LinkEvent] = (),
@@ -285,55 +323,23 @@ def compile_schedule(
     dt = check_dt(dt)
     if isinstance(n_steps, bool) or not isinstance(n_steps, int) or n_steps < 0:
         raise ValueError(f"n_steps must be an integer ≥ 0; got {n_steps!r}")
-    key = draws.seed_key(seed)
     evs = list(events)
     problems: list[str] = []
-    keys: list[int] = []
-    for i, ev in enumerate(evs):
-        own = getattr(ev, "seed", None)
-        try:
-            keys.append(draws.subkey(key, i) if own is None else draws.seed_key(own))
-        except ValueError as exc:
-            problems.append(f"events[{i}] ({type(ev).__name__}): seed: {exc}")
-            keys.append(0)
-
-    # Pass 1: the families of random graphs, whose links join the link universe.
-    families: dict[int, list[IntArray]] = {}
-    for i, ev in enumerate(evs):
-        if isinstance(ev, RandomGraphSwitching):
-            try:
-                families[i] = _family(ev, graph, keys[i])
-            except ValueError as exc:
-                problems.append(f"events[{i}] (RandomGraphSwitching): {exc}")
-    n = graph.n
-    extra = np.unique(np.concatenate([np.zeros(0, np.int64), *[k for f in families.values() for k in f]]))
-    links = LinkIndex.from_graph(graph, np.stack([extra // n, extra % n], axis=1))
-    all_keys = links.edges[:, 0] * n + links.edges[:, 1]
-    base_keys = graph.edge_array[:, 0] * n + graph.edge_array[:, 1]
-    in_base = np.isin(all_keys, base_keys)
-
+    keys = _event_keys(evs, seed, problems)
+    families = _families(evs, graph, keys, problems)  # pass 1: their links join the link universe
+    links, all_keys, in_base = _link_universe(graph, families)
     acc = _Acc()
     intervals: list[tuple[int, int, int]] = []
     for i, ev in enumerate(evs):
-        where = f"events[{i}] ({type(ev).__name__})"
         try:
-            if isinstance(ev, PeriodicToggle):
-                _periodic(ev, links, dt, n_steps, acc)
-            elif isinstance(ev, LinkOutage):
-                a, b = _check_link(ev.link)
-                _outage(links.edge(a, b), ev.down_s, ev.up_s, dt, acc)
-            elif isinstance(ev, AgentOutage):
-                _agent_outage(ev, links, dt, acc)
-            elif isinstance(ev, RandomLinkSwitching):
-                _random_links(ev, links, in_base, keys[i], dt, n_steps, acc)
-            elif isinstance(ev, RandomGraphSwitching):
+            if isinstance(ev, RandomGraphSwitching):
                 if i in families:
                     k0, k1 = _random_graph(ev, families[i], links, all_keys, in_base, keys[i], dt, n_steps, acc)
                     intervals.append((k0, k1, i))
             else:
-                raise ValueError(f"not a link event: {ev!r}")
+                _compile_one(ev, links, in_base, keys[i], dt, n_steps, acc)
         except ValueError as exc:
-            problems.append(f"{where}: {exc}")
+            problems.append(f"events[{i}] ({type(ev).__name__}): {exc}")
     intervals.sort()
     for (_, e0, i0), (s1, _, i1) in itertools.pairwise(intervals):
         if s1 < e0:
@@ -342,28 +348,40 @@ def compile_schedule(
         raise ScheduleError(problems)
     if intervals and not in_base.all():
         acc.add(0, np.flatnonzero(~in_base), 1)  # links only in a family exist only while it switches
+    return _assemble(acc, links, graph, dt, n_steps)
 
+
+def _compile_one(ev: LinkEvent, links: LinkIndex, in_base: BoolArray, key: int, dt: float, n_steps: int,
+                 acc: _Acc) -> None:
+    if isinstance(ev, PeriodicToggle):
+        _periodic(ev, links, dt, n_steps, acc)
+    elif isinstance(ev, LinkOutage):
+        a, b = _check_link(ev.link)
+        _outage(links.edge(a, b), ev.down_s, ev.up_s, dt, acc)
+    elif isinstance(ev, AgentOutage):
+        _agent_outage(ev, links, dt, acc)
+    elif isinstance(ev, RandomLinkSwitching):
+        _random_links(ev, links, in_base, key, dt, n_steps, acc)
+    else:
+        raise ValueError(f"not a link event: {ev!r}")
+
+
+def _assemble(acc: _Acc, links: LinkIndex, graph: Graph, dt: float, n_steps: int) -> LinkSchedule:
+    """The transitions before n_steps, sorted by step (stable: the order of the events is kept)."""
     steps = np.concatenate([np.zeros(0, np.int64), *acc.steps])
     targets = np.concatenate([np.zeros(0, np.int64), *acc.targets])
     deltas = np.concatenate([np.zeros(0, np.int64), *acc.deltas])
     keep = steps < n_steps
     order = np.argsort(steps[keep], kind="stable")
-    return LinkSchedule(
-        links=links,
-        base=graph,
-        dt=dt,
-        n_steps=n_steps,
-        steps=steps[keep][order].astype(np.int32),
-        targets=targets[keep][order].astype(np.int32),
-        deltas=deltas[keep][order].astype(np.int8),
-    )
+    return LinkSchedule(links=links, base=graph, dt=dt, n_steps=n_steps, steps=steps[keep][order].astype(np.int32),
+                        targets=targets[keep][order].astype(np.int32), deltas=deltas[keep][order].astype(np.int8))
 
 
 def _periodic(ev: PeriodicToggle, links: LinkIndex, dt: float, n_steps: int, acc: _Acc) -> None:
     a, b = _check_link(ev.link)
     e = links.edge(a, b)
     p = check_time(ev.period_s, "period_s")
-    if p < dt * (1.0 - 1e-6):
+    if steps_floor(p, dt) < 1:
         raise ValueError(f"period_s = {p!r} s is shorter than one control step dt = {dt!r} s")
     if ev.start_state not in ("down", "up"):
         raise ValueError(f"start_state must be 'down' or 'up'; got {ev.start_state!r}")
@@ -372,7 +390,7 @@ def _periodic(ev: PeriodicToggle, links: LinkIndex, dt: float, n_steps: int, acc
     offset = 0 if ev.start_state == "down" else 1
     count = max(0, math.ceil((t_end - ev.start_s) / p) + 1)
     t = ev.start_s + (np.arange(count) + offset) * p
-    ks = np.ceil(t / dt - 1e-6).astype(np.int64)
+    ks = steps_at(t, dt)
     ks = ks[ks < k1]
     acc.add(ks, e, np.where(np.arange(ks.size) % 2 == 0, 1, -1))
     if ks.size % 2 == 1:

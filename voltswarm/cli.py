@@ -9,10 +9,11 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import traceback
 from collections.abc import Callable
 
 from voltswarm import __version__
-from voltswarm.errors import InputError
+from voltswarm.errors import VoltswarmError
 
 EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_CRASH = 0, 1, 2, 3
 
@@ -22,11 +23,7 @@ def _validate(args: argparse.Namespace) -> int:
     from voltswarm.plant.validate import validate
 
     case = load_case(args.case)
-    try:
-        report = validate(case, settle_s=args.settle)
-    except RuntimeError as exc:
-        print(f"error: case {args.case}: {exc}", file=sys.stderr)
-        return EXIT_CRASH
+    report = validate(case, settle_s=args.settle)
     if args.json:
         print(json.dumps(report.to_json(), indent=2))
     else:
@@ -66,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("validate", help="run a case to steady state and compare every bus with pandapower",
                        description="Run the plant of CASE to its steady state and compare every bus voltage "
                        "(magnitude and angle) with pandapower's Newton-Raphson power flow of the same network "
-                       "with the IIDGs' injections. Exit 1 beyond 0.1 %% / 0.1 degrees.")
+                       "with the IIDGs' injections. Exit 1 beyond 0.1 % / 0.1 degrees.")
     p.add_argument("case", metavar="CASE", help="built-in case (cigre-mv, pogaku-4dg) or a case .toml file")
     p.add_argument("--json", action="store_true", help="print max_vm_error_pct, max_va_error_deg and per-bus rows")
     p.add_argument("--settle", type=float, default=1.0, metavar="S",
@@ -99,17 +96,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
     try:
+        args = build_parser().parse_args(argv)
         code: int = args.func(args)
         return code
-    except InputError as exc:
+    except VoltswarmError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return EXIT_INPUT
+        return exc.exit_code
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except Exception:  # a bug: show exactly where, then exit like a run that could not complete
+        traceback.print_exc()
+        print("error: an internal error stopped voltswarm (the traceback above shows where); please report it",
+              file=sys.stderr)
+        return EXIT_CRASH
 
 
 if __name__ == "__main__":

@@ -1,155 +1,258 @@
-"""Metrics of a run and the scenario's expectations, computed from the recorded samples (pure).
+"""Metrics of a run and the scenario's expectations, accumulated sample by sample (pure, constant memory).
 
-Definitions (ARCHITECTURE.md, the `voltswarm run` contract):
-- v_pilot_error_pct = |mean of v_pilot over the last 0.2 s − V_ref| / V_ref · 100
-- settling_s: grid: time from the last disturbance (grid event or controller activation, whichever is
-  later) until v_pilot stays inside ±band_pct of V_ref; double integrator: time from the last change of
-  the reference until every agent's x1 stays within 2 % of the step; None if never
-- sharing_spread_pct = (max − min) / |mean| · 100 of x1 = ΔQ/α (each averaged over the last 0.2 s) over
-  the agents still in the consensus at the end
-- rho_max: the largest ρ of any agent at any sample
-- overshoot_pct, final_error_pct (double integrator): the largest excursion of x1 beyond the reference
-  after the step, and the largest |x1 − x_ref| at the end, both in % of the step
-Samples are the trace's rows, so times resolve to the trace period.
+`MetricsAccumulator` takes the trace samples as the engine produces them and keeps only running
+extremes, per-agent settling marks and the samples of the last 0.2 s, so a run of any duration costs
+the same memory. The definitions are those of `voltswarm.summary.Metrics` (docs/output-reference.md).
+Times are compared as control-step indices (`voltswarm.timebase`), never as floats.
+
+Expectations of a run that did not complete (interrupted, crashed) are judged only where the part
+that was recorded already decides them: a band left after its start, ρ above its bound, a divergence
+that happened. Everything else is "not judged", never "failed".
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Any
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
+
+from voltswarm.summary import ExpectResult, Metrics, number
 
 F64 = NDArray[np.float64]
 TAIL_S = 0.2
 
 
 @dataclass(frozen=True)
-class Record:
-    """What the engine recorded, one row per trace sample. x1, x2, rho, dq: (S, N)."""
+class Expectation:
+    """One `[[expect]]` of the scenario (docs/scenario-reference.md); k_after is after_s as a step."""
 
-    t: F64
-    v_pilot: F64 | None
-    x_ref: F64  # (S,) x1 of the reference (leader's output on the grid)
+    name: str
+    kind: str
+    k_after: int = 0
+    after_s: float = 0.0
+    tol_pct: float = 0.5
+    a: str = ""
+    b: str = ""
+    value: float = 1.0
+    agents: tuple[str, ...] = ()
+    agent: str = ""
+    metric: str = ""
+    min: float = -math.inf
+    max: float = math.inf
+    expected: bool = True
+
+
+@dataclass(frozen=True)
+class MetricSpec:
+    """What the metrics need to know in advance. Double integrator: `step` is the reference's change at
+    its last disturbance (x1_ref at the end − before), which sets the 2 % settling band."""
+
+    ids: tuple[str, ...]
+    grid: bool
+    dt: float  # s
+    v_ref_pu: float | None
+    band_pct: float
+    disturbance_s: float
+    k_disturbance: int
+    step: float = 0.0
+    tail_steps: int = 200
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One trace sample at step k (t = k·dt s). Per-agent arrays (N,); share is what the metrics call x1:
+    the measured ΔQ/α on the grid, the state x1 on the double integrator."""
+
+    k: int
+    t: float
+    v_pilot_pu: float
+    dq_ref: float
     x1: F64
     x2: F64
     rho: F64
-    dq_mvar: F64 | None
-    ids: tuple[str, ...]
-    in_consensus: NDArray[np.bool_]
-    alive: NDArray[np.bool_]
-    v_ref: float | None
-    band_pct: float
-    disturbance_t: float
-    diverged: bool
+    dq_mvar: F64
+    vn_pu: F64
+    share: F64
+    links_up: NDArray[np.bool_]
 
 
-def _tail(rec: Record) -> NDArray[np.bool_]:
-    mask: NDArray[np.bool_] = rec.t >= rec.t[-1] - TAIL_S - 1e-9
-    if not mask.any():
-        mask[-1] = True
-    return mask
+class _Settle:
+    """First time after which a condition held at every later sample (from the disturbance on)."""
+
+    def __init__(self, n: int) -> None:
+        self.since = np.full(n, np.nan)
+        self.inside_last = np.zeros(n, dtype=bool)
+        self.any = False
+
+    def add(self, t: float, inside: NDArray[np.bool_]) -> None:
+        self.since = np.where(inside, np.where(np.isnan(self.since), t, self.since), np.nan)
+        self.inside_last = inside
+        self.any = True
+
+    def time(self, sel: NDArray[np.bool_], t0: float) -> float | None:
+        if not self.any or not sel.any() or not self.inside_last[sel].all():
+            return None
+        return float(max(0.0, float(np.max(self.since[sel])) - t0))
 
 
-def _settle_time(t: F64, inside: NDArray[np.bool_], t0: float) -> float | None:
-    """First time ≥ t0 after which `inside` holds at every later sample, measured from t0."""
-    after = t >= t0 - 1e-12
-    if not after.any() or not inside[-1]:
-        return None
-    idx = np.flatnonzero(after)
-    outside = idx[~inside[idx]]
-    first = idx[0] if outside.size == 0 else outside[-1] + 1
-    return float(max(0.0, t[first] - t0))
+class MetricsAccumulator:
+    """Running metrics of one run (see the module docstring)."""
+
+    def __init__(self, spec: MetricSpec, expect: Sequence[Expectation] = ()) -> None:
+        n = len(spec.ids)
+        self.spec = spec
+        self.expect = tuple(expect)
+        self.idx = {a: k for k, a in enumerate(spec.ids)}
+        self.tail: deque[Sample] = deque(maxlen=max(2, spec.tail_steps + 2))
+        self.last: Sample | None = None
+        self.finite = True
+        self.rho_max: float | None = None
+        self.settle = _Settle(n if not spec.grid else 1)
+        self.excess = np.full(n, -np.inf)
+        self.band_max = [-math.inf] * len(self.expect)
+
+    def on_sample(self, s: Sample) -> None:
+        sp = self.spec
+        self.tail.append(s)
+        self.last = s
+        self.finite = self.finite and bool(np.all(np.isfinite(s.share)))
+        if s.rho.size:
+            r = float(np.max(s.rho)) if np.all(np.isfinite(s.rho)) else math.inf
+            self.rho_max = r if self.rho_max is None else max(self.rho_max, r)
+        after = s.k >= sp.k_disturbance
+        if sp.grid and sp.v_ref_pu is not None:
+            if after:
+                inside = abs(s.v_pilot_pu - sp.v_ref_pu) <= sp.band_pct / 100.0 * sp.v_ref_pu
+                self.settle.add(s.t, np.array([inside]))
+            dev = abs(s.v_pilot_pu - sp.v_ref_pu) / sp.v_ref_pu * 100.0
+            for j, ex in enumerate(self.expect):
+                if ex.kind == "band" and s.k >= ex.k_after:
+                    self.band_max[j] = max(self.band_max[j], dev)
+        elif not sp.grid and sp.step != 0 and after:
+            err = s.share - s.dq_ref
+            self.settle.add(s.t, np.abs(err) <= 0.02 * abs(sp.step))
+            self.excess = np.maximum(self.excess, np.sign(sp.step) * err)
+
+    # -- at the end -------------------------------------------------------------------------------
+
+    def _tail(self) -> list[Sample]:
+        assert self.last is not None
+        k_end = self.last.k
+        return [s for s in self.tail if s.k >= k_end - self.spec.tail_steps]
+
+    def _tail_mean(self, what: str) -> F64:
+        rows = np.array([getattr(s, what) for s in self._tail()])
+        out: F64 = np.nanmean(rows, axis=0)
+        return out
+
+    def metrics(self, cons: NDArray[np.bool_], diverged: bool) -> Metrics:
+        """The metrics, with `cons` the agents in the consensus and alive at the end."""
+        sp = self.spec
+        finite = self.finite and not diverged
+        empty = Metrics(sp.v_ref_pu, None, None, None, None, self.rho_max, None, None, not finite)
+        if self.last is None:
+            return empty
+        spread = _spread(self._tail_mean("share")[cons]) if cons.sum() >= 1 and finite else None
+        out: dict[str, float | None] = {"sharing_spread_pct": spread if spread is not None and math.isfinite(spread)
+                                         else None}
+        if sp.grid and sp.v_ref_pu is not None:
+            vp = np.array([s.v_pilot_pu for s in self._tail()])
+            out["v_pilot_final_pu"] = float(self.last.v_pilot_pu)
+            out["v_pilot_error_pct"] = float(abs(np.mean(vp) - sp.v_ref_pu) / sp.v_ref_pu * 100.0)
+            out["settling_s"] = self.settle.time(np.array([True]), sp.disturbance_s)
+        elif not sp.grid and finite and sp.step != 0:
+            sel = cons if cons.any() else np.ones_like(cons)
+            out["settling_s"] = self.settle.time(sel, sp.disturbance_s)
+            excess = float(np.max(self.excess[cons])) if cons.any() else 0.0
+            out["overshoot_pct"] = max(0.0, excess) / abs(sp.step) * 100.0
+            err = np.abs(self.last.share - self.last.dq_ref)
+            out["final_error_pct"] = float(np.max(err[cons])) / abs(sp.step) * 100.0 if cons.any() else None
+        return replace(empty, **out)  # type: ignore[arg-type]  # every key is a float | None field
+
+    def judge(self, m: Metrics, in_consensus: NDArray[np.bool_], alive: NDArray[np.bool_], completed: bool
+              ) -> tuple[ExpectResult, ...]:
+        """Every expectation, judged on the metrics and the samples (see the module docstring)."""
+        return tuple(self._judge(j, ex, m, in_consensus, alive, completed) for j, ex in enumerate(self.expect))
+
+    def _judge(self, j: int, ex: Expectation, m: Metrics, in_cons: NDArray[np.bool_], alive: NDArray[np.bool_],
+               completed: bool) -> ExpectResult:
+        def res(passed: bool | None, value: object, limit: object, unit: str, text: str) -> ExpectResult:
+            """passed None: the recorded part does not decide it (only possible when not completed)."""
+            if completed or passed is False:
+                return ExpectResult(ex.name, ex.kind, "passed" if passed else "failed", bool(passed), value, limit,
+                                    unit, text)
+            return ExpectResult(ex.name, ex.kind, "not judged", None, value, limit, unit,
+                                text + " (not judged: the run stopped before the end)")
+
+        if ex.kind == "diverged":
+            said = "diverged" if m.diverged else "did not diverge"
+            text = f"{said} (expected: {'a divergence' if ex.expected else 'none'})"
+            decided = completed or m.diverged
+            return res(m.diverged == ex.expected if decided else None, m.diverged, ex.expected, "", text)
+        if m.diverged:
+            return res(False, "diverged", ex.max if math.isfinite(ex.max) else None, "", "the run diverged")
+        if self.last is None:
+            return res(None, None, None, "", "nothing was recorded")
+        if ex.kind == "band":
+            v = self.band_max[j]
+            if v == -math.inf:
+                return res(None, None, ex.tol_pct, "%", f"no sample after {ex.after_s:g} s")
+            text = (f"largest deviation from V_ref after {ex.after_s:g} s: {number(v, '%')} "
+                    f"(limit ≤ {number(ex.tol_pct, '%')})")
+            return res(v <= ex.tol_pct if completed or v > ex.tol_pct else None, v, ex.tol_pct, "%", text)
+        if ex.kind == "rho_bounded":
+            r = m.rho_max
+            text = f"largest ρ: {number(r)} (limit ≤ {number(ex.max)})"
+            bounded = r is not None and r <= ex.max
+            return res(bounded if completed or not bounded else None, r, ex.max, "", text)
+        def res_end(passed: bool | None, value: object, limit: object, unit: str, text: str) -> ExpectResult:
+            return res(passed if completed else None, value, limit, unit, text)
+
+        return self._judge_end(ex, m, in_cons, alive, res_end)
+
+    def _judge_end(self, ex: Expectation, m: Metrics, in_cons: NDArray[np.bool_], alive: NDArray[np.bool_],
+                   res: Callable[[bool | None, object, object, str, str], ExpectResult]) -> ExpectResult:
+        """The expectations about the end state (tail means over the last 0.2 s)."""
+        idx = self.idx
+        cons = in_cons & alive
+        if ex.kind == "ratio":
+            src = self._tail_mean("dq_mvar" if self.spec.grid else "share")
+            a, b = float(src[idx[ex.a]]), float(src[idx[ex.b]])
+            v = a / b if b != 0 else math.inf
+            lim = [ex.value * (1 - ex.tol_pct / 100), ex.value * (1 + ex.tol_pct / 100)]
+            text = f"ΔQ_{ex.a}/ΔQ_{ex.b} = {number(v)} (limit {number(lim[0])} … {number(lim[1])})"
+            return res(lim[0] <= v <= lim[1], v, lim, "", text)
+        share = self._tail_mean("share")
+        if ex.kind == "spread":
+            cols = [idx[a] for a in ex.agents] if ex.agents else [int(i) for i in np.flatnonzero(cons)]
+            v = _spread(share[cols])
+            text = f"ΔQ/α spread over {len(cols)} agents: {number(v, '%')} (limit ≤ {number(ex.max, '%')})"
+            return res(v <= ex.max, v, ex.max, "%", text)
+        if ex.kind == "excluded":
+            k = idx[ex.agent]
+            others = [j for j in np.flatnonzero(cons) if j != k]
+            rest = float(np.mean(share[others])) if others else math.nan
+            inside = bool(in_cons[k])
+            value = {"in_consensus": inside, "x1": float(share[k]), "x1_consensus": rest}
+            text = (f"agent {ex.agent} {'is still in' if inside else 'is out of'} the consensus "
+                    f"(its ΔQ/α {number(float(share[k]), 'pu')}, the consensus {number(rest, 'pu')})")
+            return res(not inside, value, "not in the consensus", "pu", text)
+        v = getattr(m, ex.metric)
+        unit = Metrics.unit(ex.metric)
+        lo, hi = (ex.min if math.isfinite(ex.min) else None), (ex.max if math.isfinite(ex.max) else None)
+        bound = " and ".join(p for p in ((f"≥ {number(lo, unit)}" if lo is not None else ""),
+                                         (f"≤ {number(hi, unit)}" if hi is not None else "")) if p)
+        text = f"{ex.metric} = {number(v, unit) if v is not None else 'none'} (limit {bound})"
+        return res(v is not None and ex.min <= v <= ex.max, v, [lo, hi], unit, text)
 
 
 def _spread(xs: F64) -> float:
-    """(max − min) / |mean| · 100; inf when the mean is 0."""
+    """(max − min) / |mean| · 100; inf when the mean is 0 or there is nothing to compare."""
+    if xs.size == 0:
+        return math.inf
     mean = float(np.mean(xs))
     return float((xs.max() - xs.min()) / abs(mean) * 100.0) if mean != 0 else math.inf
-
-
-def compute(rec: Record) -> dict[str, Any]:
-    tail = _tail(rec)
-    finite = bool(np.all(np.isfinite(rec.x1))) and not rec.diverged
-    x1_end = np.nanmean(rec.x1[tail], axis=0) if rec.x1.size else np.zeros(0)
-    cons = rec.in_consensus & rec.alive
-    out: dict[str, Any] = {"v_ref_pu": rec.v_ref, "v_pilot_final_pu": None, "v_pilot_error_pct": None,
-                           "settling_s": None, "sharing_spread_pct": None, "rho_max": None,
-                           "overshoot_pct": None, "final_error_pct": None, "diverged": not finite}
-    if rec.rho.size:
-        out["rho_max"] = float(np.nanmax(np.where(np.isfinite(rec.rho), rec.rho, np.inf)))
-    if cons.sum() >= 1 and finite:
-        spread = _spread(x1_end[cons])
-        out["sharing_spread_pct"] = spread if math.isfinite(spread) else None
-    if rec.v_pilot is not None and rec.v_ref is not None:
-        vp = rec.v_pilot
-        out["v_pilot_final_pu"] = float(vp[-1])
-        out["v_pilot_error_pct"] = float(abs(np.mean(vp[tail]) - rec.v_ref) / rec.v_ref * 100.0)
-        inside = np.abs(vp - rec.v_ref) <= rec.band_pct / 100.0 * rec.v_ref
-        out["settling_s"] = _settle_time(rec.t, inside, rec.disturbance_t)
-    elif rec.v_pilot is None and finite:
-        ref = rec.x_ref
-        before = rec.t < rec.disturbance_t - 1e-12
-        step = float(ref[-1] - (ref[before][-1] if before.any() else 0.0))
-        if step != 0:
-            err = rec.x1 - ref[:, None]
-            inside = np.all(np.abs(err[:, cons if cons.any() else slice(None)]) <= 0.02 * abs(step), axis=1)
-            out["settling_s"] = _settle_time(rec.t, inside, rec.disturbance_t)
-            after = rec.t >= rec.disturbance_t - 1e-12
-            excess = np.sign(step) * err[after][:, cons] if cons.any() else np.zeros((1, 1))
-            out["overshoot_pct"] = float(max(0.0, np.max(excess)) / abs(step) * 100.0)
-            out["final_error_pct"] = float(np.max(np.abs(err[-1][cons])) / abs(step) * 100.0) if cons.any() else None
-    return out
-
-
-def evaluate(expect: tuple[dict[str, Any], ...], rec: Record, metrics: dict[str, Any]) -> list[dict[str, Any]]:
-    """Each expectation as {name, passed, value, limit}."""
-    results = []
-    tail = _tail(rec)
-    idx = {a: k for k, a in enumerate(rec.ids)}
-    for ex in expect:
-        kind = ex["kind"]
-        value: Any = None
-        limit: Any = None
-        passed = False
-        if kind == "diverged":
-            value, limit = metrics["diverged"], ex["expected"]
-            passed = value == limit
-        elif metrics["diverged"]:
-            value, limit = "diverged", ex.get("max")
-        elif kind == "band":
-            assert rec.v_pilot is not None and rec.v_ref is not None
-            after = rec.t >= ex["after_s"] - 1e-12
-            value = float(np.max(np.abs(rec.v_pilot[after] - rec.v_ref)) / rec.v_ref * 100.0)
-            limit = ex["tol_pct"]
-            passed = value <= limit
-        elif kind == "ratio":
-            src = rec.dq_mvar if rec.dq_mvar is not None else rec.x1
-            a, b = np.mean(src[tail][:, idx[ex["a"]]]), np.mean(src[tail][:, idx[ex["b"]]])
-            value = float(a / b) if b != 0 else math.inf
-            limit = [ex["value"] * (1 - ex["tol_pct"] / 100), ex["value"] * (1 + ex["tol_pct"] / 100)]
-            passed = limit[0] <= value <= limit[1]
-        elif kind == "spread":
-            cols = [idx[a] for a in ex["agents"]] if ex["agents"] else list(np.flatnonzero(rec.in_consensus & rec.alive))
-            value = _spread(np.mean(rec.x1[tail][:, cols], axis=0))
-            limit = ex["max"]
-            passed = value <= limit
-        elif kind == "rho_bounded":
-            value, limit = metrics["rho_max"], ex["max"]
-            passed = value is not None and value <= limit
-        elif kind == "excluded":
-            k = idx[ex["agent"]]
-            others = [j for j in np.flatnonzero(rec.in_consensus & rec.alive) if j != k]
-            mine = float(np.mean(rec.x1[tail][:, k]))
-            rest = float(np.mean(rec.x1[tail][:, others])) if others else math.nan
-            value = {"in_consensus": bool(rec.in_consensus[k]), "x1": mine, "x1_consensus": rest}
-            limit = "not in the consensus"
-            passed = not bool(rec.in_consensus[k])
-        elif kind == "metric":
-            value = metrics[ex["metric"]]
-            limit = [ex["min"] if math.isfinite(ex["min"]) else None, ex["max"] if math.isfinite(ex["max"]) else None]
-            passed = value is not None and ex["min"] <= value <= ex["max"]
-        results.append({"name": ex["name"], "kind": kind, "passed": bool(passed), "value": value, "limit": limit})
-    return results

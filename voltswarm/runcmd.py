@@ -1,29 +1,40 @@
-"""`voltswarm run`: load and validate a scenario, run it on an engine, write summary.json and trace.csv."""
+"""`voltswarm run`: load, validate and plan a scenario, run it on an engine, stream trace.csv and summary.json.
+
+Ctrl-C or SIGTERM asks the engine to stop at its next step; what was recorded is written, summary.json
+says `completed: false`, and the exit status is 3 (130 if the run had not started). A second Ctrl-C
+stops at once (the files are still closed with what they hold).
+"""
 
 from __future__ import annotations
 
 import argparse
 import signal
 import sys
-import traceback
 from pathlib import Path
+from types import FrameType
 
-from voltswarm.errors import InputError
+from voltswarm.engines import CLOCKS, ENGINES, RunControl
+from voltswarm.errors import InputError, RunError
+from voltswarm.summary import Metrics, Summary, number
+
+EXAMPLE = "--set controller.law=fixed --set network.loss=0.1"
+LABELS = {"v_pilot_error_pct": "pilot voltage error", "settling_s": "settling time", "sharing_spread_pct":
+          "ΔQ/α spread", "rho_max": "largest ρ", "overshoot_pct": "overshoot", "final_error_pct": "final error"}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file (see scenarios/ and docs/scenario-reference.md)")
-    p.add_argument("--engine", choices=["inprocess"], default="inprocess",
-                   help="inprocess: plant, agents and channel in one process (the deterministic reference)")
-    p.add_argument("--clock", choices=["lockstep"], default="lockstep",
+    p.add_argument("--engine", choices=sorted(ENGINES), default="inprocess",
+                   help="; ".join(f"{e.name}: {e.help}" for e in ENGINES.values()))
+    p.add_argument("--clock", choices=CLOCKS, default="lockstep",
                    help="lockstep: simulated time, as fast as the computer allows")
     p.add_argument("--seed", type=int, default=None, metavar="N", help="override scenario.seed")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="directory for summary.json and trace.csv (default runs/<scenario name>)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override one scenario key by dotted path, validated like the file "
-                   "(e.g. --set controller.law=paper --set network.delay_s=0.05); repeatable")
-    p.add_argument("--viz", choices=["none"], default="none", help="no dashboard (the Rerun dashboard comes later)")
+                   help=f"override one scenario key by dotted path, validated like the file (e.g. {EXAMPLE} on "
+                   "paper-s2, which still passes); repeatable")
+    p.add_argument("--viz", choices=["none"], default="none", help="none: no dashboard (the only choice so far)")
     p.add_argument("-q", "--quiet", action="store_true", help="print only the verdict")
 
 
@@ -34,59 +45,77 @@ def _progress(t: float, total: float) -> None:
     sys.stderr.flush()
 
 
-def _terminate(signum: int, _frame: object) -> None:
-    """SIGTERM ends the run like Ctrl-C: what was recorded is written, exit status 3."""
-    raise KeyboardInterrupt(f"signal {signum}")
+def _stop_on_signals(control: RunControl) -> None:
+    """SIGINT and SIGTERM ask the run to stop; a second one raises KeyboardInterrupt at once."""
+
+    def handler(signum: int, _frame: FrameType | None) -> None:
+        if control.stop is not None:
+            raise KeyboardInterrupt
+        control.stop = signal.Signals(signum).name
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
 
 
 def main(args: argparse.Namespace) -> int:
-    from voltswarm import inprocess, record
-    from voltswarm.scenario import load_scenario
+    from voltswarm.plan import load_plan
+    from voltswarm.sinks import RunRecorder
 
+    control = RunControl()
+    _stop_on_signals(control)
     overrides = list(args.overrides)
     if args.seed is not None:
         if args.seed < 0:
             raise InputError("--seed", "must be an integer ≥ 0")
         overrides.append(f"scenario.seed={args.seed}")
-    sc = load_scenario(args.scenario, overrides)
-    out = args.out if args.out is not None else Path("runs") / sc.name
+    plan = load_plan(args.scenario, overrides)
+    out = args.out if args.out is not None else Path("runs") / plan.scenario
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError("--out", f"cannot create {out}: {exc.strerror}") from None
+    if control.stop is not None:
+        print(f"interrupted ({control.stop}) before the run started", file=sys.stderr)
+        return 130
     tty = sys.stderr.isatty() and not args.quiet
-    signal.signal(signal.SIGTERM, _terminate)
+    control.progress = _progress if tty else None
+    recorder = RunRecorder(out)
     try:
-        res = inprocess.run(sc, base_dir=Path(args.scenario).resolve().parent, progress=_progress if tty else None)
-    except InputError:
-        raise
-    except Exception as exc:  # a component failed: say which, keep the traceback for a bug report
-        tb = traceback.extract_tb(exc.__traceback__)
-        where = next((f"{Path(f.filename).parent.name}/{Path(f.filename).name}:{f.lineno}" for f in reversed(tb)
-                      if "voltswarm" in f.filename or "/work/" in f.filename), "?")
-        print(f"error: the run could not complete: {type(exc).__name__} in {where}: {exc}", file=sys.stderr)
+        summary = ENGINES[args.engine].run(plan, [recorder], control, args.clock)
+    except RunError as exc:
+        print(f"\nerror: the run could not complete: {exc}; what was recorded is in {out}", file=sys.stderr)
         return 3
-    if tty:
-        sys.stderr.write("\n")
-    tr = res.trace
-    record.write_trace(out / "trace.csv", tr["ids"], tr["links"], tr["t"], tr["v_pilot"], tr["dq_ref"], tr["x1"],
-                       tr["x2"], tr["rho"], tr["dq"], tr["vn"], tr["link_up"])
-    record.write_summary(out / "summary.json", res.summary)
-    if not args.quiet:
-        s = res.summary
-        m = s["metrics"]
-        print(f"{s['scenario']}: {s['sim_s']:.3f} s simulated in {s['wall_s']:.2f} s ({s['engine']}, seed {s['seed']})")
-        for key in ("v_pilot_error_pct", "settling_s", "sharing_spread_pct", "rho_max", "overshoot_pct",
-                    "final_error_pct"):
-            if m.get(key) is not None:
-                print(f"  {key:<20} {m[key]:.4g}")
-        if m.get("diverged"):
-            print("  the run DIVERGED")
-        for w in s["warnings"]:
-            print(f"  warning: {w}")
-        for r in s["expect"]:
-            print(f"  [{'pass' if r['passed'] else 'FAIL'}] {r['name']}: {r['value']} (limit {r['limit']})")
-    print(f"{'PASS' if res.passed else 'FAIL'}: wrote {out / 'summary.json'} and {out / 'trace.csv'}")
-    if not res.summary["completed"]:
+    finally:
+        if tty:
+            sys.stderr.write("\n")
+    print(report(summary, out, verbose=not args.quiet))
+    if not summary.completed:
         return 3
-    return 0 if res.passed else 1
+    return 0 if summary.passed else 1
+
+
+def report(s: Summary, out: Path, verbose: bool = True) -> str:
+    """What a person reads after a run: metrics, expectations and the verdict, with units."""
+    files = f"{out / 'summary.json'} and {out / 'trace.csv'}"
+    lines = []
+    if verbose:
+        lines.append(f"{s.scenario}: {s.sim_s:.3f} s simulated in {s.wall_s:.2f} s ({s.engine}, {s.clock}, seed "
+                     f"{s.seed}, law {s.law})")
+        for key, label in LABELS.items():
+            v = getattr(s.metrics, key)
+            if v is not None:
+                lines.append(f"  {label:<20} {number(v, Metrics.unit(key))}")
+        if s.metrics.diverged:
+            lines.append("  the run DIVERGED")
+        lines += [f"  warning: {w}" for w in s.warnings]
+        lines += [f"  [{r.status if r.status != 'passed' else 'pass'}] {r.name}: {r.text}" for r in s.expect]
+    failed = sum(1 for r in s.expect if r.status == "failed")
+    if s.stop == "interrupted":
+        lines.append(f"INTERRUPTED at t = {s.sim_s:.3f} of {s.planned_s:.3f} s: wrote what was recorded to {files}")
+    elif s.stop == "error":
+        lines.append(f"ERROR: {s.error}; wrote what was recorded to {files}")
+    elif s.passed:
+        lines.append(f"PASS: {len(s.expect)} of {len(s.expect)} expectations held; wrote {files}")
+    else:
+        lines.append(f"FAIL: {failed} of {len(s.expect)} expectations failed; wrote {files}")
+    return "\n".join(lines)

@@ -1,24 +1,32 @@
 """Scenario files: what to run, as validated data (format: docs/scenario-reference.md, generated).
 
-`load_scenario(path, overrides)` reads a TOML scenario, applies `--set key.path=value` overrides
-(validated like the file), checks every key against its declaration and every cross-reference
-(agents, IIDGs, buses, lines, links), and returns a typed, frozen `Scenario`. Every problem is
-reported at once as a `ScenarioError` naming the file and the key path; nothing is replaced by a
-guess. Times are in seconds, voltages in per unit unless a key says otherwise.
+`load_scenario(path, overrides)` reads a TOML scenario, applies `--set key.path=value` overrides,
+checks every key against its declaration here and every cross-reference, dependency and size limit
+(`scenario_checks`), and returns a frozen `Scenario`. All problems are reported in one pass as a
+`ScenarioError` naming the file and each key path (a value that came from `--set` is named as such);
+nothing is replaced by a guess. Times are in seconds, voltages in per unit unless a key says otherwise.
+The engines never read a `Scenario`: `voltswarm.plan` turns it into a typed run plan.
 """
 
 from __future__ import annotations
 
 import math
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any
 
 from voltswarm.agents import laws
+from voltswarm.agents.leader import ReferenceProfile
 from voltswarm.errors import Problem, ScenarioError
+from voltswarm.limits import MAX_AGENTS, MAX_DELAY_S, MIN_CONTROL_PERIOD_S
+from voltswarm.scenario_checks import Parsed, check
 from voltswarm.schema import Field, check_table, join, table_list
+
+if TYPE_CHECKING:
+    from voltswarm.plant.case import Case
 
 LAWS = tuple(laws.LAWS)
 GRID_EVENT_KINDS = ("load_step", "load_off", "line_trip", "line_reclose", "iidg_trip")
@@ -36,7 +44,8 @@ SCENARIO_FIELDS = (
     Field("name", str, "", "short name, copied to summary.json"),
     Field("description", str, "", "what the scenario shows", default=""),
     Field("duration_s", float, "s", "simulated duration", **_pos()),
-    Field("seed", int, "", "seed of every random choice (graph, switching, loss, noise, delays)", default=0, lo=0),
+    Field("seed", int, "", "seed of every random choice (graph, switching, loss, noise, delays)", default=0, lo=0,
+          hi=2**64 - 1),
     Field("trace_period_s", float, "s", "period of trace.csv rows (a multiple of the control period)",
           default=0.01, **_pos()),
     Field("band_pct", float, "%", "settling band of the pilot voltage around V_ref (the settling_s metric)",
@@ -46,7 +55,8 @@ PLANT_FIELDS = (
     Field("model", str, "", "grid: the electrical plant of a case; double-integrator: the paper's agent model "
           "(20) with no grid", choices=("grid", "double-integrator")),
     Field("case", str, "", "grid: built-in case name or case file (relative to the scenario file)", default=""),
-    Field("n_agents", int, "", "double-integrator: number of agents, ids \"1\"..\"N\"", default=0, lo=0),
+    Field("n_agents", int, "", "double-integrator: number of agents, ids \"1\"..\"N\"", default=0, lo=0,
+          hi=MAX_AGENTS),
     Field("leaders", "list[str]", "", "double-integrator: ids of the agents that see the reference (ι = 1)",
           default=[]),
 )
@@ -81,8 +91,8 @@ CONTROLLER_FIELDS = (
     Field("normalize", bool, "", "fixed: divide ζ̄ by the local weight sum", default=True),
     Field("dapi_ka", float, "1/s", "dapi: consensus gain", default=20.0, **_pos()),
     Field("dapi_kp", float, "1/s", "dapi: pinning gain", default=20.0, **_pos()),
-    Field("control_period_s", float, "s", "local loop period dt (plant exchange, law step)", default=0.001,
-          **_pos()),
+    Field("control_period_s", float, "s", "local loop period dt (plant exchange, law step); every time in the "
+          "scenario takes effect at the first step k with k·dt ≥ t", default=0.001, lo=MIN_CONTROL_PERIOD_S),
     Field("comm_period_s", float, "s", "period of neighbour messages (a multiple of dt; the receiver holds the "
           "last sample)", default=0.01, **_pos()),
     Field("activation_s", float, "s", "time the secondary control starts (droop only before)", default=0.0, lo=0),
@@ -120,16 +130,17 @@ NETWORK_FIELDS = (
     Field("edges", "list", "", "graph = edges: [[\"1\", \"2\"], ...]", default=[]),
     Field("mean_degree", float, "", "graph = random: mean degree of the random connected graph", default=4.0,
           lo=1),
-    Field("delay_s", float, "s", "delay of every link", default=0.0, lo=0),
+    Field("delay_s", float, "s", "delay of every link (rounded up to whole control periods)", default=0.0, lo=0,
+          hi=MAX_DELAY_S),
     Field("delay_max_s", float, "s", "if > delay_s: each link's delay drawn uniformly in [delay_s, delay_max_s] "
-          "(non-uniform delays)", default=0.0, lo=0),
+          "(non-uniform delays)", default=0.0, lo=0, hi=MAX_DELAY_S),
     Field("loss", float, "", "probability that a packet is lost", default=0.0, lo=0, hi=1, hi_open=True),
     Field("weight_noise_pct", float, "%", "multiplicative noise on a_ij: a_ij = 1 + ε, ε uniform in ±x %",
           default=0.0, lo=0, hi=100, hi_open=True),
 )
 LINK_DELAY_FIELDS = (
     Field("link", "list[str]", "", "the link [a, b] (both directions)"),
-    Field("delay_s", float, "s", "its delay", lo=0),
+    Field("delay_s", float, "s", "its delay", lo=0, hi=MAX_DELAY_S),
 )
 LINK_EVENT_FIELDS = (
     Field("kind", str, "", "toggle: a link up/down every period; link_down: a link down at t (up at "
@@ -166,31 +177,7 @@ EXPECT_FIELDS = (
 )
 
 SECTIONS = {"scenario", "plant", "grid_events", "controller", "agents", "network", "expect"}
-
-
-@dataclass(frozen=True)
-class Reference:
-    kind: str
-    t_s: float
-    value: float
-    times_s: tuple[float, ...]
-    values: tuple[float, ...]
-
-    def at(self, t: float) -> float:
-        """x1_ref (pu) at time t (s)."""
-        if self.kind == "step":
-            return self.value if t >= self.t_s - 1e-12 else 0.0
-        if t <= self.times_s[0]:
-            return self.values[0]
-        return float(_interp(t, self.times_s, self.values))
-
-
-def _interp(t: float, xs: Sequence[float], ys: Sequence[float]) -> float:
-    for k in range(1, len(xs)):
-        if t <= xs[k]:
-            w = (t - xs[k - 1]) / (xs[k] - xs[k - 1]) if xs[k] > xs[k - 1] else 1.0
-            return ys[k - 1] + w * (ys[k] - ys[k - 1])
-    return ys[-1]
+Section = Mapping[str, Any]
 
 
 @dataclass(frozen=True)
@@ -202,23 +189,29 @@ class Agent:
     droop_v_per_var: float | None
 
 
+def _frozen(d: Mapping[str, Any]) -> Section:
+    return MappingProxyType(dict(d))
+
+
 @dataclass(frozen=True)
 class Scenario:
-    """A validated scenario. Sections are plain frozen mappings of checked values, one per TOML table."""
+    """A validated scenario: one read-only mapping of checked values per TOML table (every declared key
+    present, defaults filled in), the agents, and the case it runs on (grid only, already loaded)."""
 
     source: str
-    meta: dict[str, Any]
-    plant: dict[str, Any]
-    reference: Reference | None
-    grid_events: tuple[dict[str, Any], ...]
-    controller: dict[str, Any]
-    leader: dict[str, Any]
-    tracker: dict[str, Any]
+    meta: Section
+    plant: Section
+    reference: ReferenceProfile | None
+    grid_events: tuple[Section, ...]
+    controller: Section
+    leader: Section
+    tracker: Section
     agents: tuple[Agent, ...]
-    network: dict[str, Any]
-    link_delays: tuple[dict[str, Any], ...]
-    link_events: tuple[dict[str, Any], ...]
-    expect: tuple[dict[str, Any], ...]
+    network: Section
+    link_delays: tuple[Section, ...]
+    link_events: tuple[Section, ...]
+    expect: tuple[Section, ...]
+    case: Case | None
 
     @property
     def name(self) -> str:
@@ -233,12 +226,15 @@ class Scenario:
         return tuple(a.id for a in self.agents)
 
 
+# -- --set overrides ------------------------------------------------------------------------------
+
+
 def parse_override(item: str) -> tuple[list[str], Any]:
     """`a.b.c=VALUE` → (["a", "b", "c"], value); VALUE is a TOML value, or a bare string."""
     if "=" not in item:
         raise ScenarioError("--set", Problem(item, "expected KEY=VALUE, e.g. --set controller.law=paper"))
     key, text = item.split("=", 1)
-    path = [p for p in key.strip().split(".")]
+    path = [p.strip() for p in key.strip().split(".")]
     if not key.strip() or any(not p for p in path):
         raise ScenarioError("--set", Problem(item, "the key must be a dotted path like controller.rho0"))
     try:
@@ -248,9 +244,19 @@ def parse_override(item: str) -> tuple[list[str], Any]:
     return path, value
 
 
-def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
-    """Apply --set overrides; an integer path segment indexes an array of tables (agents.2.leader)."""
+def override_key(path: Sequence[str]) -> str:
+    """The key path of an override as problems name it: agents.2.iidg → agents[2].iidg."""
+    out = ""
+    for part in path:
+        out = join(out, int(part)) if part.isdigit() else join(out, part)
+    return out
+
+
+def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, str]:
+    """Apply --set overrides to `data` in place; an integer segment indexes an array of tables
+    (agents.2.leader). Returns {key path: the override} so that problems can name their origin."""
     problems: list[Problem] = []
+    origins: dict[str, str] = {}
     for item in overrides:
         path, value = parse_override(item)
         node: Any = data
@@ -267,19 +273,35 @@ def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str,
                     problems.append(Problem(item, f"{'.'.join(path[:k + 1])} is a value, not a table"))
                     break
         else:
-            last = path[-1]
             if isinstance(node, list):
                 problems.append(Problem(item, "cannot replace a whole entry of an array of tables; set one key"))
             else:
-                node[last] = value
+                node[path[-1]] = value
+                origins[override_key(path)] = f"--set {item}"
     if problems:
         raise ScenarioError("--set", problems)
-    return data
+    return origins
+
+
+def _with_origin(problems: list[Problem], origins: Mapping[str, str]) -> list[Problem]:
+    out = []
+    for p in problems:
+        origin = next((o for key, o in origins.items()
+                       if p.key == key or p.key.startswith((key + ".", key + "["))), "")
+        out.append(Problem(p.key, p.message, origin) if origin else p)
+    return out
+
+
+# -- loading --------------------------------------------------------------------------------------
 
 
 def load_scenario(path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
     """Read, override and validate a scenario file; ScenarioError lists every problem with its key."""
     p = Path(path)
+    if p.is_dir():
+        shipped = sorted(q.name for q in p.glob("*.toml"))
+        hint = f" (it holds {', '.join(shipped[:20])}{', ...' if len(shipped) > 20 else ''})" if shipped else ""
+        raise ScenarioError(str(path), f"is a directory, not a scenario file; give one .toml file in it{hint}")
     if not p.is_file():
         raise ScenarioError(str(path), "no such scenario file; give the path of a .toml scenario "
                             "(the shipped ones are in scenarios/)")
@@ -287,73 +309,74 @@ def load_scenario(path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
         data = tomllib.loads(p.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ScenarioError(str(p), f"not valid TOML: {exc}") from None
-    data = apply_overrides(data, overrides)
-    return scenario_from_dict(data, source=str(p), base_dir=p.parent)
+    origins = apply_overrides(data, overrides)
+    return scenario_from_dict(data, source=str(p), base_dir=p.parent, origins=origins)
 
 
-def scenario_from_dict(data: dict[str, Any], source: str = "<dict>", base_dir: Path | None = None) -> Scenario:
-    from voltswarm.scenario_checks import check_references
-
-    problems: list[Problem] = []
+def _parse(data: Mapping[str, Any], problems: list[Problem]) -> Parsed:
+    """Check every table against its declaration; bad keys are left out (and reported), good ones kept."""
     for key in data:
         if key not in SECTIONS:
             problems.append(Problem(key, f"unknown table; a scenario has {', '.join(sorted(SECTIONS))}"))
 
-    def table(key: str, spec: tuple[Field, ...], where: dict[str, Any], path: str, required: bool = False,
-              subtables: tuple[str, ...] = ()) -> dict[str, Any]:
-        sub = where.get(key)
-        if sub is None:
+    def sub(where: Mapping[str, Any], key: str, path: str, required: bool = False) -> Mapping[str, Any]:
+        value = where.get(key)
+        if value is None:
             if required:
                 problems.append(Problem(path, f"missing [{path}] table"))
-            sub = {}
-        elif not isinstance(sub, dict):
+            return {}
+        if not isinstance(value, dict):
             problems.append(Problem(path, "must be a table"))
-            sub = {}
-        return check_table({k: v for k, v in sub.items() if k not in subtables}, spec, path, problems)
+            return {}
+        return value
 
-    meta = table("scenario", SCENARIO_FIELDS, data, "scenario", required=True)
-    def section(key: str) -> dict[str, Any]:
-        sub = data.get(key)
-        return sub if isinstance(sub, dict) else {}
-
-    plant_raw = section("plant")
-    plant = table("plant", PLANT_FIELDS, data, "plant", required=True, subtables=("reference",))
-    reference = None
-    if "reference" in plant_raw:
-        ref = table("reference", REFERENCE_FIELDS, plant_raw, "plant.reference", required=True)
-        if len(ref) == len(REFERENCE_FIELDS):
-            reference = Reference(ref["kind"], ref["t_s"], ref["value"], tuple(ref["times_s"]), tuple(ref["values"]))
-    ctrl_raw = section("controller")
-    controller = table("controller", CONTROLLER_FIELDS, data, "controller", subtables=("leader", "tracker"))
-    leader = table("leader", LEADER_FIELDS, ctrl_raw, "controller.leader")
-    tracker = table("tracker", TRACKER_FIELDS, ctrl_raw, "controller.tracker")
-    net_raw = section("network")
-    network = table("network", NETWORK_FIELDS, data, "network", subtables=("delay", "events"))
+    def table(raw: Mapping[str, Any], spec: tuple[Field, ...], path: str, subtables: tuple[str, ...] = ()
+              ) -> dict[str, Any]:
+        return check_table({k: v for k, v in raw.items() if k not in subtables}, spec, path, problems)
 
     def rows(value: Any, spec: tuple[Field, ...], path: str) -> list[dict[str, Any]]:
-        out = []
-        for k, row in enumerate(table_list(value, path, problems)):
-            vals = check_table(row, spec, join(path, k), problems)
-            if len(vals) == len(spec):
-                out.append(vals)
-        return out
+        return [check_table(row, spec, join(path, k), problems) for k, row in enumerate(table_list(value, path, problems))]
 
-    grid_events = rows(data.get("grid_events"), GRID_EVENT_FIELDS, "grid_events")
-    agent_rows = rows(data.get("agents"), AGENT_FIELDS, "agents")
-    link_delays = rows(net_raw.get("delay"), LINK_DELAY_FIELDS, "network.delay")
-    link_events = rows(net_raw.get("events"), LINK_EVENT_FIELDS, "network.events")
-    expect = rows(data.get("expect"), EXPECT_FIELDS, "expect")
+    plant_raw = sub(data, "plant", "plant", required=True)
+    ctrl_raw = sub(data, "controller", "controller")
+    net_raw = sub(data, "network", "network")
+    ref_raw = sub(plant_raw, "reference", "plant.reference") if "reference" in plant_raw else None
+    return Parsed(
+        meta=table(sub(data, "scenario", "scenario", required=True), SCENARIO_FIELDS, "scenario"),
+        plant=table(plant_raw, PLANT_FIELDS, "plant", ("reference",)),
+        reference=table(ref_raw, REFERENCE_FIELDS, "plant.reference") if ref_raw is not None else None,
+        grid_events=rows(data.get("grid_events"), GRID_EVENT_FIELDS, "grid_events"),
+        controller=table(ctrl_raw, CONTROLLER_FIELDS, "controller", ("leader", "tracker")),
+        leader=table(sub(ctrl_raw, "leader", "controller.leader"), LEADER_FIELDS, "controller.leader"),
+        tracker=table(sub(ctrl_raw, "tracker", "controller.tracker"), TRACKER_FIELDS, "controller.tracker"),
+        agent_rows=rows(data.get("agents"), AGENT_FIELDS, "agents"),
+        network=table(net_raw, NETWORK_FIELDS, "network", ("delay", "events")),
+        link_delays=rows(net_raw.get("delay"), LINK_DELAY_FIELDS, "network.delay"),
+        link_events=rows(net_raw.get("events"), LINK_EVENT_FIELDS, "network.events"),
+        expect=rows(data.get("expect"), EXPECT_FIELDS, "expect"),
+    )
+
+
+def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir: Path | None = None,
+                       origins: Mapping[str, str] | None = None) -> Scenario:
+    """Validate a parsed scenario in one pass (declarations, cross-references, limits) and build it."""
+    problems: list[Problem] = []
+    parsed = _parse(data, problems)
+    more, case = check(parsed, base_dir)
+    problems += more
     if problems:
-        raise ScenarioError(source, problems)
-    if plant["model"] == "double-integrator":
-        agents = tuple(Agent(str(k), "", str(k) in plant["leaders"], None, None) for k in range(1, plant["n_agents"] + 1))
+        raise ScenarioError(source, _with_origin(problems, origins or {}))
+    p = parsed
+    if p.plant["model"] == "double-integrator":
+        agents = tuple(Agent(a, "", a in p.plant["leaders"], None, None) for a in p.ids)
     else:
-        agents = tuple(Agent(**a) for a in agent_rows)
-    sc = Scenario(source=source, meta=meta, plant=plant, reference=reference, grid_events=tuple(grid_events),
-                  controller=controller, leader=leader, tracker=tracker, agents=agents, network=network,
-                  link_delays=tuple(link_delays), link_events=tuple(link_events), expect=tuple(expect))
-    problems = check_references(sc, agent_rows, base_dir)
-    if problems:
-        raise ScenarioError(source, problems)
-    return sc
-
+        agents = tuple(Agent(**a) for a in p.agent_rows)
+    ref = p.reference
+    reference = (ReferenceProfile(ref["kind"], ref["t_s"], ref["value"], tuple(ref["times_s"]), tuple(ref["values"]))
+                 if ref is not None else None)
+    return Scenario(
+        source=source, meta=_frozen(p.meta), plant=_frozen(p.plant), reference=reference,
+        grid_events=tuple(_frozen(e) for e in p.grid_events), controller=_frozen(p.controller),
+        leader=_frozen(p.leader), tracker=_frozen(p.tracker), agents=agents, network=_frozen(p.network),
+        link_delays=tuple(_frozen(d) for d in p.link_delays), link_events=tuple(_frozen(e) for e in p.link_events),
+        expect=tuple(_frozen(e) for e in p.expect), case=case)

@@ -1,23 +1,60 @@
-"""Cross-reference checks of a scenario: every key that names an agent, IIDG, bus, line or link must
-name one that exists, and values that depend on each other must agree. All problems at once."""
+"""What a scenario's keys must agree on beyond their own declarations, checked in the same pass.
+
+Every key that names an agent, IIDG, bus, line or link must name one that exists; values that depend
+on each other must agree (periods that are whole numbers of control steps, a toggle no faster than
+the control period, a random graph whose degree can be drawn); and the run must fit in one machine
+(`voltswarm.limits`). The checks run on the tables as parsed: a key that failed its own declaration
+is absent and every check that needs it is skipped, so one pass reports every problem at once.
+"""
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
+from voltswarm import limits
+from voltswarm import network_plan as netp
 from voltswarm.errors import InputError, Problem
+from voltswarm.timebase import is_multiple, steps_ceil, steps_floor
 
 if TYPE_CHECKING:
-    from voltswarm.scenario import Scenario
+    from voltswarm.plant.case import Case
+    from voltswarm.topology.graphs import Graph
+
+Row = Mapping[str, Any]
+Add = Callable[[str, str], None]
 
 
-def _multiple(a: float, b: float) -> bool:
-    r = a / b
-    return abs(r - round(r)) < 1e-9 * max(1.0, r)
+@dataclass(frozen=True)
+class Parsed:
+    """The scenario's tables after their own declarations were checked; a bad key is absent."""
+
+    meta: Row
+    plant: Row
+    reference: Row | None
+    grid_events: Sequence[Row]
+    controller: Row
+    leader: Row
+    tracker: Row
+    agent_rows: Sequence[Row]
+    network: Row
+    link_delays: Sequence[Row]
+    link_events: Sequence[Row]
+    expect: Sequence[Row]
+
+    @property
+    def model(self) -> str | None:
+        return self.plant.get("model")
+
+    @property
+    def ids(self) -> list[str]:
+        if self.model == "double-integrator":
+            return [str(k) for k in range(1, int(self.plant.get("n_agents", 0)) + 1)]
+        return [str(a["id"]) for a in self.agent_rows if "id" in a]
 
 
 def resolve_case_path(case: str, base_dir: Path | None) -> str:
@@ -28,185 +65,312 @@ def resolve_case_path(case: str, base_dir: Path | None) -> str:
     return case
 
 
-def check_references(sc: Scenario, agent_rows: list[dict[str, Any]], base_dir: Path | None) -> list[Problem]:
+def check(p: Parsed, base_dir: Path | None) -> tuple[list[Problem], Case | None]:
+    """Every cross-reference, dependency and limit problem of a parsed scenario, and its case (grid)."""
     problems: list[Problem] = []
-    add = problems.append
-    meta, plant, ctrl, net = sc.meta, sc.plant, sc.controller, sc.network
-    dt = ctrl["control_period_s"]
-    ids = sc.agent_ids
-    known = set(ids)
 
-    # -- plant ---------------------------------------------------------------------------------
-    if sc.grid:
-        if not plant["case"]:
-            add(Problem("plant.case", "the grid plant needs a case: a built-in name (cigre-mv, pogaku-4dg) or a file"))
-        if plant["n_agents"] or plant["leaders"]:
-            add(Problem("plant.n_agents", "n_agents and leaders are for the double-integrator plant; "
-                        "on the grid give [[agents]] with iidg and leader"))
-        if sc.reference is not None:
-            add(Problem("plant.reference", "the grid plant's reference comes from the leader's PI on the pilot "
-                        "voltage ([controller.leader]); remove [plant.reference]"))
-        if not agent_rows:
-            add(Problem("agents", "the grid plant needs at least one [[agents]] table (id, iidg, leader)"))
-        if plant["case"] and not problems:
-            problems += _check_case(sc, base_dir)
-    else:
-        if plant["case"]:
-            add(Problem("plant.case", "the double-integrator plant has no grid case; remove it"))
-        if agent_rows:
-            add(Problem("agents", "the double-integrator plant names its agents by plant.n_agents (ids \"1\"..\"N\") "
-                        "and plant.leaders; remove [[agents]]"))
-        if plant["n_agents"] < 1:
-            add(Problem("plant.n_agents", "must be ≥ 1 for the double-integrator plant"))
-        for k, a in enumerate(plant["leaders"]):
-            if a not in known:
-                add(Problem(f"plant.leaders[{k}]", f"no agent {a!r}; ids are \"1\"..\"{plant['n_agents']}\""))
-        if sc.reference is None:
-            add(Problem("plant.reference", "the double-integrator plant needs [plant.reference] (kind = step or "
-                        "profile)"))
-        elif sc.reference.kind == "profile":
-            r = sc.reference
-            if len(r.times_s) < 1 or len(r.times_s) != len(r.values):
-                add(Problem("plant.reference.values", "profile needs as many values as times_s (at least one)"))
-            elif any(b <= a for a, b in zip(r.times_s, r.times_s[1:], strict=False)):
-                add(Problem("plant.reference.times_s", "must be strictly increasing"))
-        if sc.grid_events:
-            add(Problem("grid_events", "grid events need the grid plant (plant.model = \"grid\")"))
+    def add(key: str, message: str) -> None:
+        problems.append(Problem(key, message))
+
+    case = None
+    if p.model == "grid":
+        _grid_plant(p, add)
+        case = _case(p, base_dir, add)
+    elif p.model == "double-integrator":
+        _double_integrator(p, add)
+    _agents(p, add)
+    _controller(p, add)
+    graph = _graph(p, add)
+    _delays(p, graph, add)
+    _link_events(p, graph, add)
+    _expect(p, add)
+    return problems, case
+
+
+# -- plant ----------------------------------------------------------------------------------------
+
+
+def _grid_plant(p: Parsed, add: Add) -> None:
+    if p.plant.get("case") == "":
+        add("plant.case", "the grid plant needs a case: a built-in name (cigre-mv, pogaku-4dg) or a file")
+    if p.plant.get("n_agents") or p.plant.get("leaders"):
+        add("plant.n_agents", "n_agents and leaders are for the double-integrator plant; "
+            "on the grid give [[agents]] with iidg and leader")
+    if p.reference is not None:
+        add("plant.reference", "the grid plant's reference comes from the leader's PI on the pilot "
+            "voltage ([controller.leader]); remove [plant.reference]")
+    if not p.agent_rows:
+        add("agents", "the grid plant needs at least one [[agents]] table (id, iidg, leader)")
+
+
+def _double_integrator(p: Parsed, add: Add) -> None:
+    if p.plant.get("case"):
+        add("plant.case", "the double-integrator plant has no grid case; remove it")
+    if p.agent_rows:
+        add("agents", "the double-integrator plant names its agents by plant.n_agents (ids \"1\"..\"N\") "
+            "and plant.leaders; remove [[agents]]")
+    if p.plant.get("n_agents") == 0:
+        add("plant.n_agents", "must be ≥ 1 for the double-integrator plant")
+    known = set(p.ids)
+    for k, a in enumerate(p.plant.get("leaders", [])):
+        if "n_agents" in p.plant and a not in known:
+            add(f"plant.leaders[{k}]", f"no agent {a!r}; ids are \"1\"..\"{p.plant['n_agents']}\"")
+    if p.reference is None:
+        add("plant.reference", "the double-integrator plant needs [plant.reference] (kind = step or profile)")
+    elif p.reference.get("kind") == "profile" and {"times_s", "values"} <= set(p.reference):
+        times, values = p.reference["times_s"], p.reference["values"]
+        if len(times) < 1 or len(times) != len(values):
+            add("plant.reference.values", "profile needs as many values as times_s (at least one)")
+        elif any(b <= a for a, b in itertools.pairwise(times)):
+            add("plant.reference.times_s", "must be strictly increasing")
+    if p.grid_events:
+        add("grid_events", "grid events need the grid plant (plant.model = \"grid\")")
+
+
+def _case(p: Parsed, base_dir: Path | None, add: Add) -> Case | None:
+    """Load the case and check every name the scenario takes from it."""
+    from voltswarm.plant.case import load_case
+
+    if not p.plant.get("case"):
+        return None
+    try:
+        case = load_case(resolve_case_path(p.plant["case"], base_dir))
+    except InputError as exc:
+        add("plant.case", str(exc))
+        return None
+    iidgs = {g.name for g in case.iidgs}
+    used: set[str] = set()
+    for k, a in enumerate(p.agent_rows):
+        if "iidg" not in a:
+            continue
+        if a["iidg"] not in iidgs:
+            add(f"agents[{k}].iidg", f"case {case.name!r} has no IIDG {a['iidg']!r}; it has {', '.join(sorted(iidgs))}")
+        elif a["iidg"] in used:
+            add(f"agents[{k}].iidg", f"IIDG {a['iidg']!r} already has an agent")
+        used.add(a["iidg"])
+    _grid_event_names(p, case, add)
+    return case
+
+
+def _grid_event_names(p: Parsed, case: Case, add: Add) -> None:
+    buses = {b.name for b in case.buses}
+    lines = {name for name, *_ in case.branches()}
+    iidgs = {g.name for g in case.iidgs}
+    for k, ev in enumerate(p.grid_events):
+        path, kind = f"grid_events[{k}]", ev.get("kind")
+        if kind in ("load_step", "load_off"):
+            if "bus" in ev and ev["bus"] not in buses:
+                add(f"{path}.bus", f"case {case.name!r} has no bus {ev['bus']!r}")
+            if ev.get("s_mva", 1.0) <= 0:
+                add(f"{path}.s_mva", "a load step needs s_mva > 0")
+        elif kind in ("line_trip", "line_reclose") and "line" in ev and ev["line"] not in lines:
+            add(f"{path}.line", f"case {case.name!r} has no line {ev['line']!r}")
+        elif kind == "iidg_trip" and "iidg" in ev and ev["iidg"] not in iidgs:
+            add(f"{path}.iidg", f"case {case.name!r} has no IIDG {ev['iidg']!r}")
+
+
+def _agents(p: Parsed, add: Add) -> None:
     seen: set[str] = set()
-    for k, a in enumerate(agent_rows):
-        if a["id"] in seen:
-            add(Problem(f"agents[{k}].id", f"duplicate agent id {a['id']!r}"))
-        seen.add(a["id"])
-    if ids and not any(a.leader for a in sc.agents):
-        where = "agents" if sc.grid else "plant.leaders"
-        add(Problem(where, "no agent is a leader: at least one agent must see the reference (leader = true)"))
+    for k, a in enumerate(p.agent_rows):
+        if "id" in a and a["id"] in seen:
+            add(f"agents[{k}].id", f"duplicate agent id {a['id']!r}")
+        seen.add(a.get("id", ""))
+    if p.model == "grid" and p.agent_rows and all("leader" in a for a in p.agent_rows) \
+            and not any(a["leader"] for a in p.agent_rows):
+        add("agents", "no agent is a leader: at least one agent must see the reference (leader = true)")
+    if p.model == "double-integrator" and p.plant.get("leaders") == []:
+        add("plant.leaders", "no agent is a leader: at least one agent must see the reference")
 
-    # -- controller -------------------------------------------------------------------------------
+
+# -- controller and run length --------------------------------------------------------------------
+
+
+def _controller(p: Parsed, add: Add) -> None:
+    _gain(p.controller, add)
+    lead = p.leader
+    if {"out_min", "out_max"} <= set(lead) and lead["out_min"] >= lead["out_max"]:
+        add("controller.leader.out_min", "must be smaller than out_max")
+    ctrl, meta = p.controller, p.meta
+    dt, duration = ctrl.get("control_period_s"), meta.get("duration_s")
+    if dt is None or duration is None:
+        return
+    for key, period in (("controller.comm_period_s", ctrl.get("comm_period_s")),
+                        ("scenario.trace_period_s", meta.get("trace_period_s"))):
+        if period is not None and not is_multiple(period, dt):
+            add(key, f"must be a whole multiple of control_period_s = {dt:g} s")
+    if ctrl.get("activation_s", 0.0) >= duration:
+        add("controller.activation_s", f"must be before the end of the run (duration_s = {duration:g})")
+    if dt > duration:
+        add("controller.control_period_s", "is longer than the whole run")
+    steps = duration / dt
+    if steps > limits.MAX_STEPS:
+        add("scenario.duration_s", f"duration_s / control_period_s = {steps:.3g} control steps; one run holds at most "
+            f"{limits.MAX_STEPS} (2³¹ − 1): shorten duration_s or lengthen controller.control_period_s")
+
+
+def _gain(ctrl: Row, add: Add) -> None:
+    """K or M must be an LQR design of the double integrator (eq. 30)."""
     from voltswarm.agents.riccati import M_from_gain, solve_are
 
-    if ctrl["m"]:
+    if ctrl.get("m"):
         m = ctrl["m"]
         if len(m) != 3:
-            add(Problem("controller.m", "give M as [m11, m12, m22]"))
-        else:
-            try:
-                solve_are([[m[0], m[1]], [m[1], m[2]]])
-            except (ValueError, np.linalg.LinAlgError) as exc:
-                add(Problem("controller.m", f"not a valid M: {exc}"))
-    elif len(ctrl["gain"]) != 2:
-        add(Problem("controller.gain", "give K as [k1, k2]"))
-    else:
+            add("controller.m", "give M as [m11, m12, m22]")
+            return
+        try:
+            solve_are([[m[0], m[1]], [m[1], m[2]]])
+        except ValueError as exc:
+            add("controller.m", f"not a valid M: {exc}")
+    elif "gain" in ctrl and "m" in ctrl:
+        if len(ctrl["gain"]) != 2:
+            add("controller.gain", "give K as [k1, k2]")
+            return
         try:
             M_from_gain(*ctrl["gain"])
         except ValueError as exc:
-            add(Problem("controller.gain", str(exc)))
-    if not _multiple(ctrl["comm_period_s"], dt):
-        add(Problem("controller.comm_period_s", f"must be a whole multiple of control_period_s = {dt:g} s"))
-    if not _multiple(meta["trace_period_s"], dt):
-        add(Problem("scenario.trace_period_s", f"must be a whole multiple of control_period_s = {dt:g} s"))
-    if ctrl["activation_s"] >= meta["duration_s"]:
-        add(Problem("controller.activation_s", f"must be before the end of the run (duration_s = {meta['duration_s']:g})"))
-    if dt > meta["duration_s"]:
-        add(Problem("controller.control_period_s", "is longer than the whole run"))
-    if sc.leader["out_min"] >= sc.leader["out_max"]:
-        add(Problem("controller.leader.out_min", "must be smaller than out_max"))
+            add("controller.gain", str(exc))
 
-    # -- network ----------------------------------------------------------------------------------
-    from voltswarm.comm import build_graph
 
-    graph = None
+# -- network --------------------------------------------------------------------------------------
+
+
+def _graph(p: Parsed, add: Add) -> Graph | None:
+    """The base graph, if it can and may be built; problems with it are named by their key."""
+    net, ids = p.network, p.ids
+    if "graph" not in net or not ids or (p.model == "double-integrator" and "n_agents" not in p.plant):
+        return None
+    n = len(ids)
+    if net["graph"] == "random" and "mean_degree" in net:
+        target = round(net["mean_degree"] * n / 2)
+        if n > 1 and not n - 1 <= target <= n * (n - 1) // 2:
+            add("network.mean_degree", f"{net['mean_degree']:g} cannot be drawn for a connected graph of {n} agents: "
+                f"it must lie in [{2 * (n - 1) / n:g}, {n - 1}]")
+            return None
+    if "mean_degree" not in net and net["graph"] == "random":
+        return None
+    edges = netp.edge_count(net, n)
+    if edges > limits.MAX_LINKS:
+        add("network.graph", f"a {net['graph']} graph of {n} agents has {edges} links; one run holds at most "
+            f"{limits.MAX_LINKS}: use a sparser graph (random with a small mean_degree)")
+        return None
     try:
-        graph = build_graph(sc)
+        return netp.build_graph(net, ids, int(p.meta.get("seed", 0)))
     except ValueError as exc:
-        key = "network.edges" if net["graph"] == "edges" else "network.graph"
-        add(Problem(key, str(exc)))
-    if net["delay_max_s"] and net["delay_max_s"] < net["delay_s"]:
-        add(Problem("network.delay_max_s", "must be ≥ delay_s (or 0 for a uniform delay)"))
-    edges = set(graph.edge_ids()) if graph is not None else set()
+        add("network.edges" if net["graph"] == "edges" else "network.graph", str(exc))
+        return None
 
-    def link_ok(path: str, link: list[str]) -> None:
-        if len(link) != 2:
-            add(Problem(path, "a link is [a, b], two agent ids"))
+
+def _link_ok(path: str, link: list[str], ids: list[str], graph: Graph | None, add: Add) -> None:
+    if len(link) != 2:
+        add(path, "a link is [a, b], two agent ids")
+        return
+    for a in link:
+        if a not in ids:
+            add(path, f"no agent {a!r} (agents: {', '.join(ids[:8])}{' ...' if len(ids) > 8 else ''})")
             return
-        for a in link:
-            if a not in known:
-                add(Problem(path, f"no agent {a!r} (agents: {', '.join(ids[:8])}{' ...' if len(ids) > 8 else ''})"))
-                return
-        if graph is not None and (link[0], link[1]) not in edges and (link[1], link[0]) not in edges:
-            add(Problem(path, f"{link[0]}–{link[1]} is not a link of the {net['graph']} graph"))
+    if graph is not None and not ({(link[0], link[1]), (link[1], link[0])} & set(graph.edge_ids())):
+        add(path, f"{link[0]}–{link[1]} is not a link of the communication graph")
 
-    for k, d in enumerate(sc.link_delays):
-        link_ok(f"network.delay[{k}].link", d["link"])
-    for k, ev in enumerate(sc.link_events):
-        path = f"network.events[{k}]"
-        kind = ev["kind"]
-        if kind in ("toggle", "link_down"):
-            link_ok(f"{path}.link", ev["link"])
-        if kind == "toggle" and ev["period_s"] <= 0:
-            add(Problem(f"{path}.period_s", "toggle needs period_s > 0"))
-        if kind == "agent_down" and ev["agent"] not in known:
-            add(Problem(f"{path}.agent", f"no agent {ev['agent']!r}"))
-        if kind in ("link_down", "agent_down") and ev["up_s"] and ev["up_s"] <= ev["t_s"]:
-            add(Problem(f"{path}.up_s", "must be after t_s (or 0 for never)"))
-        if kind.startswith("random") and not (0 < ev["dwell_min_s"] <= ev["dwell_max_s"]):
-            add(Problem(f"{path}.dwell_min_s", "random switching needs 0 < dwell_min_s ≤ dwell_max_s"))
 
-    # -- expectations -----------------------------------------------------------------------------
-    for k, ex in enumerate(sc.expect):
-        path = f"expect[{k}]"
-        kind = ex["kind"]
-        if kind in ("band",) and not sc.grid:
-            add(Problem(f"{path}.kind", "band checks the pilot voltage: grid plant only (use metric on the "
-                        "double-integrator)"))
-        if kind == "band" and ex["after_s"] >= meta["duration_s"]:
-            add(Problem(f"{path}.after_s", "must be before the end of the run"))
-        if kind == "ratio":
-            for key in ("a", "b"):
-                if ex[key] not in known:
-                    add(Problem(f"{path}.{key}", f"ratio needs an agent id, got {ex[key]!r}"))
+def _delays(p: Parsed, graph: Graph | None, add: Add) -> None:
+    net, ids = p.network, p.ids
+    if {"delay_s", "delay_max_s"} <= set(net) and net["delay_max_s"] and net["delay_max_s"] < net["delay_s"]:
+        add("network.delay_max_s", "must be ≥ delay_s (or 0 for a uniform delay)")
+    for k, d in enumerate(p.link_delays):
+        if "link" in d:
+            _link_ok(f"network.delay[{k}].link", d["link"], ids, graph, add)
+    dt = p.controller.get("control_period_s")
+    if dt is None or not {"delay_s", "delay_max_s"} <= set(net) or not all("delay_s" in d for d in p.link_delays):
+        return
+    longest = netp.max_delay_s(net, p.link_delays)
+    depth = 1 << steps_ceil(longest, dt).bit_length()
+    need = depth * max(1, len(ids)) * 2 * 8
+    if need > limits.MAX_DELAY_BUFFER_BYTES:
+        add("network.delay_s", f"a delay of {longest:g} s is {steps_ceil(longest, dt)} control steps; with {len(ids)} "
+            f"agents the states in flight need {need / 2**20:.0f} MiB, more than the {limits.MAX_DELAY_BUFFER_BYTES >> 20} "
+            "MiB limit: shorten the delays or lengthen controller.control_period_s")
+
+
+def _link_events(p: Parsed, graph: Graph | None, add: Add) -> None:
+    ids, dt = p.ids, p.controller.get("control_period_s")
+    n_links = graph.m if graph is not None else 0
+    total = 0.0
+    graph_intervals: list[tuple[float, float, int]] = []
+    for k, ev in enumerate(p.link_events):
+        path, kind = f"network.events[{k}]", ev.get("kind")
+        if kind in ("toggle", "link_down") and "link" in ev:
+            _link_ok(f"{path}.link", ev["link"], ids, graph, add)
+        if kind == "agent_down" and "agent" in ev and ev["agent"] not in ids:
+            add(f"{path}.agent", f"no agent {ev['agent']!r}")
+        if ev.get("up_s", 0.0) and "t_s" in ev and ev["up_s"] <= ev["t_s"]:
+            add(f"{path}.up_s", "must be after t_s (or 0 for never)")
+        if kind == "toggle":
+            _toggle(path, ev, dt, add)
+        if kind in ("random_links", "random_graph"):
+            _random(path, ev, dt, len(ids), add)
+        if kind == "random_graph" and {"t_s", "up_s"} <= set(ev):
+            graph_intervals.append((ev["t_s"], ev["up_s"] or math.inf, k))
+        if "duration_s" in p.meta and {"kind", "t_s", "up_s", "period_s", "dwell_min_s", "mean_degree"} <= set(ev):
+            family = round(ev["mean_degree"] * len(ids) / 2) if kind == "random_graph" else 0
+            total += netp.transition_estimate(ev, n_links + family, p.meta["duration_s"])
+    graph_intervals.sort()
+    for (_, end0, k0), (start1, _, k1) in itertools.pairwise(graph_intervals):
+        if start1 < end0:
+            add(f"network.events[{k1}].t_s", f"random_graph switching overlaps network.events[{k0}]; make them disjoint")
+    if total > limits.MAX_TRANSITIONS:
+        add("network.events", f"the link events switch links about {total:.3g} times over the run; one run holds at most "
+            f"{limits.MAX_TRANSITIONS:.3g}: lengthen the dwell times or periods, or shorten scenario.duration_s")
+
+
+def _toggle(path: str, ev: Row, dt: float | None, add: Add) -> None:
+    period = ev.get("period_s")
+    if period is None:
+        return
+    if period <= 0:
+        add(f"{path}.period_s", "toggle needs period_s > 0")
+    elif dt is not None and steps_floor(period, dt) < 1:
+        add(f"{path}.period_s", f"{period:g} s is shorter than one control period ({dt:g} s): the link cannot change "
+            "state that often; use period_s ≥ control_period_s")
+
+
+def _random(path: str, ev: Row, dt: float | None, n: int, add: Add) -> None:
+    lo, hi = ev.get("dwell_min_s"), ev.get("dwell_max_s")
+    if lo is not None and hi is not None:
+        if not 0 < lo <= hi:
+            add(f"{path}.dwell_min_s", "random switching needs 0 < dwell_min_s ≤ dwell_max_s")
+        elif dt is not None and max(1, steps_ceil(lo, dt)) > steps_floor(hi, dt):
+            add(f"{path}.dwell_max_s", f"[{lo:g}, {hi:g}] s holds no whole number of control periods of {dt:g} s; "
+                "widen the dwell range")
+    if ev.get("kind") == "random_graph" and "mean_degree" in ev and n > 1:
+        target = round(ev["mean_degree"] * n / 2)
+        if not n - 1 <= target <= n * (n - 1) // 2:
+            add(f"{path}.mean_degree", f"{ev['mean_degree']:g} cannot be drawn for a connected graph of {n} agents: "
+                f"it must lie in [{2 * (n - 1) / n:g}, {n - 1}]")
+
+
+# -- expectations ---------------------------------------------------------------------------------
+
+
+def _expect(p: Parsed, add: Add) -> None:
+    ids = set(p.ids)
+    duration = p.meta.get("duration_s")
+    for k, ex in enumerate(p.expect):
+        path, kind = f"expect[{k}]", ex.get("kind")
+        if kind == "band" and p.model == "double-integrator":
+            add(f"{path}.kind", "band checks the pilot voltage: grid plant only (use metric on the double-integrator)")
+        if kind == "band" and duration is not None and ex.get("after_s", 0.0) >= duration:
+            add(f"{path}.after_s", "must be before the end of the run")
+        names = {"ratio": ("a", "b"), "excluded": ("agent",)}.get(kind or "", ())
+        for key in names:
+            if key in ex and ex[key] not in ids:
+                add(f"{path}.{key}", f"{kind} needs an agent id, got {ex[key]!r}")
         if kind == "spread":
-            for j, a in enumerate(ex["agents"]):
-                if a not in known:
-                    add(Problem(f"{path}.agents[{j}]", f"no agent {a!r}"))
-        if kind == "excluded" and ex["agent"] not in known:
-            add(Problem(f"{path}.agent", f"excluded needs an agent id, got {ex['agent']!r}"))
-        if kind == "metric" and not ex["metric"]:
-            add(Problem(f"{path}.metric", "metric needs the name of a summary metric"))
-        if kind in ("metric",) and math.isinf(ex["min"]) and math.isinf(ex["max"]):
-            add(Problem(f"{path}.max", "give min, max or both"))
-        if kind in ("spread", "rho_bounded") and math.isinf(ex["max"]):
-            add(Problem(f"{path}.max", f"{kind} needs max"))
-    return problems
-
-
-def _check_case(sc: Scenario, base_dir: Path | None) -> list[Problem]:
-    from voltswarm.plant.case import load_case
-
-    problems: list[Problem] = []
-    try:
-        case = load_case(resolve_case_path(sc.plant["case"], base_dir))
-    except InputError as exc:
-        return [Problem("plant.case", str(exc))]
-    iidgs = {g.name for g in case.iidgs}
-    buses = {b.name for b in case.buses}
-    lines = {name for name, *_ in case.branches()}
-    used: set[str] = set()
-    for k, a in enumerate(sc.agents):
-        if a.iidg not in iidgs:
-            problems.append(Problem(f"agents[{k}].iidg", f"case {case.name!r} has no IIDG {a.iidg!r}; it has "
-                                    f"{', '.join(sorted(iidgs))}"))
-        elif a.iidg in used:
-            problems.append(Problem(f"agents[{k}].iidg", f"IIDG {a.iidg!r} already has an agent"))
-        used.add(a.iidg)
-    for k, ev in enumerate(sc.grid_events):
-        path = f"grid_events[{k}]"
-        if ev["kind"] in ("load_step", "load_off"):
-            if ev["bus"] not in buses:
-                problems.append(Problem(f"{path}.bus", f"case {case.name!r} has no bus {ev['bus']!r}"))
-            if ev["s_mva"] <= 0:
-                problems.append(Problem(f"{path}.s_mva", "a load step needs s_mva > 0"))
-        elif ev["kind"] in ("line_trip", "line_reclose") and ev["line"] not in lines:
-            problems.append(Problem(f"{path}.line", f"case {case.name!r} has no line {ev['line']!r}"))
-        elif ev["kind"] == "iidg_trip" and ev["iidg"] not in iidgs:
-            problems.append(Problem(f"{path}.iidg", f"case {case.name!r} has no IIDG {ev['iidg']!r}"))
-    return problems
+            for j, a in enumerate(ex.get("agents", [])):
+                if a not in ids:
+                    add(f"{path}.agents[{j}]", f"no agent {a!r}")
+        if kind == "metric" and ex.get("metric") == "":
+            add(f"{path}.metric", "metric needs the name of a summary metric")
+        if kind == "metric" and math.isinf(ex.get("min", 0.0)) and math.isinf(ex.get("max", 0.0)):
+            add(f"{path}.max", "give min, max or both")
+        if kind in ("spread", "rho_bounded") and math.isinf(ex.get("max", 0.0)):
+            add(f"{path}.max", f"{kind} needs max")

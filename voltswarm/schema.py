@@ -51,7 +51,7 @@ class Field:
             return ", ".join(repr(c) for c in self.choices)
         lo = "" if self.lo is None else f"{'>' if self.lo_open else '≥'} {self.lo:g}"
         hi = "" if self.hi is None else f"{'<' if self.hi_open else '≤'} {self.hi:g}"
-        return ", ".join(p for p in (lo, hi) if p)
+        return " and ".join(p for p in (lo, hi) if p)
 
 
 def _type_ok(kind: Any, value: Any) -> bool:
@@ -84,11 +84,33 @@ def _kind_name(kind: Any) -> str:
 def _range_problem(f: Field, value: float) -> str | None:
     if not math.isfinite(value):
         return f"must be a finite number, got {value!r}"
+    unit = f" {f.unit}" if f.unit and f.unit != "%" else f.unit
     if f.lo is not None and (value < f.lo or (f.lo_open and value == f.lo)):
-        return f"must be {f.range_text()}, got {value!r}"
+        return f"must be {f.range_text()}{unit}, got {value:g}"
     if f.hi is not None and (value > f.hi or (f.hi_open and value == f.hi)):
-        return f"must be {f.range_text()}, got {value!r}"
+        return f"must be {f.range_text()}{unit}, got {value:g}"
     return None
+
+
+def _value(f: Field, value: Any) -> tuple[Any, str | None]:
+    """(the checked value, None) or (None, what is wrong with it)."""
+    if not _type_ok(f.kind, value):
+        return None, f"must be {_kind_name(f.kind)}, got {value!r}"
+    if f.kind is float:
+        value = float(value)
+    if f.kind in (float, int):
+        msg = _range_problem(f, value)
+        if msg:
+            return None, msg
+    if f.kind == "list[float]":
+        value = [float(v) for v in value]
+        bad = [m for m in (_range_problem(f, v) for v in value) if m]
+        if bad:
+            return None, "every element " + bad[0]
+    if f.choices and value not in f.choices:
+        return None, f"must be one of {f.range_text()}, got {value!r}"
+    msg = f.check(value) if f.check is not None else None
+    return (None, msg) if msg else (value, None)
 
 
 def check_table(
@@ -116,32 +138,11 @@ def check_table(
             else:
                 out[f.name] = f.default
             continue
-        value = table[f.name]
-        if not _type_ok(f.kind, value):
-            problems.append(Problem(where, f"must be {_kind_name(f.kind)}, got {value!r}"))
-            continue
-        if f.kind is float:
-            value = float(value)
-        if f.kind in (float, int):
-            msg = _range_problem(f, value)
-            if msg:
-                problems.append(Problem(where, msg))
-                continue
-        if f.kind == "list[float]":
-            value = [float(v) for v in value]
-            bad = [m for m in (_range_problem(f, v) for v in value) if m]
-            if bad:
-                problems.append(Problem(where, "every element " + bad[0]))
-                continue
-        if f.choices and value not in f.choices:
-            problems.append(Problem(where, f"must be one of {f.range_text()}, got {value!r}"))
-            continue
-        if f.check is not None:
-            msg = f.check(value)
-            if msg:
-                problems.append(Problem(where, msg))
-                continue
-        out[f.name] = value
+        value, problem = _value(f, table[f.name])
+        if problem:
+            problems.append(Problem(where, problem))
+        else:
+            out[f.name] = value
     return out
 
 
@@ -174,5 +175,6 @@ def reference_markdown(title: str, fields: Sequence[Field]) -> str:
     for f in fields:
         default = "required" if f.default is REQUIRED else f"`{f.default!r}`"
         kind = f.kind.__name__ if isinstance(f.kind, type) else f.kind
-        rows.append(f"| `{f.name}` | {kind} | {f.unit or '–'} | {f.range_text() or '–'} | {default} | {f.doc} |")
+        doc = f.doc.replace("|", "\\|")
+        rows.append(f"| `{f.name}` | {kind} | {f.unit or '–'} | {f.range_text() or '–'} | {default} | {doc} |")
     return "\n".join(rows) + "\n"

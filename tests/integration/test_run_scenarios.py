@@ -5,8 +5,10 @@ from __future__ import annotations
 import csv
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -149,27 +151,145 @@ def test_missing_file_and_bad_option(tmp_path: Path):
     assert res.returncode == 2 and "KEY=VALUE" in res.stderr
 
 
-@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
-def test_a_stopped_run_keeps_what_it_recorded(sig: str, tmp_path: Path):
-    """SIGTERM or Ctrl-C mid-run: exit 3, summary.json says so, trace.csv has the rows up to the stop."""
-    import signal
-    import time
-
-    proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "run", str(ROOT / "scenarios/di-100.toml"),
-                             "--out", str(tmp_path), "--set", "scenario.duration_s=500", "-q"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+def _stopped_run(tmp_path: Path, sig: int, after_s: float, scenario: str = "paper-s2.toml",
+                 duration: str = "100") -> tuple[subprocess.CompletedProcess[str], float]:
+    """Start a long run as a user would from a shell (SIGINT delivered as by Ctrl-C) and signal it."""
+    start = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "run", str(ROOT / "scenarios" / scenario),
+                             "--out", str(tmp_path), "--set", f"scenario.duration_s={duration}"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
-        time.sleep(4.0)
-        proc.send_signal(getattr(signal, sig))
-        _, err = proc.communicate(timeout=60)
+        time.sleep(after_s)
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == 3, err
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err), time.perf_counter() - start
+
+
+@pytest.mark.parametrize(("sig", "after_s"), [(signal.SIGINT, 1.0), (signal.SIGINT, 1.5), (signal.SIGINT, 2.0),
+                                              (signal.SIGTERM, 2.0)], ids=["int-1.0", "int-1.5", "int-2.0", "term-2.0"])
+def test_a_stopped_run_keeps_what_it_recorded(sig: int, after_s: float, tmp_path: Path):
+    """Ctrl-C or SIGTERM early in a long paper-s2 run: exit 3, summary.json says completed false with the
+    planned and reached times, the expectations it could not decide are 'not judged', trace.csv holds every
+    row up to the stop. 130 is right only if the signal came before the run started (then it says so)."""
+    res, _ = _stopped_run(tmp_path, sig, after_s)
+    if res.returncode == 130:
+        assert "before the run started" in res.stderr, res.stderr
+        return
+    assert res.returncode == 3, res.stdout + res.stderr
+    assert "Traceback" not in res.stderr
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary["completed"] is False and 0 < summary["sim_s"] < 500
+    assert summary["completed"] is False and summary["stop"] == "interrupted"
+    assert summary["planned_s"] == pytest.approx(100.0) and 0 <= summary["sim_s"] < 100
+    assert summary["expect"] and {e["status"] for e in summary["expect"]} <= {"not judged", "failed"}
+    assert all(e["passed"] is None for e in summary["expect"] if e["status"] == "not judged")
+    with (tmp_path / "trace.csv").open() as fh:
+        rows = list(csv.reader(fh))
+    assert rows[0][:3] == ["t", "v_pilot_pu", "dq_ref"] and all(len(r) == len(rows[0]) for r in rows)
+    if summary["sim_s"] > 0:
+        assert float(rows[-1][0]) == pytest.approx(summary["sim_s"])
+    assert f"INTERRUPTED at t = {summary['sim_s']:.3f} of 100.000 s" in res.stdout
+
+
+def test_a_run_killed_outright_still_leaves_a_readable_summary_and_trace(tmp_path: Path):
+    """SIGKILL gives no chance to finish: what was flushed (every simulated second) stays readable."""
+    res, _ = _stopped_run(tmp_path, signal.SIGKILL, 6.0, "di-ring.toml", "3600")
+    assert res.returncode == -signal.SIGKILL
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["stop"] == "running" and summary["completed"] is False and summary["sim_s"] >= 1.0
     rows = (tmp_path / "trace.csv").read_text().splitlines()
-    assert len(rows) > 10 and float(rows[-1].split(",")[0]) == pytest.approx(summary["sim_s"], abs=0.021)
+    assert all(len(r.split(",")) == len(rows[0].split(",")) for r in rows)
+    assert float(rows[-1].split(",")[0]) >= summary["sim_s"]
+
+
+UNBOUNDED = [
+    ("di-100.toml", "plant.n_agents=1000000000", "plant.n_agents"),
+    ("di-100.toml", "plant.n_agents=100000", "plant.n_agents"),
+    ("di-100.toml", "network.graph=complete", None),  # 100 agents: fine, checked below with 10 000
+    ("paper-s2.toml", "scenario.duration_s=1e15", "scenario.duration_s"),
+    ("paper-s2.toml", "controller.control_period_s=1e-300", "controller.control_period_s"),
+    ("paper-s2.toml", "network.delay_s=1e9", "network.delay_s"),
+    ("di-100.toml", "network.mean_degree=150", "network.mean_degree"),
+    ("paper-s2.toml", "network.events.0.period_s=0.0002", "network.events[0].period_s"),
+]
+
+
+@pytest.mark.parametrize(("scenario", "edit", "key"), [u for u in UNBOUNDED if u[2]], ids=[u[1] for u in UNBOUNDED if u[2]])
+def test_what_one_machine_cannot_run_exits_2_at_once_naming_the_key(scenario: str, edit: str, key: str, tmp_path: Path):
+    """Under a 4 GB address-space limit, within 5 s, without a traceback, and before anything is written."""
+    cmd = [sys.executable, "-m", "voltswarm.cli", "run", str(ROOT / "scenarios" / scenario), "--out",
+           str(tmp_path / "o"), "--set", edit]
+    start = time.perf_counter()
+    res = subprocess.run(["bash", "-c", 'ulimit -v 4000000 && exec "$@"', "run", *cmd], capture_output=True, text=True,
+                         timeout=60)
+    elapsed = time.perf_counter() - start
+    assert res.returncode == 2, res.stdout + res.stderr
+    assert key in res.stderr and f"--set {edit}" in res.stderr and "Traceback" not in res.stderr
+    assert elapsed < 5.0
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_complete_graph_of_ten_thousand_agents_is_refused_by_its_link_count(tmp_path: Path):
+    res = run(str(ROOT / "scenarios/di-100.toml"), "--out", str(tmp_path), "--set", "plant.n_agents=10000",
+              "--set", "network.graph=complete")
+    assert res.returncode == 2 and "network.graph" in res.stderr and "49995000 links" in res.stderr
+
+
+@pytest.mark.slow
+def test_memory_does_not_grow_with_the_duration(tmp_path: Path):
+    """A 1-hour double-integrator run of 4 agents (a trace row every 50 ms step, 72 000 rows) stays under
+    300 MB resident, and within 20 MB of a 6-minute run of the same scenario."""
+    peak = {}
+    for hours in (0.1, 1.0):
+        code = (
+            "import sys\n"
+            "from voltswarm.cli import main\n"
+            f"rc = main(['run', {str(ROOT / 'scenarios/di-ring.toml')!r}, '--out', {str(tmp_path / str(hours))!r}, '-q',"
+            f" '--set', 'scenario.duration_s={hours * 3600}', '--set', 'controller.control_period_s=0.05',"
+            " '--set', 'controller.comm_period_s=0.05', '--set', 'scenario.trace_period_s=0.05',"
+            " '--set', 'expect=[]'])\n"
+            # VmHWM: this process's peak resident set (ru_maxrss would carry over the forking parent's)
+            "print(next(ln.split()[1] for ln in open('/proc/self/status') if ln.startswith('VmHWM')))\n"
+            "sys.exit(rc)\n"
+        )
+        res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+        assert res.returncode == 0, res.stdout + res.stderr
+        peak[hours] = int(res.stdout.split()[-1]) / 1024  # kB → MiB
+        rows = sum(1 for _ in (tmp_path / str(hours) / "trace.csv").open())
+        assert rows == round(hours * 3600 / 0.05) + 2
+    assert peak[1.0] < 300, peak
+    assert peak[1.0] - peak[0.1] < 20, peak
+
+
+def test_input_messages_read_as_a_person_would(tmp_path: Path):
+    """A --set value is blamed on the --set, a directory is called a directory, validate --help has no %%."""
+    res = run(str(ROOT / "scenarios/paper-s2.toml"), "--out", str(tmp_path), "--set", "controller.law=magic")
+    assert res.returncode == 2 and "--set controller.law=magic (controller.law): must be one of" in res.stderr
+    res = run(str(ROOT / "scenarios"), "--out", str(tmp_path))
+    assert res.returncode == 2 and "is a directory" in res.stderr and "paper-s2.toml" in res.stderr
+    res = subprocess.run([sys.executable, "-m", "voltswarm.cli", "validate", "--help"], capture_output=True, text=True)
+    assert "0.1 % / 0.1 degrees" in res.stdout and "%%" not in res.stdout
+
+
+@pytest.mark.slow
+def test_the_help_example_works(tmp_path: Path):
+    from voltswarm.runcmd import EXAMPLE
+
+    res = run(str(ROOT / "scenarios/paper-s2.toml"), "--out", str(tmp_path), *EXAMPLE.split())
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_expectation_lines_are_sentences_with_units(tmp_path: Path):
+    res = run(str(ROOT / "scenarios/paper-s4.toml"), "--out", str(tmp_path), "--set", "scenario.duration_s=3.0")
+    lines = [ln for ln in res.stdout.splitlines() if ln.startswith("  [")]
+    assert lines and all("limit" in ln or "consensus" in ln or "diverge" in ln for ln in lines), res.stdout
+    text = "\n".join(lines)
+    for raw in ("(limit [", "False (limit False)", "{'in_consensus'", "0000000"):
+        assert raw not in text, text
+    assert "%" in text and "agent 3 is out of the consensus" in text
 
 
 def test_a_users_own_case_file_next_to_the_scenario(tmp_path: Path):

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import tomllib
 from pathlib import Path
 
 import pytest
 
 from voltswarm.errors import CaseError
-from voltswarm.plant.case import CASES_DIR, case_from_dict, load_case, save_case
+from voltswarm.plant.case import CASES_DIR, builtin_cases, case_from_dict, load_case, save_case
 
 
 def _data(name: str = "pogaku-4dg") -> dict:
@@ -21,6 +22,18 @@ def test_builtin_cases_load(cigre, pogaku):
     assert len(pogaku.iidgs) == 4 and {g.current_loop for g in pogaku.iidgs} == {"pi"}
     # every deviation from the source is written down in the case file
     assert len(cigre.notes) >= 8 and any("12.47" in n for n in cigre.notes)
+
+
+def test_the_eight_iidg_test_case_is_cigre_mv_with_four_more_iidgs(cigre):
+    case = load_case(Path(__file__).parents[1] / "data" / "cigre-mv-8iidg.toml")
+    assert case.name == "cigre-mv-8iidg" and case.name not in builtin_cases()
+    assert case.buses == cigre.buses and case.lines == cigre.lines and case.loads == cigre.loads
+    assert case.iidgs[:4] == cigre.iidgs and case.pilot_bus == cigre.pilot_bus
+    assert [g.bus for g in case.iidgs[4:]] == ["Bus 3", "Bus 6", "Bus 9", "Bus 10"]
+    for g in case.iidgs[4:]:  # the same kind of IIDG, with its own transformer as coupling impedance
+        assert dataclasses.replace(g, name="IIDG1", bus="Bus 2") == cigre.iidgs[0]
+    assert case.notes[: len(cigre.notes)] == cigre.notes
+    assert sum("Deviation from cigre-mv" in n for n in case.notes) == 3
 
 
 def test_save_and_load_round_trip(tmp_path: Path, cigre):
@@ -95,8 +108,6 @@ def test_cigre_lines_match_pandapower_benchmark(cigre):
 
 def test_from_pandapower_rebuilds_the_builtin_case(cigre):
     """The built-in case is what from_pandapower makes of pandapower's benchmark, islanded."""
-    import dataclasses
-
     import pandapower.networks as pn
 
     from voltswarm.plant.pandapower_io import from_pandapower

@@ -5,16 +5,20 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from voltswarm.errors import RunError
 from voltswarm.plant import model as mdl
-from voltswarm.plant.case import Case
+from voltswarm.plant.case import Case, Load, load_case
 from voltswarm.plant.events import IidgTrip, LineSwitch, LoadStep
 from voltswarm.plant.simulator import Plant
+from voltswarm.plant.steady import polish
 
 DT = 1e-3
+CIGRE_8 = Path(__file__).parents[1] / "data" / "cigre-mv-8iidg.toml"
 
 
 @pytest.fixture(scope="module")
@@ -35,45 +39,59 @@ def test_droop_laws_hold_at_steady_state(cigre_plant: Plant, cigre: Case):
     assert np.allclose(m.p_w, m.p_inst, rtol=1e-9) and np.allclose(m.q_var, m.q_inst, rtol=1e-9)
 
 
+def _at_frequency(x_ohm: float, ratio: float) -> float:
+    """A reactance given at f_hz, at ratio·ω0: inductive ∝ ω, capacitive ∝ 1/ω."""
+    return x_ohm * ratio if x_ohm > 0 else x_ohm / ratio
+
+
 @pytest.mark.parametrize("name", ["cigre", "pogaku"])
 def test_power_balance_at_steady_state(name: str, request):
-    """Generation = loads + line losses + coupling losses, recomputed from the case data and the
-    plant's measured bus voltages (not from the plant's internals)."""
+    """Generation = loads + line losses + coupling losses, recomputed in SI from the case data at the
+    measured frequency and the plant's measured bus voltages (not from the plant's internals)."""
     case: Case = request.getfixturevalue(name)
-    plant = Plant(case)
-    m = plant.advance(DT)
-    s_base = case.s_base_mva * 1e6
-    v = m.v_bus  # pu
+    m = Plant(case).advance(DT)
+    w = float(m.omega[0])
+    ratio = w / case.w0
     idx = {b.name: k for k, b in enumerate(case.buses)}
-    p_load = sum(ld.p_mw * 1e6 * abs(v[idx[ld.bus]]) ** 2 for ld in case.loads if ld.in_service)
-    q_load = sum(ld.q_mvar * 1e6 * abs(v[idx[ld.bus]]) ** 2 for ld in case.loads if ld.in_service)
-    p_line = q_line = 0.0
+    v_ll = {b.name: m.v_bus[k] * b.vn_kv * 1e3 for k, b in enumerate(case.buses)}  # LL volts
+    s_load = 0j
+    for ld in case.loads:
+        if ld.in_service:  # the series impedance that draws P + jQ at vn_kv and f_hz, at the measured frequency
+            z0 = (case.buses[idx[ld.bus]].vn_kv * 1e3) ** 2 / complex(ld.p_mw, -ld.q_mvar) / 1e6
+            s_load += abs(v_ll[ld.bus]) ** 2 / np.conj(complex(z0.real, _at_frequency(z0.imag, ratio)))
+    s_line = 0j
     for ln in case.lines:
         if not ln.in_service:
             continue
-        vb = case.buses[idx[ln.from_bus]].vn_kv * 1e3
-        z = complex(ln.r_ohm_per_km, ln.x_ohm_per_km) * ln.length_km / ln.parallel
-        ysh = 1j * case.w0 * ln.c_nf_per_km * 1e-9 * ln.length_km * ln.parallel / 2
-        va, vc = v[idx[ln.from_bus]] * vb, v[idx[ln.to_bus]] * vb  # LL volts
-        i = (va - vc) / z
-        p_line += abs(i) ** 2 * z.real
-        q_line += abs(i) ** 2 * z.imag - (abs(va) ** 2 + abs(vc) ** 2) * ysh.imag
+        z = complex(ln.r_ohm_per_km, ln.x_ohm_per_km * ratio) * ln.length_km / ln.parallel
+        b_end = w * ln.c_nf_per_km * 1e-9 * ln.length_km * ln.parallel / 2
+        va, vc = v_ll[ln.from_bus], v_ll[ln.to_bus]
+        s_line += abs((va - vc) / z) ** 2 * z - 1j * (abs(va) ** 2 + abs(vc) ** 2) * b_end
     i_o = np.hypot(m.i_od, m.i_oq)
     rc = np.array([g.rc_ohm for g in case.iidgs])
-    xc = np.array([g.xc_ohm for g in case.iidgs]) * m.omega / case.w0  # reactance at the actual frequency
+    xc = np.array([g.xc_ohm for g in case.iidgs]) * m.omega / case.w0  # each IIDG's own frequency
     p_gen, q_gen = float(np.sum(m.p_inst)), float(np.sum(m.q_inst))
-    assert p_gen == pytest.approx(p_load + p_line + float(np.sum(i_o**2 * rc)), rel=1e-6)
-    assert q_gen == pytest.approx(q_load + q_line + float(np.sum(i_o**2 * xc)), rel=1e-5)
-    assert s_base > 0
+    assert p_gen == pytest.approx(s_load.real + s_line.real + float(np.sum(i_o**2 * rc)), rel=1e-6)
+    assert q_gen == pytest.approx(s_load.imag + s_line.imag + float(np.sum(i_o**2 * xc)), rel=1e-5)
 
 
-def test_start_has_no_transient(cigre_plant: Plant):
+@pytest.mark.parametrize("case", ["cigre-mv", "pogaku-4dg", str(CIGRE_8)])
+def test_start_has_no_transient(case: str):
     """The plant starts at an equilibrium: one second of holding the set points changes nothing."""
-    p = Plant(cigre_plant.case)
+    p = Plant(load_case(case))
     x0 = p.x.copy()
     for _ in range(1000):
         p.advance(DT)
     assert np.max(np.abs(p.x - x0) / np.maximum(np.abs(x0), 1.0)) < 1e-9
+
+
+def test_eight_iidg_case_is_a_realistic_island():
+    """The larger test case: the P–ω droop shares P equally, every IIDG terminal is within 2 % of nominal
+    and every bus within 6 % (bus 1, with 5.95 of the 7.25 MW and no IIDG, at 0.948 pu as in cigre-mv)."""
+    case = load_case(CIGRE_8)
+    m = Plant(case).measure()
+    assert np.ptp(m.p_w) < 1e-6 * m.p_w.mean() and m.p_w.sum() > 0.9e6 * sum(ld.p_mw for ld in case.loads)
+    assert np.all(np.abs(m.v_bus_pu - 1.0) < 0.06) and np.all(np.abs(m.v_term / 630.0 - 1.0) < 0.02)
 
 
 def _load_step_run(case: Case, h: float | None, seconds: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
@@ -118,17 +136,56 @@ def test_paper_scenario_1_droop_alone(cigre: Case):
 
 
 def test_pogaku_matches_gridkit_reference(pogaku: Case):
-    """Independent reference: ORNL GridKit's MATLAB solution of Pogaku's microgrid (dynamic lines,
-    10 kΩ virtual bus resistors, t = 1 s). Our quasi-static network at nominal frequency differs by the
-    0.7 % frequency deviation in the line reactances: tolerance 0.6 % on P and Q, 0.05 % on v_od."""
+    """Independent reference: ORNL GridKit's MATLAB solution of Pogaku's microgrid (dynamic RL lines and
+    loads, 10 kΩ virtual bus resistors, t = 1 s). With our network at the actual frequency the agreement
+    is 0.065 % on P (the 51 W of the virtual resistors, which the case leaves out), 0.01 % on Q and
+    0.001 % on v_od: tolerance 0.1 %. With the resistors added as loads: 0.002 %, 0.009 %, 0.0004 %."""
     ref_p = [22975.43, 22975.80, 17277.76, 17277.24]
     ref_q = [12753.12, 8742.03, 16493.65, 9182.39]
     ref_vod = [363.4209, 368.6354, 355.2597, 366.2262]
     m = Plant(pogaku).measure()
-    assert m.p_w == pytest.approx(ref_p, rel=6e-3)
-    assert m.q_var == pytest.approx(ref_q, rel=6e-3)
-    assert m.v_od == pytest.approx(ref_vod, rel=5e-4)
+    assert m.p_w == pytest.approx(ref_p, rel=1e-3)
+    assert m.q_var == pytest.approx(ref_q, rel=1e-3)
+    assert m.v_od == pytest.approx(ref_vod, rel=1e-3)
     assert m.omega[0] == pytest.approx(311.9996, rel=1e-4)
+    resistors = tuple(Load(f"GridKit R {b.name}", b.name, 380.0**2 / 10e3 / 1e6, 0.0) for b in pogaku.buses)
+    m = Plant(dataclasses.replace(pogaku, loads=pogaku.loads + resistors)).measure()
+    for got, ref in ((m.p_w, ref_p), (m.q_var, ref_q), (m.v_od, ref_vod)):
+        assert got == pytest.approx(ref, rel=2e-4)
+    assert m.omega[0] == pytest.approx(311.9996, rel=1e-6)
+
+
+def test_a_load_step_settles_where_a_start_with_that_load_does(cigre: Case):
+    """After a load step the frequency is lower and the network follows it: the plant settles at the
+    equilibrium a plant started with the load has (to 1e-6; a network held at the start frequency
+    would be 3e-4 of the rating off on Q)."""
+    plant = Plant(cigre, events=[LoadStep(0.1, "Bus 4", 5.0, 0.8)])
+    m0 = plant.measure()
+    for _ in range(2500):
+        m = plant.advance(DT)
+    ref = Plant(dataclasses.replace(cigre, loads=(*cigre.loads, Load("step", "Bus 4", 4.0, 3.0)))).measure()
+    assert m0.omega[0] - m.omega[0] > 0.5  # rad/s
+    assert np.allclose(m.v_bus_pu, ref.v_bus_pu, rtol=0, atol=1e-6)
+    assert np.allclose(m.p_w, ref.p_w, rtol=0, atol=1e-6 * 4.3e6)
+    assert np.allclose(m.q_var, ref.q_var, rtol=0, atol=1e-6 * 4.3e6)
+
+
+def test_polish_rejects_a_residual_without_a_zero():
+    with pytest.raises(RunError, match=r"no steady operating point found: the residual is .* times the accepted"):
+        polish(lambda x: x**2 + 1.0, np.array([0.5, 2.0]), np.arange(2), np.ones(2))
+
+
+@pytest.mark.parametrize(("gain", "factor", "message"), [
+    ("nq_v_per_var", 20.0, "the state diverged while settling"),
+    ("mp_rad_s_per_w", 100.0, "the island's frequency fell to"),
+])
+def test_an_island_that_cannot_hold_does_not_start(cigre: Case, gain: str, factor: float, message: str):
+    """With constant-impedance loads and no current limits even 50x the loads have an equilibrium (at
+    0.16 pu and 48.5 Hz), so an island that cannot hold is one whose droops are 20-100x too steep."""
+    steep = dataclasses.replace(cigre, iidgs=tuple(dataclasses.replace(g, **{gain: getattr(g, gain) * factor})
+                                                   for g in cigre.iidgs))
+    with pytest.raises(RunError, match=message):
+        Plant(steep)
 
 
 def test_inner_loop_model_does_not_move_the_equilibrium(pogaku: Case):

@@ -6,8 +6,9 @@ from pathlib import Path
 
 import pytest
 
+from voltswarm.agents.leader import ReferenceProfile
 from voltswarm.errors import ScenarioError
-from voltswarm.scenario import Reference, apply_overrides, load_scenario, parse_override
+from voltswarm.scenario import apply_overrides, load_scenario, parse_override
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -29,7 +30,7 @@ def test_parse_override(item, path, value):
 
 def test_override_into_array_of_tables():
     data = {"agents": [{"id": "1"}, {"id": "2"}]}
-    apply_overrides(data, ["agents.1.leader=true"])
+    assert apply_overrides(data, ["agents.1.leader=true"]) == {"agents[1].leader": "--set agents.1.leader=true"}
     assert data["agents"][1] == {"id": "2", "leader": True}
     with pytest.raises(ScenarioError, match="has 2 entries"):
         apply_overrides(data, ["agents.5.leader=true"])
@@ -58,7 +59,8 @@ def test_double_integrator_rules():
 
 
 def test_reference_profile():
-    r = Reference("profile", 0.0, 0.0, (0.0, 1.0, 2.0), (0.0, 1.0, 0.5))
-    assert [r.at(t) for t in (-1, 0.5, 1.0, 1.5, 3.0)] == pytest.approx([0.0, 0.5, 1.0, 0.75, 0.5])
-    step = Reference("step", 0.5, 2.0, (), ())
-    assert (step.at(0.49), step.at(0.5)) == (0.0, 2.0)
+    r = ReferenceProfile("profile", 0.0, 0.0, (0.5, 1.0, 2.0), (0.0, 1.0, 0.5))
+    dt = 0.25
+    assert [r.at_step(k, dt) for k in (0, 3, 4, 6, 12)] == pytest.approx([0.0, 0.5, 1.0, 0.75, 0.5])
+    step = ReferenceProfile("step", 0.5, 2.0)
+    assert (step.at_step(499, 1e-3), step.at_step(500, 1e-3)) == (0.0, 2.0)  # 0.5 s is step 500, not 501

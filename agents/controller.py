@@ -1,0 +1,229 @@
+"""The agent controller: everything one agent does in a control step, as pure objects (no I/O).
+
+`AgentController` is ONE agent: the in-process engine's per-agent path runs one per agent, and so
+will every agent process of the swarm. `ControllerGroup` is N agents sharing a law, stepped with the
+law's vectorized `step_all`; for everything else (activation, the leader's PI, the realization) it
+calls the same functions on each agent as `AgentController`, so the two paths give identical numbers.
+
+A control step k of one agent, from what it knows locally (its IIDG's measurement, the pilot voltage
+if it is a grid leader, the reference profile if it is a pinned double integrator, and its neighbours'
+samples as its link layer delivered them):
+
+1. before `k_activation`, or for a law with no secondary control (droop): nothing; V_n stays at the
+   IIDG's set point at the start;
+2. at `k_activation` (grid): bumpless switch-on: the reference model starts at the measured
+   ΔQ/α = (Q − Q0)/α with x2 = 0 (Q0 the IIDG's Q at step 0, the pre-event dispatch), the tracker at the
+   present V_n, and a leader's PI integral at that x1;
+3. the leader's reference: on the grid a PI on the pilot voltage (measured at the end of step k − 1),
+   on the double integrator the reference profile at k;
+4. the law steps the agent's state from its neighbours' samples and weights (ζ̄, eqs. 21, 24–26);
+5. grid: the tracker turns x1 into V_n; when V_n or Q saturates, x is set to what the inverter can
+   deliver (saturation fed back), and an agent with no live link and no pinning holds its V_n
+   (`hold_isolated`, the paper's scenario 4).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .consensus import AgentState, Array, NeighbourView, SwarmState, SwarmView, weight_sum
+from .laws import Law
+from .leader import LeaderPI, LeaderState, ReferenceProfile
+from .realization import TrackerConfig, TrackerState
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """One agent's controller: the law and when it starts, its pinning, and (grid) its tracker.
+
+    pinned: ι_i = 1, the agent sees the reference; on the grid a pinned agent is a leader and runs
+    `leader` (a PI on the pilot voltage towards v_ref_pu); on the double integrator it follows
+    `reference`. tracker: the realization x1 → V_n (grid only; None on the double integrator).
+    """
+
+    law: Law
+    dt: float  # s
+    k_activation: int
+    pinned: bool = False
+    leader: LeaderPI | None = None
+    v_ref_pu: float = 1.0
+    reference: ReferenceProfile | None = None
+    tracker: TrackerConfig | None = None
+    hold_isolated: bool = True
+
+    @property
+    def grid(self) -> bool:
+        return self.tracker is not None
+
+    @property
+    def iota(self) -> float:
+        return 1.0 if self.pinned else 0.0
+
+    def active(self, k: int) -> bool:
+        """Whether the secondary control acts at step k."""
+        return self.law.secondary and k >= self.k_activation
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What an agent measures locally at the end of a step: its IIDG's filtered Q (var), terminal
+    voltage (V, LL RMS) and present V_n set point (V), and the pilot-bus voltage (pu; leaders only)."""
+
+    q_var: float
+    v_term_v: float
+    vn_v: float
+    v_pilot_pu: float = float("nan")
+
+
+@dataclass(frozen=True, eq=False)
+class ControllerState:
+    """One agent between steps: its reference model (x, ρ, u), its leader PI and tracker states (or
+    None), Q0 (var, the IIDG's Q at step 0; nan on the double integrator), the V_n it commands (V; nan
+    on the double integrator) and the x1_ref it used last (pu)."""
+
+    agent: AgentState
+    leader: LeaderState | None
+    tracker: TrackerState | None
+    q0: float
+    vn: float
+    x1_ref: float
+
+
+# -- the per-agent arithmetic, shared by both paths -------------------------------------------------
+
+
+def share(cfg: ControllerConfig, q0: float, meas: Measurement) -> float:
+    """Measured ΔQ/α (pu): the IIDG's change of Q since step 0 in units of its participation factor."""
+    assert cfg.tracker is not None
+    return (meas.q_var - q0) / cfg.tracker.alpha
+
+
+def activate_tracker(cfg: ControllerConfig, q0: float, vn: float, meas: Measurement) -> TrackerState:
+    """The tracker at the switch-on: Q0 from step 0, k̂_V from the present terminal voltage, V_n0 = vn."""
+    assert cfg.tracker is not None
+    return cfg.tracker.activate(q0, meas.v_term_v, vn)
+
+
+def reference_x1(cfg: ControllerConfig, k: int, leader: LeaderState | None, x1: float,
+                 meas: Measurement | None) -> tuple[float, LeaderState | None]:
+    """(x1_ref at step k, the leader's new PI state): the profile on the double integrator, the PI on the
+    pilot voltage for a grid leader (its integral starts at the agent's x1), else (0, None)."""
+    if cfg.reference is not None:
+        return cfg.reference.at_step(k, cfg.dt), None
+    if cfg.leader is None or meas is None:
+        return 0.0, None
+    ls = leader if leader is not None else cfg.leader.init(x1)
+    ls = cfg.leader.step(ls, cfg.v_ref_pu, meas.v_pilot_pu, cfg.dt)
+    return ls.x1_ref, ls
+
+
+def realize(cfg: ControllerConfig, tracker: TrackerState, x1: float, isolated: bool,
+            meas: Measurement) -> tuple[TrackerState, float, float | None]:
+    """The tracker's step: (new tracker state, V_n (V), x1_limit (pu) if the inverter saturated else None)."""
+    assert cfg.tracker is not None
+    new, out = cfg.tracker.step(tracker, x1, meas.q_var, cfg.dt, hold=cfg.hold_isolated and isolated)
+    return new, out.vn, out.x1_limit
+
+
+# -- one agent ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class AgentController:
+    """One agent's controller (see the module docstring). Pure: `step` returns a new state."""
+
+    cfg: ControllerConfig
+
+    def start(self, meas: Measurement | None = None) -> ControllerState:
+        """The state at step 0 from the first measurement (None on the double integrator)."""
+        cfg = self.cfg
+        x1_ref = cfg.reference.at_step(0, cfg.dt) if cfg.reference is not None else 0.0
+        q0, vn = (meas.q_var, meas.vn_v) if meas is not None else (float("nan"), float("nan"))
+        return ControllerState(cfg.law.init_agent(), None, None, float(q0), float(vn), x1_ref)
+
+    def step(self, st: ControllerState, k: int, samples: Array, weights: Array,
+             meas: Measurement | None = None) -> ControllerState:
+        """Control step k: samples (m, 2) of the neighbours' x as delivered, weights a_ij (m,) (0 for a
+        link that is down or has delivered nothing), and this step's measurement (grid)."""
+        cfg = self.cfg
+        if not cfg.active(k):
+            return st
+        agent, tracker = st.agent, st.tracker
+        if k == cfg.k_activation and cfg.grid and meas is not None:
+            agent = replace(agent, x=np.array([share(cfg, st.q0, meas), 0.0]))
+            tracker = activate_tracker(cfg, st.q0, st.vn, meas)
+        x1_ref, leader = reference_x1(cfg, k, st.leader, float(agent.x[0]), meas)
+        view = NeighbourView(samples, weights, cfg.iota, np.array([x1_ref, 0.0]))
+        agent = cfg.law.step(agent, view, cfg.dt)
+        vn = st.vn
+        if tracker is not None and meas is not None:
+            isolated = bool(weight_sum(view.as_swarm())[0] == 0.0)
+            tracker, vn, x1_limit = realize(cfg, tracker, float(agent.x[0]), isolated, meas)
+            if x1_limit is not None:
+                agent = replace(agent, x=np.array([x1_limit, 0.0]))
+        return ControllerState(agent, leader if leader is not None else st.leader, tracker, st.q0, vn, x1_ref)
+
+
+# -- N agents, one vectorized law step ------------------------------------------------------------
+
+
+class ControllerGroup:
+    """N agents sharing one law, dt and activation step: the law steps all of them at once
+    (`law.step_all`), everything else goes agent by agent through the functions `AgentController`
+    uses, so both give the same numbers. `state` is the law's state of all agents, `vn` (V) the set
+    points they command (grid), `x1_ref` (pu) the reference each one saw last."""
+
+    def __init__(self, configs: list[ControllerConfig], meas: list[Measurement] | None = None) -> None:
+        first = configs[0]
+        for c in configs:
+            if (c.law, c.dt, c.k_activation) != (first.law, first.dt, first.k_activation):
+                raise ValueError("a ControllerGroup needs one law, dt and activation step for every agent")
+        n = len(configs)
+        self.configs = configs
+        self.first = first
+        self.iota = np.array([c.iota for c in configs])
+        self.state = first.law.init_state(n)
+        self.x1_ref = np.array([c.reference.at_step(0, c.dt) if c.reference is not None else 0.0 for c in configs])
+        self.q0 = np.array([m.q_var for m in meas]) if meas is not None else np.full(n, np.nan)
+        self.vn = np.array([m.vn_v for m in meas]) if meas is not None else np.full(n, np.nan)
+        self.leaders: list[LeaderState | None] = [None] * n
+        self.trackers: list[TrackerState | None] = [None] * n
+        self._refs = [i for i, c in enumerate(configs) if c.reference is not None or c.leader is not None]
+
+    def step(self, k: int, receiver: NDArray[np.int64], samples: Array, weights: Array,
+             meas: list[Measurement] | None = None) -> None:
+        """Control step k for every agent from the directed links (receiver (L,), samples (L, 2),
+        weights (L,)) as `agents.consensus.SwarmView` takes them, and each agent's measurement (grid)."""
+        first, cfgs = self.first, self.configs
+        if not first.active(k):
+            return
+        grid = first.grid and meas is not None
+        x = self.state.x
+        if k == first.k_activation and grid:
+            assert meas is not None
+            x = np.array([[share(c, float(q0), m), 0.0] for c, q0, m in zip(cfgs, self.q0, meas, strict=True)])
+            self.trackers = [activate_tracker(c, float(q0), float(vn), m)
+                             for c, q0, vn, m in zip(cfgs, self.q0, self.vn, meas, strict=True)]
+            self.state = SwarmState(x, self.state.rho, self.state.u)
+        for i in self._refs:
+            self.x1_ref[i], ls = reference_x1(cfgs[i], k, self.leaders[i], float(x[i, 0]),
+                                              meas[i] if meas is not None else None)
+            self.leaders[i] = ls if ls is not None else self.leaders[i]
+        x_ref = np.column_stack([self.x1_ref, np.zeros(len(cfgs))])
+        view = SwarmView(len(cfgs), receiver, samples, weights, self.iota, x_ref)
+        new = first.law.step_all(self.state, view, first.dt)
+        if grid:
+            assert meas is not None
+            isolated = weight_sum(view) == 0.0
+            xn = new.x.copy()
+            for i, c in enumerate(cfgs):
+                tracker = self.trackers[i]
+                assert tracker is not None
+                self.trackers[i], self.vn[i], lim = realize(c, tracker, float(xn[i, 0]), bool(isolated[i]), meas[i])
+                if lim is not None:
+                    xn[i] = (lim, 0.0)
+            new = SwarmState(xn, new.rho, new.u)
+        self.state = new

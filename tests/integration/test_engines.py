@@ -1,0 +1,93 @@
+"""The in-process engine's two paths through the shared cores, and what every engine must do with its sinks."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from voltswarm.engines import ENGINES, RunControl, inprocess
+from voltswarm.plan import load_plan
+from voltswarm.scenario import load_scenario
+from voltswarm.sinks import RunRecorder
+
+ROOT = Path(__file__).resolve().parents[2]
+SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
+
+
+def _duration(path: Path) -> float:
+    """Grid scenarios in full; double-integrator ones long enough to pass their events (the per-agent path
+    passes every message one by one and is slower)."""
+    sc = load_scenario(path)
+    full = float(sc.meta["duration_s"])
+    return full if sc.grid else min(full, 2.0 if len(sc.agents) <= 20 else 1.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", SCENARIOS, ids=[p.stem for p in SCENARIOS])
+def test_per_agent_path_gives_the_same_trace_as_the_vectorized_path(scenario: Path, tmp_path: Path):
+    """One AgentController and one channel Receiver per agent, messages passed one at a time (as the swarm's
+    agent processes do), against one ControllerGroup and one NetworkChannel for all: the same bytes."""
+    plan = load_plan(scenario, [f"scenario.duration_s={_duration(scenario)}"])
+    out = {}
+    for per_agent in (False, True):
+        d = tmp_path / str(per_agent)
+        d.mkdir()
+        out[per_agent] = inprocess.run(plan, [RunRecorder(d)], RunControl(), per_agent=per_agent)
+    assert (tmp_path / "False/trace.csv").read_bytes() == (tmp_path / "True/trace.csv").read_bytes()
+    a, b = out[False], out[True]
+    assert a.metrics == b.metrics and a.comm == b.comm and a.agents == b.agents
+    assert [r.passed for r in a.expect] == [r.passed for r in b.expect]
+
+
+class _Boom(RunRecorder):
+    """A sink that fails on its 50th sample (a full disk, say)."""
+
+    def __init__(self, out: Path) -> None:
+        super().__init__(out)
+        self.count = 0
+
+    def on_sample(self, sample):  # type: ignore[no-untyped-def]
+        self.count += 1
+        if self.count == 50:
+            raise OSError(28, "No space left on device")
+        super().on_sample(sample)
+
+
+def test_a_failing_run_still_ends_every_sink_and_raises_with_its_traceback(tmp_path: Path):
+    plan = load_plan(ROOT / "scenarios/di-ring.toml")
+    sink = _Boom(tmp_path)
+    with pytest.raises(OSError, match="No space left"):
+        inprocess.run(plan, [sink], RunControl())
+    import json
+
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["stop"] == "error" and "No space left" in summary["error"] and summary["completed"] is False
+    rows = (tmp_path / "trace.csv").read_text().splitlines()
+    assert len(rows) == 50  # the header and the 49 samples before the failure
+
+
+def test_a_stop_request_ends_the_run_at_the_next_step(tmp_path: Path):
+    plan = load_plan(ROOT / "scenarios/di-ring.toml")
+    control = RunControl()
+    seen = []
+
+    def progress(t: float, total: float) -> None:
+        seen.append(t)
+        control.stop = "test"
+
+    control.progress = progress
+    plan = dataclasses.replace(plan)  # plans are frozen values: running one does not change it
+    summary = inprocess.run(plan, [RunRecorder(tmp_path)], control)
+    assert summary.stop == "interrupted" and not summary.completed
+    assert 0 < summary.sim_s < plan.planned_s and summary.sim_s == pytest.approx(seen[0])  # stopped before the next step
+    assert all(r.status == "not judged" for r in summary.expect if r.kind == "metric")
+
+
+def test_the_engine_registry_is_what_the_cli_offers():
+    from voltswarm.cli import build_parser
+
+    run = build_parser()._subparsers._group_actions[0].choices["run"]  # type: ignore[union-attr]
+    engine = next(a for a in run._actions if a.dest == "engine")
+    assert set(engine.choices) == set(ENGINES)

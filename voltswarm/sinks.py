@@ -1,0 +1,123 @@
+"""Where a run's samples go: the `Sink` protocol, and the recorder that writes trace.csv and summary.json.
+
+An engine calls `on_start` once (the trace's layout and the summary as it stands before the first
+step), `on_sample` for every trace sample, and `on_end` once with the final summary, also when the run
+is interrupted or fails. The recorder streams: trace.csv grows as the run goes and is flushed at least
+every second of simulated time, with summary.json rewritten then too (atomically, `stop = "running"`),
+so memory does not grow with the duration and a run that is killed outright still leaves a readable
+trace and summary. The Rerun dashboard and the swarm's recorder are further sinks.
+
+trace.csv columns (`TRACE_COLUMNS`): numbers with 12 significant digits, so two identical runs give
+identical files; a column the plant does not have (the double integrator has no voltages) is empty.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Protocol, TextIO
+
+import numpy as np
+
+from voltswarm.metrics import Sample
+from voltswarm.summary import Summary
+
+TRACE_COLUMNS = (
+    ("t", "s", "simulated time of the sample: k·dt, every trace_period_s and once more where the run stopped"),
+    ("v_pilot_pu", "pu", "pilot-bus voltage magnitude (grid; empty on the double integrator)"),
+    ("dq_ref", "pu", "the reference x1_ref = ΔQ_ref/α the pinned agents track: the first leader's PI output on "
+     "the grid, x_r on the double integrator"),
+    ("x1_<i>", "pu", "agent i's reference-model state x1 = ΔQ/α"),
+    ("x2_<i>", "pu/s", "agent i's x2 = dx1/dt"),
+    ("rho_<i>", "", "agent i's adaptive gain ρ (fixed law: its k; dapi and droop: 0)"),
+    ("dq_<i>_mvar", "Mvar", "agent i's IIDG: measured ΔQ = Q − Q(0), Q(0) the dispatch at the start (grid)"),
+    ("vn_<i>_pu", "pu", "agent i's voltage set point V_n over the IIDG's nominal voltage (grid)"),
+    ("link_<i>_<j>", "", "1 if the link between agents i and j is up in both directions at the sample, else 0"),
+)
+FLUSH_EVERY_S = 1.0  # simulated seconds between flushes of trace.csv and rewrites of summary.json
+
+
+@dataclass(frozen=True)
+class TraceLayout:
+    """What the samples of a run will hold: agent ids, undirected links (pairs of ids), grid or not."""
+
+    ids: tuple[str, ...]
+    links: tuple[tuple[str, str], ...]
+    grid: bool
+
+    def header(self) -> list[str]:
+        cols = ["t", "v_pilot_pu", "dq_ref"]
+        for a in self.ids:
+            cols += [f"x1_{a}", f"x2_{a}", f"rho_{a}", f"dq_{a}_mvar", f"vn_{a}_pu"]
+        return cols + [f"link_{a}_{b}" for a, b in self.links]
+
+
+class Sink(Protocol):
+    """Receives a run as it happens (see the module docstring)."""
+
+    def on_start(self, layout: TraceLayout, head: Summary) -> None: ...
+    def on_sample(self, sample: Sample) -> None: ...
+    def on_end(self, summary: Summary) -> None: ...
+
+
+def _fmt(v: float) -> str:
+    return "" if math.isnan(v) else f"{v:.12g}"
+
+
+def write_json(path: Path, obj: object) -> None:
+    """Write JSON atomically: a reader sees the old file or the new one, never half of one."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+
+
+class RunRecorder:
+    """The run's files in `out`: trace.csv streamed, summary.json kept current (see the module docstring)."""
+
+    def __init__(self, out: Path) -> None:
+        self.out = out
+        self.trace_path = out / "trace.csv"
+        self.summary_path = out / "summary.json"
+        self._fh: TextIO | None = None
+        self._rows: list[str] = []
+        self._head: Summary | None = None
+        self._flushed_t = 0.0
+        self._t = 0.0
+
+    def on_start(self, layout: TraceLayout, head: Summary) -> None:
+        self._fh = self.trace_path.open("w", encoding="utf-8", newline="\n")
+        self._fh.write(",".join(layout.header()) + "\n")
+        self._head = head
+        self._flush()
+
+    def on_sample(self, s: Sample) -> None:
+        n = s.x1.size
+        block = np.empty(3 + 5 * n)
+        block[:3] = (s.t, s.v_pilot_pu, s.dq_ref)
+        for c, arr in enumerate((s.x1, s.x2, s.rho, s.dq_mvar, s.vn_pu)):
+            block[3 + c::5] = arr
+        links = ",".join("1" if u else "0" for u in s.links_up.tolist())
+        self._rows.append(",".join([_fmt(v) for v in block.tolist()]) + ("," + links if links else "") + "\n")
+        self._t = s.t
+        if s.t - self._flushed_t >= FLUSH_EVERY_S:
+            self._flush()
+
+    def _flush(self) -> None:
+        assert self._fh is not None and self._head is not None
+        self._fh.write("".join(self._rows))
+        self._fh.flush()
+        self._rows.clear()
+        self._flushed_t = self._t
+        write_json(self.summary_path, replace(self._head, sim_s=self._t).to_json())
+
+    def on_end(self, summary: Summary) -> None:
+        if self._fh is None:
+            return
+        self._fh.write("".join(self._rows))
+        self._fh.close()
+        self._fh = None
+        self._rows.clear()
+        write_json(self.summary_path, summary.to_json())

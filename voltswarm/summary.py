@@ -1,0 +1,143 @@
+"""What a run reports: summary.json as typed objects, each field declared once with its unit and meaning.
+
+The output reference (docs/output-reference.md) is generated from these declarations and from the
+trace columns in `voltswarm.sinks`. `Summary.to_json()` is exactly what summary.json holds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+STOP_REASONS = {
+    "end": "ran to the end of the scenario",
+    "diverged": "stopped because a state diverged (|x| > 1e6 pu or not finite): a result, not a failure",
+    "interrupted": "stopped by Ctrl-C or SIGTERM; what was recorded is kept",
+    "error": "a component failed; `error` says which and why",
+    "running": "the run had not ended when this file was written (it is rewritten every simulated second; a "
+    "run killed outright leaves it so)",
+}
+
+
+def doc(text: str, unit: str = "") -> Any:
+    """A declared field: its meaning and unit (for the generated output reference)."""
+    return field(metadata={"doc": text, "unit": unit})
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """The run's metrics, computed from the trace samples (definitions in docs/output-reference.md)."""
+
+    v_ref_pu: float | None = doc("pilot voltage reference V_ref (grid; null on the double integrator)", "pu")
+    v_pilot_final_pu: float | None = doc("pilot voltage at the last sample", "pu")
+    v_pilot_error_pct: float | None = doc("|mean of v_pilot over the last 0.2 s − V_ref| / V_ref · 100", "%")
+    settling_s: float | None = doc(
+        "grid: time from the last disturbance (grid event or controller activation, whichever is later) until "
+        "v_pilot stays inside ±band_pct of V_ref; double integrator: from the last change of the reference until "
+        "every agent in the consensus stays within 2 % of the step; null if never", "s")
+    sharing_spread_pct: float | None = doc(
+        "(max − min) / |mean| · 100 of x1 = ΔQ/α (each averaged over the last 0.2 s) over the agents in the "
+        "consensus at the end (grid: the measured ΔQ/α)", "%")
+    rho_max: float | None = doc("largest adaptive gain ρ of any agent at any sample (inf if one was not finite)")
+    overshoot_pct: float | None = doc(
+        "double integrator: largest excursion of an agent's x1 beyond the reference after its last change, in % "
+        "of the step", "%")
+    final_error_pct: float | None = doc("double integrator: largest |x1 − x_ref| at the last sample, % of the step", "%")
+    diverged: bool = doc("whether a state diverged or stopped being finite")
+
+    @staticmethod
+    def unit(name: str) -> str:
+        """The declared unit of a metric."""
+        return str(next(f.metadata["unit"] for f in dataclasses.fields(Metrics) if f.name == name))
+
+
+@dataclass(frozen=True)
+class AgentSummary:
+    """One agent at the end of the run."""
+
+    rho_final: float = doc("its adaptive gain ρ")
+    x1_final: float = doc("its reference-model state x1 = ΔQ/α", "pu")
+    dq_final_mvar: float | None = doc("its IIDG's ΔQ = Q − Q(0) at the last sample (grid)", "Mvar")
+    alive: bool = doc("its IIDG is in service (grid) / the agent runs")
+    in_consensus: bool = doc("connected to a leader through links up in both directions at the end")
+
+
+@dataclass(frozen=True)
+class ExpectResult:
+    """One `[[expect]]` of the scenario, judged."""
+
+    name: str = doc("the claim, in the scenario's words")
+    kind: str = doc("band, ratio, spread, rho_bounded, excluded, metric or diverged")
+    status: str = doc("passed, failed, or not judged (the run stopped before the claim could be decided)")
+    passed: bool | None = doc("true, false, or null when not judged")
+    value: Any = doc("what was measured (a number, or for excluded {in_consensus, x1, x1_consensus})", "unit")
+    limit: Any = doc("the bound it was held to: a number (≤), [min, max] (null = open), or a statement", "unit")
+    unit: str = doc("the unit of value and limit")
+    text: str = doc("the same, as a sentence")
+
+
+@dataclass(frozen=True)
+class CommSummary:
+    """Packet counts over all directed links: sent = delivered + dropped."""
+
+    sent: int = doc("packets that reached their arrival step")
+    delivered: int = doc("packets the receiver took")
+    dropped: int = doc("packets lost (loss draw) or arriving on a link that was down")
+    rejected: int = doc("malformed messages dropped by a receiver (swarm engine)")
+
+
+@dataclass(frozen=True)
+class Summary:
+    """summary.json."""
+
+    scenario: str = doc("the scenario's name")
+    source: str = doc("the scenario file")
+    engine: str = doc("the engine that ran it (inprocess)")
+    clock: str = doc("lockstep (simulated time) or realtime")
+    seed: int = doc("the seed of every random choice")
+    law: str = doc("the secondary-control law")
+    sim_s: float = doc("simulated time reached", "s")
+    planned_s: float = doc("simulated time the scenario asked for (duration_s rounded up to whole control periods)", "s")
+    wall_s: float = doc("wall-clock time of the run, including the plant's start", "s")
+    completed: bool = doc("whether the run reached a verdict: it ran to the end or diverged (stop = end or diverged)")
+    stop: str = doc("why it stopped: " + "; ".join(f"{k}: {v}" for k, v in STOP_REASONS.items()))
+    error: str | None = doc("what failed, when stop = error")
+    metrics: Metrics = doc("the metrics (below)")
+    agents: dict[str, AgentSummary] = doc("per agent id (below)")
+    expect: tuple[ExpectResult, ...] = doc("each expectation (below)")
+    comm: CommSummary = doc("packet counts (below)")
+    warnings: tuple[str, ...] = doc("problems of the configuration that did not stop the run (e.g. ρ(0) above the cap)")
+
+    @property
+    def passed(self) -> bool:
+        """Completed, and every expectation passed."""
+        return self.completed and all(r.passed for r in self.expect)
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON-ready dict of summary.json (non-finite numbers become null: JSON has no inf or NaN)."""
+        out: dict[str, Any] = _clean(dataclasses.asdict(self))
+        return out
+
+
+def _clean(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_clean(v) for v in obj]
+    if hasattr(obj, "item") and callable(obj.item):  # numpy scalars
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def number(v: Any, unit: str = "") -> str:
+    """A number as a person reads it: 4 significant digits and its unit."""
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        return str(v)
+    if math.isinf(v):
+        return "∞"
+    text = f"{v:.4g}"
+    return f"{text} {unit}" if unit else text
