@@ -1,20 +1,26 @@
-"""Controller math (pure), the realization u -> V_n (pure), and the agent process.
+"""Controller math, the realization x1 -> V_n and the agent controller, all pure (numpy and scipy, no I/O).
 
-The pure core (numpy and scipy only, no I/O): `riccati` (the gain design, eq. 30), `consensus`
-(states, neighbour views, ζ̄, the exact double-integrator step), `laws` (paper, safeguarded, fixed,
-dapi, droop), `leader` (the PI giving x_r) and `realization` (x1 -> V_n). See docs/controllers.md.
+`riccati` (the gain design, eq. 30), `consensus` (states, neighbour views, ζ̄, the exact
+double-integrator step), `laws` (paper, safeguarded, fixed, dapi, droop), `leader` (the PI giving
+x_r, the reference profile), `realization` (x1 -> V_n) and `controller` (one agent's control step,
+or N agents' with one vectorized law step). See docs/controllers.md.
 """
 
 from .consensus import AgentState, NeighbourView, SwarmState, SwarmView, propagate, weight_sum, zeta_bar
+from .controller import AgentController, ControllerConfig, ControllerGroup, ControllerState, Measurement
 from .laws import LAWS, DapiLaw, DroopOnly, FixedGainLaw, Law, PaperLaw, SafeguardedLaw
-from .leader import LeaderPI, LeaderState
+from .leader import LeaderPI, LeaderState, ReferenceProfile
 from .realization import TrackerConfig, TrackerOutput, TrackerState, apply_limit
 from .riccati import DEFAULT_GAIN, M_from_gain, gain_from_M, solve_are
 
 __all__ = [
     "DEFAULT_GAIN",
     "LAWS",
+    "AgentController",
     "AgentState",
+    "ControllerConfig",
+    "ControllerGroup",
+    "ControllerState",
     "DapiLaw",
     "DroopOnly",
     "FixedGainLaw",
@@ -22,8 +28,10 @@ __all__ = [
     "LeaderPI",
     "LeaderState",
     "M_from_gain",
+    "Measurement",
     "NeighbourView",
     "PaperLaw",
+    "ReferenceProfile",
     "SafeguardedLaw",
     "SwarmState",
     "SwarmView",

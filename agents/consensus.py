@@ -2,7 +2,7 @@
 
 Units. The agent state is x = [x1, x2] with x1 = ΔQ/α in per unit (α in var per pu, so x1 = 1 means
 a change of α var) and x2 = dx1/dt in pu/s; the input u = dx2/dt is in pu/s². Per unit is a choice
-that matters: the adaptive law is not scale-invariant (NOTES-control §2).
+that matters: the adaptive law is not scale-invariant (docs/adaptive-law.md §2).
 
 Two views of the same information, one computation. `NeighbourView` is what one agent i receives
 in a step: samples x_j as delivered by the channel layer (already delayed or held), weights a_ij,
@@ -18,11 +18,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 Array = NDArray[np.float64]
+Num = Any  # a float (one agent) or an (N,) float array (N agents)
 
 
 def _frozen(a: ArrayLike, shape: tuple[int, ...], what: str) -> NDArray[np.float64]:
@@ -125,6 +127,17 @@ class SwarmView:
         _check_weights(self.iota, "SwarmView.iota (ι_i)")
 
     @classmethod
+    def of_channel(cls, n: int, receiver: NDArray[np.int64], samples: Array, weights: Array, iota: Array,
+                   x_ref: Array) -> SwarmView:
+        """A view of arrays that are already what the fields require (a channel's read-only link arrays,
+        iota (N,) and x_ref (N, 2) owned by the caller): no copies and no checks, for the per-step path."""
+        view = object.__new__(cls)
+        for name, value in (("n", n), ("receiver", receiver), ("samples", samples), ("weights", weights),
+                            ("iota", iota), ("x_ref", x_ref)):
+            object.__setattr__(view, name, value)
+        return view
+
+    @classmethod
     def from_dense(
         cls,
         weights: ArrayLike,
@@ -194,13 +207,10 @@ def zeta_bar(x: Array, view: SwarmView) -> Array:
     return neighbour_term(x, view) + pinning_term(x, view)
 
 
-def propagate(x: Array, u: Array, dt: float) -> Array:
-    """Exact step of the double integrator (20) over dt (s) with u (pu/s²) held:
-    x1 += dt·x2 + dt²/2·u, x2 += dt·u."""
-    out = np.empty_like(x)
-    out[:, 0] = x[:, 0] + dt * x[:, 1] + 0.5 * dt * dt * u
-    out[:, 1] = x[:, 1] + dt * u
-    return out
+def propagate(x1: Num, x2: Num, u: Num, dt: float) -> tuple[Num, Num]:
+    """Exact step of the double integrator (20) over dt (s) with u (pu/s²) held, on floats or arrays:
+    (x1 + dt·x2 + dt²/2·u, x2 + dt·u)."""
+    return x1 + dt * x2 + 0.5 * dt * dt * u, x2 + dt * u
 
 
 def check_dt(dt: float) -> float:

@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 from .consensus import AgentState, Array, NeighbourView, SwarmState, SwarmView, weight_sum
 from .laws import Law
 from .leader import LeaderPI, LeaderState, ReferenceProfile
-from .realization import TrackerConfig, TrackerState
+from .realization import TrackerConfig, TrackerOutput, TrackerState, apply_limit
 
 
 @dataclass(frozen=True)
@@ -121,11 +121,11 @@ def reference_x1(cfg: ControllerConfig, k: int, leader: LeaderState | None, x1: 
 
 
 def realize(cfg: ControllerConfig, tracker: TrackerState, x1: float, isolated: bool,
-            meas: Measurement) -> tuple[TrackerState, float, float | None]:
-    """The tracker's step: (new tracker state, V_n (V), x1_limit (pu) if the inverter saturated else None)."""
+            meas: Measurement) -> tuple[TrackerState, TrackerOutput]:
+    """The tracker's step: its new state and output (V_n, and x1_limit when the inverter saturated, which
+    `apply_limit` feeds back to the agent's state)."""
     assert cfg.tracker is not None
-    new, out = cfg.tracker.step(tracker, x1, meas.q_var, cfg.dt, hold=cfg.hold_isolated and isolated)
-    return new, out.vn, out.x1_limit
+    return cfg.tracker.step(tracker, x1, meas.q_var, cfg.dt, hold=cfg.hold_isolated and isolated)
 
 
 # -- one agent ------------------------------------------------------------------------------------
@@ -161,9 +161,8 @@ class AgentController:
         vn = st.vn
         if tracker is not None and meas is not None:
             isolated = bool(weight_sum(view.as_swarm())[0] == 0.0)
-            tracker, vn, x1_limit = realize(cfg, tracker, float(agent.x[0]), isolated, meas)
-            if x1_limit is not None:
-                agent = replace(agent, x=np.array([x1_limit, 0.0]))
+            tracker, out = realize(cfg, tracker, float(agent.x[0]), isolated, meas)
+            agent, vn = apply_limit(agent, out), out.vn
         return ControllerState(agent, leader if leader is not None else st.leader, tracker, st.q0, vn, x1_ref)
 
 
@@ -189,6 +188,7 @@ class ControllerGroup:
         self.x1_ref = np.array([c.reference.at_step(0, c.dt) if c.reference is not None else 0.0 for c in configs])
         self.q0 = np.array([m.q_var for m in meas]) if meas is not None else np.full(n, np.nan)
         self.vn = np.array([m.vn_v for m in meas]) if meas is not None else np.full(n, np.nan)
+        self._x_ref = np.zeros((n, 2))
         self.leaders: list[LeaderState | None] = [None] * n
         self.trackers: list[TrackerState | None] = [None] * n
         self._refs = [i for i, c in enumerate(configs) if c.reference is not None or c.leader is not None]
@@ -208,12 +208,19 @@ class ControllerGroup:
             self.trackers = [activate_tracker(c, float(q0), float(vn), m)
                              for c, q0, vn, m in zip(cfgs, self.q0, self.vn, meas, strict=True)]
             self.state = SwarmState(x, self.state.rho, self.state.u)
+        profiles: dict[int, float] = {}  # one evaluation per step of a reference profile the agents share
         for i in self._refs:
+            ref = cfgs[i].reference
+            if ref is not None and id(ref) in profiles:
+                self.x1_ref[i] = profiles[id(ref)]
+                continue
             self.x1_ref[i], ls = reference_x1(cfgs[i], k, self.leaders[i], float(x[i, 0]),
                                               meas[i] if meas is not None else None)
             self.leaders[i] = ls if ls is not None else self.leaders[i]
-        x_ref = np.column_stack([self.x1_ref, np.zeros(len(cfgs))])
-        view = SwarmView(len(cfgs), receiver, samples, weights, self.iota, x_ref)
+            if ref is not None:
+                profiles[id(ref)] = float(self.x1_ref[i])
+        self._x_ref[:, 0] = self.x1_ref
+        view = SwarmView.of_channel(len(cfgs), receiver, samples, weights, self.iota, self._x_ref)
         new = first.law.step_all(self.state, view, first.dt)
         if grid:
             assert meas is not None
@@ -222,8 +229,9 @@ class ControllerGroup:
             for i, c in enumerate(cfgs):
                 tracker = self.trackers[i]
                 assert tracker is not None
-                self.trackers[i], self.vn[i], lim = realize(c, tracker, float(xn[i, 0]), bool(isolated[i]), meas[i])
-                if lim is not None:
-                    xn[i] = (lim, 0.0)
+                self.trackers[i], out = realize(c, tracker, float(xn[i, 0]), bool(isolated[i]), meas[i])
+                self.vn[i] = out.vn
+                if out.x1_limit is not None:
+                    xn[i] = apply_limit(new.agent(i), out).x
             new = SwarmState(xn, new.rho, new.u)
         self.state = new

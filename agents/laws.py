@@ -19,23 +19,23 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, ClassVar, Protocol
+from typing import ClassVar, Protocol
 
 import numpy as np
 
 from .consensus import (
     AgentState,
     NeighbourView,
+    Num,
     SwarmState,
     SwarmView,
     check_dt,
     neighbour_term,
     pinning_term,
+    propagate,
     weight_sum,
 )
 from .riccati import DEFAULT_GAIN, M_from_gain
-
-Num = Any  # a float (one agent) or an (N,) float array (N agents)
 
 
 class Ops:
@@ -107,11 +107,6 @@ class Law(Protocol):
     def check(self, dt: float) -> list[str]: ...
 
 
-def _propagate(x1: Num, x2: Num, u: Num, dt: float) -> tuple[Num, Num]:
-    """Exact step of the double integrator (20) over dt (s) with u (pu/s²) held."""
-    return x1 + dt * x2 + 0.5 * dt * dt * u, x2 + dt * u
-
-
 class _LawBase:
     """Both paths and the defaults shared by every law; a law defines `_update`."""
 
@@ -171,7 +166,7 @@ class PaperLaw(_LawBase):
     """Eq. (29) exactly: ρ̇ = (BᵀPζ̄)², u = −ρ·BᵀPζ̄, ρ(0) = rho0 ≥ 0. No safeguard of any kind.
 
     The reference a researcher reproduces. In discrete time it diverges under fast link switching
-    (NOTES-control §3); an agent that loses all its links gets u = 0 and drifts on its last velocity.
+    (docs/adaptive-law.md §3); an agent that loses all its links gets u = 0 and drifts on its last velocity.
     """
 
     name: ClassVar[str] = "paper"
@@ -189,12 +184,12 @@ class PaperLaw(_LawBase):
         k1, k2 = self.gain
         v = (t.n1 + t.p1) * k1 + (t.n2 + t.p2) * k2
         u = -rho * v
-        return (*_propagate(x1, x2, u, dt), rho + dt * v * v, u)
+        return (*propagate(x1, x2, u, dt), rho + dt * v * v, u)
 
 
 @dataclass(frozen=True)
 class SafeguardedLaw(_LawBase):
-    """Eq. (29) with four safeguards (NOTES-control §3); the default law.
+    """Eq. (29) with four safeguards (docs/adaptive-law.md §3); the default law.
 
     1. ζ̄_i is divided by the local weight sum s_i = Σ_j a_ij + ι_i when s_i > 0, so the eigenvalues
        of the normalized L̄ lie in (0, 2] whatever the degree, weights and graph size: the sampled
@@ -209,7 +204,7 @@ class SafeguardedLaw(_LawBase):
     4. An agent with s_i = 0 (no live link, not pinned) applies u = −k_d·x2 (k_d = `damping`,
        default k2 = 12 s⁻¹, a time constant of 1/k2 ≈ 83 ms) and holds ρ. With u = 0 it would drift
        on its last velocity, with u frozen it would run away.
-    rho0 defaults to 10 (NOTES-control §3): fast from the first step, and below ρ_max for dt ≤ 4 ms.
+    rho0 defaults to 10 (docs/adaptive-law.md §3): fast from the first step, and below ρ_max for dt ≤ 4 ms.
     """
 
     name: ClassVar[str] = "safeguarded"
@@ -248,7 +243,7 @@ class SafeguardedLaw(_LawBase):
         u = ops.where(linked, -r * v, -self.k_d * x2)
         d = ops.maximum(0.0, abs(v) - self.deadzone)
         rho_dot = ops.where(linked, d * d, 0.0)
-        return (*_propagate(x1, x2, u, dt), ops.minimum(r + dt * rho_dot, cap), u)
+        return (*propagate(x1, x2, u, dt), ops.minimum(r + dt * rho_dot, cap), u)
 
     def check(self, dt: float) -> list[str]:
         problems = []
@@ -291,7 +286,7 @@ class FixedGainLaw(_LawBase):
             sn = ops.where(t.s > 0.0, t.s, 1.0)
             z1, z2 = z1 / sn, z2 / sn
         u = -self.k * (z1 * k1 + z2 * k2)
-        return (*_propagate(x1, x2, u, dt), ops.full(x1, self.k), u)
+        return (*propagate(x1, x2, u, dt), ops.full(x1, self.k), u)
 
     def check(self, dt: float) -> list[str]:
         if self.normalize and 2.0 * self.k * self.gain[1] * dt >= 2.0:

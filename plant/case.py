@@ -13,8 +13,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from voltswarm.errors import CaseError, Problem
-from voltswarm.schema import Field, check_table, join, table_list
+from voltswarm.errors import CaseError
+from voltswarm.schema import Field, Problem, check_table, join, table_list
 
 CASES_DIR = Path(__file__).with_name("cases")
 

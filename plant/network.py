@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 
 from voltswarm.plant.case import Case
 from voltswarm.plant.model import njit
+from voltswarm.timebase import VA_PER_MVA
 
 Complex = NDArray[np.complex128]
 F64 = NDArray[np.float64]
@@ -76,7 +77,7 @@ class Network:
         nb = len(case.buses)
         self.n_bus = nb
         self.w0 = case.w0
-        self.s_base_va = case.s_base_mva * 1e6
+        self.s_base_va = case.s_base_mva * VA_PER_MVA
         self.iidg_bus = np.array([case.bus_index(g.bus) for g in case.iidgs], dtype=np.int64)
         self.iidg_vn = np.array([g.vn_v for g in case.iidgs])
         rows = _branch_rows(case)

@@ -11,8 +11,10 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from voltswarm.errors import CaseError, Problem
+from voltswarm.errors import CaseError
 from voltswarm.plant.case import IIDG_FIELDS, Case, Iidg, case_from_dict
+from voltswarm.schema import Problem
+from voltswarm.timebase import V_PER_KV, VA_PER_MVA
 
 
 @dataclass(frozen=True)
@@ -38,7 +40,7 @@ def lv_bus_name(iidg: Iidg) -> str:
 
 def coupling_vk(iidg: Iidg, ratio: float = 1.0) -> tuple[float, float]:
     """(vk %, vkr %) on the IIDG rating of its coupling impedance at ratio·f_hz, as a pandapower transformer."""
-    zb = iidg.vn_v**2 / (iidg.sn_mva * 1e6)
+    zb = iidg.vn_v**2 / (iidg.sn_mva * VA_PER_MVA)
     return math.hypot(iidg.rc_ohm, iidg.xc_ohm * ratio) / zb * 100.0, iidg.rc_ohm / zb * 100.0
 
 
@@ -96,11 +98,11 @@ def to_pandapower(case: Case, injections: Injections | None = None) -> Any:
         p, q = _shunt_at(ld.p_mw, ld.q_mvar, ratio)
         pp.create_shunt(net, ids[ld.bus], q_mvar=q, p_mw=p, vn_kv=vn[ld.bus], in_service=ld.in_service, name=ld.name)
     for k, g in enumerate(case.iidgs):
-        lv = pp.create_bus(net, vn_kv=g.vn_v / 1e3, name=lv_bus_name(g))
+        lv = pp.create_bus(net, vn_kv=g.vn_v / V_PER_KV, name=lv_bus_name(g))
         ids[lv_bus_name(g)] = lv
         vk, vkr = coupling_vk(g, ratio)
         pp.create_transformer_from_parameters(
-            net, ids[g.bus], lv, sn_mva=g.sn_mva, vn_hv_kv=vn[g.bus], vn_lv_kv=g.vn_v / 1e3, vkr_percent=vkr,
+            net, ids[g.bus], lv, sn_mva=g.sn_mva, vn_hv_kv=vn[g.bus], vn_lv_kv=g.vn_v / V_PER_KV, vkr_percent=vkr,
             vk_percent=vk, pfe_kw=0.0, i0_percent=0.0, name=f"{g.name} coupling")
         if injections is None:
             if k == 0:

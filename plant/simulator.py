@@ -28,6 +28,7 @@ from voltswarm.plant.case import Case
 from voltswarm.plant.events import GridEvent, IidgTrip, LineSwitch, LoadStep
 from voltswarm.plant.network import Network, Reduction
 from voltswarm.plant.steady import polish
+from voltswarm.timebase import VA_PER_MVA
 
 F64 = NDArray[np.float64]
 _EPS_T = 1e-9
@@ -200,7 +201,7 @@ class Plant:
         integrators' I_n/k_iv and V_n/k_ic (what makes their loop output rated), 1 if that gain is 0."""
         out = np.ones(self.n * mdl.NS)
         for i, g in enumerate(self.case.iidgs):
-            s_n, v_n = g.sn_mva * 1e6, g.vn_v
+            s_n, v_n = g.sn_mva * VA_PER_MVA, g.vn_v
             i_n = s_n / v_n
             b = i * mdl.NS
             out[b + mdl.P] = out[b + mdl.Q] = s_n

@@ -17,6 +17,7 @@ from voltswarm.errors import RunError
 from voltswarm.plant.case import Case
 from voltswarm.plant.pandapower_io import Injections, lv_bus_name, to_pandapower
 from voltswarm.plant.simulator import Plant
+from voltswarm.timebase import VAR_PER_MVAR, W_PER_MW
 
 VM_TOL_PCT = 0.1
 VA_TOL_DEG = 0.1
@@ -98,7 +99,7 @@ def validate(case: Case, settle_s: float = 1.0, dt: float = 1e-3) -> Report:
     vo = plant.terminal_voltages()
     g_ref = case.iidgs[ref]
     inj = Injections(
-        pq={g.name: (float(m.p_inst[k]) / 1e6, float(m.q_inst[k]) / 1e6) for k, g in enumerate(case.iidgs)
+        pq={g.name: (float(m.p_inst[k]) / W_PER_MW, float(m.q_inst[k]) / VAR_PER_MVAR) for k, g in enumerate(case.iidgs)
             if m.alive[k] and k != ref},
         slack=g_ref.name, slack_vm_pu=float(abs(vo[ref])) / g_ref.vn_v, slack_va_deg=float(np.degrees(np.angle(vo[ref]))),
         f_hz=float(m.omega[ref]) / (2.0 * np.pi),
@@ -119,5 +120,5 @@ def validate(case: Case, settle_s: float = 1.0, dt: float = 1e-3) -> Report:
         i = by_name[lv_bus_name(g)]
         rows.append(BusRow(lv_bus_name(g), float(abs(vo[k])) / g.vn_v, float(net.res_bus.vm_pu[i]),
                            float(np.degrees(np.angle(vo[k]))), float(net.res_bus.va_degree[i])))
-    return Report(case=case.name, rows=tuple(rows), drift=drift, p_slack_plant_mw=float(m.p_inst[ref]) / 1e6,
+    return Report(case=case.name, rows=tuple(rows), drift=drift, p_slack_plant_mw=float(m.p_inst[ref]) / W_PER_MW,
                   p_slack_pp_mw=float(net.res_ext_grid.p_mw.iloc[0]))

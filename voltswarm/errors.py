@@ -2,14 +2,15 @@
 
 `VoltswarmError` is the one base; its `exit_code` is what `voltswarm` exits with:
 - `InputError` (2): bad input found before the run starts: a file, a key, an option. It lists every
-  problem at once (`CaseError` for case files, `ScenarioError` for scenarios and `--set`).
+  problem at once (`CaseError` for case files, `ScenarioError` for scenarios and `--set`), each
+  usually a `voltswarm.schema.Problem` naming its key.
 - `RunError` (3): the run could not complete; `component` names what failed (the plant, an engine).
 Anything else that escapes is a bug in voltswarm: the CLI prints its traceback and exits 3.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
 
 
 class VoltswarmError(Exception):
@@ -18,33 +19,17 @@ class VoltswarmError(Exception):
     exit_code = 3
 
 
-@dataclass(frozen=True)
-class Problem:
-    """One thing wrong with an input: where (dotted key path), what to do about it, and, when the value
-    came from the command line rather than the file, that origin (e.g. "--set controller.law=magic")."""
-
-    key: str
-    message: str
-    origin: str = ""
-
-    def __str__(self) -> str:
-        where = f"{self.origin} ({self.key})" if self.origin and self.key else (self.origin or self.key)
-        return f"{where}: {self.message}" if where else self.message
-
-
 class InputError(VoltswarmError):
     """Bad input (a file, a key, an option). Lists every problem found, not just the first (exit 2)."""
 
     kind = "input"
     exit_code = 2
 
-    def __init__(self, source: str, problems: list[Problem] | Problem | str) -> None:
-        if isinstance(problems, str):
-            problems = [Problem("", problems)]
-        elif isinstance(problems, Problem):
-            problems = [problems]
+    def __init__(self, source: str, problems: Sequence[object] | str) -> None:
+        """`problems`: one message, or the problems found (each printed by str(); voltswarm passes
+        `voltswarm.schema.Problem`s, which name the key)."""
         self.source = source
-        self.problems = list(problems)
+        self.problems = [problems] if isinstance(problems, str) else list(problems)
         super().__init__(self.render())
 
     def render(self) -> str:

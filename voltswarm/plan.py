@@ -23,11 +23,12 @@ from voltswarm.agents.laws import LAWS, DapiLaw, DroopOnly, FixedGainLaw, Law, P
 from voltswarm.agents.leader import LeaderPI, ReferenceProfile
 from voltswarm.agents.realization import TrackerConfig
 from voltswarm.agents.riccati import gain_from_M
-from voltswarm.errors import Problem, ScenarioError
+from voltswarm.errors import ScenarioError
 from voltswarm.metrics import Expectation, MetricSpec
 from voltswarm.plant.case import Case
 from voltswarm.plant.events import GridEvent, IidgTrip, LineSwitch, LoadStep
 from voltswarm.scenario import Scenario, load_scenario
+from voltswarm.schema import Problem
 from voltswarm.timebase import VAR_PER_MVAR, step_at, steps_ceil, steps_exact, steps_floor
 from voltswarm.topology.channel import ChannelPlan
 from voltswarm.topology.links import LinkIndex
@@ -126,7 +127,7 @@ def _core(source: str, key: str, make: Callable[[], T]) -> T:
     try:
         return make()
     except ValueError as exc:
-        raise ScenarioError(source, Problem(key, str(exc))) from None
+        raise ScenarioError(source, [Problem(key, str(exc))]) from None
 
 
 def grid_event(ev: Mapping[str, Any], dt: float) -> GridEvent:

@@ -20,10 +20,10 @@ from typing import TYPE_CHECKING, Any
 
 from voltswarm.agents import laws
 from voltswarm.agents.leader import ReferenceProfile
-from voltswarm.errors import Problem, ScenarioError
+from voltswarm.errors import ScenarioError
 from voltswarm.limits import MAX_AGENTS, MAX_DELAY_S, MIN_CONTROL_PERIOD_S
 from voltswarm.scenario_checks import Parsed, check
-from voltswarm.schema import Field, check_table, join, table_list
+from voltswarm.schema import Field, Problem, check_table, join, table_list
 
 if TYPE_CHECKING:
     from voltswarm.plant.case import Case
@@ -232,11 +232,11 @@ class Scenario:
 def parse_override(item: str) -> tuple[list[str], Any]:
     """`a.b.c=VALUE` → (["a", "b", "c"], value); VALUE is a TOML value, or a bare string."""
     if "=" not in item:
-        raise ScenarioError("--set", Problem(item, "expected KEY=VALUE, e.g. --set controller.law=paper"))
+        raise ScenarioError("--set", [Problem(item, "expected KEY=VALUE, e.g. --set controller.law=paper")])
     key, text = item.split("=", 1)
     path = [p.strip() for p in key.strip().split(".")]
     if not key.strip() or any(not p for p in path):
-        raise ScenarioError("--set", Problem(item, "the key must be a dotted path like controller.rho0"))
+        raise ScenarioError("--set", [Problem(item, "the key must be a dotted path like controller.rho0")])
     try:
         value = tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:

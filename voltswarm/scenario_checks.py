@@ -18,7 +18,8 @@ from typing import TYPE_CHECKING, Any
 
 from voltswarm import limits
 from voltswarm import network_plan as netp
-from voltswarm.errors import InputError, Problem
+from voltswarm.errors import InputError
+from voltswarm.schema import Problem
 from voltswarm.timebase import is_multiple, steps_ceil, steps_floor
 
 if TYPE_CHECKING:

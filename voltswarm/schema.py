@@ -1,5 +1,7 @@
 """Declarative checking of TOML tables: every key declares its type, unit, range and meaning once.
 
+A leaf module (it imports nothing of the project), like voltswarm.errors: every core may use it.
+
 Case files and scenario files are data. A table is checked against a list of `Field`s: unknown keys,
 missing required keys, wrong types and out-of-range values are all collected as `Problem`s with their
 dotted key path, so a user sees every mistake at once. Nothing is silently replaced: a key with no
@@ -13,7 +15,19 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from voltswarm.errors import Problem
+
+@dataclass(frozen=True)
+class Problem:
+    """One thing wrong with an input: where (dotted key path), what to do about it, and, when the value
+    came from the command line rather than the file, that origin (e.g. "--set controller.law=magic")."""
+
+    key: str
+    message: str
+    origin: str = ""
+
+    def __str__(self) -> str:
+        where = f"{self.origin} ({self.key})" if self.origin and self.key else (self.origin or self.key)
+        return f"{where}: {self.message}" if where else self.message
 
 
 class _Required:

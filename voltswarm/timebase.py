@@ -1,4 +1,5 @@
-"""The one rule from simulated times (s) to control steps k (t = k·dt), and the unit constants.
+"""The one rule from simulated times (s) to control steps k (t = k·dt), and the unit constants (SI to the
+M- and k-units of case files and outputs).
 
 A leaf module (it imports nothing of the project): the scenario checks, the run plan, the engines and
 the topology core all use it, so a time means the same step everywhere.
@@ -19,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 
 TOL_STEPS = 1e-6  # how far from a whole step a time may be and still count as that step
 
-VAR_PER_MVAR = 1e6  # also W per MW and VA per MVA
+VAR_PER_MVAR = W_PER_MW = VA_PER_MVA = 1e6
 V_PER_KV = 1e3
 
 

@@ -76,7 +76,7 @@ def test_exact_step_matches_analytic_double_integrator_and_zoh():
     x = rng.normal(size=(3, 2))
     x1, x2 = x[:, 0].copy(), x[:, 1].copy()
     for u in u_seq:
-        x = propagate(x, u, dt)
+        x = np.column_stack(propagate(x[:, 0], x[:, 1], u, dt))
         x1, x2 = x1 + x2 * dt + 0.5 * u * dt**2, x2 + u * dt  # analytic solution, u constant on the step
     np.testing.assert_allclose(x, np.column_stack([x1, x2]), rtol=0, atol=1e-12)
     # and the single step is the zero-order-hold discretization expm([[A, B], [0, 0]]·dt)
@@ -85,7 +85,7 @@ def test_exact_step_matches_analytic_double_integrator_and_zoh():
     phi = expm(aug * dt)
     x0 = np.array([[0.3, -2.0]])
     np.testing.assert_allclose(
-        propagate(x0, np.array([5.0]), dt)[0], phi[:2, :2] @ x0[0] + phi[:2, 2] * 5.0, rtol=0, atol=1e-15
+        propagate(0.3, -2.0, 5.0, dt), phi[:2, :2] @ x0[0] + phi[:2, 2] * 5.0, rtol=0, atol=1e-15
     )
 
 

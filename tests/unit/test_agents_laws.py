@@ -61,9 +61,9 @@ def test_every_law_steps_one_agent_exactly_like_the_vectorized_path():
         for i in range(n):
             nb = np.nonzero(W[i])[0]
             one = law.step(state.agent(i), NeighbourView(sent[nb], W[i, nb], iota[i], [0.4, 0.0]), DT)
-            np.testing.assert_allclose(one.x, out.x[i], rtol=0, atol=1e-12, err_msg=law.name)
-            assert one.rho == pytest.approx(out.rho[i], abs=1e-12)
-            assert one.u == pytest.approx(out.u[i], abs=1e-9)
+            # bit for bit: one agent on floats, N agents on arrays, the same arithmetic in the same order
+            assert one.x.tolist() == out.x[i].tolist(), law.name
+            assert one.rho == out.rho[i] and one.u == out.u[i], law.name
 
 
 @pytest.mark.parametrize("step", [0.01, 1.0, 100.0])
@@ -156,7 +156,7 @@ def test_safeguarded_ring_converges_with_20ms_delays():
 
 
 def test_paper_law_reproduces_small_step_overshoot_of_notes():
-    trace, _ = simulate_ring(PaperLaw(), 0.01, 1.0)  # NOTES §2: steps of 0.01 overshoot 27-41 %
+    trace, _ = simulate_ring(PaperLaw(), 0.01, 1.0)  # docs/adaptive-law.md §2: a step of 0.01 overshoots (29 % on the ring)
     assert 0.2 < np.max(trace) / 0.01 - 1.0 < 0.5
 
 
@@ -207,7 +207,7 @@ def simulate_switching(law, seed, seconds, n=20):
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_paper_law_diverges_under_fast_switching_where_safeguarded_survives(seed):
-    # NOTES-control §3: K = [60, 12], ρ(0) = 1, dt = 1 ms; measured divergence at 0.25-0.4 s
+    # docs/adaptive-law.md §3; here K = [60, 12], ρ(0) = 1, dt = 1 ms, and it diverges within 0.25-0.4 s
     diverged_at, _, _, _ = simulate_switching(PaperLaw(gain=(60.0, 12.0), rho0=1.0), seed, 1.0)
     assert diverged_at is not None and diverged_at < 0.8
     safe = SafeguardedLaw()

@@ -17,8 +17,7 @@ PACKAGES = {"voltswarm": "voltswarm", "voltswarm.agents": "agents", "voltswarm.p
             "voltswarm.topology": "topology", "voltswarm.viz": "viz", "voltswarm.bench": "bench"}
 CORES = ("voltswarm.agents", "voltswarm.plant", "voltswarm.topology")
 SHELLS = {"voltswarm.agents.node", "voltswarm.plant.server", "voltswarm.topology.controller"}  # process shells
-LEAVES = {"voltswarm.errors": set(), "voltswarm.timebase": set(), "voltswarm.limits": set(),
-          "voltswarm.schema": {"voltswarm.errors"}}
+LEAVES = {"voltswarm.errors", "voltswarm.schema", "voltswarm.timebase", "voltswarm.limits"}
 IO_FREE = ("voltswarm.agents", "voltswarm.topology")  # no file I/O at all (plant reads case files)
 
 
@@ -104,7 +103,7 @@ def test_no_import_cycle():
 
 @pytest.mark.parametrize("leaf", sorted(LEAVES))
 def test_leaf_modules_import_nothing_of_the_project(leaf: str):
-    assert GRAPH[leaf] <= LEAVES[leaf]
+    assert GRAPH[leaf] == set()
 
 
 def test_engines_read_the_plan_never_the_scenario_or_each_other():

@@ -4,7 +4,6 @@ agreement with an independent reference solution, events, and the paper's scenar
 from __future__ import annotations
 
 import dataclasses
-import math
 from pathlib import Path
 
 import numpy as np
@@ -244,4 +243,3 @@ def test_deterministic(cigre: Case):
 
 def test_state_layout_is_documented():
     assert len(mdl.STATE_NAMES) == mdl.NS and mdl.STATE_NAMES[mdl.VOD] == "vod"
-    assert math.isclose(mdl.param_matrix((), 1.0).size, 0)

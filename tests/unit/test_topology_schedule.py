@@ -197,10 +197,17 @@ def test_graph_switching_intervals_must_not_overlap() -> None:
         S.compile_schedule(G.ring(6), evs, dt=DT, n_steps=1000)
 
 
-def test_large_random_switching_compiles_fast() -> None:
+def test_random_switching_of_a_large_graph_keeps_every_dwell_within_its_bounds() -> None:
+    """2000 links of a 1000-agent graph switching for 5 s: every up and every down interval of every link
+    lasts 5 to 50 steps (the last one of each link may be cut by the end of the run)."""
     g = G.random_connected(1000, seed=0, mean_degree=4)
     sch = S.compile_schedule(g, [S.RandomLinkSwitching((0.005, 0.05))], dt=DT, n_steps=5000)
-    cur = sch.cursor()
-    for k in range(5000):
-        up = cur.advance(k)
-    assert 0 < up.sum() < up.size
+    up = sch.edges_up_series(0, 5000)
+    assert up.shape == (5000, g.m)
+    changes = np.flatnonzero(np.diff(up.astype(np.int8), axis=0).T.reshape(-1))  # per link, concatenated
+    link, step = np.divmod(changes, 4999)
+    for e in range(0, g.m, 97):  # a sample of the links, each over its whole run
+        k = step[link == e] + 1
+        lengths = np.diff(np.concatenate([[0], k]))
+        assert lengths.size > 50 and lengths.min() >= 5 and lengths.max() <= 50, (e, lengths.min(), lengths.max())
+    assert 0.3 < up.mean() < 0.7  # up about half the time (equal up and down dwell ranges)

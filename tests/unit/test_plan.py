@@ -1,0 +1,57 @@
+"""The run plan: what an engine gets from a scenario, typed, with every time on the one time base."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from voltswarm.agents.laws import LAWS, SafeguardedLaw
+from voltswarm.errors import ScenarioError
+from voltswarm.plan import LAW_BUILDERS, load_plan, make_law
+from voltswarm.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_every_law_has_a_builder_and_an_unknown_name_is_an_error():
+    assert set(LAW_BUILDERS) == set(LAWS)
+    ctrl = dict(load_scenario(ROOT / "scenarios/paper-s2.toml").controller)
+    for name in LAWS:
+        assert make_law({**ctrl, "law": name}).name == name
+    with pytest.raises(ValueError, match="no law 'magic'; the laws are paper, safeguarded"):
+        make_law({**ctrl, "law": "magic"})
+
+
+def test_paper_s3_plan():
+    plan = load_plan(ROOT / "scenarios/paper-s3.toml")
+    assert plan.dt == 1e-3 and plan.n_steps == 4000 and plan.planned_s == pytest.approx(4.0)
+    assert isinstance(plan.law, SafeguardedLaw) and plan.leaders == (0,)
+    assert plan.ids == ("1", "2", "3", "4") and [a.column for a in plan.agents] == [0, 1, 2, 3]
+    a4 = plan.agents[3]
+    assert plan.grid is not None and plan.grid.case.iidgs[3].nq_v_per_var == pytest.approx(0.8 * 7e-6)
+    assert a4.controller.tracker is not None and a4.controller.tracker.n_q == pytest.approx(0.8 * 7e-6)
+    assert a4.controller.k_activation == 550 and a4.controller.leader is None and plan.agents[0].controller.leader
+    assert plan.metrics.disturbance_s == pytest.approx(0.55) and plan.metrics.k_disturbance == 550
+    assert plan.channel.noise == pytest.approx(0.1) and plan.channel.comm_period == 10
+    assert [e.kind for e in plan.expect] == ["band", "ratio", "spread"]
+
+
+def test_times_take_effect_at_the_first_step_at_or_after_them():
+    plan = load_plan(ROOT / "scenarios/paper-s2.toml", ["grid_events.0.t_s=0.5004", "controller.activation_s=0.0501",
+                                                        "expect.0.after_s=2.5503"])
+    assert plan.grid is not None and plan.grid.events[0].t == pytest.approx(0.501)  # moved to step 501's start
+    assert plan.agents[0].controller.k_activation == 51 and plan.expect[0].k_after == 2551
+    plan = load_plan(ROOT / "scenarios/paper-s2.toml", ["grid_events.0.t_s=0.8"])
+    assert plan.grid is not None and plan.grid.events[0].t == pytest.approx(0.8)  # 0.8 s is step 800, not 801
+
+
+def test_a_core_that_refuses_what_the_checks_let_through_is_still_an_input_error(monkeypatch):
+    import voltswarm.plan as planmod
+
+    def refuse(*_args, **_kwargs):
+        raise ValueError("no such channel")
+
+    monkeypatch.setattr(planmod.ChannelPlan, "build", refuse)
+    with pytest.raises(ScenarioError, match=r"network: no such channel"):
+        load_plan(ROOT / "scenarios/paper-s2.toml")
