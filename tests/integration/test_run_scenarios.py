@@ -134,12 +134,15 @@ def test_link_to_a_missing_agent_and_an_empty_graph(tmp_path: Path):
 
 
 def test_every_problem_at_once(tmp_path: Path):
+    """Key problems and cross-reference problems (an IIDG the case does not have, a link to an agent that
+    does not exist) in one pass, each named once."""
     res = run(str(ROOT / "scenarios/paper-s2.toml"), "--out", str(tmp_path), "--set", "network.delay_s=-1",
-              "--set", "controller.law=x", "--set", "scenario.seeds=3")
+              "--set", "controller.law=x", "--set", "scenario.seeds=3", "--set", "agents.1.iidg=IIDG9",
+              "--set", 'network.events.0.link=["2", "9"]')
     assert res.returncode == 2
-    for key in ("network.delay_s", "controller.law", "scenario.seeds"):
-        assert key in res.stderr
-    assert "did you mean 'seed'" in res.stderr
+    for key in ("network.delay_s", "controller.law", "scenario.seeds", "agents[1].iidg", "network.events[0].link"):
+        assert res.stderr.count(f"({key})") == 1 or res.stderr.count(f"{key}:") == 1, (key, res.stderr)
+    assert "did you mean 'seed'" in res.stderr and "the following 5 errors occurred" in res.stderr
 
 
 def test_missing_file_and_bad_option(tmp_path: Path):
