@@ -108,14 +108,16 @@ def report(s: Summary, out: Path, verbose: bool = True) -> str:
         if s.metrics.diverged:
             lines.append("  the run DIVERGED")
         lines += [f"  warning: {w}" for w in s.warnings]
-        lines += [f"  [{r.status if r.status != 'passed' else 'pass'}] {r.name}: {r.text}" for r in s.expect]
+        label = {"passed": "pass", "failed": "FAIL", "not judged": "not judged"}
+        lines += [f"  [{label[r.status]}] {r.name}: {r.text}" for r in s.expect]
     failed = sum(1 for r in s.expect if r.status == "failed")
     if s.stop == "interrupted":
         lines.append(f"INTERRUPTED at t = {s.sim_s:.3f} of {s.planned_s:.3f} s: wrote what was recorded to {files}")
     elif s.stop == "error":
         lines.append(f"ERROR: {s.error}; wrote what was recorded to {files}")
     elif s.passed:
-        lines.append(f"PASS: {len(s.expect)} of {len(s.expect)} expectations held; wrote {files}")
+        held = f"{len(s.expect)} of {len(s.expect)} expectations held" if s.expect else "no expectations to check"
+        lines.append(f"PASS: {held}; wrote {files}")
     else:
         lines.append(f"FAIL: {failed} of {len(s.expect)} expectations failed; wrote {files}")
     return "\n".join(lines)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import pytest
@@ -78,16 +77,17 @@ def test_a_stop_request_ends_the_run_at_the_next_step(tmp_path: Path):
         control.stop = "test"
 
     control.progress = progress
-    plan = dataclasses.replace(plan)  # plans are frozen values: running one does not change it
     summary = inprocess.run(plan, [RunRecorder(tmp_path)], control)
     assert summary.stop == "interrupted" and not summary.completed
     assert 0 < summary.sim_s < plan.planned_s and summary.sim_s == pytest.approx(seen[0])  # stopped before the next step
     assert all(r.status == "not judged" for r in summary.expect if r.kind == "metric")
 
 
-def test_the_engine_registry_is_what_the_cli_offers():
+def test_the_engine_registry_is_what_the_cli_offers(capsys):
     from voltswarm.cli import build_parser
 
-    run = build_parser()._subparsers._group_actions[0].choices["run"]  # type: ignore[union-attr]
-    engine = next(a for a in run._actions if a.dest == "engine")
-    assert set(engine.choices) == set(ENGINES)
+    for name in ENGINES:
+        assert build_parser().parse_args(["run", "s.toml", "--engine", name]).engine == name
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["run", "s.toml", "--engine", "warp"])
+    assert "invalid choice: 'warp'" in capsys.readouterr().err
