@@ -104,7 +104,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
+        run = (sys.argv[1:] if argv is None else argv)[:1] == ["run"]
+        print("interrupted before the run started; nothing was written" if run else "interrupted", file=sys.stderr)
         return 130
     except Exception:  # a bug: show exactly where, then exit like a run that could not complete
         traceback.print_exc()

@@ -58,11 +58,19 @@ def _stop_on_signals(control: RunControl) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    control = RunControl()
+    _stop_on_signals(control)  # first, so that a Ctrl-C while the plan loads is a clean stop too
+    try:
+        return _run(args, control)
+    except KeyboardInterrupt:  # a second Ctrl-C before the engine started
+        print("interrupted before the run started; nothing was written", file=sys.stderr)
+        return 130
+
+
+def _run(args: argparse.Namespace, control: RunControl) -> int:
     from voltswarm.plan import load_plan
     from voltswarm.sinks import RunRecorder
 
-    control = RunControl()
-    _stop_on_signals(control)
     overrides = list(args.overrides)
     if args.seed is not None:
         if args.seed < 0:
@@ -75,7 +83,7 @@ def main(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise InputError("--out", f"cannot create {out}: {exc.strerror}") from None
     if control.stop is not None:
-        print(f"interrupted ({control.stop}) before the run started", file=sys.stderr)
+        print(f"interrupted ({control.stop}) before the run started; nothing was written", file=sys.stderr)
         return 130
     tty = sys.stderr.isatty() and not args.quiet
     control.progress = _progress if tty else None
