@@ -116,8 +116,8 @@ def report(s: Summary, out: Path, verbose: bool = True) -> str:
         if s.metrics.diverged:
             lines.append("  the run DIVERGED")
         lines += [f"  warning: {w}" for w in s.warnings]
-        label = {"passed": "pass", "failed": "FAIL", "not judged": "not judged"}
-        lines += [f"  [{label[r.status]}] {r.name}: {r.text}" for r in s.expect]
+        tag = {"passed": "pass", "failed": "FAIL", "not judged": "not judged"}
+        lines += [f"  [{tag[r.status]}] {r.name}: {r.text}" for r in s.expect]
     failed = sum(1 for r in s.expect if r.status == "failed")
     if s.stop == "interrupted":
         lines.append(f"INTERRUPTED at t = {s.sim_s:.3f} of {s.planned_s:.3f} s: wrote what was recorded to {files}")

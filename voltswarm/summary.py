@@ -85,7 +85,10 @@ class CommSummary:
     sent: int = doc("packets that reached their arrival step")
     delivered: int = doc("packets the receiver took")
     dropped: int = doc("packets lost (loss draw) or arriving on a link that was down")
-    rejected: int = doc("malformed messages dropped by a receiver (swarm engine)")
+    rejected: int = doc("messages a receiver dropped because they were malformed, of another version or type, "
+                        "from a sender that is not who the key says, not finite, out of range, stale, from the "
+                        "future or duplicated (swarm engine)")
+    rejected_by: dict[str, int] = doc("the same by reason")
 
 
 @dataclass(frozen=True)

@@ -67,19 +67,27 @@ def test_a_failing_run_still_ends_every_sink_and_raises_with_its_traceback(tmp_p
     assert len(rows) == 50  # the header and the 49 samples before the failure
 
 
+class _StopAfter(RunRecorder):
+    """A sink that asks the run to stop once it has 20 samples (as a signal handler would)."""
+
+    def __init__(self, out: Path, control: RunControl) -> None:
+        super().__init__(out)
+        self.control, self.seen = control, 0
+
+    def on_sample(self, sample):  # type: ignore[no-untyped-def]
+        super().on_sample(sample)
+        self.seen += 1
+        if self.seen == 20:
+            self.control.stop = "test"
+
+
 def test_a_stop_request_ends_the_run_at_the_next_step(tmp_path: Path):
     plan = load_plan(ROOT / "scenarios/di-ring.toml")
     control = RunControl()
-    seen = []
-
-    def progress(t: float, total: float) -> None:
-        seen.append(t)
-        control.stop = "test"
-
-    control.progress = progress
-    summary = inprocess.run(plan, [RunRecorder(tmp_path)], control)
+    summary = inprocess.run(plan, [_StopAfter(tmp_path, control)], control)
     assert summary.stop == "interrupted" and not summary.completed
-    assert 0 < summary.sim_s < plan.planned_s and summary.sim_s == pytest.approx(seen[0])  # stopped before the next step
+    # the 20th sample is row 19, at step 190 (every 10 steps): the run stops before step 190 starts
+    assert summary.sim_s == pytest.approx(190 * plan.dt)
     assert all(r.status == "not judged" for r in summary.expect if r.kind == "metric")
 
 

@@ -20,24 +20,22 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
 
+from voltswarm import outcome
 from voltswarm.agents.controller import AgentController, ControllerGroup, ControllerState, Measurement
 from voltswarm.engines import RunControl
 from voltswarm.metrics import MetricsAccumulator, Sample
+from voltswarm.outcome import GridRefs
 from voltswarm.plan import RunPlan
 from voltswarm.plant.simulator import Plant
 from voltswarm.sinks import Sink, TraceLayout
-from voltswarm.summary import AgentSummary, CommSummary, Metrics, Summary
-from voltswarm.timebase import VAR_PER_MVAR
+from voltswarm.summary import CommSummary, Summary
 from voltswarm.topology.channel import CommCounters, NetworkChannel, Receiver
-from voltswarm.topology.graphs import Graph
 
 F64 = NDArray[np.float64]
-DIVERGED = 1e6  # |x| beyond this (pu) counts as divergence
 
 
 class _Vectorized:
@@ -102,26 +100,20 @@ class _Sim:
         self.k = 0  # steps done
         self.cursor = plan.schedule.cursor()
         self.up = self.cursor.advance(0)
-        self.e = plan.links.n_edges
         g = plan.grid
         self.plant = Plant(g.case, events=g.events) if g is not None else None
-        self.cols = np.array([a.column for a in plan.agents], dtype=np.int64) if g is not None else None
-        self.lead = plan.leaders[0] if plan.leaders else None
         meas = None
+        self.refs: GridRefs | None = None
         if self.plant is not None:
             self.m = self.plant.measure()
-            assert self.cols is not None
-            self.q0 = self.m.q_var[self.cols].copy()
-            self.alpha = np.array([a.controller.tracker.alpha for a in plan.agents if a.controller.tracker])
-            self.vn_nom = np.array([a.controller.tracker.v_nom for a in plan.agents if a.controller.tracker])
+            self.refs = GridRefs.of(plan, self.m.q_var)
             meas = self._meas()
         self.agents = _PerAgent(plan, meas) if per_agent else _Vectorized(plan, meas)
 
     def _meas(self) -> list[Measurement] | None:
-        if self.plant is None:
+        if self.plant is None or self.refs is None:
             return None
-        m, cols = self.m, self.cols
-        assert cols is not None
+        m, cols = self.m, self.refs.cols
         q, vt, vn = m.q_var[cols].tolist(), m.v_term[cols].tolist(), self.plant.u[cols, 0].tolist()
         vp = m.v_pilot_pu
         return [Measurement(q[i], vt[i], vn[i], vp) for i in range(len(q))]
@@ -131,62 +123,30 @@ class _Sim:
         k = self.k
         self.up = self.cursor.advance(k)
         self.agents.step(k, self.up, self._meas())
-        if self.plant is not None:
-            assert self.cols is not None
+        if self.plant is not None and self.refs is not None:
             v = self.plant.u[:, 0].copy()
-            v[self.cols] = self.agents.arrays()[2]
+            v[self.refs.cols] = self.agents.arrays()[2]
             self.m = self.plant.advance(self.plan.dt, v_n=v)
         self.k = k + 1
 
     def sample(self, k: int) -> Sample:
         x, rho, vn, x1_ref = self.agents.arrays()
-        n = x.shape[0]
-        nan = np.full(n, np.nan)
-        dq_ref = float(x1_ref[self.lead]) if self.lead is not None else 0.0
-        links_up = self.up[: self.e] & self.up[self.e :]
         if self.plant is None:
-            return Sample(k, k * self.plan.dt, np.nan, dq_ref, x[:, 0].copy(), x[:, 1].copy(), rho.copy(), nan, nan,
-                          x[:, 0].copy(), links_up)
-        assert self.cols is not None
-        dq = self.m.q_var[self.cols] - self.q0
-        return Sample(k, k * self.plan.dt, self.m.v_pilot_pu, dq_ref, x[:, 0].copy(), x[:, 1].copy(), rho.copy(),
-                      dq / VAR_PER_MVAR, vn / self.vn_nom, dq / self.alpha, links_up)
-
-    def diverged(self) -> bool:
-        x = self.agents.arrays()[0]
-        return not bool(np.all(np.isfinite(x))) or float(np.max(np.abs(x))) > DIVERGED
-
-    def in_consensus(self) -> NDArray[np.bool_]:
-        """Agents connected to a leader through links up in both directions at the step the run reached."""
-        links, ids = self.plan.links, self.plan.ids
-        up = self.cursor.advance(max(self.k, self.cursor.step))
-        g = Graph(ids, tuple((int(i), int(j)) for i, j in links.edges[up[: self.e] & up[self.e :]]))
-        lead = {ids[i] for i in self.plan.leaders}
-        members = {a for comp in g.components() if lead & set(comp) for a in comp}
-        return np.array([a in members for a in ids], dtype=bool)
+            return outcome.sample(self.plan, k, x, rho, vn, x1_ref, self.up)
+        return outcome.sample(self.plan, k, x, rho, vn, x1_ref, self.up, self.refs, self.m.q_var, self.m.v_pilot_pu)
 
     def alive(self) -> NDArray[np.bool_]:
-        if self.plant is None:
+        if self.plant is None or self.refs is None:
             return np.ones(len(self.plan.ids), dtype=bool)
-        assert self.cols is not None
-        out: NDArray[np.bool_] = self.m.alive[self.cols].copy()
+        out: NDArray[np.bool_] = self.m.alive[self.refs.cols].copy()
         return out
-
-
-def head(plan: RunPlan, engine: str, clock: str) -> Summary:
-    """The summary before the first step: what is planned, nothing measured yet."""
-    empty = Metrics(plan.metrics.v_ref_pu, None, None, None, None, None, None, None, False)
-    return Summary(scenario=plan.scenario, source=plan.source, engine=engine, clock=clock, seed=plan.seed,
-                   law=plan.law.name, sim_s=0.0, planned_s=plan.planned_s, wall_s=0.0, completed=False, stop="running",
-                   error=None, metrics=empty, agents={}, expect=(), comm=CommSummary(0, 0, 0, 0),
-                   warnings=plan.warnings)
 
 
 def run(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str = "lockstep", *,
         per_agent: bool = False) -> Summary:
     """Run a plan in this process (see the module docstring); every sink is ended, also on failure."""
     wall0 = time.perf_counter()
-    start = head(plan, "inprocess", clock)
+    start = outcome.head(plan, "inprocess", clock)
     for s in sinks:
         s.on_start(TraceLayout(plan.ids, plan.links.edge_ids(), plan.grid is not None), start)
     acc = MetricsAccumulator(plan.metrics, plan.expect)
@@ -228,7 +188,7 @@ def _loop(plan: RunPlan, sim: _Sim, control: RunControl, emit: Callable[[Sample]
         sim.step()
         if sim.k % every == 0:
             emit(sim.sample(sim.k))
-        if sim.diverged():
+        if outcome.diverged(sim.agents.arrays()[0]):
             return "diverged"
         if control.progress is not None and time.perf_counter() - shown > 0.5:
             shown = time.perf_counter()
@@ -238,20 +198,12 @@ def _loop(plan: RunPlan, sim: _Sim, control: RunControl, emit: Callable[[Sample]
 
 def _finish(plan: RunPlan, start: Summary, sim: _Sim | None, acc: MetricsAccumulator, last: Sample | None,
             stop: str, error: str | None, wall_s: float) -> Summary:
-    completed = stop in ("end", "diverged")
     n = len(plan.ids)
-    k_done = sim.k if sim is not None else 0
-    in_cons = sim.in_consensus() if sim is not None else np.zeros(n, dtype=bool)
-    alive = sim.alive() if sim is not None else np.ones(n, dtype=bool)
-    metrics = acc.metrics(in_cons & alive, stop == "diverged")
-    agents = {}
-    comm = CommSummary(0, 0, 0, 0)
-    if sim is not None and last is not None:
-        x, rho, _, _ = sim.agents.arrays()
-        agents = {a: AgentSummary(float(rho[i]), float(x[i, 0]),
-                                  float(last.dq_mvar[i]) if plan.grid is not None else None, bool(alive[i]),
-                                  bool(in_cons[i])) for i, a in enumerate(plan.ids)}
-        c = sim.agents.counters()
-        comm = CommSummary(c.sent, c.delivered, c.dropped, c.rejected)
-    return replace(start, sim_s=k_done * plan.dt, wall_s=wall_s, completed=completed, stop=stop, error=error,
-                   metrics=metrics, agents=agents, expect=acc.judge(metrics, in_cons, alive, completed), comm=comm)
+    if sim is None:
+        return outcome.finish(plan, start, acc, last, stop, error, 0, wall_s, None, np.zeros(n, dtype=bool),
+                              np.ones(n, dtype=bool), CommSummary(0, 0, 0, 0, {}))
+    x, rho, _, _ = sim.agents.arrays()
+    c = sim.agents.counters()
+    in_cons = outcome.in_consensus(plan, sim.cursor.advance(max(sim.k, sim.cursor.step)))
+    return outcome.finish(plan, start, acc, last, stop, error, sim.k, wall_s, (x, rho), in_cons, sim.alive(),
+                          CommSummary(c.sent, c.delivered, c.dropped, c.rejected, {}))

@@ -1,0 +1,168 @@
+"""The one bridge to Zenoh: the only module of the project that imports zenoh.
+
+Sessions are peers (no broker): they listen on 127.0.0.1 only unless told otherwise (a port of 0 lets
+the OS pick), multicast scouting is off, and they find each other by gossip from the endpoints given to
+`connect` (in a local swarm, the coordinator's). The gossip autoconnect strategy
+`{"peer": {"to_router": "always", "to_peer": "greater-zid"}}` makes the mesh complete: with the default,
+meshes of 64 peers were seen to leave pairs that never exchanged data. The transport lease is 1 s, so
+a hung peer is seen gone within about that.
+
+Received samples never wait in Zenoh's threads: a subscription's callback only puts
+(tag, payload bytes) into an `Inbox`, a thread-safe queue that the process's loop takes from (a
+blocking `get` releases the GIL while it waits). Every session is closed when its `Bus` closes (use it
+as a context manager): a Zenoh subscriber's thread would otherwise keep the process from exiting.
+
+Per topic, how a publisher sends (`Topic`):
+- LOCKSTEP (meas, set points, states, links, control): congestion control BLOCK, reliable, express. In
+  lockstep every message is awaited by someone, so one dropped message would stop the swarm; BLOCK
+  turns overload into back-pressure instead of loss, express sends at once instead of batching.
+- TELEMETRY (to the recorder): BLOCK and reliable (every trace row must arrive), not express (batching
+  is fine, nobody waits for it).
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import time
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any
+
+import zenoh
+
+Inbox = queue.SimpleQueue[tuple[Any, bytes]]  # (tag, payload bytes)
+
+AUTOCONNECT = {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
+LEASE_MS = 1000
+
+
+class Topic(Enum):
+    LOCKSTEP = (zenoh.CongestionControl.BLOCK, zenoh.Reliability.RELIABLE, True)
+    TELEMETRY = (zenoh.CongestionControl.BLOCK, zenoh.Reliability.RELIABLE, False)
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """Where a session listens and whom it connects to first (Zenoh endpoints such as tcp/127.0.0.1:7447)."""
+
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
+    connect: tuple[str, ...] = ()
+
+    def zenoh_config(self) -> zenoh.Config:
+        c = zenoh.Config()
+        for key, value in (
+            ("mode", "peer"),
+            ("listen/endpoints", list(self.listen)),
+            ("connect/endpoints", list(self.connect)),
+            ("scouting/multicast/enabled", False),
+            ("scouting/gossip/enabled", True),
+            ("scouting/gossip/autoconnect_strategy", AUTOCONNECT),
+            ("transport/link/tx/lease", LEASE_MS),
+        ):
+            c.insert_json5(key, json.dumps(value))
+        return c
+
+
+class BusError(Exception):
+    """The bus could not do what was asked (open, reach a peer, get an answer)."""
+
+
+class Bus:
+    """One Zenoh session of a process, with the few operations the swarm needs."""
+
+    def __init__(self, config: BusConfig) -> None:
+        try:
+            self.session = zenoh.open(config.zenoh_config())
+        except zenoh.ZError as exc:
+            raise BusError(f"cannot open a Zenoh session (listen {list(config.listen)}, connect "
+                           f"{list(config.connect)}): {exc}") from None
+        self._keep: list[Any] = []  # declared entities live as long as the bus
+
+    def close(self) -> None:
+        if not self.session.is_closed():
+            self.session.close()  # type: ignore[no-untyped-call]
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    # -- data ---------------------------------------------------------------------------------------
+
+    def publisher(self, key: str, topic: Topic = Topic.LOCKSTEP) -> zenoh.Publisher:
+        cc, rel, express = topic.value
+        return self.session.declare_publisher(key, congestion_control=cc, reliability=rel, express=express)
+
+    def subscribe(self, key: str, inbox: Inbox, tag: Any) -> None:
+        """Every sample on `key` goes into `inbox` as (tag, payload bytes)."""
+
+        def hand_over(sample: zenoh.Sample) -> None:
+            inbox.put((tag, sample.payload.to_bytes()))
+
+        self._keep.append(self.session.declare_subscriber(key, hand_over))
+
+    def wait_matched(self, publishers: Sequence[zenoh.Publisher], timeout_s: float) -> list[str]:
+        """Wait until every publisher has a matching subscriber; the keys still unmatched at the timeout."""
+        deadline = time.monotonic() + timeout_s
+        pending = list(publishers)
+        while pending and time.monotonic() < deadline:
+            pending = [p for p in pending if not _matching(p)]
+            if pending:
+                time.sleep(0.005)
+        return [str(p.key_expr) for p in pending]
+
+    # -- presence -----------------------------------------------------------------------------------
+
+    def announce(self, key: str) -> None:
+        """Declare a liveliness token: peers watching see this process appear, and disappear with it."""
+        self._keep.append(self.session.liveliness().declare_token(key))
+
+    def watch(self, key: str, on_change: Callable[[str, bool], None]) -> None:
+        """on_change(key, alive) for every liveliness token under `key` (those already there too)."""
+
+        def changed(sample: zenoh.Sample) -> None:
+            on_change(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        self._keep.append(self.session.liveliness().declare_subscriber(key, changed, history=True))
+
+    # -- configuration ------------------------------------------------------------------------------
+
+    def serve(self, key: str, answer: Callable[[str], bytes | None]) -> None:
+        """Answer queries on `key` (a key expression) with answer(queried key); None gives no reply."""
+
+        def reply(query: zenoh.Query) -> None:
+            data = answer(str(query.key_expr))
+            if data is not None:
+                query.reply(query.key_expr, data)
+
+        self._keep.append(self.session.declare_queryable(key, reply))
+
+    def fetch(self, key: str, timeout_s: float) -> bytes:
+        """The first answer to a query on `key`, asking again until one comes or the timeout passes."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for reply in self.session.get(key, timeout=min(1.0, max(0.05, deadline - time.monotonic()))):
+                if reply.ok is not None:
+                    return bytes(reply.ok.payload.to_bytes())
+            time.sleep(0.05)
+        raise BusError(f"no answer on {key} within {timeout_s:g} s: is the coordinator of this run up and "
+                       "reachable (--connect)?")
+
+
+def _matching(p: zenoh.Publisher) -> bool:
+    status: Any = p.matching_status  # a MatchingStatus (the type stubs say bool)
+    return bool(getattr(status, "matching", status))
+
+
+@contextmanager
+def opened(config: BusConfig) -> Iterator[Bus]:
+    """A bus that is always closed, also when the block raises."""
+    bus = Bus(config)
+    try:
+        yield bus
+    finally:
+        bus.close()

@@ -1,0 +1,192 @@
+"""What each component of the swarm is told at start: typed configurations and their plain-data form.
+
+The coordinator builds these from the run plan and serves them on the bus (`wire.Config`); a plant
+server, topology controller or agent process fetches its own and rebuilds the core objects from it, so
+the processes never read the scenario. `to_data` / `*_from_data` convert both ways with msgpack-safe
+values only (numbers, strings, lists, dicts), and a round trip gives equal objects (a test checks it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from voltswarm.agents.controller import ControllerConfig
+from voltswarm.agents.laws import LAWS, Law
+from voltswarm.agents.leader import LeaderPI, ReferenceProfile
+from voltswarm.agents.realization import TrackerConfig
+from voltswarm.plant.case import Case, case_from_dict, case_to_dict
+from voltswarm.plant.events import GridEvent, IidgTrip, LineSwitch, LoadStep
+from voltswarm.topology import schedule as sch
+from voltswarm.topology.channel import ChannelPlan
+from voltswarm.topology.links import LinkIndex
+
+Data = dict[str, Any]
+
+
+@dataclass(frozen=True)
+class PlantAgent:
+    """What the plant server knows of one agent: its IIDG column, whether it gets the pilot voltage (a
+    leader), and the range its V_n set points must lie in (V)."""
+
+    id: str
+    column: int
+    pilot: bool
+    vn_min: float
+    vn_max: float
+
+
+@dataclass(frozen=True)
+class PlantServerConfig:
+    """The plant server: the case (None for the double integrator, which has no plant, only the clock)."""
+
+    dt: float
+    n_steps: int
+    trace_every: int
+    clock_every: int
+    agents: tuple[PlantAgent, ...]
+    case: Case | None
+    events: tuple[GridEvent, ...]
+
+
+@dataclass(frozen=True)
+class AgentNodeConfig:
+    """One agent process: its id, controller, neighbours (senders of its incoming links, receivers of its
+    outgoing ones), and when it reports to the recorder."""
+
+    id: str
+    controller: ControllerConfig
+    senders: tuple[str, ...]
+    receivers: tuple[str, ...]
+    trace_every: int
+    n_steps: int
+    grid: bool
+
+
+@dataclass(frozen=True)
+class TopologyConfig:
+    """The topology controller: the graph, the link events and the channel it plays (topology core)."""
+
+    ids: tuple[str, ...]
+    edges: tuple[tuple[int, int], ...]
+    events: tuple[sch.LinkEvent, ...]
+    dt: float
+    n_steps: int
+    seed: int
+    channel: ChannelPlan
+    window: int
+
+
+# -- to plain data ----------------------------------------------------------------------------------
+
+
+def _plain(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: _plain(getattr(obj, f.name)) for f in dataclasses.fields(obj) if f.init}
+    if isinstance(obj, tuple | list):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def _law(law: Law) -> Data:
+    return {"name": law.name, **_plain(law)}
+
+
+def _event(ev: Any) -> Data:
+    return {"type": type(ev).__name__, **_plain(ev)}
+
+
+def channel_data(plan: ChannelPlan) -> Data:
+    return {"ids": list(plan.links.ids), "edges": plan.links.edges.tolist(), "dt": plan.dt, "key": plan.key,
+            "delay_steps": plan.delay_steps.tolist(), "comm_period": plan.comm_period,
+            "loss_probability": plan.loss_probability, "noise": plan.noise}
+
+
+def controller_data(c: ControllerConfig) -> Data:
+    return {"law": _law(c.law), "dt": c.dt, "k_activation": c.k_activation, "pinned": c.pinned,
+            "leader": _plain(c.leader) if c.leader else None, "v_ref_pu": c.v_ref_pu,
+            "reference": _plain(c.reference) if c.reference else None,
+            "tracker": _plain(c.tracker) if c.tracker else None, "hold_isolated": c.hold_isolated}
+
+
+def to_data(cfg: PlantServerConfig | AgentNodeConfig | TopologyConfig) -> Data:
+    """The plain-data form of a component configuration."""
+    if isinstance(cfg, PlantServerConfig):
+        return {"dt": cfg.dt, "n_steps": cfg.n_steps, "trace_every": cfg.trace_every, "clock_every": cfg.clock_every,
+                "agents": _plain(cfg.agents), "case": case_to_dict(cfg.case) if cfg.case else None,
+                "events": [_event(e) for e in cfg.events]}
+    if isinstance(cfg, AgentNodeConfig):
+        return {"id": cfg.id, "controller": controller_data(cfg.controller), "senders": list(cfg.senders),
+                "receivers": list(cfg.receivers), "trace_every": cfg.trace_every, "n_steps": cfg.n_steps,
+                "grid": cfg.grid}
+    return {"ids": list(cfg.ids), "edges": [list(e) for e in cfg.edges], "events": [_event(e) for e in cfg.events],
+            "dt": cfg.dt, "n_steps": cfg.n_steps, "seed": cfg.seed, "channel": channel_data(cfg.channel),
+            "window": cfg.window}
+
+
+# -- from plain data --------------------------------------------------------------------------------
+
+_GRID_EVENTS = {c.__name__: c for c in (LoadStep, LineSwitch, IidgTrip)}
+_LINK_EVENTS = {c.__name__: c for c in (sch.PeriodicToggle, sch.LinkOutage, sch.AgentOutage,
+                                         sch.RandomLinkSwitching, sch.RandomGraphSwitching)}
+_TUPLES = {"link", "dwell_s", "down_dwell_s", "gain", "times_s", "values"}
+
+
+def _args(d: Data) -> Data:
+    """Lists back to the tuples the frozen configs hold."""
+    out = {}
+    for k, v in d.items():
+        if k in _TUPLES and isinstance(v, list):
+            v = tuple(v)
+        elif k == "links" and isinstance(v, list):
+            v = tuple(tuple(x) for x in v)
+        out[k] = v
+    return out
+
+
+def law_from_data(d: Data) -> Law:
+    cls = LAWS[d["name"]]
+    law: Law = cls(**_args({k: v for k, v in d.items() if k != "name"}))
+    return law
+
+
+def channel_from_data(d: Data) -> ChannelPlan:
+    links = LinkIndex(tuple(d["ids"]), np.array(d["edges"], dtype=np.int64).reshape(-1, 2))
+    return ChannelPlan(links, float(d["dt"]), int(d["key"]), np.array(d["delay_steps"], dtype=np.int64),
+                       int(d["comm_period"]), float(d["loss_probability"]), float(d["noise"]))
+
+
+def controller_from_data(d: Data) -> ControllerConfig:
+    return ControllerConfig(
+        law=law_from_data(d["law"]), dt=float(d["dt"]), k_activation=int(d["k_activation"]), pinned=bool(d["pinned"]),
+        leader=LeaderPI(**d["leader"]) if d["leader"] else None, v_ref_pu=float(d["v_ref_pu"]),
+        reference=ReferenceProfile(**_args(d["reference"])) if d["reference"] else None,
+        tracker=TrackerConfig(**d["tracker"]) if d["tracker"] else None, hold_isolated=bool(d["hold_isolated"]))
+
+
+def plant_from_data(d: Data) -> PlantServerConfig:
+    return PlantServerConfig(
+        dt=float(d["dt"]), n_steps=int(d["n_steps"]), trace_every=int(d["trace_every"]),
+        clock_every=int(d["clock_every"]), agents=tuple(PlantAgent(**a) for a in d["agents"]),
+        case=case_from_dict(d["case"], source="the coordinator's configuration") if d["case"] else None,
+        events=tuple(_GRID_EVENTS[e["type"]](**{k: v for k, v in e.items() if k != "type"}) for e in d["events"]))
+
+
+def agent_from_data(d: Data) -> AgentNodeConfig:
+    return AgentNodeConfig(id=d["id"], controller=controller_from_data(d["controller"]), senders=tuple(d["senders"]),
+                           receivers=tuple(d["receivers"]), trace_every=int(d["trace_every"]),
+                           n_steps=int(d["n_steps"]), grid=bool(d["grid"]))
+
+
+def topology_from_data(d: Data) -> TopologyConfig:
+    events = tuple(_LINK_EVENTS[e["type"]](**_args({k: v for k, v in e.items() if k != "type"})) for e in d["events"])
+    return TopologyConfig(ids=tuple(d["ids"]), edges=tuple((int(a), int(b)) for a, b in d["edges"]), events=events,
+                          dt=float(d["dt"]), n_steps=int(d["n_steps"]), seed=int(d["seed"]),
+                          channel=channel_from_data(d["channel"]), window=int(d["window"]))

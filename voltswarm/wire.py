@@ -1,0 +1,416 @@
+"""The swarm's wire: every message on the bus, as one versioned msgpack schema, and the run's key expressions.
+
+A message is a msgpack array `[VERSION, TYPE, field, ...]`, the fields in the order its class declares
+them. `encode(msg)` packs one; `decode(raw, expected, sender=...)` unpacks and validates one and
+returns `(message, None)` or `(None, reason)`: malformed bytes, another schema version, a type the key
+does not carry, a sender that is not who the key says, a value that is not finite or outside its
+physical range. It never raises: a receiver counts the reason and drops the message. Checks that need
+the receiver's state (a stale, future or duplicate step) are the receiver's, with the reasons below.
+
+Keys live under one namespace per run, `voltswarm/<run-id>/...` (`Keys`), so two runs on one host never
+see each other's traffic. Who publishes what:
+
+    meas/<agent>          plant → agent      Meas (grid) or Tick (double integrator) for step k, then Stop
+    setpoint/<agent>      agent → plant      SetPoint of step k: V_n, and whether its state diverged
+    state/<from>/<to>     agent → agent      State x(k) at the communication period
+    links/<agent>         topology → agent   LinkPlan (once), LinkChanges (windows of link states)
+    links/all             topology → recorder  LinkChanges of every directed link
+    telemetry/<agent>     agent → recorder   AgentTelemetry at the trace period and at the end; AgentReport
+    telemetry/plant       plant → recorder   PlantTelemetry at the trace period and at the end
+    clock                 plant → topology   Clock, every so many steps
+    ctl                   coordinator → all  Go, Halt;  end: plant → all  Stop
+    config/<component>    queryable of the coordinator: Config
+    alive/<component>     liveliness tokens
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Sequence
+from dataclasses import astuple, dataclass, fields
+from typing import Any, ClassVar, TypeVar
+
+import msgpack
+
+VERSION = 1
+
+# rejection reasons (stable strings: they are the keys of summary.json comm.rejected_by)
+MALFORMED = "malformed"
+WRONG_VERSION = "version"
+WRONG_TYPE = "type"
+WRONG_SENDER = "sender"
+NOT_FINITE = "not finite"
+OUT_OF_RANGE = "out of range"
+STALE = "stale"
+FUTURE = "future"
+DUPLICATE = "duplicate"
+UNKNOWN_SENDER = "unknown sender"
+REASONS = (MALFORMED, WRONG_VERSION, WRONG_TYPE, WRONG_SENDER, NOT_FINITE, OUT_OF_RANGE, STALE, FUTURE, DUPLICATE,
+           UNKNOWN_SENDER)
+
+NAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")  # agent ids and run ids: safe as key-expression chunks
+MAX_STEP = 2**31 - 1
+
+# field kinds: (python type, low, high, finite required)
+STEP = ("step", 0, MAX_STEP)
+ID = ("id",)
+TEXT = ("text",)
+FLAG = ("flag",)
+COUNT = ("count",)
+
+
+def real(lo: float, hi: float, finite: bool = True) -> tuple[Any, ...]:
+    """A float field in [lo, hi] (finite unless finite=False)."""
+    return ("real", lo, hi, finite)
+
+
+def reals(lo: float, hi: float) -> tuple[Any, ...]:
+    """A list of finite floats, each in [lo, hi]."""
+    return ("reals", lo, hi)
+
+
+def flags() -> tuple[Any, ...]:
+    return ("flags",)
+
+
+ANY = ("any",)  # a plain msgpack value, checked by the receiver (configs, link tables)
+
+Q_VAR = real(-1e12, 1e12)  # var
+VOLT = real(0.0, 1e7)  # V, line to line RMS
+PU = real(0.0, 10.0)  # pu
+STATE = real(-1e12, 1e12)  # x1 (pu), x2 (pu/s); an agent whose |x| passes 1e6 has diverged and stops the run
+LOOSE = real(-math.inf, math.inf, finite=False)  # a diverged agent's last report may hold inf or nan
+
+
+@dataclass(frozen=True)
+class Message:
+    """Base of every message; SPEC holds one field kind per dataclass field, in order."""
+
+    TYPE: ClassVar[str] = ""
+    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = ()
+
+
+@dataclass(frozen=True)
+class Tick(Message):
+    """The plant's clock for a plant without measurements (double integrator): do step k."""
+
+    TYPE: ClassVar[str] = "tick"
+    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (STEP,)
+    k: int
+
+
+@dataclass(frozen=True)
+class Meas(Message):
+    """One IIDG's local measurement at the start of step k: filtered Q (var), terminal voltage (V), the V_n
+    it holds (V), and the pilot-bus voltage (pu; nan for agents that are not leaders)."""
+
+    TYPE: ClassVar[str] = "meas"
+    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (STEP, Q_VAR, VOLT, VOLT, real(0.0, 10.0, finite=False))
+    k: int
+    q_var: float
+    v_term_v: float
+    vn_v: float
+    v_pilot_pu: float
+
+
+@dataclass(frozen=True)
+class Stop(Message):
+    """The run ends at step k (steps 0..k−1 were done): reason end, diverged or interrupted."""
+
+    TYPE: ClassVar[str] = "stop"
+    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (STEP, TEXT)
+    k: int
+    reason: str
+
+
+@dataclass(frozen=True)
+class SetPoint(Message):
+    """An agent's answer to step k: its V_n (V; 0 on the double integrator) and whether its new state diverged."""
+
+    TYPE: ClassVar[str] = "sp"
+    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (ID, STEP, VOLT, FLAG)
+    agent: str
+    k: int
+    vn_v: float
+    diverged: bool
+
+
+@dataclass(frozen=True)
+class State(Message):
+    """An agent's reference-model state x(k) = [x1 pu, x2 pu/s], sent to one neighbour."""
+
+    TYPE: ClassVar[str] = "st"
+    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (ID, STEP, STATE, STATE)
+    agent: str
+    k: int
+    x1: float
+    x2: float
+
+
+@dataclass(frozen=True)
+class AgentTelemetry(Message):
+    """What an agent reports for trace row k: x1 (pu), x2 (pu/s), ρ, u (pu/s²), its V_n (V), the x1_ref it
+    used (pu); final marks its last report."""
+
+    TYPE: ClassVar[str] = "at"
+    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (ID, STEP, LOOSE, LOOSE, LOOSE, LOOSE, VOLT, real(-1e12, 1e12), FLAG)
+    agent: str
+    k: int
+    x1: float
+    x2: float
+    rho: float
+    u: float
+    vn_v: float
+    x1_ref: float
+    final: bool
+
+
+@dataclass(frozen=True)
+class AgentReport(Message):
+    """An agent's link-layer counters at the end, and its rejections {reason: count}."""
+
+    TYPE: ClassVar[str] = "ar"
+    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (ID, COUNT, COUNT, COUNT, COUNT, COUNT, ANY)
+    agent: str
+    sent: int
+    delivered: int
+    dropped_loss: int
+    dropped_down: int
+    late: int
+    rejected: dict[str, int]
+
+
+@dataclass(frozen=True)
+class PlantTelemetry(Message):
+    """The plant at the start of step k: every IIDG's filtered Q (var) and in-service flag, the pilot
+    voltage (pu); final marks its last report, rejected its rejections {reason: count}."""
+
+    TYPE: ClassVar[str] = "pt"
+    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (STEP, reals(-1e12, 1e12), PU, flags(), FLAG, ANY)
+    k: int
+    q_var: list[float]
+    v_pilot_pu: float
+    alive: list[bool]
+    final: bool
+    rejected: dict[str, int]
+
+
+@dataclass(frozen=True)
+class LinkChanges(Message):
+    """Link states: every change [step, directed link, up] with step < horizon; `horizon` also says no
+    other change happens before it. Directed links are numbered as in `topology.links.LinkIndex`."""
+
+    TYPE: ClassVar[str] = "lk"
+    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (STEP, ANY)
+    horizon: int
+    changes: list[list[int]]
+
+
+@dataclass(frozen=True)
+class LinkPlan(Message):
+    """The link layer's configuration for one agent: the run's link index and channel plan (topology core)."""
+
+    TYPE: ClassVar[str] = "lp"
+    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (ANY,)
+    plan: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class Clock(Message):
+    """The plant's progress: step k has started."""
+
+    TYPE: ClassVar[str] = "clk"
+    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (STEP,)
+    k: int
+
+
+@dataclass(frozen=True)
+class Go(Message):
+    """The coordinator: every component is up; start at step 0."""
+
+    TYPE: ClassVar[str] = "go"
+
+
+@dataclass(frozen=True)
+class Halt(Message):
+    """The coordinator: stop at the next step boundary (why: interrupted, or a component failed)."""
+
+    TYPE: ClassVar[str] = "halt"
+    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (TEXT,)
+    reason: str
+
+
+@dataclass(frozen=True)
+class Config(Message):
+    """A component's configuration, served by the coordinator (plain msgpack data)."""
+
+    TYPE: ClassVar[str] = "cfg"
+    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (TEXT, ANY)
+    component: str
+    data: dict[str, Any]
+
+
+MESSAGES: dict[str, type[Message]] = {c.TYPE: c for c in (Tick, Meas, Stop, SetPoint, State, AgentTelemetry,
+                                                              AgentReport, PlantTelemetry, LinkChanges, LinkPlan,
+                                                              Clock, Go, Halt, Config)}
+M = TypeVar("M", bound=Message)
+
+
+def encode(msg: Message) -> bytes:
+    """The message as bytes on the wire."""
+    out: bytes = msgpack.packb([VERSION, msg.TYPE, *astuple(msg)], use_bin_type=True)
+    return out
+
+
+def _step(kind: tuple[Any, ...], v: Any) -> tuple[Any, str | None]:
+    if isinstance(v, bool) or not isinstance(v, int):
+        return None, MALFORMED
+    return (v, None) if kind[1] <= v <= kind[2] else (None, OUT_OF_RANGE)
+
+
+def _real(kind: tuple[Any, ...], v: Any) -> tuple[Any, str | None]:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        return None, MALFORMED
+    v = float(v)
+    if not math.isfinite(v):
+        return (v, None) if not kind[3] else (None, NOT_FINITE)
+    return (v, None) if kind[1] <= v <= kind[2] else (None, OUT_OF_RANGE)
+
+
+def _reals(kind: tuple[Any, ...], v: Any) -> tuple[Any, str | None]:
+    if not isinstance(v, list):
+        return None, MALFORMED
+    out = []
+    for x in v:
+        x, why = _real(real(kind[1], kind[2]), x)
+        if why:
+            return None, why
+        out.append(x)
+    return out, None
+
+
+def _is(test: Any) -> Any:
+    return lambda _kind, v: (v, None) if test(v) else (None, MALFORMED)
+
+
+_CHECKS: dict[str, Any] = {
+    "step": _step, "real": _real, "reals": _reals,
+    "flags": _is(lambda v: isinstance(v, list) and all(isinstance(x, bool) for x in v)),
+    "id": _is(lambda v: isinstance(v, str) and NAME.match(v) is not None),
+    "text": _is(lambda v: isinstance(v, str) and len(v) <= 200),
+    "flag": _is(lambda v: isinstance(v, bool)),
+    "count": _is(lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0),
+    "any": lambda _kind, v: (v, None),
+}
+
+
+def _field(kind: tuple[Any, ...], v: Any) -> tuple[Any, str | None]:
+    """(the value, None) if v fits the field kind, else (None, reason)."""
+    out: tuple[Any, str | None] = _CHECKS[kind[0]](kind, v)
+    return out
+
+
+def decode(raw: bytes, expected: type[M] | tuple[type[M], ...], sender: str | None = None
+           ) -> tuple[M | None, str | None]:
+    """Unpack and validate one message of an expected type (see the module docstring). `sender`: the agent
+    the key names, which the message's agent field must be."""
+    try:
+        items = msgpack.unpackb(raw, raw=False, use_list=True, strict_map_key=True)
+    except (ValueError, TypeError, msgpack.UnpackException, RecursionError):
+        return None, MALFORMED
+    if not isinstance(items, list) or len(items) < 2:
+        return None, MALFORMED
+    if items[0] != VERSION:
+        return None, WRONG_VERSION
+    cls = MESSAGES.get(items[1]) if isinstance(items[1], str) else None
+    types = expected if isinstance(expected, tuple) else (expected,)
+    if cls is None or cls not in types:
+        return None, WRONG_TYPE
+    if len(items) != 2 + len(cls.SPEC):
+        return None, MALFORMED
+    values = []
+    for kind, v in zip(cls.SPEC, items[2:], strict=True):
+        v, why = _field(kind, v)
+        if why:
+            return None, why
+        values.append(v)
+    msg = cls(*values)
+    if sender is not None and getattr(msg, "agent", sender) != sender:
+        return None, WRONG_SENDER
+    return msg, None
+
+
+def field_names(cls: type[Message]) -> tuple[str, ...]:
+    return tuple(f.name for f in fields(cls))
+
+
+class Keys:
+    """The key expressions of one run: everything under voltswarm/<run-id>/."""
+
+    def __init__(self, run_id: str) -> None:
+        if not NAME.match(run_id):
+            raise ValueError(f"run id {run_id!r}: use 1–64 letters, digits, '_', '.' or '-'")
+        self.root = f"voltswarm/{run_id}"
+
+    def meas(self, agent: str) -> str:
+        return f"{self.root}/meas/{agent}"
+
+    def setpoint(self, agent: str) -> str:
+        return f"{self.root}/setpoint/{agent}"
+
+    def state(self, sender: str, receiver: str) -> str:
+        return f"{self.root}/state/{sender}/{receiver}"
+
+    def links(self, agent: str) -> str:
+        return f"{self.root}/links/{agent}"
+
+    @property
+    def links_all(self) -> str:
+        return f"{self.root}/links-all"
+
+    def telemetry(self, agent: str) -> str:
+        return f"{self.root}/telemetry/agent/{agent}"
+
+    @property
+    def plant_telemetry(self) -> str:
+        return f"{self.root}/telemetry/plant"
+
+    @property
+    def clock(self) -> str:
+        return f"{self.root}/clock"
+
+    @property
+    def ctl(self) -> str:
+        return f"{self.root}/ctl"
+
+    @property
+    def end(self) -> str:
+        return f"{self.root}/end"
+
+    def config(self, component: str) -> str:
+        return f"{self.root}/config/{component}"
+
+    def alive(self, component: str) -> str:
+        return f"{self.root}/alive/{component}"
+
+    @property
+    def alive_all(self) -> str:
+        return f"{self.root}/alive/**"
+
+    @property
+    def everything(self) -> str:
+        return f"{self.root}/**"
+
+
+def component_name(kind: str, agent: str | None = None) -> str:
+    """The name of a component in keys and messages: plant, topology, recorder, agent-<id>."""
+    return f"agent-{agent}" if kind == "agent" else kind
+
+
+def counts(reasons: Sequence[str]) -> dict[str, int]:
+    """{reason: how many} of a list of rejection reasons."""
+    out: dict[str, int] = {}
+    for r in reasons:
+        out[r] = out.get(r, 0) + 1
+    return out
