@@ -213,6 +213,14 @@ def propagate(x1: Num, x2: Num, u: Num, dt: float) -> tuple[Num, Num]:
     return x1 + dt * x2 + 0.5 * dt * dt * u, x2 + dt * u
 
 
+DIVERGED = 1e6  # |x| beyond this (pu) counts as divergence
+
+
+def diverged(x: Array) -> bool:
+    """Whether agent states (N, 2), or one agent's (2,), have diverged: not finite, or |x| beyond 1e6 pu."""
+    return not bool(np.all(np.isfinite(x))) or float(np.max(np.abs(x))) > DIVERGED
+
+
 def check_dt(dt: float) -> float:
     """The control period dt in s, checked to be finite and > 0."""
     if not (np.isfinite(dt) and dt > 0.0):

@@ -24,13 +24,14 @@ samples as its link layer delivered them):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .consensus import AgentState, Array, NeighbourView, SwarmState, SwarmView, weight_sum
-from .laws import Law
+from .consensus import Array, SwarmState, SwarmView, check_dt, weight_sum
+from .laws import Law, terms_of_one
 from .leader import LeaderPI, LeaderState, ReferenceProfile
 from .realization import TrackerConfig, TrackerOutput, TrackerState, apply_limit
 
@@ -53,6 +54,9 @@ class ControllerConfig:
     reference: ReferenceProfile | None = None
     tracker: TrackerConfig | None = None
     hold_isolated: bool = True
+
+    def __post_init__(self) -> None:
+        check_dt(self.dt)
 
     @property
     def grid(self) -> bool:
@@ -78,13 +82,16 @@ class Measurement:
     v_pilot_pu: float = float("nan")
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True)
 class ControllerState:
-    """One agent between steps: its reference model (x, ρ, u), its leader PI and tracker states (or
-    None), Q0 (var, the IIDG's Q at step 0; nan on the double integrator), the V_n it commands (V; nan
-    on the double integrator) and the x1_ref it used last (pu)."""
+    """One agent between steps: its reference model x = [x1 (pu), x2 (pu/s)], ρ and the u it applied
+    (pu/s²), its leader PI and tracker states (or None), Q0 (var, the IIDG's Q at step 0; nan on the double
+    integrator), the V_n it commands (V; nan on the double integrator) and the x1_ref it used last (pu)."""
 
-    agent: AgentState
+    x1: float
+    x2: float
+    rho: float
+    u: float
     leader: LeaderState | None
     tracker: TrackerState | None
     q0: float
@@ -142,28 +149,29 @@ class AgentController:
         cfg = self.cfg
         x1_ref = cfg.reference.at_step(0, cfg.dt) if cfg.reference is not None else 0.0
         q0, vn = (meas.q_var, meas.vn_v) if meas is not None else (float("nan"), float("nan"))
-        return ControllerState(cfg.law.init_agent(), None, None, float(q0), float(vn), x1_ref)
+        a = cfg.law.init_agent()
+        return ControllerState(0.0, 0.0, a.rho, a.u, None, None, float(q0), float(vn), x1_ref)
 
-    def step(self, st: ControllerState, k: int, samples: Array, weights: Array,
+    def step(self, st: ControllerState, k: int, samples: Sequence[Sequence[float]], weights: Sequence[float],
              meas: Measurement | None = None) -> ControllerState:
-        """Control step k: samples (m, 2) of the neighbours' x as delivered, weights a_ij (m,) (0 for a
-        link that is down or has delivered nothing), and this step's measurement (grid)."""
+        """Control step k from the neighbours' samples [[x1, x2], ...] as delivered and the weights a_ij (0 for
+        a link that is down or has delivered nothing), as lists, and this step's measurement (grid)."""
         cfg = self.cfg
         if not cfg.active(k):
             return st
-        agent, tracker = st.agent, st.tracker
+        x1, x2, tracker = st.x1, st.x2, st.tracker
         if k == cfg.k_activation and cfg.grid and meas is not None:
-            agent = replace(agent, x=np.array([share(cfg, st.q0, meas), 0.0]))
+            x1, x2 = share(cfg, st.q0, meas), 0.0
             tracker = activate_tracker(cfg, st.q0, st.vn, meas)
-        x1_ref, leader = reference_x1(cfg, k, st.leader, float(agent.x[0]), meas)
-        view = NeighbourView(samples, weights, cfg.iota, np.array([x1_ref, 0.0]))
-        agent = cfg.law.step(agent, view, cfg.dt)
+        x1_ref, leader = reference_x1(cfg, k, st.leader, x1, meas)
+        t = terms_of_one(x1, x2, samples, weights, cfg.iota, x1_ref, 0.0)
+        x1, x2, rho, u = cfg.law.step_one(x1, x2, st.rho, t, cfg.dt)
         vn = st.vn
         if tracker is not None and meas is not None:
-            isolated = bool(weight_sum(view.as_swarm())[0] == 0.0)
-            tracker, out = realize(cfg, tracker, float(agent.x[0]), isolated, meas)
-            agent, vn = apply_limit(agent, out), out.vn
-        return ControllerState(agent, leader if leader is not None else st.leader, tracker, st.q0, vn, x1_ref)
+            tracker, out = realize(cfg, tracker, x1, t.s == 0.0, meas)
+            x1, x2 = apply_limit(x1, x2, out)
+            vn = out.vn
+        return ControllerState(x1, x2, rho, u, leader if leader is not None else st.leader, tracker, st.q0, vn, x1_ref)
 
 
 # -- N agents, one vectorized law step ------------------------------------------------------------
@@ -231,7 +239,6 @@ class ControllerGroup:
                 assert tracker is not None
                 self.trackers[i], out = realize(c, tracker, float(xn[i, 0]), bool(isolated[i]), meas[i])
                 self.vn[i] = out.vn
-                if out.x1_limit is not None:
-                    xn[i] = apply_limit(new.agent(i), out).x
+                xn[i] = apply_limit(float(xn[i, 0]), float(xn[i, 1]), out)
             new = SwarmState(xn, new.rho, new.u)
         self.state = new

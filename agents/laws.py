@@ -18,6 +18,7 @@ so ρ̇ = v² is in pu²/s⁴ per s: the adaptation speed depends on the units o
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import ClassVar, Protocol
 
@@ -81,15 +82,15 @@ def _vector_terms(x: np.ndarray, view: SwarmView) -> Terms:
     return Terms(n[:, 0], n[:, 1], p[:, 0], p[:, 1], weight_sum(view))
 
 
-def _scalar_terms(x1: float, x2: float, view: NeighbourView) -> Terms:
-    """The same sums as `_vector_terms` for one agent, in the same order (bincount adds in link order)."""
+def terms_of_one(x1: float, x2: float, samples: Sequence[Sequence[float]], weights: Sequence[float], iota: float,
+                 xr1: float, xr2: float) -> Terms:
+    """One agent's neighbourhood from its delivered samples [[x1, x2], ...] and weights a_ij (lists): the
+    same sums as the vectorized path, in the same order (numpy's bincount adds in link order)."""
     n1 = n2 = s = 0.0
-    for w, (y1, y2) in zip(view.weights.tolist(), view.samples.tolist(), strict=True):
+    for w, (y1, y2) in zip(weights, samples, strict=True):
         n1 += w * (x1 - y1)
         n2 += w * (x2 - y2)
         s += w
-    iota = view.iota
-    xr1, xr2 = view.x_ref.tolist()
     return Terms(n1, n2, iota * (x1 - xr1), iota * (x2 - xr2), s + iota)
 
 
@@ -104,6 +105,7 @@ class Law(Protocol):
     def init_agent(self) -> AgentState: ...
     def step_all(self, state: SwarmState, view: SwarmView, dt: float) -> SwarmState: ...
     def step(self, state: AgentState, view: NeighbourView, dt: float) -> AgentState: ...
+    def step_one(self, x1: float, x2: float, rho: float, t: Terms, dt: float) -> tuple[float, float, float, float]: ...
     def check(self, dt: float) -> list[str]: ...
 
 
@@ -137,8 +139,16 @@ class _LawBase:
         """One agent, one step: the same `_update` on floats."""
         dt = check_dt(dt)
         x1, x2 = state.x.tolist()
-        out = self._update(x1, x2, state.rho, _scalar_terms(x1, x2, view), dt, SCALAR)
+        xr1, xr2 = view.x_ref.tolist()
+        t = terms_of_one(x1, x2, view.samples.tolist(), view.weights.tolist(), view.iota, xr1, xr2)
+        out = self._update(x1, x2, state.rho, t, dt, SCALAR)
         return AgentState(np.array(out[:2]), out[2], out[3])
+
+    def step_one(self, x1: float, x2: float, rho: float, t: Terms, dt: float) -> tuple[float, float, float, float]:
+        """(x1, x2, ρ, u) of one agent after a step of dt (s) from its `terms_of_one` (dt not checked: the
+        per-step path of an agent whose configuration was checked once)."""
+        out: tuple[float, float, float, float] = self._update(x1, x2, rho, t, dt, SCALAR)
+        return out
 
     def check(self, dt: float) -> list[str]:
         """Problems of this configuration at control period dt (s), as sentences; empty if none."""

@@ -38,7 +38,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .consensus import AgentState, check_dt
+from .consensus import check_dt
 
 
 @dataclass(frozen=True)
@@ -152,8 +152,6 @@ class TrackerOutput:
     x1_limit: float | None
 
 
-def apply_limit(state: AgentState, out: TrackerOutput) -> AgentState:
+def apply_limit(x1: float, x2: float, out: TrackerOutput) -> tuple[float, float]:
     """Feed saturation back to the reference model: x = [x1_limit, 0] when saturated, else unchanged."""
-    if out.x1_limit is None:
-        return state
-    return replace(state, x=np.array([out.x1_limit, 0.0]))
+    return (x1, x2) if out.x1_limit is None else (out.x1_limit, 0.0)

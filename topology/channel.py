@@ -412,6 +412,7 @@ class Receiver:
         self._delay_l = [int(d) for d in self._delay]
         m = self.links.size
         self._pending: list[dict[int, FloatArray]] = [{} for _ in range(m)]
+        self._n_pending = 0
         self._x = np.zeros((m, dim))
         self._sent_step = np.full(m, -1, dtype=np.int64)
         self._ever = np.zeros(m, dtype=bool)
@@ -438,7 +439,24 @@ class Receiver:
         if s in self._pending[pos]:
             return self._reject(f"duplicate message from {sender!r} for step {s}")
         self._pending[pos][s] = arr
+        self._n_pending += 1
         return True
+
+    def awaited(self, k: int, k0: int = 0) -> list[tuple[str, int]]:
+        """(sender, send step) of the messages due at step k that have not been received: every sender
+        publishes at the steps s ≥ k0 with s % c == 0, and its packet on link l is due at s + d_l, so in
+        lockstep (where every message is sent) these must be in before `advance(k)`."""
+        c = self.plan.comm_period
+        out = []
+        for pos, d in enumerate(self._delay_l):
+            s = k - d
+            if s >= k0 and s % c == 0 and s not in self._pending[pos]:
+                out.append((self.senders[pos], s))
+        return out
+
+    def delay_of(self, sender: str) -> int:
+        """The delay in steps of the link from `sender` to this agent."""
+        return self._delay_l[self._pos[sender]]
 
     def _reject(self, problem: str) -> bool:
         self.rejected += 1
@@ -451,6 +469,17 @@ class Receiver:
         `up`: the state at k of this agent's incoming links ((m,) bool, in `self.links` order) or of
         every directed link ((2E,) bool). Steps must be consecutive from the first call.
         """
+        ua, w = self._step(k, up)
+        return ReceiverView(k, self.agent, self.senders, self.links, self._x.copy(), self._sent_step.copy(), w, ua.copy())
+
+    def take(self, k: int, up: ArrayLike) -> tuple[list[list[float]], list[float]]:
+        """`advance`, returning only what a controller steps on: the samples [[x1, x2], ...] and the weights
+        a_ij, as lists (the per-step path of an agent process)."""
+        _, w = self._step(k, up)
+        return self._x.tolist(), w.tolist()
+
+    def _step(self, k: int, up: ArrayLike) -> tuple[BoolArray, FloatArray]:
+        """Deliver the packets due at k; (the up state of the incoming links, the weights a_ij(k))."""
         if self._k is not None and k != self._k + 1:
             raise ValueError(f"Receiver.advance must be called for consecutive steps: {self._k} then {k}")
         ua = np.asarray(up, dtype=bool)
@@ -459,10 +488,11 @@ class Receiver:
             ua = ua[self.links]
         elif ua.shape != (m,):
             raise ValueError(f"up must have shape ({m},) or ({self.plan.links.n_links},); got {ua.shape}")
-        due = [(pos, s) for pos, pend in enumerate(self._pending) if pend
-               for s in sorted(s for s in pend if s <= k - self._delay_l[pos])]
-        if due:
-            self._deliver(k, due, ua.tolist())
+        if self._n_pending:
+            due = [(pos, s) for pos, pend in enumerate(self._pending) if pend
+                   for s in sorted(s for s in pend if s <= k - self._delay_l[pos])]
+            if due:
+                self._deliver(k, due, ua.tolist())
         act = ua & self._ever
         if self.plan.noise > 0.0:
             w = np.zeros(m)
@@ -471,7 +501,7 @@ class Receiver:
         else:
             w = act.astype(np.float64)
         self._k = k
-        return ReceiverView(k, self.agent, self.senders, self.links, self._x.copy(), self._sent_step.copy(), w, ua.copy())
+        return ua, w
 
     def _deliver(self, k: int, due: list[tuple[int, int]], up: list[bool]) -> None:
         """The packets due at k, in order of link and send step: counted, dropped or taken."""
@@ -481,6 +511,7 @@ class Receiver:
             sa = np.array([s for _, s in due], dtype=np.int64)
             lost = self.plan.lost(self._snd[pa], np.full(pa.size, self._me), sa).tolist()
         c = self._count
+        self._n_pending -= len(due)
         for (pos, s), ls in zip(due, lost, strict=True):
             xs = self._pending[pos].pop(s)
             c["sent"][pos] += 1

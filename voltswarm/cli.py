@@ -7,6 +7,7 @@ file, key and what to do), 3 the job could not complete.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
 import traceback
@@ -51,6 +52,24 @@ def _bench(args: argparse.Namespace) -> int:
     return benches[args.what](args)
 
 
+COMPONENTS = {
+    "plant": ("voltswarm.plant.server", "the plant server of a swarm run (the grid model and the lockstep clock)"),
+    "agent": ("voltswarm.agents.node", "one agent of a swarm run (one IIDG's controller)"),
+    "topology": ("voltswarm.topology.controller", "the topology controller of a swarm run (the emulated network)"),
+}
+STARTUP_TIMEOUT_S = 60.0
+
+
+def _bus_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--run-id", required=True, help="the run to join (1–64 letters, digits, '_', '.', '-')")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="a peer of the run to connect to first, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="where to listen for peers (default tcp/127.0.0.1:0: loopback, a free port; repeatable)")
+    p.add_argument("--timeout", type=float, default=STARTUP_TIMEOUT_S, metavar="S",
+                   help=f"how long to wait for the coordinator and the peers at start (default {STARTUP_TIMEOUT_S:g} s)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="voltswarm",
@@ -78,6 +97,15 @@ def build_parser() -> argparse.ArgumentParser:
                        "could not complete.")
     runcmd.add_arguments(p)
     p.set_defaults(func=runcmd.main)
+
+    for name, (module, text) in COMPONENTS.items():
+        cp = sub.add_parser(name, help=text, description=f"Start {text}: it fetches its configuration from the "
+                            "run's coordinator (`voltswarm run --engine swarm`, or `voltswarm record`) and runs until the "
+                            f"run ends. The process is {module}.")
+        if name == "agent":
+            cp.add_argument("--id", required=True, dest="agent", help="the agent's id in the scenario")
+        _bus_arguments(cp)
+        cp.set_defaults(func=lambda a, m=module: importlib.import_module(m).main(a))
 
     p = sub.add_parser("cases", help="list the built-in cases", description="List the built-in cases.")
     p.add_argument("-v", "--verbose", action="store_true", help="also print each case's description and notes")

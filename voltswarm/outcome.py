@@ -21,12 +21,6 @@ from voltswarm.timebase import VAR_PER_MVAR
 from voltswarm.topology.graphs import Graph
 
 F64 = NDArray[np.float64]
-DIVERGED = 1e6  # |x| beyond this (pu) counts as divergence
-
-
-def diverged(x: F64) -> bool:
-    """Whether agent states (N, 2) or one agent's (2,) have diverged: not finite, or |x| beyond 1e6 pu."""
-    return not bool(np.all(np.isfinite(x))) or float(np.max(np.abs(x))) > DIVERGED
 
 
 @dataclass(frozen=True)
@@ -52,7 +46,8 @@ def head(plan: RunPlan, engine: str, clock: str) -> Summary:
     """The summary before the first step: what is planned, nothing measured yet."""
     empty = Metrics(plan.metrics.v_ref_pu, None, None, None, None, None, None, None, False)
     return Summary(scenario=plan.scenario, source=plan.source, engine=engine, clock=clock, seed=plan.seed,
-                   law=plan.law.name, sim_s=0.0, planned_s=plan.planned_s, wall_s=0.0, completed=False, stop="running",
+                   law=plan.law.name, sim_s=0.0, planned_s=plan.planned_s, wall_s=0.0, startup_s=0.0, completed=False,
+                   stop="running",
                    error=None, metrics=empty, agents={}, expect=(), comm=CommSummary(0, 0, 0, 0, {}),
                    warnings=plan.warnings)
 

@@ -32,7 +32,7 @@ from voltswarm.schema import Problem
 from voltswarm.timebase import VAR_PER_MVAR, step_at, steps_ceil, steps_exact, steps_floor
 from voltswarm.topology.channel import ChannelPlan
 from voltswarm.topology.links import LinkIndex
-from voltswarm.topology.schedule import LinkSchedule, compile_schedule
+from voltswarm.topology.schedule import LinkEvent, LinkSchedule, compile_schedule
 
 T = TypeVar("T")
 
@@ -72,6 +72,7 @@ class RunPlan:
     agents: tuple[AgentPlan, ...]
     grid: GridPlan | None
     reference: ReferenceProfile | None  # double integrator
+    link_events: tuple[LinkEvent, ...]  # what `schedule` was compiled from (a topology controller compiles them again)
     schedule: LinkSchedule
     channel: ChannelPlan
     metrics: MetricSpec
@@ -212,7 +213,7 @@ def build_plan(sc: Scenario) -> RunPlan:
     return RunPlan(
         scenario=sc.name, source=src, seed=seed, dt=dt, n_steps=n_steps,
         trace_every=steps_exact(meta["trace_period_s"], dt, "scenario.trace_period_s"), law=law, agents=agents,
-        grid=grid, reference=sc.reference, schedule=schedule, channel=channel, metrics=spec,
+        grid=grid, reference=sc.reference, link_events=tuple(events), schedule=schedule, channel=channel, metrics=spec,
         expect=_expectations(sc.expect, dt), warnings=tuple(law.check(dt)))
 
 

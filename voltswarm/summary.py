@@ -103,7 +103,9 @@ class Summary:
     law: str = doc("the secondary-control law")
     sim_s: float = doc("simulated time reached", "s")
     planned_s: float = doc("simulated time the scenario asked for (duration_s rounded up to whole control periods)", "s")
-    wall_s: float = doc("wall-clock time of the run, including the plant's start", "s")
+    wall_s: float = doc("wall-clock time of the run, including its start", "s")
+    startup_s: float = doc("of which the start: until the first step (the plant settling; for the swarm also "
+                           "starting the processes and their handshake)", "s")
     completed: bool = doc("whether the run reached a verdict: it ran to the end or diverged (stop = end or diverged)")
     stop: str = doc("why it stopped: " + "; ".join(f"{k}: {v}" for k, v in STOP_REASONS.items()))
     error: str | None = doc("what failed, when stop = error")

@@ -10,17 +10,17 @@ the receiver's state (a stale, future or duplicate step) are the receiver's, wit
 Keys live under one namespace per run, `voltswarm/<run-id>/...` (`Keys`), so two runs on one host never
 see each other's traffic. Who publishes what:
 
-    meas/<agent>          plant → agent      Meas (grid) or Tick (double integrator) for step k, then Stop
-    setpoint/<agent>      agent → plant      SetPoint of step k: V_n, and whether its state diverged
-    state/<from>/<to>     agent → agent      State x(k) at the communication period
-    links/<agent>         topology → agent   LinkPlan (once), LinkChanges (windows of link states)
-    links/all             topology → recorder  LinkChanges of every directed link
-    telemetry/<agent>     agent → recorder   AgentTelemetry at the trace period and at the end; AgentReport
-    telemetry/plant       plant → recorder   PlantTelemetry at the trace period and at the end
-    clock                 plant → topology   Clock, every so many steps
-    ctl                   coordinator → all  Go, Halt;  end: plant → all  Stop
-    config/<component>    queryable of the coordinator: Config
-    alive/<component>     liveliness tokens
+    meas/<agent>              plant → agent        Meas (grid) or Tick (no plant) for step k, at the end Stop
+    setpoint/<agent>          agent → plant        SetPoint of step k: V_n, and whether its state diverged
+    state/<from>/<to>         agent → agent        State x(k) at the communication period
+    links/<agent>             topology → agent     LinkPlan (once), LinkChanges (windows of link states)
+    telemetry/agent/<agent>   agent → recorder     AgentTelemetry at the trace period and at the end, AgentReport
+    telemetry/plant           plant → recorder     PlantTelemetry at the trace period and at the end
+    clock                     plant → topology     Clock, every so many steps
+    ctl                       coordinator → all    Go, Halt (the plant acts on them), Bye (all may leave)
+    end                       plant → everyone     Stop
+    config/<component>        the coordinator's queryable: Config
+    alive/<component>         liveliness tokens (plant, topology, agent-<id>, coordinator)
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Sequence
-from dataclasses import astuple, dataclass, fields
+from dataclasses import dataclass, fields
 from typing import Any, ClassVar, TypeVar
 
 import msgpack
@@ -242,6 +242,13 @@ class Halt(Message):
 
 
 @dataclass(frozen=True)
+class Bye(Message):
+    """The coordinator: everything is recorded; components that wait to leave may go."""
+
+    TYPE: ClassVar[str] = "bye"
+
+
+@dataclass(frozen=True)
 class Config(Message):
     """A component's configuration, served by the coordinator (plain msgpack data)."""
 
@@ -253,13 +260,19 @@ class Config(Message):
 
 MESSAGES: dict[str, type[Message]] = {c.TYPE: c for c in (Tick, Meas, Stop, SetPoint, State, AgentTelemetry,
                                                               AgentReport, PlantTelemetry, LinkChanges, LinkPlan,
-                                                              Clock, Go, Halt, Config)}
+                                                              Clock, Go, Halt, Bye, Config)}
 M = TypeVar("M", bound=Message)
+
+
+_FIELDS: dict[type[Message], tuple[str, ...]] = {}
 
 
 def encode(msg: Message) -> bytes:
     """The message as bytes on the wire."""
-    out: bytes = msgpack.packb([VERSION, msg.TYPE, *astuple(msg)], use_bin_type=True)
+    names = _FIELDS.get(type(msg))
+    if names is None:
+        names = _FIELDS[type(msg)] = tuple(f.name for f in fields(msg))
+    out: bytes = msgpack.packb([VERSION, msg.TYPE, *(getattr(msg, n) for n in names)], use_bin_type=True)
     return out
 
 
@@ -341,10 +354,6 @@ def decode(raw: bytes, expected: type[M] | tuple[type[M], ...], sender: str | No
     return msg, None
 
 
-def field_names(cls: type[Message]) -> tuple[str, ...]:
-    return tuple(f.name for f in fields(cls))
-
-
 class Keys:
     """The key expressions of one run: everything under voltswarm/<run-id>/."""
 
@@ -364,10 +373,6 @@ class Keys:
 
     def links(self, agent: str) -> str:
         return f"{self.root}/links/{agent}"
-
-    @property
-    def links_all(self) -> str:
-        return f"{self.root}/links-all"
 
     def telemetry(self, agent: str) -> str:
         return f"{self.root}/telemetry/agent/{agent}"

@@ -4,7 +4,6 @@ feedback, hold when isolated and bumpless re-entry."""
 import numpy as np
 import pytest
 
-from voltswarm.agents.consensus import AgentState
 from voltswarm.agents.realization import TrackerConfig, apply_limit
 
 # a 4.3 MVA, 630 V inverter (the paper's units): droop 7e-6 V/var, coupling 5.5 mΩ, grid behind 3 mΩ
@@ -76,10 +75,9 @@ def test_v_n_stays_within_limits_and_saturation_is_flagged_and_fed_back(target, 
     # the reported realizable x1 is what the inverter actually delivers once settled
     assert last[3] == pytest.approx(last[1], abs=1e-4)
     assert abs(last[3]) < abs(target)
-    fed = apply_limit(AgentState([target, 0.3], rho=10.0), out)
-    assert fed.x.tolist() == [out.x1_limit, 0.0] and fed.rho == 10.0
+    assert apply_limit(target, 0.3, out) == (out.x1_limit, 0.0)
     unsaturated = run(cfg, lambda k: 0.1, 10)[1]
-    assert apply_limit(AgentState([0.1, 0.3]), unsaturated).x.tolist() == [0.1, 0.3]
+    assert apply_limit(0.1, 0.3, unsaturated) == (0.1, 0.3)
 
 
 def test_anti_windup_never_winds_the_integrator_further_out_while_saturated():

@@ -20,11 +20,13 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
 
 from voltswarm import outcome
+from voltswarm.agents.consensus import diverged
 from voltswarm.agents.controller import AgentController, ControllerGroup, ControllerState, Measurement
 from voltswarm.engines import RunControl
 from voltswarm.metrics import MetricsAccumulator, Sample
@@ -75,14 +77,14 @@ class _PerAgent:
         if self.plan.channel.publishes(k):
             for j, st in enumerate(self.states):
                 for i in self.out[j]:
-                    self.rx[i].receive(ids[j], k, st.agent.x)
+                    self.rx[i].receive(ids[j], k, (st.x1, st.x2))
         for i, c in enumerate(self.ctrl):
-            rv = self.rx[i].advance(k, up)
-            self.states[i] = c.step(self.states[i], k, rv.samples, rv.weights, meas[i] if meas is not None else None)
+            samples, weights = self.rx[i].take(k, up)
+            self.states[i] = c.step(self.states[i], k, samples, weights, meas[i] if meas is not None else None)
 
     def arrays(self) -> tuple[F64, F64, F64, F64]:
         s = self.states
-        return (np.array([st.agent.x for st in s]), np.array([st.agent.rho for st in s]),
+        return (np.array([[st.x1, st.x2] for st in s]), np.array([st.rho for st in s]),
                 np.array([st.vn for st in s]), np.array([st.x1_ref for st in s]))
 
     def counters(self) -> CommCounters:
@@ -161,8 +163,10 @@ def run(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str = 
 
     sim: _Sim | None = None
     stop, error, failure = "end", None, None
+    startup = 0.0
     try:
         sim = _Sim(plan, per_agent)
+        startup = time.perf_counter() - wall0
         emit(sim.sample(0))
         stop = _loop(plan, sim, control, emit, wall0)
     except KeyboardInterrupt:
@@ -171,7 +175,7 @@ def run(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str = 
         stop, error, failure = "error", f"{type(exc).__name__}: {exc}", exc
     if sim is not None and stop in ("interrupted", "diverged") and last is not None and last.k != sim.k:
         emit(sim.sample(sim.k))
-    summary = _finish(plan, start, sim, acc, last, stop, error, time.perf_counter() - wall0)
+    summary = replace(_finish(plan, start, sim, acc, last, stop, error, time.perf_counter() - wall0), startup_s=startup)
     for s in sinks:
         s.on_end(summary)
     if failure is not None:
@@ -188,7 +192,7 @@ def _loop(plan: RunPlan, sim: _Sim, control: RunControl, emit: Callable[[Sample]
         sim.step()
         if sim.k % every == 0:
             emit(sim.sample(sim.k))
-        if outcome.diverged(sim.agents.arrays()[0]):
+        if diverged(sim.agents.arrays()[0]):
             return "diverged"
         if control.progress is not None and time.perf_counter() - shown > 0.5:
             shown = time.perf_counter()

@@ -1,0 +1,242 @@
+"""The agent process: one IIDG's controller on the bus, in lockstep with the plant server.
+
+    voltswarm agent --run-id RUN --id 3 --connect tcp/127.0.0.1:7447
+
+A thin shell: the controller is `agents.controller.AgentController`, the receive path is the channel
+model's `topology.channel.Receiver` configured and switched by the topology controller (`LinkPlan`,
+`LinkChanges`), exactly as the in-process engine's per-agent path runs them. Step k, in lockstep:
+
+1. wait for the plant's measurement of step k (`Meas`, or `Tick` without a plant) or its `Stop`;
+2. at a trace step, report x(k), ρ, V_n and x1_ref to the recorder; at a communication step, send
+   x(k) to every neighbour;
+3. wait until every neighbour's message due at k is in (the link layer knows which, from the delays)
+   and the link states of step k are known, then let the link layer deliver them;
+4. step the controller and answer the plant with V_n (and whether the state diverged).
+
+Every message is validated (`voltswarm.wire`); what is malformed, from another version or sender, out of
+range, stale, from the future or duplicated is dropped and counted, and the counts go to the recorder
+with the link layer's counters at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from typing import Any
+
+import numpy as np
+
+from voltswarm import component_config as cc
+from voltswarm import shell, wire
+from voltswarm.agents.consensus import DIVERGED
+from voltswarm.agents.controller import AgentController, ControllerState, Measurement
+from voltswarm.bus import Bus, BusError, Inbox, Topic
+from voltswarm.topology.channel import ChannelPlan, Receiver
+
+
+class _Quit(Exception):
+    pass
+
+
+class LinkLayer:
+    """The agent's receive path: the channel model, and the link states the topology controller commands."""
+
+    def __init__(self, plan: ChannelPlan, me: str) -> None:
+        self.plan = plan
+        self.receiver = Receiver(plan, me)
+        self.up = np.ones(plan.links.n_links, dtype=bool)
+        self.horizon = 0
+        self.changes: list[tuple[int, int, bool]] = []
+
+    def command(self, msg: wire.LinkChanges) -> str | None:
+        """Take a window of link states; the reason if it is not valid."""
+        n = self.plan.links.n_links
+        rows = []
+        for ch in msg.changes if isinstance(msg.changes, list) else [None]:
+            if not (isinstance(ch, list) and len(ch) == 3 and all(isinstance(v, int) for v in ch[:2])
+                    and isinstance(ch[2], bool)):
+                return wire.MALFORMED
+            k, link, up = ch
+            if not (0 <= link < n and self.horizon <= k < msg.horizon):
+                return wire.OUT_OF_RANGE
+            rows.append((int(k), int(link), bool(up)))
+        if msg.horizon < self.horizon:
+            return wire.STALE
+        self.changes.extend(rows)
+        self.changes.sort(key=lambda c: c[0])
+        self.horizon = msg.horizon
+        return None
+
+    def at(self, k: int) -> np.ndarray:
+        """The state of every directed link at step k (changes with step ≤ k applied)."""
+        while self.changes and self.changes[0][0] <= k:
+            _, link, up = self.changes.pop(0)
+            self.up[link] = up
+        return self.up
+
+
+class Node:
+    """One agent of the swarm (see the module docstring)."""
+
+    def __init__(self, cfg: cc.AgentNodeConfig, bus: Bus, keys: wire.Keys, inbox: Inbox, timeout_s: float) -> None:
+        self.cfg, self.keys, self.inbox = cfg, keys, inbox
+        me = cfg.id
+        self.ctrl = AgentController(cfg.controller)
+        bus.subscribe(keys.meas(me), inbox, ("meas",))
+        for s in cfg.senders:
+            bus.subscribe(keys.state(s, me), inbox, ("state", s))
+        bus.subscribe(keys.links(me), inbox, ("links",))
+        bus.subscribe(keys.ctl, inbox, ("ctl",))
+        self.sp = bus.publisher(keys.setpoint(me))
+        self.out = [bus.publisher(keys.state(me, r)) for r in cfg.receivers]
+        self.tel = bus.publisher(keys.telemetry(me), Topic.TELEMETRY)
+        unmatched = bus.wait_matched([self.sp, *self.out, self.tel], timeout_s)
+        if unmatched:
+            raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)}: are the plant "
+                           "server, the recorder and this agent's neighbours up?")
+        self.link: LinkLayer | None = None
+        self.early: list[wire.State] = []  # states that came before the link layer was configured
+        self.next: wire.Meas | wire.Tick | wire.Stop | None = None
+        self.rejected: dict[str, int] = {}
+        self.k = 0
+
+    # -- receiving ----------------------------------------------------------------------------------
+
+    def _reject(self, reason: str) -> None:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+
+    def _take(self) -> None:
+        """One message from the inbox, validated and filed (QUIT raises)."""
+        tag, raw = self.inbox.get()
+        if tag[0] == shell.QUIT[0]:
+            raise _Quit(raw.decode(errors="replace"))
+        if tag[0] == "meas":
+            self._meas(raw)
+        elif tag[0] == "state":
+            st, why = wire.decode(raw, wire.State, sender=tag[1])
+            self._state(st) if st is not None else self._reject(why or wire.MALFORMED)
+        elif tag[0] == "links":
+            self._links(raw)
+
+    def _meas(self, raw: bytes) -> None:
+        kinds = (wire.Meas, wire.Stop) if self.cfg.grid else (wire.Tick, wire.Stop)
+        m, why = wire.decode(raw, kinds)
+        if m is None or not isinstance(m, wire.Meas | wire.Tick | wire.Stop):
+            self._reject(why or wire.MALFORMED)
+        elif m.k != self.k:
+            self._reject(wire.STALE if m.k < self.k else wire.FUTURE)
+        elif self.next is not None:
+            self._reject(wire.DUPLICATE)
+        else:
+            self.next = m
+
+    def _state(self, st: wire.State) -> None:
+        if self.link is None:
+            self.early.append(st)
+            return
+        d = self.link.receiver.delay_of(st.agent)
+        if st.k + d < self.k:
+            self._reject(wire.STALE)
+        elif st.k > self.k + 1:
+            self._reject(wire.FUTURE)
+        elif not self.link.receiver.receive(st.agent, st.k, (st.x1, st.x2)):
+            self._reject(wire.DUPLICATE)
+
+    def _links(self, raw: bytes) -> None:
+        m, why = wire.decode(raw, (wire.LinkPlan, wire.LinkChanges))
+        if m is None:
+            self._reject(why or wire.MALFORMED)
+        elif isinstance(m, wire.LinkPlan):
+            if self.link is not None:
+                self._reject(wire.DUPLICATE)
+                return
+            try:
+                self.link = LinkLayer(cc.channel_from_data(m.plan), self.cfg.id)
+            except (KeyError, TypeError, ValueError):
+                self._reject(wire.MALFORMED)
+                return
+            early, self.early = self.early, []
+            for st in early:
+                self._state(st)
+        elif self.link is None:
+            self._reject(wire.FUTURE)
+        elif isinstance(m, wire.LinkChanges):
+            why = self.link.command(m)
+            if why:
+                self._reject(why)
+
+    def _ready(self, k: int) -> bool:
+        return self.link is not None and self.link.horizon > k and not self.link.receiver.awaited(k)
+
+    # -- the loop -----------------------------------------------------------------------------------
+
+    def run(self) -> int:
+        st: ControllerState | None = None
+        try:
+            while True:
+                while self.next is None:
+                    self._take()
+                msg, self.next = self.next, None
+                if isinstance(msg, wire.Stop):
+                    self._finish(msg.k, st)
+                    shell.linger(self.inbox)
+                    return 0
+                meas = Measurement(msg.q_var, msg.v_term_v, msg.vn_v, msg.v_pilot_pu) if isinstance(msg, wire.Meas) \
+                    else None
+                st = self.ctrl.start(meas) if st is None else st
+                st = self._step(self.k, st, meas)
+                self.k += 1
+        except _Quit as why:
+            print(f"agent {self.cfg.id}: stopped at step {self.k} ({why})", file=sys.stderr)
+            return 0
+
+    def _step(self, k: int, st: ControllerState, meas: Measurement | None) -> ControllerState:
+        if k % self.cfg.trace_every == 0:
+            self._telemetry(k, st, final=False)
+        while self.link is None:
+            self._take()
+        if self.link.plan.publishes(k):
+            data = wire.encode(wire.State(self.cfg.id, k, st.x1, st.x2))
+            for p in self.out:
+                p.put(data)
+        while not self._ready(k):
+            self._take()
+        samples, weights = self.link.receiver.take(k, self.link.at(k))
+        st = self.ctrl.step(st, k, samples, weights, meas)
+        vn = st.vn if self.cfg.grid else 0.0
+        bad = not (math.isfinite(st.x1) and math.isfinite(st.x2)) or max(abs(st.x1), abs(st.x2)) > DIVERGED
+        self.sp.put(wire.encode(wire.SetPoint(self.cfg.id, k, vn, bad)))
+        return st
+
+    def _telemetry(self, k: int, st: ControllerState, final: bool) -> None:
+        vn = st.vn if self.cfg.grid else 0.0
+        self.tel.put(wire.encode(wire.AgentTelemetry(self.cfg.id, k, st.x1, st.x2, st.rho, st.u, vn, st.x1_ref, final)))
+
+    def _finish(self, k_done: int, st: ControllerState | None) -> None:
+        if st is not None:
+            self._telemetry(k_done, st, final=True)
+        c = self.link.receiver.counters if self.link is not None else None
+        self.tel.put(wire.encode(wire.AgentReport(
+            self.cfg.id, c.sent if c else 0, c.delivered if c else 0, c.dropped_loss if c else 0,
+            c.dropped_down if c else 0, c.late if c else 0, dict(self.rejected))))
+
+
+def _work(args: shell.ShellArgs, agent: str) -> Any:
+    def work(bus: Bus, inbox: Inbox) -> int:
+        keys = wire.Keys(args.run_id)
+        name = wire.component_name("agent", agent)
+        cfg = cc.agent_from_data(shell.fetch_config(bus, keys, name, args.timeout_s).data)
+        shell.watch_coordinator(bus, keys, inbox)
+        node = Node(cfg, bus, keys, inbox, args.timeout_s)
+        bus.announce(keys.alive(name))
+        return node.run()
+
+    return work
+
+
+def main(args: argparse.Namespace) -> int:
+    sa = shell.shell_args(args)
+    if not wire.NAME.match(args.agent):
+        raise SystemExit(f"error: --id {args.agent!r}: agent ids are 1–64 letters, digits, '_', '.' or '-'")
+    return shell.serve(_work(sa, args.agent), sa, f"agent {args.agent}")

@@ -1,0 +1,176 @@
+"""The plant server: the grid model on the bus, and the lockstep clock of the swarm.
+
+    voltswarm plant --run-id RUN --connect tcp/127.0.0.1:7447
+
+A thin shell around `plant.simulator.Plant`. Once the coordinator says go, step k is: publish each
+agent's local measurement of step k (its IIDG's filtered Q, terminal voltage and held V_n, and the
+pilot voltage to the leaders; without a plant, a `Tick`), wait for every agent's set point of step k,
+hold them for one control period (zero-order hold) and integrate, and report the plant to the
+recorder at the trace period. Grid events are part of the plant model and happen at their times.
+The run ends after the last step, when an agent reports a diverged state (after that step), or at the
+next step after the coordinator's `Halt`: then every agent and the recorder get `Stop`.
+
+Set points are validated (`voltswarm.wire`); besides their shape, one must come from the agent its
+key names, be for the current step (else stale or future), be the first for that step (else
+duplicate), and lie within the agent's V_n limits. Rejections are counted and reported at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from typing import Any
+
+import numpy as np
+
+from voltswarm import component_config as cc
+from voltswarm import shell, wire
+from voltswarm.bus import Bus, BusError, Inbox, Topic
+from voltswarm.plant.simulator import Measurements, Plant
+
+
+class _Quit(Exception):
+    pass
+
+
+class Server:
+    """The plant server of one run (see the module docstring)."""
+
+    def __init__(self, cfg: cc.PlantServerConfig, bus: Bus, keys: wire.Keys, inbox: Inbox, timeout_s: float) -> None:
+        self.cfg, self.inbox = cfg, inbox
+        self.plant = Plant(cfg.case, events=cfg.events) if cfg.case is not None else None
+        self.ids = [a.id for a in cfg.agents]
+        for a in cfg.agents:
+            bus.subscribe(keys.setpoint(a.id), inbox, ("sp", a.id))
+        bus.subscribe(keys.ctl, inbox, ("ctl",))
+        self.meas = [bus.publisher(keys.meas(a)) for a in self.ids]
+        self.tel = bus.publisher(keys.plant_telemetry, Topic.TELEMETRY)
+        self.clock = bus.publisher(keys.clock)
+        self.end = bus.publisher(keys.end)
+        unmatched = bus.wait_matched([*self.meas, self.tel, self.clock, self.end], timeout_s)
+        if unmatched:
+            raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)}: are the agents, "
+                           "the topology controller and the recorder up?")
+        self.cols = np.array([a.column for a in cfg.agents], dtype=np.int64)
+        self.limits = {a.id: (a.vn_min, a.vn_max) for a in cfg.agents}
+        self.pilot = [a.pilot for a in cfg.agents]
+        self.rejected: dict[str, int] = {}
+        self.go = False
+        self.halt: str | None = None
+        self.k = 0
+        self.vn: dict[str, float] = {}
+        self.flagged = False
+
+    def _reject(self, reason: str) -> None:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+
+    def _take(self) -> None:
+        tag, raw = self.inbox.get()
+        if tag[0] == shell.QUIT[0]:
+            raise _Quit(raw.decode(errors="replace"))
+        if tag[0] == "ctl":
+            m, why = wire.decode(raw, (wire.Go, wire.Halt))
+            if m is None:
+                self._reject(why or wire.MALFORMED)
+            elif isinstance(m, wire.Go):
+                self.go = True
+            elif isinstance(m, wire.Halt):
+                self.halt = m.reason
+        elif tag[0] == "sp":
+            self._setpoint(raw, tag[1])
+
+    def _setpoint(self, raw: bytes, agent: str) -> None:
+        sp, why = wire.decode(raw, wire.SetPoint, sender=agent)
+        if sp is None:
+            self._reject(why or wire.MALFORMED)
+        elif sp.k != self.k:
+            self._reject(wire.STALE if sp.k < self.k else wire.FUTURE)
+        elif agent in self.vn:
+            self._reject(wire.DUPLICATE)
+        elif self.plant is not None and not self.limits[agent][0] <= sp.vn_v <= self.limits[agent][1]:
+            self._reject(wire.OUT_OF_RANGE)
+        else:
+            self.vn[agent] = sp.vn_v
+            self.flagged = self.flagged or sp.diverged
+
+    def _publish_meas(self, k: int, m: Measurements | None) -> None:
+        if m is None or self.plant is None:
+            data = wire.encode(wire.Tick(k))
+            for p in self.meas:
+                p.put(data)
+            return
+        cols = self.cols
+        q, vt, vn = m.q_var[cols].tolist(), m.v_term[cols].tolist(), self.plant.u[cols, 0].tolist()
+        vp = m.v_pilot_pu
+        for i, p in enumerate(self.meas):
+            p.put(wire.encode(wire.Meas(k, q[i], vt[i], vn[i], vp if self.pilot[i] else math.nan)))
+
+    def _telemetry(self, k: int, m: Measurements | None, final: bool) -> None:
+        if m is None:
+            msg = wire.PlantTelemetry(k, [], 0.0, [], final, dict(self.rejected))
+        else:
+            msg = wire.PlantTelemetry(k, m.q_var.tolist(), m.v_pilot_pu, m.alive.tolist(), final,
+                                      dict(self.rejected) if final else {})
+        self.tel.put(wire.encode(msg))
+
+    def run(self) -> int:
+        try:
+            while not self.go and self.halt is None:
+                self._take()
+            m = self.plant.measure() if self.plant is not None else None
+            if m is not None:
+                self._telemetry(0, m, final=False)
+            self._loop(m)
+            shell.linger(self.inbox)
+        except _Quit as why:
+            print(f"plant: stopped at step {self.k} ({why})", file=sys.stderr)
+        return 0
+
+    def _loop(self, m: Measurements | None) -> str:
+        cfg = self.cfg
+        reason = "end"
+        while self.k < cfg.n_steps:
+            if self.halt is not None:
+                reason = "interrupted"
+                break
+            k = self.k
+            self._publish_meas(k, m)
+            if k % cfg.clock_every == 0:
+                self.clock.put(wire.encode(wire.Clock(k)))
+            while len(self.vn) < len(self.ids):
+                self._take()
+            if self.plant is not None:
+                v = self.plant.u[:, 0].copy()
+                v[self.cols] = [self.vn[a] for a in self.ids]
+                m = self.plant.advance(cfg.dt, v_n=v)
+            self.vn.clear()
+            self.k = k + 1
+            if m is not None and self.k % cfg.trace_every == 0:
+                self._telemetry(self.k, m, final=False)
+            if self.flagged:
+                reason = "diverged"
+                break
+        data = wire.encode(wire.Stop(self.k, reason))
+        for p in self.meas:
+            p.put(data)
+        self.end.put(data)
+        self._telemetry(self.k, m, final=True)
+        return reason
+
+
+def _work(args: shell.ShellArgs) -> Any:
+    def work(bus: Bus, inbox: Inbox) -> int:
+        keys = wire.Keys(args.run_id)
+        cfg = cc.plant_from_data(shell.fetch_config(bus, keys, "plant", args.timeout_s).data)
+        shell.watch_coordinator(bus, keys, inbox)
+        server = Server(cfg, bus, keys, inbox, args.timeout_s)
+        bus.announce(keys.alive("plant"))
+        return server.run()
+
+    return work
+
+
+def main(args: argparse.Namespace) -> int:
+    sa = shell.shell_args(args)
+    return shell.serve(_work(sa), sa, "plant")

@@ -1,0 +1,115 @@
+"""The topology controller: plays the scenario's communication network by commanding each agent's link layer.
+
+    voltswarm topology --run-id RUN --connect tcp/127.0.0.1:7447
+
+A thin shell around the topology core: it compiles the run's link schedule (`topology.schedule`: link
+toggling, outages, an agent's radio failing, random link and graph switching) and hands each agent's
+receive path its channel model (`LinkPlan`: per-link delay, loss, multiplicative noise on a_ij) and the
+states of its incoming links as windows of changes (`LinkChanges`) with a horizon: no change happens
+before the horizon other than those sent, so in lockstep an agent knows when it knows enough. It sends
+the next window when the plant's clock comes within half a window of the horizon. The agents'
+controllers see only delivered samples and weights: they cannot tell this emulation from a real
+network.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+import numpy as np
+
+from voltswarm import component_config as cc
+from voltswarm import shell, wire
+from voltswarm.bus import Bus, BusError, Inbox
+from voltswarm.topology.graphs import Graph
+from voltswarm.topology.schedule import LinkSchedule, compile_schedule
+
+
+class _Quit(Exception):
+    pass
+
+
+def windows(schedule: LinkSchedule, k0: int, size: int) -> tuple[list[list[Any]], int]:
+    """The link changes [step, directed link, up] with k0 ≤ step < k0 + size, and the horizon: the next step
+    at which a link changes after them (the schedule's end if none)."""
+    steps = schedule.change_steps
+    k1 = k0 + size
+    cursor = schedule.cursor()
+    before = cursor.advance(max(0, k0 - 1)).copy() if k0 > 0 else np.ones(schedule.links.n_links, dtype=bool)
+    changes: list[list[Any]] = []
+    for c in steps[(steps >= k0) & (steps < k1)].tolist():
+        after = cursor.advance(c)
+        for link in np.flatnonzero(after != before).tolist():
+            changes.append([c, link, bool(after[link])])
+        before = after.copy()
+    later = steps[steps >= k1]
+    return changes, int(later[0]) if later.size else schedule.n_steps
+
+
+class Controller:
+    """The topology controller of one run (see the module docstring)."""
+
+    def __init__(self, cfg: cc.TopologyConfig, bus: Bus, keys: wire.Keys, inbox: Inbox, timeout_s: float) -> None:
+        self.cfg, self.inbox = cfg, inbox
+        graph = Graph(cfg.ids, cfg.edges)
+        self.schedule = compile_schedule(graph, list(cfg.events), dt=cfg.dt, n_steps=cfg.n_steps, seed=cfg.seed)
+        links = self.schedule.links
+        self.receiver = links.receiver
+        bus.subscribe(keys.clock, inbox, ("clock",))
+        bus.subscribe(keys.end, inbox, ("end",))
+        self.pubs = [bus.publisher(keys.links(a)) for a in cfg.ids]
+        unmatched = bus.wait_matched(self.pubs, timeout_s)
+        if unmatched:
+            raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)}: are the agents up?")
+        self.horizon = 0
+        self.rejected: dict[str, int] = {}
+
+    def _send(self, k0: int) -> None:
+        changes, horizon = windows(self.schedule, k0, self.cfg.window)
+        per = [[] for _ in self.cfg.ids]  # type: list[list[list[Any]]]
+        for ch in changes:
+            per[int(self.receiver[ch[1]])].append(ch)
+        for p, mine in zip(self.pubs, per, strict=True):
+            p.put(wire.encode(wire.LinkChanges(horizon, mine)))
+        self.horizon = horizon
+
+    def run(self) -> int:
+        plan = wire.encode(wire.LinkPlan(cc.channel_data(self.cfg.channel)))
+        for p in self.pubs:
+            p.put(plan)
+        self._send(0)
+        try:
+            while True:
+                tag, raw = self.inbox.get()
+                if tag[0] == shell.QUIT[0]:
+                    raise _Quit(raw.decode(errors="replace"))
+                m, why = wire.decode(raw, wire.Clock if tag[0] == "clock" else wire.Stop)
+                if m is None:
+                    self.rejected[why or wire.MALFORMED] = self.rejected.get(why or wire.MALFORMED, 0) + 1
+                elif isinstance(m, wire.Stop):
+                    return 0
+                elif isinstance(m, wire.Clock) and self.horizon < self.schedule.n_steps \
+                        and m.k >= self.horizon - self.cfg.window // 2:
+                    self._send(self.horizon)
+        except _Quit as why:
+            print(f"topology: stopped ({why})", file=sys.stderr)
+            return 0
+
+
+def _work(args: shell.ShellArgs) -> Any:
+    def work(bus: Bus, inbox: Inbox) -> int:
+        keys = wire.Keys(args.run_id)
+        cfg = cc.topology_from_data(shell.fetch_config(bus, keys, "topology", args.timeout_s).data)
+        shell.watch_coordinator(bus, keys, inbox)
+        ctl = Controller(cfg, bus, keys, inbox, args.timeout_s)
+        bus.announce(keys.alive("topology"))
+        return ctl.run()
+
+    return work
+
+
+def main(args: argparse.Namespace) -> int:
+    sa = shell.shell_args(args)
+    return shell.serve(_work(sa), sa, "topology")

@@ -1,0 +1,157 @@
+"""The swarm engine: every agent its own process, a plant server, a topology controller, over Zenoh, in lockstep.
+
+`run` is what `voltswarm run --engine swarm` does: start the coordinator (configurations, recorder) on
+a loopback port, start the plant server, the topology controller and one process per agent connected
+to it, wait until every one has announced itself (exit 3 naming those that did not, or the one that
+died, with its last lines), say go, record until the plant's stop, and stop every process whatever
+happened. In lockstep the swarm is one deterministic discrete-time system: the same scenario and seed
+give the in-process engine's trace.csv byte for byte, however the processes are scheduled.
+"""
+
+from __future__ import annotations
+
+import secrets
+import shutil
+import socket
+import tempfile
+import time
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+
+from voltswarm import outcome, wire
+from voltswarm.bus import BusConfig, BusError
+from voltswarm.engines import RunControl
+from voltswarm.engines.swarm.coordinator import Coordinator
+from voltswarm.engines.swarm.launcher import Children
+from voltswarm.engines.swarm.recorder import Recorder
+from voltswarm.errors import RunError
+from voltswarm.plan import RunPlan
+from voltswarm.sinks import Sink, TraceLayout
+from voltswarm.summary import Summary
+
+STARTUP_TIMEOUT_S = 60.0
+STALL_S = 20.0  # no report for this long during the run: something hangs
+
+
+class _Interrupted(Exception):
+    pass
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def new_run_id() -> str:
+    return f"run-{secrets.token_hex(4)}"
+
+
+def commands(plan: RunPlan, run_id: str, connect: str) -> list[tuple[str, list[str]]]:
+    """(name, voltswarm command line) of every component of the run."""
+    common = ["--run-id", run_id, "--connect", connect]
+    out = [("plant", ["plant", *common]), ("topology", ["topology", *common])]
+    out += [(wire.component_name("agent", a), ["agent", "--id", a, *common]) for a in plan.ids]
+    return out
+
+
+def run(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str = "lockstep", *,
+        startup_timeout_s: float = STARTUP_TIMEOUT_S) -> Summary:
+    """Run a plan on the swarm, all processes on this host (see the module docstring)."""
+    wall0 = time.perf_counter()
+    start = outcome.head(plan, "swarm", clock)
+    for s in sinks:
+        s.on_start(TraceLayout(plan.ids, plan.links.edge_ids(), plan.grid is not None), start)
+    run_id, port = new_run_id(), free_port()
+    logs = Path(tempfile.mkdtemp(prefix=f"voltswarm-{run_id}-"))
+    children = Children(run_id, logs)
+    coord: Coordinator | None = None
+    stop, error = "end", None
+    started = 0.0
+    failure: BaseException | None = None
+    try:
+        coord = Coordinator(plan, sinks, run_id, BusConfig(listen=(f"tcp/127.0.0.1:{port}",)))
+        for name, argv in commands(plan, run_id, f"tcp/127.0.0.1:{port}"):
+            children.start(name, argv)
+
+        def check() -> None:
+            children.check()
+            if control.stop is not None:
+                raise _Interrupted
+
+        coord.wait_ready(startup_timeout_s, check)
+        coord.go()
+        started = time.perf_counter() - wall0
+        stop = _record(plan, coord, children, control)
+    except (KeyboardInterrupt, _Interrupted):
+        stop = "interrupted"
+    except (RunError, BusError) as exc:
+        stop, error = "error", str(exc)
+        failure = exc if isinstance(exc, RunError) else RunError("bus", str(exc))
+    except Exception as exc:  # recorded in the summary, then raised again below with its traceback
+        stop, error, failure = "error", f"{type(exc).__name__}: {exc}", exc
+    finally:
+        children.stop_all()
+    recorder = coord.recorder if coord is not None else Recorder(plan, [])
+    summary = replace(recorder.summary(start, stop, error, time.perf_counter() - wall0), startup_s=started)
+    if coord is not None:
+        coord.close()
+    for s in sinks:
+        s.on_end(summary)
+    if failure is None:
+        shutil.rmtree(logs, ignore_errors=True)
+    if failure is not None:
+        raise failure
+    return summary
+
+
+GONE_GRACE_S = 2.0  # a component that left may still have its last report on the way
+
+
+def _done(coord: Coordinator, name: str) -> bool:
+    """Whether a component has done its part of the run (so that leaving is its normal end)."""
+    rec = coord.recorder
+    if name == "plant":
+        return rec.plant_final is not None
+    if name == "topology":
+        return rec.k_done is not None
+    agent = name.removeprefix("agent-")
+    return agent in rec.reports
+
+
+def _check_gone(coord: Coordinator) -> None:
+    """RunError for a component that left before doing its part (its token went away)."""
+    now = time.monotonic()
+    for name, since in list(coord.gone.items()):
+        if _done(coord, name):
+            del coord.gone[name]
+        elif now - since > GONE_GRACE_S:
+            raise RunError(name, "left the run before it ended (its liveliness token went away)")
+
+
+def _record(plan: RunPlan, coord: Coordinator, children: Children, control: RunControl) -> str:
+    """Record until the plant's stop (asking it to halt when the caller wants to stop); the stop reason."""
+    halted = False
+    last_t, last_progress = time.monotonic(), time.monotonic()
+    seen = 0
+    while not coord.recorder.complete:
+        coord.pump(0.05)
+        children.check()
+        _check_gone(coord)
+        if control.stop is not None and not halted:
+            coord.halt("interrupted")
+            halted = True
+        rec = coord.recorder
+        now = time.monotonic()
+        progress = rec.next_row + len(rec.reports)
+        if progress != seen:
+            seen, last_t = progress, now
+        elif now - last_t > STALL_S:
+            raise RunError("swarm", f"no progress for {STALL_S:g} s: still waiting for {rec.waiting_for()}")
+        if control.progress is not None and rec.last is not None and now - last_progress > 0.5:
+            last_progress = now
+            control.progress(rec.last.t, plan.planned_s)
+    coord.bye()
+    return coord.recorder.reason

@@ -1,0 +1,115 @@
+"""The coordinator of a swarm run: configurations, start, recording, stop.
+
+It holds the run plan (nothing else in the swarm reads the scenario), serves every component its
+configuration on the bus, watches their liveliness tokens, says go once all are up, feeds the
+`Recorder` from the bus, and tells the plant to halt on request. It runs in `voltswarm run --engine swarm`
+(which also starts the components as processes) and in `voltswarm record` (which waits for components
+started elsewhere). Its own liveliness token tells the components it is there: when it goes, they stop.
+"""
+
+from __future__ import annotations
+
+import queue
+import time
+from collections.abc import Callable, Sequence
+
+from voltswarm import component_config as cc
+from voltswarm import wire
+from voltswarm.bus import Bus, BusConfig, Inbox
+from voltswarm.engines.swarm.configs import components
+from voltswarm.engines.swarm.recorder import Recorder
+from voltswarm.errors import RunError
+from voltswarm.plan import RunPlan
+from voltswarm.sinks import Sink
+
+
+class Coordinator:
+    """One run's coordinator (see the module docstring). Close it (it is a context manager)."""
+
+    def __init__(self, plan: RunPlan, sinks: Sequence[Sink], run_id: str, bus: BusConfig) -> None:
+        self.plan, self.keys = plan, wire.Keys(run_id)
+        self.configs = {name: wire.encode(wire.Config(name, cc.to_data(cfg))) for name, cfg in components(plan).items()}
+        self.expected = set(self.configs)
+        self.alive: set[str] = set()
+        self.gone: dict[str, float] = {}  # component -> when its token went away (monotonic s)
+        self.recorder = Recorder(plan, sinks)
+        self.inbox: Inbox = Inbox()
+        self.bus = Bus(bus)
+        try:
+            self._declare()
+        except BaseException:
+            self.bus.close()
+            raise
+
+    def _declare(self) -> None:
+        keys, bus, inbox = self.keys, self.bus, self.inbox
+        for a in self.plan.ids:
+            bus.subscribe(keys.telemetry(a), inbox, ("agent", a))
+        bus.subscribe(keys.plant_telemetry, inbox, ("plant",))
+        bus.subscribe(keys.end, inbox, ("end",))
+        self.ctl = bus.publisher(keys.ctl)
+        prefix = keys.alive("")
+
+        def changed(key: str, alive: bool) -> None:
+            inbox.put((("alive", key[len(prefix):], alive), b""))
+
+        bus.watch(keys.alive_all, changed)
+        bus.serve(keys.config("**"), lambda key: self.configs.get(key.rsplit("/", 1)[-1]))
+        bus.announce(keys.alive("coordinator"))
+
+    def close(self) -> None:
+        self.bus.close()
+
+    def __enter__(self) -> Coordinator:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    def pump(self, timeout_s: float) -> None:
+        """Take what the bus brought within timeout_s (at least one message if any comes)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                tag, raw = self.inbox.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                return
+            kind = tag[0]
+            if kind == "agent":
+                self.recorder.agent(tag[1], raw)
+            elif kind == "plant":
+                self.recorder.plant_report(raw)
+            elif kind == "end":
+                self.recorder.stop(raw)
+            elif kind == "alive":
+                name, up = tag[1], tag[2]
+                if up:
+                    self.alive.add(name)
+                elif name in self.alive:
+                    self.alive.discard(name)
+                    self.gone[name] = time.monotonic()
+            if self.inbox.empty() or time.monotonic() >= deadline:
+                return
+
+    def wait_ready(self, timeout_s: float, check: Callable[[], None]) -> None:
+        """Until every component's token is up; `check()` may raise (a component that died). RunError at the
+        timeout, naming who is missing."""
+        deadline = time.monotonic() + timeout_s
+        while not self.expected <= self.alive:
+            if time.monotonic() > deadline:
+                missing = sorted(self.expected - self.alive)
+                raise RunError("swarm", f"{', '.join(missing)} did not come up within {timeout_s:g} s")
+            check()
+            self.pump(0.05)
+
+    def go(self) -> None:
+        if self.bus.wait_matched([self.ctl], 5.0):
+            raise RunError("swarm", "the plant server does not listen for the start")
+        self.ctl.put(wire.encode(wire.Go()))
+
+    def bye(self) -> None:
+        """Everything is recorded: the components may leave."""
+        self.ctl.put(wire.encode(wire.Bye()))
+
+    def halt(self, reason: str) -> None:
+        self.ctl.put(wire.encode(wire.Halt(reason)))

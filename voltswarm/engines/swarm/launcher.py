@@ -1,0 +1,81 @@
+"""The swarm's processes on this host: started, watched, and always stopped.
+
+Each component runs as `python -m voltswarm.cli <component> ...` in its own session (process group), with
+its stderr in a log file, the run's id in its environment (VOLTSWARM_RUN_ID) and, on Linux, a signal to
+stop if the launcher dies. `stop_all` sends SIGTERM to every group still running, waits, then SIGKILL:
+no process survives the launcher, whether the run ends, is interrupted or a component fails.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+from voltswarm.errors import RunError
+
+TAIL_LINES = 12
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen[bytes]
+    log: Path
+    fh: IO[bytes]
+
+
+class Children:
+    """The component processes of one run."""
+
+    def __init__(self, run_id: str, log_dir: Path) -> None:
+        self.run_id = run_id
+        self.log_dir = log_dir
+        self.children: list[Child] = []
+
+    def start(self, name: str, argv: list[str]) -> None:
+        log = self.log_dir / f"{name}.log"
+        fh = log.open("wb")
+        env = {**os.environ, "VOLTSWARM_RUN_ID": self.run_id, "PYTHONUNBUFFERED": "1"}
+        proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", *argv], stdin=subprocess.DEVNULL,
+                                stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        self.children.append(Child(name, proc, log, fh))
+
+    def tail(self, child: Child) -> str:
+        child.fh.flush()
+        lines = child.log.read_text(encoding="utf-8", errors="replace").splitlines()[-TAIL_LINES:]
+        return "\n".join(f"    {ln}" for ln in lines) or "    (it printed nothing)"
+
+    def check(self) -> None:
+        """RunError naming the first component that exited with a failure, with its last lines."""
+        for c in self.children:
+            code = c.proc.poll()
+            if code is not None and code != 0:
+                raise RunError(c.name, f"exited with status {code}; its last lines ({c.log}):\n{self.tail(c)}")
+
+    def all_exited(self) -> bool:
+        return all(c.proc.poll() is not None for c in self.children)
+
+    def stop_all(self, grace_s: float = 3.0) -> None:
+        """SIGTERM to every process group still running, SIGKILL after grace_s; waits for all."""
+        for c in self.children:
+            if c.proc.poll() is None:
+                _signal(c.proc.pid, signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        while time.monotonic() < deadline and not self.all_exited():
+            time.sleep(0.02)
+        for c in self.children:
+            _signal(c.proc.pid, signal.SIGKILL)  # the group, in case a component left a child of its own
+            c.proc.wait()
+            c.fh.close()
+
+
+def _signal(pgid: int, sig: signal.Signals) -> None:
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(pgid, sig)

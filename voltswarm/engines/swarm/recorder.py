@@ -1,0 +1,215 @@
+"""The swarm's recorder: trace rows assembled from what the components report on the bus, fed to the sinks.
+
+Row k (every trace period, and the step the run stopped at) is complete when every agent's
+`AgentTelemetry` of k and, on the grid, the plant's `PlantTelemetry` of k are in; rows go to the sinks
+in order, through `voltswarm.outcome`, so they are the in-process engine's rows bit for bit. The link
+columns and the consensus at the end come from the run plan's link schedule, which the topology
+controller plays. The run is over when the plant's `Stop` has come, every row up to it is out, and
+every agent's `AgentReport` and the plant's final report are in. Everything is validated; what is not
+a report this recorder expects is dropped and counted by reason.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from voltswarm import outcome, wire
+from voltswarm.metrics import MetricsAccumulator, Sample
+from voltswarm.outcome import GridRefs
+from voltswarm.plan import RunPlan
+from voltswarm.sinks import Sink
+from voltswarm.summary import CommSummary, Summary
+
+
+class Recorder:
+    """Assembles the rows of one run (see the module docstring)."""
+
+    def __init__(self, plan: RunPlan, sinks: Sequence[Sink]) -> None:
+        self.plan, self.sinks = plan, list(sinks)
+        self.acc = MetricsAccumulator(plan.metrics, plan.expect)
+        self.grid = plan.grid is not None
+        self.n_iidg = len(plan.grid.case.iidgs) if plan.grid is not None else 0
+        self.agents: dict[int, dict[str, wire.AgentTelemetry]] = {}
+        self.plant: dict[int, wire.PlantTelemetry] = {}
+        self.reports: dict[str, wire.AgentReport] = {}
+        self.plant_final: wire.PlantTelemetry | None = None
+        self.refs: GridRefs | None = None
+        self.cursor = plan.schedule.cursor()
+        self.next_row = 0
+        self.k_done: int | None = None
+        self.reason = "end"
+        self.last: Sample | None = None
+        self.final: dict[str, wire.AgentTelemetry] = {}
+        self.rejected: dict[str, int] = {}
+
+    # -- taking reports ------------------------------------------------------------------------------
+
+    def _reject(self, reason: str) -> None:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+
+    def _row_step(self, k: int, final: bool) -> str | None:
+        """Why a report for step k cannot be one of this run's rows, or None if it can."""
+        if k > self.plan.n_steps or (self.k_done is not None and k > self.k_done):
+            return wire.FUTURE
+        if k < self.next_row:
+            return wire.STALE
+        if not final and k % self.plan.trace_every:
+            return wire.OUT_OF_RANGE
+        return None
+
+    def agent(self, agent: str, raw: bytes) -> None:
+        m, why = wire.decode(raw, (wire.AgentTelemetry, wire.AgentReport), sender=agent)
+        if m is None:
+            self._reject(why or wire.MALFORMED)
+        elif isinstance(m, wire.AgentReport):
+            if agent in self.reports:
+                self._reject(wire.DUPLICATE)
+            elif not isinstance(m.rejected, dict) or not all(isinstance(v, int) for v in m.rejected.values()):
+                self._reject(wire.MALFORMED)
+            else:
+                self.reports[agent] = m
+        elif not isinstance(m, wire.AgentTelemetry):
+            self._reject(wire.WRONG_TYPE)
+        elif (why := self._row_step(m.k, m.final)) is not None:
+            self._reject(why)
+        elif agent in self.agents.get(m.k, {}) and not m.final:
+            self._reject(wire.DUPLICATE)
+        else:
+            self.agents.setdefault(m.k, {})[agent] = m
+            if m.final:
+                self.final[agent] = m
+        self._emit_ready()
+
+    def plant_report(self, raw: bytes) -> None:
+        m, why = wire.decode(raw, wire.PlantTelemetry)
+        if m is None:
+            self._reject(why or wire.MALFORMED)
+            return
+        if self.grid and (len(m.q_var) != self.n_iidg or len(m.alive) != self.n_iidg):
+            self._reject(wire.MALFORMED)
+            return
+        if m.final:
+            if self.plant_final is not None or not isinstance(m.rejected, dict):
+                self._reject(wire.DUPLICATE if self.plant_final is not None else wire.MALFORMED)
+                return
+            self.plant_final = m
+        elif (why := self._row_step(m.k, False)) is not None:
+            self._reject(why)
+            return
+        if self.grid and (m.k not in self.plant or m.final):
+            self.plant[m.k] = m
+        if self.grid and self.refs is None and m.k == 0:
+            self.refs = GridRefs.of(self.plan, np.array(m.q_var))
+        self._emit_ready()
+
+    def stop(self, raw: bytes) -> None:
+        m, why = wire.decode(raw, wire.Stop)
+        if m is None:
+            self._reject(why or wire.MALFORMED)
+        elif self.k_done is not None:
+            self._reject(wire.DUPLICATE)
+        elif m.k > self.plan.n_steps:
+            self._reject(wire.OUT_OF_RANGE)
+        else:
+            self.k_done, self.reason = m.k, m.reason
+            if self.last is not None and self.last.k >= m.k:  # the last row came before the stop did
+                self.next_row = m.k + 1
+            else:  # the last row may lie between two trace steps
+                self.next_row = min(self.next_row, m.k)
+        self._emit_ready()
+
+    # -- rows ---------------------------------------------------------------------------------------
+
+    def _row_ready(self, k: int) -> bool:
+        have = self.agents.get(k, {})
+        if len(have) < len(self.plan.ids):
+            return False
+        return not self.grid or (k in self.plant and self.refs is not None)
+
+    def _emit_ready(self) -> None:
+        every = self.plan.trace_every
+        while True:
+            k = self.next_row
+            if self.k_done is not None and k > self.k_done:
+                return
+            if not self._row_ready(k):
+                return
+            self._emit(k)
+            nxt = k + every
+            self.next_row = min(nxt, self.k_done) if self.k_done is not None and nxt > self.k_done > k else nxt
+            if self.k_done is not None and k == self.k_done:
+                self.next_row = k + 1
+                return
+
+    def _emit(self, k: int) -> None:
+        rows = self.agents.pop(k)
+        tel = [rows[a] for a in self.plan.ids]
+        x = np.array([[t.x1, t.x2] for t in tel])
+        rho = np.array([t.rho for t in tel])
+        vn = np.array([t.vn_v if self.grid else np.nan for t in tel])
+        x1_ref = np.array([t.x1_ref for t in tel])
+        up = self.cursor.advance(max(0, k - 1))
+        if self.grid:
+            p = self.plant.pop(k)
+            s = outcome.sample(self.plan, k, x, rho, vn, x1_ref, up, self.refs, np.array(p.q_var), p.v_pilot_pu)
+        else:
+            s = outcome.sample(self.plan, k, x, rho, vn, x1_ref, up)
+        self.last = s
+        self.acc.on_sample(s)
+        for sink in self.sinks:
+            sink.on_sample(s)
+
+    # -- the end ------------------------------------------------------------------------------------
+
+    def waiting_for(self) -> str:
+        """What the recorder still waits for, in words."""
+        if self.k_done is None or self.next_row <= self.k_done:
+            k = self.next_row
+            have = self.agents.get(k, {})
+            missing = [f"agent-{a}" for a in self.plan.ids if a not in have]
+            if self.grid and k not in self.plant:
+                missing.append("the plant")
+            if self.k_done is None and not missing:
+                missing.append("the plant's stop")
+            return f"the reports of step {k} from {', '.join(missing)}"
+        missing = [f"agent-{a}" for a in self.plan.ids if a not in self.reports]
+        if self.plant_final is None:
+            missing.append("the plant")
+        return f"the final reports of {', '.join(missing)}"
+
+    @property
+    def complete(self) -> bool:
+        return (self.k_done is not None and self.next_row > self.k_done and len(self.reports) == len(self.plan.ids)
+                and self.plant_final is not None)
+
+    def comm(self) -> CommSummary:
+        by: dict[str, int] = dict(self.rejected)
+        sources = [r.rejected for r in self.reports.values()]
+        if self.plant_final is not None:
+            sources.append(self.plant_final.rejected)
+        for src in sources:
+            for reason, n in src.items():
+                by[reason] = by.get(reason, 0) + int(n)
+        r = list(self.reports.values())
+        return CommSummary(sum(x.sent for x in r), sum(x.delivered for x in r),
+                           sum(x.dropped_loss + x.dropped_down for x in r), sum(by.values()), by)
+
+    def alive(self) -> NDArray[np.bool_]:
+        if not self.grid or self.plant_final is None or self.refs is None:
+            return np.ones(len(self.plan.ids), dtype=bool)
+        return np.array(self.plant_final.alive, dtype=bool)[self.refs.cols]
+
+    def summary(self, start: Summary, stop: str, error: str | None, wall_s: float) -> Summary:
+        """The summary of what was recorded (stop: the run's stop reason as the engine saw it)."""
+        plan = self.plan
+        k_done = self.k_done if self.k_done is not None else (self.last.k if self.last is not None else 0)
+        final = None
+        if len(self.final) == len(plan.ids):
+            tel = [self.final[a] for a in plan.ids]
+            final = (np.array([[t.x1, t.x2] for t in tel]), np.array([t.rho for t in tel]))
+        in_cons = outcome.in_consensus(plan, self.cursor.advance(max(k_done, self.cursor.step)))
+        return outcome.finish(plan, start, self.acc, self.last, stop, error, k_done, wall_s, final, in_cons,
+                              self.alive(), self.comm())
