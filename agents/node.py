@@ -6,7 +6,8 @@ A thin shell: the controller is `agents.controller.AgentController`, the receive
 model's `topology.channel.Receiver` configured and switched by the topology controller (`LinkPlan`,
 `LinkChanges`), exactly as the in-process engine's per-agent path runs them. Step k, in lockstep:
 
-1. wait for the plant's measurement of step k (`Meas`, or `Tick` without a plant) or its `Stop`;
+1. wait for the plant's measurements of step k (`Meas`, one entry per agent, or `Tick` without a plant) or
+   its `Stop`;
 2. at a trace step, report x(k), ρ, V_n and x1_ref to the recorder; at a communication step, send
    x(k) to every neighbour;
 3. wait until every neighbour's message due at k is in (the link layer knows which, from the delays)
@@ -31,7 +32,7 @@ from voltswarm import component_config as cc
 from voltswarm import shell, wire
 from voltswarm.agents.consensus import DIVERGED
 from voltswarm.agents.controller import AgentController, ControllerState, Measurement
-from voltswarm.bus import Bus, BusError, Inbox, Topic
+from voltswarm.bus import Bus, BusError, Topic
 from voltswarm.topology.channel import ChannelPlan, Receiver
 
 
@@ -79,25 +80,24 @@ class LinkLayer:
 class Node:
     """One agent of the swarm (see the module docstring)."""
 
-    def __init__(self, cfg: cc.AgentNodeConfig, bus: Bus, keys: wire.Keys, inbox: Inbox, timeout_s: float) -> None:
-        self.cfg, self.keys, self.inbox = cfg, keys, inbox
-        me = cfg.id
+    def __init__(self, cfg: cc.AgentNodeConfig, bus: Bus, keys: wire.Keys, stopper: shell.Stopper,
+                 timeout_s: float) -> None:
+        self.cfg, self.keys = cfg, keys
+        me = wire.component_name("agent", cfg.id)
         self.ctrl = AgentController(cfg.controller)
-        bus.subscribe(keys.meas(me), inbox, ("meas",))
-        for s in cfg.senders:
-            bus.subscribe(keys.state(s, me), inbox, ("state", s))
-        bus.subscribe(keys.links(me), inbox, ("links",))
-        bus.subscribe(keys.ctl, inbox, ("ctl",))
-        self.sp = bus.publisher(keys.setpoint(me))
-        self.out = [bus.publisher(keys.state(me, r)) for r in cfg.receivers]
-        self.tel = bus.publisher(keys.telemetry(me), Topic.TELEMETRY)
+        self.clock = bus.mailbox(keys.meas)  # the plant's measurements of every step, and its stop
+        self.box = bus.mailbox(keys.to(me))  # neighbours' states, link commands, the coordinator's bye
+        stopper.boxes += [self.clock, self.box]
+        self.sp = bus.publisher(keys.to("plant", "sp", cfg.id))
+        self.out = [bus.publisher(keys.to(wire.component_name("agent", r), "state", cfg.id)) for r in cfg.receivers]
+        self.tel = bus.publisher(keys.to("recorder", "agent", cfg.id), Topic.TELEMETRY)
         unmatched = bus.wait_matched([self.sp, *self.out, self.tel], timeout_s)
         if unmatched:
             raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)}: are the plant "
                            "server, the recorder and this agent's neighbours up?")
+        self.senders = set(cfg.senders)
         self.link: LinkLayer | None = None
         self.early: list[wire.State] = []  # states that came before the link layer was configured
-        self.next: wire.Meas | wire.Tick | wire.Stop | None = None
         self.rejected: dict[str, int] = {}
         self.k = 0
 
@@ -106,30 +106,36 @@ class Node:
     def _reject(self, reason: str) -> None:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
 
-    def _take(self) -> None:
-        """One message from the inbox, validated and filed (QUIT raises)."""
-        tag, raw = self.inbox.get()
-        if tag[0] == shell.QUIT[0]:
-            raise _Quit(raw.decode(errors="replace"))
-        if tag[0] == "meas":
-            self._meas(raw)
-        elif tag[0] == "state":
-            st, why = wire.decode(raw, wire.State, sender=tag[1])
-            self._state(st) if st is not None else self._reject(why or wire.MALFORMED)
-        elif tag[0] == "links":
-            self._links(raw)
-
-    def _meas(self, raw: bytes) -> None:
+    def _measurement(self) -> wire.Meas | wire.Tick | wire.Stop:
+        """The plant's message for step k (others are counted and dropped)."""
         kinds = (wire.Meas, wire.Stop) if self.cfg.grid else (wire.Tick, wire.Stop)
-        m, why = wire.decode(raw, kinds)
-        if m is None or not isinstance(m, wire.Meas | wire.Tick | wire.Stop):
-            self._reject(why or wire.MALFORMED)
-        elif m.k != self.k:
-            self._reject(wire.STALE if m.k < self.k else wire.FUTURE)
-        elif self.next is not None:
-            self._reject(wire.DUPLICATE)
-        else:
-            self.next = m
+        while True:
+            suffix, raw = self.clock.recv()
+            if suffix == shell.QUIT:
+                raise _Quit(raw.decode(errors="replace"))
+            m, why = wire.decode(raw, kinds)
+            if m is None or not isinstance(m, wire.Meas | wire.Tick | wire.Stop):
+                self._reject(why or wire.MALFORMED)
+            elif m.k != self.k:
+                self._reject(wire.STALE if m.k < self.k else wire.FUTURE)
+            elif isinstance(m, wire.Meas) and len(m.q_var) != self.cfg.n_agents:
+                self._reject(wire.MALFORMED)
+            else:
+                return m
+
+    def _take(self) -> None:
+        """One message from the mailbox, validated and filed."""
+        suffix, raw = self.box.recv()
+        kind, _, sender = suffix.partition("/")
+        if kind == shell.QUIT:
+            raise _Quit(raw.decode(errors="replace"))
+        if kind == "state" and sender in self.senders:
+            st, why = wire.decode(raw, wire.State, sender=sender)
+            self._state(st) if st is not None else self._reject(why or wire.MALFORMED)
+        elif kind == "links":
+            self._links(raw)
+        elif kind != "ctl":
+            self._reject(wire.UNKNOWN_SENDER)
 
     def _state(self, st: wire.State) -> None:
         if self.link is None:
@@ -173,17 +179,16 @@ class Node:
 
     def run(self) -> int:
         st: ControllerState | None = None
+        i = self.cfg.index
         try:
             while True:
-                while self.next is None:
-                    self._take()
-                msg, self.next = self.next, None
+                msg = self._measurement()
                 if isinstance(msg, wire.Stop):
                     self._finish(msg.k, st)
-                    shell.linger(self.inbox)
+                    shell.linger(self.box)
                     return 0
-                meas = Measurement(msg.q_var, msg.v_term_v, msg.vn_v, msg.v_pilot_pu) if isinstance(msg, wire.Meas) \
-                    else None
+                meas = Measurement(msg.q_var[i], msg.v_term_v[i], msg.vn_v[i], msg.v_pilot_pu) \
+                    if isinstance(msg, wire.Meas) else None
                 st = self.ctrl.start(meas) if st is None else st
                 st = self._step(self.k, st, meas)
                 self.k += 1
@@ -223,12 +228,12 @@ class Node:
 
 
 def _work(args: shell.ShellArgs, agent: str) -> Any:
-    def work(bus: Bus, inbox: Inbox) -> int:
+    def work(bus: Bus, stopper: shell.Stopper) -> int:
         keys = wire.Keys(args.run_id)
         name = wire.component_name("agent", agent)
         cfg = cc.agent_from_data(shell.fetch_config(bus, keys, name, args.timeout_s).data)
-        shell.watch_coordinator(bus, keys, inbox)
-        node = Node(cfg, bus, keys, inbox, args.timeout_s)
+        node = Node(cfg, bus, keys, stopper, args.timeout_s)
+        shell.watch_coordinator(bus, keys, stopper)
         bus.announce(keys.alive(name))
         return node.run()
 

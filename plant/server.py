@@ -4,7 +4,7 @@
 
 A thin shell around `plant.simulator.Plant`. Once the coordinator says go, step k is: publish each
 agent's local measurement of step k (its IIDG's filtered Q, terminal voltage and held V_n, and the
-pilot voltage to the leaders; without a plant, a `Tick`), wait for every agent's set point of step k,
+pilot voltage, in one message to every agent; without a plant, a `Tick`), wait for every agent's set point of step k,
 hold them for one control period (zero-order hold) and integrate, and report the plant to the
 recorder at the trace period. Grid events are part of the plant model and happen at their times.
 The run ends after the last step, when an agent reports a diverged state (after that step), or at the
@@ -18,7 +18,6 @@ duplicate), and lie within the agent's V_n limits. Rejections are counted and re
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from typing import Any
 
@@ -26,7 +25,7 @@ import numpy as np
 
 from voltswarm import component_config as cc
 from voltswarm import shell, wire
-from voltswarm.bus import Bus, BusError, Inbox, Topic
+from voltswarm.bus import Bus, BusError, Topic
 from voltswarm.plant.simulator import Measurements, Plant
 
 
@@ -37,24 +36,23 @@ class _Quit(Exception):
 class Server:
     """The plant server of one run (see the module docstring)."""
 
-    def __init__(self, cfg: cc.PlantServerConfig, bus: Bus, keys: wire.Keys, inbox: Inbox, timeout_s: float) -> None:
-        self.cfg, self.inbox = cfg, inbox
+    def __init__(self, cfg: cc.PlantServerConfig, bus: Bus, keys: wire.Keys, stopper: shell.Stopper,
+                 timeout_s: float) -> None:
+        self.cfg = cfg
         self.plant = Plant(cfg.case, events=cfg.events) if cfg.case is not None else None
         self.ids = [a.id for a in cfg.agents]
-        for a in cfg.agents:
-            bus.subscribe(keys.setpoint(a.id), inbox, ("sp", a.id))
-        bus.subscribe(keys.ctl, inbox, ("ctl",))
-        self.meas = [bus.publisher(keys.meas(a)) for a in self.ids]
-        self.tel = bus.publisher(keys.plant_telemetry, Topic.TELEMETRY)
-        self.clock = bus.publisher(keys.clock)
-        self.end = bus.publisher(keys.end)
-        unmatched = bus.wait_matched([*self.meas, self.tel, self.clock, self.end], timeout_s)
+        self.box = bus.mailbox(keys.to("plant"))  # set points, the coordinator's go / halt / bye
+        stopper.boxes.append(self.box)
+        self.meas = bus.publisher(keys.meas)
+        self.tel = bus.publisher(keys.to("recorder", "plant"), Topic.TELEMETRY)
+        self.clock = bus.publisher(keys.to("topology", "clock"))
+        self.ends = [bus.publisher(keys.to(c, "end")) for c in ("recorder", "topology")]
+        unmatched = bus.wait_matched([self.meas, self.tel, self.clock, *self.ends], timeout_s)
         if unmatched:
             raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)}: are the agents, "
                            "the topology controller and the recorder up?")
         self.cols = np.array([a.column for a in cfg.agents], dtype=np.int64)
         self.limits = {a.id: (a.vn_min, a.vn_max) for a in cfg.agents}
-        self.pilot = [a.pilot for a in cfg.agents]
         self.rejected: dict[str, int] = {}
         self.go = False
         self.halt: str | None = None
@@ -66,10 +64,11 @@ class Server:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
 
     def _take(self) -> None:
-        tag, raw = self.inbox.get()
-        if tag[0] == shell.QUIT[0]:
+        suffix, raw = self.box.recv()
+        kind, _, agent = suffix.partition("/")
+        if kind == shell.QUIT:
             raise _Quit(raw.decode(errors="replace"))
-        if tag[0] == "ctl":
+        if kind == "ctl":
             m, why = wire.decode(raw, (wire.Go, wire.Halt))
             if m is None:
                 self._reject(why or wire.MALFORMED)
@@ -77,8 +76,10 @@ class Server:
                 self.go = True
             elif isinstance(m, wire.Halt):
                 self.halt = m.reason
-        elif tag[0] == "sp":
-            self._setpoint(raw, tag[1])
+        elif kind == "sp" and agent in self.limits:
+            self._setpoint(raw, agent)
+        else:
+            self._reject(wire.UNKNOWN_SENDER)
 
     def _setpoint(self, raw: bytes, agent: str) -> None:
         sp, why = wire.decode(raw, wire.SetPoint, sender=agent)
@@ -96,15 +97,11 @@ class Server:
 
     def _publish_meas(self, k: int, m: Measurements | None) -> None:
         if m is None or self.plant is None:
-            data = wire.encode(wire.Tick(k))
-            for p in self.meas:
-                p.put(data)
+            self.meas.put(wire.encode(wire.Tick(k)))
             return
         cols = self.cols
-        q, vt, vn = m.q_var[cols].tolist(), m.v_term[cols].tolist(), self.plant.u[cols, 0].tolist()
-        vp = m.v_pilot_pu
-        for i, p in enumerate(self.meas):
-            p.put(wire.encode(wire.Meas(k, q[i], vt[i], vn[i], vp if self.pilot[i] else math.nan)))
+        self.meas.put(wire.encode(wire.Meas(k, m.q_var[cols].tolist(), m.v_term[cols].tolist(),
+                                            self.plant.u[cols, 0].tolist(), m.v_pilot_pu)))
 
     def _telemetry(self, k: int, m: Measurements | None, final: bool) -> None:
         if m is None:
@@ -122,7 +119,7 @@ class Server:
             if m is not None:
                 self._telemetry(0, m, final=False)
             self._loop(m)
-            shell.linger(self.inbox)
+            shell.linger(self.box)
         except _Quit as why:
             print(f"plant: stopped at step {self.k} ({why})", file=sys.stderr)
         return 0
@@ -152,19 +149,18 @@ class Server:
                 reason = "diverged"
                 break
         data = wire.encode(wire.Stop(self.k, reason))
-        for p in self.meas:
+        for p in (self.meas, *self.ends):
             p.put(data)
-        self.end.put(data)
         self._telemetry(self.k, m, final=True)
         return reason
 
 
 def _work(args: shell.ShellArgs) -> Any:
-    def work(bus: Bus, inbox: Inbox) -> int:
+    def work(bus: Bus, stopper: shell.Stopper) -> int:
         keys = wire.Keys(args.run_id)
         cfg = cc.plant_from_data(shell.fetch_config(bus, keys, "plant", args.timeout_s).data)
-        shell.watch_coordinator(bus, keys, inbox)
-        server = Server(cfg, bus, keys, inbox, args.timeout_s)
+        server = Server(cfg, bus, keys, stopper, args.timeout_s)
+        shell.watch_coordinator(bus, keys, stopper)
         bus.announce(keys.alive("plant"))
         return server.run()
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from voltswarm import component_config as cc
 from voltswarm import shell, wire
-from voltswarm.bus import Bus, BusError, Inbox
+from voltswarm.bus import Bus, BusError
 from voltswarm.topology.graphs import Graph
 from voltswarm.topology.schedule import LinkSchedule, compile_schedule
 
@@ -51,15 +51,16 @@ def windows(schedule: LinkSchedule, k0: int, size: int) -> tuple[list[list[Any]]
 class Controller:
     """The topology controller of one run (see the module docstring)."""
 
-    def __init__(self, cfg: cc.TopologyConfig, bus: Bus, keys: wire.Keys, inbox: Inbox, timeout_s: float) -> None:
-        self.cfg, self.inbox = cfg, inbox
+    def __init__(self, cfg: cc.TopologyConfig, bus: Bus, keys: wire.Keys, stopper: shell.Stopper,
+                 timeout_s: float) -> None:
+        self.cfg = cfg
         graph = Graph(cfg.ids, cfg.edges)
         self.schedule = compile_schedule(graph, list(cfg.events), dt=cfg.dt, n_steps=cfg.n_steps, seed=cfg.seed)
         links = self.schedule.links
         self.receiver = links.receiver
-        bus.subscribe(keys.clock, inbox, ("clock",))
-        bus.subscribe(keys.end, inbox, ("end",))
-        self.pubs = [bus.publisher(keys.links(a)) for a in cfg.ids]
+        self.box = bus.mailbox(keys.to("topology"))  # the plant's clock and stop, the coordinator's bye
+        stopper.boxes.append(self.box)
+        self.pubs = [bus.publisher(keys.to(wire.component_name("agent", a), "links")) for a in cfg.ids]
         unmatched = bus.wait_matched(self.pubs, timeout_s)
         if unmatched:
             raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)}: are the agents up?")
@@ -82,10 +83,12 @@ class Controller:
         self._send(0)
         try:
             while True:
-                tag, raw = self.inbox.get()
-                if tag[0] == shell.QUIT[0]:
+                kind, raw = self.box.recv()
+                if kind == shell.QUIT:
                     raise _Quit(raw.decode(errors="replace"))
-                m, why = wire.decode(raw, wire.Clock if tag[0] == "clock" else wire.Stop)
+                if kind == "ctl":
+                    continue
+                m, why = wire.decode(raw, wire.Clock if kind == "clock" else wire.Stop)
                 if m is None:
                     self.rejected[why or wire.MALFORMED] = self.rejected.get(why or wire.MALFORMED, 0) + 1
                 elif isinstance(m, wire.Stop):
@@ -99,11 +102,11 @@ class Controller:
 
 
 def _work(args: shell.ShellArgs) -> Any:
-    def work(bus: Bus, inbox: Inbox) -> int:
+    def work(bus: Bus, stopper: shell.Stopper) -> int:
         keys = wire.Keys(args.run_id)
         cfg = cc.topology_from_data(shell.fetch_config(bus, keys, "topology", args.timeout_s).data)
-        shell.watch_coordinator(bus, keys, inbox)
-        ctl = Controller(cfg, bus, keys, inbox, args.timeout_s)
+        ctl = Controller(cfg, bus, keys, stopper, args.timeout_s)
+        shell.watch_coordinator(bus, keys, stopper)
         bus.announce(keys.alive("topology"))
         return ctl.run()
 

@@ -7,10 +7,14 @@ the OS pick), multicast scouting is off, and they find each other by gossip from
 meshes of 64 peers were seen to leave pairs that never exchanged data. The transport lease is 1 s, so
 a hung peer is seen gone within about that.
 
-Received samples never wait in Zenoh's threads: a subscription's callback only puts
-(tag, payload bytes) into an `Inbox`, a thread-safe queue that the process's loop takes from (a
-blocking `get` releases the GIL while it waits). Every session is closed when its `Bus` closes (use it
-as a context manager): a Zenoh subscriber's thread would otherwise keep the process from exiting.
+Received samples never wait in Zenoh's threads. A component's loop reads a `Mailbox`: one subscription
+on a key prefix with a FIFO channel, so that a sample goes from Zenoh's receiving thread to the loop's
+blocking `recv` (which releases the GIL while it waits) with no Python thread in between: one hand-over
+per message, the cheapest path from Zenoh to Python measured on these machines. `Mailbox.wake` puts a
+message into it from this session only (to stop the loop from another thread). The coordinator, which
+must also wait with a timeout, uses an `Inbox` (a callback puts (tag, payload) into a queue). Every
+session is closed when its `Bus` closes (use it as a context manager): a Zenoh subscriber's thread would
+otherwise keep the process from exiting, and a loop blocked in `recv` returns with `BusClosed`.
 
 Per topic, how a publisher sends (`Topic`):
 - LOCKSTEP (meas, set points, states, links, control): congestion control BLOCK, reliable, express. In
@@ -40,7 +44,7 @@ LEASE_MS = 1000
 
 
 class Topic(Enum):
-    LOCKSTEP = (zenoh.CongestionControl.BLOCK, zenoh.Reliability.RELIABLE, True)
+    LOCKSTEP = (zenoh.CongestionControl.BLOCK, zenoh.Reliability.RELIABLE, False)
     TELEMETRY = (zenoh.CongestionControl.BLOCK, zenoh.Reliability.RELIABLE, False)
 
 
@@ -70,6 +74,48 @@ class BusError(Exception):
     """The bus could not do what was asked (open, reach a peer, get an answer)."""
 
 
+class BusClosed(BusError):
+    """The session was closed while a mailbox was being read."""
+
+
+class Mailbox:
+    """Everything published under one key prefix, in arrival order: recv() → (key suffix, payload)."""
+
+    def __init__(self, session: zenoh.Session, prefix: str, capacity: int = 1 << 16) -> None:
+        self.session, self.prefix = session, prefix
+        self._cut = len(prefix) + 1
+        self._sub = session.declare_subscriber(f"{prefix}/**", zenoh.handlers.FifoChannel(capacity))
+
+    def recv(self) -> tuple[str, bytes]:
+        """The next message (blocks); BusClosed once the session is closed."""
+        try:
+            sample = self._sub.recv()
+        except zenoh.ZError as exc:
+            raise BusClosed(str(exc)) from None
+        return str(sample.key_expr)[self._cut:], sample.payload.to_bytes()
+
+    def poll(self, timeout_s: float) -> tuple[str, bytes] | None:
+        """The next message within timeout_s, else None (polls every millisecond: for the end of a run only)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                sample = self._sub.try_recv()
+            except zenoh.ZError as exc:
+                raise BusClosed(str(exc)) from None
+            if sample is not None:
+                return str(sample.key_expr)[self._cut:], sample.payload.to_bytes()
+            if time.monotonic() >= deadline:
+                return None
+            time.sleep(0.001)
+
+    def wake(self, suffix: str, payload: bytes = b"") -> None:
+        """Put a message into this mailbox from this session only (no other peer sees it)."""
+        try:
+            self.session.put(f"{self.prefix}/{suffix}", payload, allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        except zenoh.ZError as exc:
+            raise BusClosed(str(exc)) from None
+
+
 class Bus:
     """One Zenoh session of a process, with the few operations the swarm needs."""
 
@@ -96,6 +142,12 @@ class Bus:
     def publisher(self, key: str, topic: Topic = Topic.LOCKSTEP) -> zenoh.Publisher:
         cc, rel, express = topic.value
         return self.session.declare_publisher(key, congestion_control=cc, reliability=rel, express=express)
+
+    def mailbox(self, prefix: str) -> Mailbox:
+        """A FIFO subscription on everything under `prefix` (see the module docstring)."""
+        box = Mailbox(self.session, prefix)
+        self._keep.append(box)
+        return box
 
     def subscribe(self, key: str, inbox: Inbox, tag: Any) -> None:
         """Every sample on `key` goes into `inbox` as (tag, payload bytes)."""

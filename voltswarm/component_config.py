@@ -54,10 +54,13 @@ class PlantServerConfig:
 
 @dataclass(frozen=True)
 class AgentNodeConfig:
-    """One agent process: its id, controller, neighbours (senders of its incoming links, receivers of its
-    outgoing ones), and when it reports to the recorder."""
+    """One agent process: its id and position among the run's n_agents (its entry in the plant's `Meas`),
+    its controller, neighbours (senders of its incoming links, receivers of its outgoing ones), and when
+    it reports to the recorder."""
 
     id: str
+    index: int
+    n_agents: int
     controller: ControllerConfig
     senders: tuple[str, ...]
     receivers: tuple[str, ...]
@@ -123,7 +126,8 @@ def to_data(cfg: PlantServerConfig | AgentNodeConfig | TopologyConfig) -> Data:
                 "agents": _plain(cfg.agents), "case": case_to_dict(cfg.case) if cfg.case else None,
                 "events": [_event(e) for e in cfg.events]}
     if isinstance(cfg, AgentNodeConfig):
-        return {"id": cfg.id, "controller": controller_data(cfg.controller), "senders": list(cfg.senders),
+        return {"id": cfg.id, "index": cfg.index, "n_agents": cfg.n_agents, "controller": controller_data(cfg.controller),
+                "senders": list(cfg.senders),
                 "receivers": list(cfg.receivers), "trace_every": cfg.trace_every, "n_steps": cfg.n_steps,
                 "grid": cfg.grid}
     return {"ids": list(cfg.ids), "edges": [list(e) for e in cfg.edges], "events": [_event(e) for e in cfg.events],
@@ -180,7 +184,8 @@ def plant_from_data(d: Data) -> PlantServerConfig:
 
 
 def agent_from_data(d: Data) -> AgentNodeConfig:
-    return AgentNodeConfig(id=d["id"], controller=controller_from_data(d["controller"]), senders=tuple(d["senders"]),
+    return AgentNodeConfig(id=d["id"], index=int(d["index"]), n_agents=int(d["n_agents"]),
+                           controller=controller_from_data(d["controller"]), senders=tuple(d["senders"]),
                            receivers=tuple(d["receivers"]), trace_every=int(d["trace_every"]),
                            n_steps=int(d["n_steps"]), grid=bool(d["grid"]))
 

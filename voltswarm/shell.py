@@ -1,4 +1,4 @@
-"""What every process of the swarm does around its core: command line, bus, configuration, readiness, exit.
+"""What every process of the swarm does around its core: bus, configuration, readiness, exit.
 
 A component (`voltswarm plant|agent|topology ...`) opens its bus session (connecting to the endpoints
 given, by default none: then it listens and waits to be found), fetches its configuration from the
@@ -6,27 +6,29 @@ run's coordinator, declares what it receives and publishes, waits until each pub
 subscribers (so that no message is published into the void), and only then announces itself with a
 liveliness token: the coordinator starts the run once every token is there.
 
-It runs its loop in a worker thread while the main thread runs asyncio; SIGINT, SIGTERM, the coordinator's
-token disappearing and the parent process dying (Linux: PR_SET_PDEATHSIG) all put `QUIT` into the
-loop's inbox, so the loop ends at once and the session is closed on every path.
+It runs its loop in a worker thread while the main thread runs asyncio. SIGINT, SIGTERM, the coordinator's
+token disappearing and the parent process dying (Linux: PR_SET_PDEATHSIG, turned into SIGTERM) all
+put a `quit` message into the loop's mailboxes, so the loop ends at once and the session is closed on
+every path.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import ctypes
-import queue
 import signal
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from voltswarm import wire
-from voltswarm.bus import Bus, BusConfig, BusError, Inbox, opened
+from voltswarm.bus import Bus, BusClosed, BusConfig, BusError, Mailbox, opened
 
-QUIT = ("quit",)
+QUIT = "quit"
+LINGER_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -43,6 +45,18 @@ def shell_args(args: argparse.Namespace) -> ShellArgs:
         raise SystemExit("error: --timeout must be > 0 s")
     listen = tuple(args.listen) or ("tcp/127.0.0.1:0",)
     return ShellArgs(args.run_id, BusConfig(listen=listen, connect=tuple(args.connect)), args.timeout)
+
+
+@dataclass
+class Stopper:
+    """The component's mailboxes, so that a stop request from any thread reaches its loop."""
+
+    boxes: list[Mailbox] = field(default_factory=list)
+
+    def stop(self, why: str) -> None:
+        for box in self.boxes:
+            with contextlib.suppress(BusClosed):  # closing already: the loop ends with BusClosed
+                box.wake(QUIT, why.encode())
 
 
 def die_with_parent() -> None:
@@ -62,50 +76,52 @@ def fetch_config(bus: Bus, keys: wire.Keys, component: str, timeout_s: float) ->
     return cfg
 
 
-def watch_coordinator(bus: Bus, keys: wire.Keys, inbox: Inbox) -> None:
-    """QUIT into the inbox when the coordinator's liveliness token goes away."""
+def watch_coordinator(bus: Bus, keys: wire.Keys, stopper: Stopper) -> None:
+    """Stop the loop when the coordinator's liveliness token goes away."""
 
     def changed(_key: str, alive: bool) -> None:
         if not alive:
-            inbox.put((QUIT[0], b"the coordinator is gone"))
+            stopper.stop("the coordinator is gone")
 
     bus.watch(keys.alive("coordinator"), changed)
 
 
-LINGER_S = 10.0
-
-
-def linger(inbox: Inbox) -> None:
+def linger(box: Mailbox) -> None:
     """After a component's last report: wait (at most LINGER_S) until the coordinator says bye, so that the
     report is not lost with a session closed too early."""
     deadline = time.monotonic() + LINGER_S
-    while (left := deadline - time.monotonic()) > 0:
-        try:
-            tag, raw = inbox.get(timeout=left)
-        except queue.Empty:
+    while time.monotonic() < deadline:
+        got = box.poll(deadline - time.monotonic())
+        if got is None or got[0] == QUIT:
             return
-        if tag[0] == QUIT[0]:
-            return
-        if tag[0] == "ctl" and isinstance(wire.decode(raw, (wire.Bye, wire.Go, wire.Halt))[0], wire.Bye):
+        if got[0] == "ctl" and isinstance(wire.decode(got[1], (wire.Bye, wire.Go, wire.Halt))[0], wire.Bye):
             return
 
 
-def serve(work: Callable[[Bus, Inbox], int], args: ShellArgs, name: str) -> int:
-    """Run `work(bus, inbox)` in a worker thread under asyncio, with the session always closed and
-    SIGINT/SIGTERM turned into QUIT; the exit status is work's, 1 for a bus error."""
+def serve(work: Callable[[Bus, Stopper], int], args: ShellArgs, name: str) -> int:
+    """Run `work(bus, stopper)` in a worker thread under asyncio, with the session always closed and SIGINT and
+    SIGTERM turned into a stop; the exit status is work's, 1 for a bus error."""
     die_with_parent()
-    inbox: Inbox = Inbox()
+    stopper = Stopper()
 
     async def main() -> int:
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, inbox.put, (QUIT[0], signal.Signals(sig).name.encode()))
+            loop.add_signal_handler(sig, stopper.stop, signal.Signals(sig).name)
         try:
             with opened(args.bus) as bus:
                 async with asyncio.TaskGroup() as tg:
-                    task = tg.create_task(asyncio.to_thread(work, bus, inbox), name=name)
+                    task = tg.create_task(asyncio.to_thread(work, bus, stopper), name=name)
                 return task.result()
-        except BusError as exc:
+        except ExceptionGroup as group:  # what the task raised
+            exc = group.exceptions[0]
+            if isinstance(exc, BusClosed):
+                return 0
+            if not isinstance(exc, BusError):
+                raise exc from None  # a bug: its traceback, exit status 1
+            print(f"error: {name}: {exc}", file=sys.stderr)
+            return 1
+        except BusError as exc:  # opening the session
             print(f"error: {name}: {exc}", file=sys.stderr)
             return 1
 

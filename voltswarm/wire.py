@@ -8,19 +8,20 @@ physical range. It never raises: a receiver counts the reason and drops the mess
 the receiver's state (a stale, future or duplicate step) are the receiver's, with the reasons below.
 
 Keys live under one namespace per run, `voltswarm/<run-id>/...` (`Keys`), so two runs on one host never
-see each other's traffic. Who publishes what:
+see each other's traffic. A component reads what is addressed to it, `to/<component>/...`; the key
+names the sender where there is one, and the message must agree. Who publishes what:
 
-    meas/<agent>              plant → agent        Meas (grid) or Tick (no plant) for step k, at the end Stop
-    setpoint/<agent>          agent → plant        SetPoint of step k: V_n, and whether its state diverged
-    state/<from>/<to>         agent → agent        State x(k) at the communication period
-    links/<agent>             topology → agent     LinkPlan (once), LinkChanges (windows of link states)
-    telemetry/agent/<agent>   agent → recorder     AgentTelemetry at the trace period and at the end, AgentReport
-    telemetry/plant           plant → recorder     PlantTelemetry at the trace period and at the end
-    clock                     plant → topology     Clock, every so many steps
-    ctl                       coordinator → all    Go, Halt (the plant acts on them), Bye (all may leave)
-    end                       plant → everyone     Stop
-    config/<component>        the coordinator's queryable: Config
-    alive/<component>         liveliness tokens (plant, topology, agent-<id>, coordinator)
+    meas                          plant → agents        Meas (grid) or Tick (no plant) of step k; at the end Stop
+    to/plant/sp/<agent>           agent → plant         SetPoint of step k: V_n, and whether its state diverged
+    to/agent-<i>/state/<j>        agent j → agent i     State x(k) at the communication period
+    to/agent-<i>/links            topology → agent      LinkPlan (once), LinkChanges (windows of link states)
+    to/recorder/agent/<agent>     agent → recorder      AgentTelemetry at the trace period and at the end, AgentReport
+    to/recorder/plant             plant → recorder      PlantTelemetry at the trace period and at the end
+    to/recorder/end, to/topology/end   plant            Stop
+    to/topology/clock             plant → topology      Clock, every so many steps
+    to/plant/ctl                  coordinator → plant   Go, Halt;  to/<component>/ctl: Bye, everyone may leave
+    config/<component>            the coordinator's queryable: Config
+    alive/<component>             liveliness tokens (plant, topology, agent-<id>, coordinator)
 """
 
 from __future__ import annotations
@@ -102,15 +103,16 @@ class Tick(Message):
 
 @dataclass(frozen=True)
 class Meas(Message):
-    """One IIDG's local measurement at the start of step k: filtered Q (var), terminal voltage (V), the V_n
-    it holds (V), and the pilot-bus voltage (pu; nan for agents that are not leaders)."""
+    """The agents' local measurements at the start of step k, one entry per agent in the run's order: their
+    IIDGs' filtered Q (var), terminal voltages (V) and held V_n (V); and the pilot-bus voltage (pu), which
+    only the leaders use. One message for all (one publication per step instead of one per agent)."""
 
     TYPE: ClassVar[str] = "meas"
-    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (STEP, Q_VAR, VOLT, VOLT, real(0.0, 10.0, finite=False))
+    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (STEP, reals(-1e12, 1e12), reals(0.0, 1e7), reals(0.0, 1e7), PU)
     k: int
-    q_var: float
-    v_term_v: float
-    vn_v: float
+    q_var: list[float]
+    v_term_v: list[float]
+    vn_v: list[float]
     v_pilot_pu: float
 
 
@@ -355,43 +357,21 @@ def decode(raw: bytes, expected: type[M] | tuple[type[M], ...], sender: str | No
 
 
 class Keys:
-    """The key expressions of one run: everything under voltswarm/<run-id>/."""
+    """The key expressions of one run: everything under voltswarm/<run-id>/. A component reads what is
+    addressed to it under to/<component>/ (its mailbox); the plant's measurements go to every agent at once."""
 
     def __init__(self, run_id: str) -> None:
         if not NAME.match(run_id):
             raise ValueError(f"run id {run_id!r}: use 1–64 letters, digits, '_', '.' or '-'")
         self.root = f"voltswarm/{run_id}"
 
-    def meas(self, agent: str) -> str:
-        return f"{self.root}/meas/{agent}"
-
-    def setpoint(self, agent: str) -> str:
-        return f"{self.root}/setpoint/{agent}"
-
-    def state(self, sender: str, receiver: str) -> str:
-        return f"{self.root}/state/{sender}/{receiver}"
-
-    def links(self, agent: str) -> str:
-        return f"{self.root}/links/{agent}"
-
-    def telemetry(self, agent: str) -> str:
-        return f"{self.root}/telemetry/agent/{agent}"
+    def to(self, component: str, *parts: str) -> str:
+        """What is addressed to a component (plant, topology, recorder, agent-<id>): to/<component>/<parts>."""
+        return "/".join([f"{self.root}/to/{component}", *parts])
 
     @property
-    def plant_telemetry(self) -> str:
-        return f"{self.root}/telemetry/plant"
-
-    @property
-    def clock(self) -> str:
-        return f"{self.root}/clock"
-
-    @property
-    def ctl(self) -> str:
-        return f"{self.root}/ctl"
-
-    @property
-    def end(self) -> str:
-        return f"{self.root}/end"
+    def meas(self) -> str:
+        return f"{self.root}/meas"
 
     def config(self, component: str) -> str:
         return f"{self.root}/config/{component}"
@@ -402,10 +382,6 @@ class Keys:
     @property
     def alive_all(self) -> str:
         return f"{self.root}/alive/**"
-
-    @property
-    def everything(self) -> str:
-        return f"{self.root}/**"
 
 
 def component_name(kind: str, agent: str | None = None) -> str:

@@ -31,7 +31,7 @@ from voltswarm.sinks import Sink, TraceLayout
 from voltswarm.summary import Summary
 
 STARTUP_TIMEOUT_S = 60.0
-STALL_S = 20.0  # no report for this long during the run: something hangs
+STALL_S = 60.0  # no report for this long during the run: something hangs
 
 
 class _Interrupted(Exception):

@@ -26,8 +26,8 @@ def components(plan: RunPlan) -> dict[str, cc.PlantServerConfig | cc.AgentNodeCo
         senders = tuple(links.ids[j] for j in links.sender[links.incoming(a.index)])
         receivers = tuple(links.ids[j] for j in links.receiver[links.outgoing(a.index)])
         out[wire.component_name("agent", a.id)] = cc.AgentNodeConfig(
-            id=a.id, controller=a.controller, senders=senders, receivers=receivers, trace_every=plan.trace_every,
-            n_steps=plan.n_steps, grid=plan.grid is not None)
+            id=a.id, index=a.index, n_agents=len(plan.ids), controller=a.controller, senders=senders,
+            receivers=receivers, trace_every=plan.trace_every, n_steps=plan.n_steps, grid=plan.grid is not None)
     base = plan.schedule.base
     out["topology"] = cc.TopologyConfig(
         ids=plan.ids, edges=tuple((int(i), int(j)) for i, j in base.edge_array.tolist()), events=plan.link_events,

@@ -44,10 +44,11 @@ class Coordinator:
     def _declare(self) -> None:
         keys, bus, inbox = self.keys, self.bus, self.inbox
         for a in self.plan.ids:
-            bus.subscribe(keys.telemetry(a), inbox, ("agent", a))
-        bus.subscribe(keys.plant_telemetry, inbox, ("plant",))
-        bus.subscribe(keys.end, inbox, ("end",))
-        self.ctl = bus.publisher(keys.ctl)
+            bus.subscribe(keys.to("recorder", "agent", a), inbox, ("agent", a))
+        bus.subscribe(keys.to("recorder", "plant"), inbox, ("plant",))
+        bus.subscribe(keys.to("recorder", "end"), inbox, ("end",))
+        self.ctl = bus.publisher(keys.to("plant", "ctl"))
+        self.byes = [bus.publisher(keys.to(c, "ctl")) for c in sorted(self.expected - {"plant"})]
         prefix = keys.alive("")
 
         def changed(key: str, alive: bool) -> None:
@@ -109,7 +110,9 @@ class Coordinator:
 
     def bye(self) -> None:
         """Everything is recorded: the components may leave."""
-        self.ctl.put(wire.encode(wire.Bye()))
+        data = wire.encode(wire.Bye())
+        for p in (self.ctl, *self.byes):
+            p.put(data)
 
     def halt(self, reason: str) -> None:
         self.ctl.put(wire.encode(wire.Halt(reason)))
