@@ -223,6 +223,15 @@ def diverged(x: Array) -> bool:
 
 def check_dt(dt: float) -> float:
     """The control period dt in s, checked to be finite and > 0."""
-    if not (np.isfinite(dt) and dt > 0.0):
+    try:
+        ok = math.isfinite(dt) and dt > 0.0
+    except TypeError:
+        ok = False
+    if not ok:
         raise ValueError(f"control period dt must be a finite number of seconds > 0; got {dt!r}")
     return float(dt)
+
+
+def clamp(x: float, lo: float, hi: float) -> float:
+    """x limited to [lo, hi] on floats, as numpy's clip does it (NaN stays NaN), at a fraction of its cost."""
+    return min(max(x, lo), hi)

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -71,8 +72,7 @@ class ControllerConfig:
         return self.law.secondary and k >= self.k_activation
 
 
-@dataclass(frozen=True)
-class Measurement:
+class Measurement(NamedTuple):
     """What an agent measures locally at the end of a step: its IIDG's filtered Q (var), terminal
     voltage (V, LL RMS) and present V_n set point (V), and the pilot-bus voltage (pu; leaders only)."""
 
@@ -82,8 +82,7 @@ class Measurement:
     v_pilot_pu: float = float("nan")
 
 
-@dataclass(frozen=True)
-class ControllerState:
+class ControllerState(NamedTuple):
     """One agent between steps: its reference model x = [x1 (pu), x2 (pu/s)], ρ and the u it applied
     (pu/s²), its leader PI and tracker states (or None), Q0 (var, the IIDG's Q at step 0; nan on the double
     integrator), the V_n it commands (V; nan on the double integrator) and the x1_ref it used last (pu)."""

@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import ClassVar, Protocol
+from typing import ClassVar, NamedTuple, Protocol
 
 import numpy as np
 
@@ -65,8 +65,7 @@ class Ops:
 VECTOR, SCALAR = Ops(True), Ops(False)
 
 
-@dataclass(frozen=True)
-class Terms:
+class Terms(NamedTuple):
     """What an agent's law sees of its neighbourhood: ζ_i = Σ_j a_ij (x_i − x_j) (n1, n2), the pinning
     term ι_i (x_i − x_r) (p1, p2), and the local weight sum s_i = Σ_j a_ij + ι_i. Arrays or floats."""
 
@@ -245,7 +244,7 @@ class SafeguardedLaw(_LawBase):
 
     def _update(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
         k1, k2 = self.gain
-        cap = self.rho_max(dt)
+        cap = self.rho_cap_c / (k2 * dt)  # rho_max(dt), dt checked by the caller
         linked = t.s > 0.0
         sn = ops.where(linked, t.s, 1.0)
         v = (t.n1 + t.p1) / sn * k1 + (t.n2 + t.p2) / sn * k2

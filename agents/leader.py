@@ -18,18 +18,19 @@ business: before it, do not step.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
 from voltswarm.timebase import step_at
 
-from .consensus import check_dt
+from .consensus import check_dt, clamp
 
 
-@dataclass(frozen=True)
-class LeaderState:
+class LeaderState(NamedTuple):
     """Integrator I and output x1_ref (both pu of x1); saturated = +1 at out_max, −1 at out_min, else 0."""
 
     integral: float = 0.0
@@ -66,14 +67,14 @@ class LeaderPI:
 
     def init(self, integral: float = 0.0) -> LeaderState:
         """The state at activation (I = integral, clamped to the output range)."""
-        i = float(np.clip(integral, self.out_min, self.out_max))
+        i = clamp(float(integral), self.out_min, self.out_max)
         return LeaderState(i, i, 0)
 
     def step(self, state: LeaderState, v_ref_pu: float, v_pilot_pu: float, dt: float) -> LeaderState:
         """One step of dt (s): new integrator and output x1_ref from the error V_ref − V_pilot (pu)."""
         dt = check_dt(dt)
         e = float(v_ref_pu) - float(v_pilot_pu)
-        if not np.isfinite(e):
+        if not math.isfinite(e):
             raise ValueError(f"voltage error not finite (V_ref = {v_ref_pu!r}, V_pilot = {v_pilot_pu!r})")
         integral = state.integral + dt * self.ki * e
         # integrate at most up to where the output reaches the limit, never further out
@@ -82,10 +83,10 @@ class LeaderPI:
         held_high, held_low = e > 0.0 and integral >= high, e < 0.0 and integral <= low
         if held_high or held_low:
             integral = high if held_high else low
-        integral = float(np.clip(integral, self.out_min, self.out_max))
+        integral = clamp(integral, self.out_min, self.out_max)
         y = self.kp * e + integral
         sat = 1 if held_high or y >= self.out_max else (-1 if held_low or y <= self.out_min else 0)
-        return LeaderState(integral, float(np.clip(y, self.out_min, self.out_max)), sat)
+        return LeaderState(integral, clamp(y, self.out_min, self.out_max), sat)
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ with the link layer's counters at the end.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import sys
 from typing import Any
@@ -96,9 +97,11 @@ class Node:
             raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)}: are the plant "
                            "server, the recorder and this agent's neighbours up?")
         self.senders = set(cfg.senders)
+        self.kinds = (wire.Meas, wire.Stop) if cfg.grid else (wire.Tick, wire.Stop)  # what the plant sends
         self.link: LinkLayer | None = None
         self.early: list[wire.State] = []  # states that came before the link layer was configured
         self.rejected: dict[str, int] = {}
+        self.rows: list[tuple[int, float, float, float, float, float, float]] = []  # trace rows not sent yet
         self.k = 0
 
     # -- receiving ----------------------------------------------------------------------------------
@@ -108,7 +111,7 @@ class Node:
 
     def _measurement(self) -> wire.Meas | wire.Tick | wire.Stop:
         """The plant's message for step k (others are counted and dropped)."""
-        kinds = (wire.Meas, wire.Stop) if self.cfg.grid else (wire.Tick, wire.Stop)
+        kinds = self.kinds
         while True:
             suffix, raw = self.clock.recv()
             if suffix == shell.QUIT:
@@ -193,12 +196,14 @@ class Node:
                 st = self._step(self.k, st, meas)
                 self.k += 1
         except _Quit as why:
+            with contextlib.suppress(BusError):  # the rows so far still reach the recorder if it is there
+                self._flush(final=False)
             print(f"agent {self.cfg.id}: stopped at step {self.k} ({why})", file=sys.stderr)
             return 0
 
     def _step(self, k: int, st: ControllerState, meas: Measurement | None) -> ControllerState:
-        if k % self.cfg.trace_every == 0:
-            self._telemetry(k, st, final=False)
+        """Step k from the state st at its start: the plant and the neighbours wait for what is sent here, so
+        everything else (the trace row of st) comes after the set point."""
         while self.link is None:
             self._take()
         if self.link.plan.publishes(k):
@@ -208,15 +213,24 @@ class Node:
         while not self._ready(k):
             self._take()
         samples, weights = self.link.receiver.take(k, self.link.at(k))
-        st = self.ctrl.step(st, k, samples, weights, meas)
-        vn = st.vn if self.cfg.grid else 0.0
-        bad = not (math.isfinite(st.x1) and math.isfinite(st.x2)) or max(abs(st.x1), abs(st.x2)) > DIVERGED
-        self.sp.put(wire.encode(wire.SetPoint(self.cfg.id, k, vn, bad)))
-        return st
+        new = self.ctrl.step(st, k, samples, weights, meas)
+        bad = not (math.isfinite(new.x1) and math.isfinite(new.x2)) or max(abs(new.x1), abs(new.x2)) > DIVERGED
+        self.sp.put(wire.encode(wire.SetPoint(self.cfg.id, k, new.vn if self.cfg.grid else 0.0, bad)))
+        if k % self.cfg.trace_every == 0:
+            self._telemetry(k, st, final=False)
+        return new
 
     def _telemetry(self, k: int, st: ControllerState, final: bool) -> None:
-        vn = st.vn if self.cfg.grid else 0.0
-        self.tel.put(wire.encode(wire.AgentTelemetry(self.cfg.id, k, st.x1, st.x2, st.rho, st.u, vn, st.x1_ref, final)))
+        self.rows.append((k, st.x1, st.x2, st.rho, st.u, st.vn if self.cfg.grid else 0.0, st.x1_ref))
+        if final or len(self.rows) >= self.cfg.trace_batch:
+            self._flush(final)
+
+    def _flush(self, final: bool) -> None:
+        """Send the trace rows gathered so far (one message)."""
+        if self.rows:
+            ks, x1, x2, rho, u, vn, x1_ref = (list(c) for c in zip(*self.rows, strict=True))
+            self.rows = []
+            self.tel.put(wire.encode(wire.AgentTelemetry(self.cfg.id, ks, x1, x2, rho, u, vn, x1_ref, final)))
 
     def _finish(self, k_done: int, st: ControllerState | None) -> None:
         if st is not None:

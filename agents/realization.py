@@ -34,11 +34,13 @@ Limits and feedback to the reference model:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
+from functools import cached_property
+from typing import NamedTuple
 
 import numpy as np
 
-from .consensus import check_dt
+from .consensus import check_dt, clamp
 
 
 @dataclass(frozen=True)
@@ -77,7 +79,7 @@ class TrackerConfig:
         if not self.q_min < self.q_max:
             raise bad("q_min", f"Q limits need q_min < q_max; got [{self.q_min}, {self.q_max}]")
 
-    @property
+    @cached_property
     def vn_limits(self) -> tuple[float, float]:
         """(vn_min, vn_max) in V."""
         lo = 0.9 * self.v_nom if self.vn_min is None else self.vn_min
@@ -103,13 +105,13 @@ class TrackerConfig:
         dt = check_dt(dt)
         q_ref = state.q0 + self.alpha * float(x1)
         if hold:
-            return replace(state, held=True), TrackerOutput(state.vn, q_ref, 0, None)
+            return state._replace(held=True), TrackerOutput(state.vn, q_ref, 0, None)
         k = state.k_v_hat
         integral = state.integral
         if state.held:  # bumpless re-entry: V_n continues from the held value
             integral = k * (state.vn - state.vn0) - (q_ref - state.q0) - self.kp * (q_ref - q_meas)
         sat = 0
-        q_lim = float(np.clip(q_ref, self.q_min, self.q_max))
+        q_lim = clamp(q_ref, self.q_min, self.q_max)
         if q_lim != q_ref:
             sat, q_ref = (1 if q_ref > q_lim else -1), q_lim
         vn = state.vn0 + ((q_ref - state.q0) + self.kp * (q_ref - q_meas) + integral) / k
@@ -128,8 +130,7 @@ class TrackerConfig:
         return new, TrackerOutput(vn, q_ref, sat, x1_limit)
 
 
-@dataclass(frozen=True)
-class TrackerState:
+class TrackerState(NamedTuple):
     """Q0 (var) and V_n0 (V) at activation, k̂_V (var/V), the PI integrator (var), the last V_n (V),
     and whether the last step held V_n."""
 
@@ -141,8 +142,7 @@ class TrackerState:
     held: bool = False
 
 
-@dataclass(frozen=True)
-class TrackerOutput:
+class TrackerOutput(NamedTuple):
     """V_n (V), the realizable Q_ref (var), saturated (+1 high, −1 low, 0 none), and x1_limit (pu),
     the x1 the inverter can realize, when saturated (else None)."""
 

@@ -18,6 +18,7 @@ duplicate), and lie within the agent's V_n limits. Rejections are counted and re
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from typing import Any
 
@@ -26,6 +27,7 @@ import numpy as np
 from voltswarm import component_config as cc
 from voltswarm import shell, wire
 from voltswarm.bus import Bus, BusError, Topic
+from voltswarm.plant import model as mdl
 from voltswarm.plant.simulator import Measurements, Plant
 
 
@@ -52,12 +54,14 @@ class Server:
             raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)}: are the agents, "
                            "the topology controller and the recorder up?")
         self.cols = np.array([a.column for a in cfg.agents], dtype=np.int64)
+        self.meas_cols = [mdl.M_Q, mdl.M_VT]  # filtered Q and terminal voltage in `Measurements.iidg`
         self.limits = {a.id: (a.vn_min, a.vn_max) for a in cfg.agents}
         self.rejected: dict[str, int] = {}
         self.go = False
         self.halt: str | None = None
         self.k = 0
         self.vn: dict[str, float] = {}
+        self.rows: list[tuple[int, list[float], float, list[bool]]] = []  # trace rows not sent yet
         self.flagged = False
 
     def _reject(self, reason: str) -> None:
@@ -100,16 +104,22 @@ class Server:
             self.meas.put(wire.encode(wire.Tick(k)))
             return
         cols = self.cols
-        self.meas.put(wire.encode(wire.Meas(k, m.q_var[cols].tolist(), m.v_term[cols].tolist(),
-                                            self.plant.u[cols, 0].tolist(), m.v_pilot_pu)))
+        q, vt = m.iidg[cols][:, self.meas_cols].T.tolist()
+        self.meas.put(wire.encode(wire.Meas(k, q, vt, self.plant.u[cols, 0].tolist(), m.v_pilot_pu)))
 
     def _telemetry(self, k: int, m: Measurements | None, final: bool) -> None:
-        if m is None:
-            msg = wire.PlantTelemetry(k, [], 0.0, [], final, dict(self.rejected))
-        else:
-            msg = wire.PlantTelemetry(k, m.q_var.tolist(), m.v_pilot_pu, m.alive.tolist(), final,
-                                      dict(self.rejected) if final else {})
-        self.tel.put(wire.encode(msg))
+        """Add trace row k (none without a plant) and send the rows when a batch is full or at the end."""
+        if m is not None:
+            self.rows.append((k, m.q_var.tolist(), m.v_pilot_pu, m.alive.tolist()))
+        if final or len(self.rows) >= self.cfg.trace_batch:
+            self._flush(final)
+
+    def _flush(self, final: bool) -> None:
+        rows, self.rows = self.rows, []
+        if rows or final:
+            self.tel.put(wire.encode(wire.PlantTelemetry(
+                [r[0] for r in rows], [q for r in rows for q in r[1]], [r[2] for r in rows],
+                [a for r in rows for a in r[3]], final, dict(self.rejected) if final else {})))
 
     def run(self) -> int:
         try:
@@ -121,6 +131,8 @@ class Server:
             self._loop(m)
             shell.linger(self.box)
         except _Quit as why:
+            with contextlib.suppress(BusError):  # the rows so far still reach the recorder if it is there
+                self._flush(final=False)
             print(f"plant: stopped at step {self.k} ({why})", file=sys.stderr)
         return 0
 
@@ -132,7 +144,9 @@ class Server:
                 reason = "interrupted"
                 break
             k = self.k
-            self._publish_meas(k, m)
+            self._publish_meas(k, m)  # the agents wait for this: everything else comes after it
+            if m is not None and k % cfg.trace_every == 0 and k > 0:
+                self._telemetry(k, m, final=False)
             if k % cfg.clock_every == 0:
                 self.clock.put(wire.encode(wire.Clock(k)))
             while len(self.vn) < len(self.ids):
@@ -143,8 +157,6 @@ class Server:
                 m = self.plant.advance(cfg.dt, v_n=v)
             self.vn.clear()
             self.k = k + 1
-            if m is not None and self.k % cfg.trace_every == 0:
-                self._telemetry(self.k, m, final=False)
             if self.flagged:
                 reason = "diverged"
                 break

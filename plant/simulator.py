@@ -109,7 +109,7 @@ class Plant:
         self._work = np.zeros(4 * self.n)
         self._meas = np.zeros((self.n, mdl.NMEAS))
         self._vbus = np.zeros((self.net.n_bus, 2))
-        self._nsub: dict[float, int] = {}
+        self._nsub: dict[int, int] = {}
         self._rebuild()
         self._initial_guess()
         self.settle()
@@ -295,7 +295,7 @@ class Plant:
 
     def _substeps(self, span: float) -> tuple[float, int]:
         """(h, n): n equal RK4 steps covering span, h ≤ the chosen step."""
-        key = round(span, 12)
+        key = int(span * 1e12 + 0.5)  # spans equal to 1e-12 s share a count (round() would cost more than the step)
         n = self._nsub.get(key)
         if n is None:
             n = max(1, math.ceil(span / self.h - 1e-9))

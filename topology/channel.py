@@ -421,6 +421,9 @@ class Receiver:
         self.late = 0
         self.last_rejection: str | None = None
         self._k: int | None = None
+        self._w: FloatArray | None = None  # the weights of the last step, and the link states they are for
+        self._up_key = b""
+        self._lists: tuple[list[list[float]], list[float]] | None = None  # take()'s answer while nothing changes
 
     def receive(self, sender: object, step: object, x: object) -> bool:
         """Take one message (sender id, send step, state x (dim,)); False if rejected as malformed."""
@@ -470,21 +473,26 @@ class Receiver:
         every directed link ((2E,) bool). Steps must be consecutive from the first call.
         """
         ua, w = self._step(k, up)
-        return ReceiverView(k, self.agent, self.senders, self.links, self._x.copy(), self._sent_step.copy(), w, ua.copy())
+        return ReceiverView(k, self.agent, self.senders, self.links, self._x.copy(), self._sent_step.copy(), w.copy(),
+                            ua.copy())
 
     def take(self, k: int, up: ArrayLike) -> tuple[list[list[float]], list[float]]:
         """`advance`, returning only what a controller steps on: the samples [[x1, x2], ...] and the weights
-        a_ij, as lists (the per-step path of an agent process)."""
-        _, w = self._step(k, up)
-        return self._x.tolist(), w.tolist()
+        a_ij, as lists (the per-step path of an agent process; the lists are this receiver's, do not change them).
+        """
+        self._step(k, up)
+        if self._lists is None:
+            assert self._w is not None
+            self._lists = (self._x.tolist(), self._w.tolist())
+        return self._lists
 
     def _step(self, k: int, up: ArrayLike) -> tuple[BoolArray, FloatArray]:
         """Deliver the packets due at k; (the up state of the incoming links, the weights a_ij(k))."""
         if self._k is not None and k != self._k + 1:
             raise ValueError(f"Receiver.advance must be called for consecutive steps: {self._k} then {k}")
-        ua = np.asarray(up, dtype=bool)
         m = self.links.size
-        if ua.shape == (self.plan.links.n_links,):
+        ua: BoolArray = up if type(up) is np.ndarray and up.dtype == np.bool_ else np.asarray(up, dtype=bool)
+        if ua.shape != (m,) and ua.shape == (self.plan.links.n_links,):
             ua = ua[self.links]
         elif ua.shape != (m,):
             raise ValueError(f"up must have shape ({m},) or ({self.plan.links.n_links},); got {ua.shape}")
@@ -493,15 +501,19 @@ class Receiver:
                    for s in sorted(s for s in pend if s <= k - self._delay_l[pos])]
             if due:
                 self._deliver(k, due, ua.tolist())
-        act = ua & self._ever
+                self._w = None
+        self._k = k
         if self.plan.noise > 0.0:
+            act = ua & self._ever
             w = np.zeros(m)
             idx = np.flatnonzero(act)
             w[idx] = self.plan.weights(self._snd[idx], np.full(idx.size, self._me), k)
-        else:
-            w = act.astype(np.float64)
-        self._k = k
-        return ua, w
+            self._w, self._lists = w, None
+            return ua, w
+        up_key = ua.tobytes()
+        if self._w is None or up_key != self._up_key:  # the weights change with a delivery or a link state only
+            self._w, self._up_key, self._lists = (ua & self._ever).astype(np.float64), up_key, None
+        return ua, self._w
 
     def _deliver(self, k: int, due: list[tuple[int, int]], up: list[bool]) -> None:
         """The packets due at k, in order of link and send step: counted, dropped or taken."""

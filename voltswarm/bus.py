@@ -16,6 +16,12 @@ must also wait with a timeout, uses an `Inbox` (a callback puts (tag, payload) i
 session is closed when its `Bus` closes (use it as a context manager): a Zenoh subscriber's thread would
 otherwise keep the process from exiting, and a loop blocked in `recv` returns with `BusClosed`.
 
+Zenoh's threads: one receiving thread per process, which also runs the acceptor's and the network's
+tasks (`ZENOH_RUNTIME`, unless the environment sets it). With the default runtimes (two receiving
+threads, and separate acceptor and network threads) every message woke two or three threads; in a
+lockstep paper-s2 swarm here this cut the voluntary context switches per step from about 40 to 24 and
+made it about 15 % faster. A context switch is the dearest thing on these virtual machines.
+
 Per topic, how a publisher sends (`Topic`):
 - LOCKSTEP (meas, set points, states, links, control): congestion control BLOCK, reliable, express. In
   lockstep every message is awaited by someone, so one dropped message would stop the swarm; BLOCK
@@ -27,6 +33,7 @@ Per topic, how a publisher sends (`Topic`):
 from __future__ import annotations
 
 import json
+import os
 import queue
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -41,10 +48,11 @@ Inbox = queue.SimpleQueue[tuple[Any, bytes]]  # (tag, payload bytes)
 
 AUTOCONNECT = {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
 LEASE_MS = 1000
+RUNTIME = "(rx: (worker_threads: 1), acc: (handover: rx), net: (handover: rx))"  # see the module docstring
 
 
 class Topic(Enum):
-    LOCKSTEP = (zenoh.CongestionControl.BLOCK, zenoh.Reliability.RELIABLE, False)
+    LOCKSTEP = (zenoh.CongestionControl.BLOCK, zenoh.Reliability.RELIABLE, True)
     TELEMETRY = (zenoh.CongestionControl.BLOCK, zenoh.Reliability.RELIABLE, False)
 
 
@@ -120,6 +128,7 @@ class Bus:
     """One Zenoh session of a process, with the few operations the swarm needs."""
 
     def __init__(self, config: BusConfig) -> None:
+        os.environ.setdefault("ZENOH_RUNTIME", RUNTIME)  # read once, when the first session opens
         try:
             self.session = zenoh.open(config.zenoh_config())
         except zenoh.ZError as exc:

@@ -41,12 +41,14 @@ class PlantAgent:
 
 @dataclass(frozen=True)
 class PlantServerConfig:
-    """The plant server: the case (None for the double integrator, which has no plant, only the clock)."""
+    """The plant server: the case (None for the double integrator, which has no plant, only the clock); a
+    trace row every trace_every steps, trace_batch rows to a message."""
 
     dt: float
     n_steps: int
     trace_every: int
     clock_every: int
+    trace_batch: int
     agents: tuple[PlantAgent, ...]
     case: Case | None
     events: tuple[GridEvent, ...]
@@ -56,7 +58,7 @@ class PlantServerConfig:
 class AgentNodeConfig:
     """One agent process: its id and position among the run's n_agents (its entry in the plant's `Meas`),
     its controller, neighbours (senders of its incoming links, receivers of its outgoing ones), and when
-    it reports to the recorder."""
+    it reports to the recorder: a trace row every trace_every steps, trace_batch rows to a message."""
 
     id: str
     index: int
@@ -65,6 +67,7 @@ class AgentNodeConfig:
     senders: tuple[str, ...]
     receivers: tuple[str, ...]
     trace_every: int
+    trace_batch: int
     n_steps: int
     grid: bool
 
@@ -122,14 +125,15 @@ def controller_data(c: ControllerConfig) -> Data:
 def to_data(cfg: PlantServerConfig | AgentNodeConfig | TopologyConfig) -> Data:
     """The plain-data form of a component configuration."""
     if isinstance(cfg, PlantServerConfig):
-        return {"dt": cfg.dt, "n_steps": cfg.n_steps, "trace_every": cfg.trace_every, "clock_every": cfg.clock_every,
-                "agents": _plain(cfg.agents), "case": case_to_dict(cfg.case) if cfg.case else None,
+        return {"dt": cfg.dt, "n_steps": cfg.n_steps, "trace_every": cfg.trace_every,
+                "trace_batch": cfg.trace_batch, "clock_every": cfg.clock_every, "agents": _plain(cfg.agents),
+                "case": case_to_dict(cfg.case) if cfg.case else None,
                 "events": [_event(e) for e in cfg.events]}
     if isinstance(cfg, AgentNodeConfig):
         return {"id": cfg.id, "index": cfg.index, "n_agents": cfg.n_agents, "controller": controller_data(cfg.controller),
                 "senders": list(cfg.senders),
-                "receivers": list(cfg.receivers), "trace_every": cfg.trace_every, "n_steps": cfg.n_steps,
-                "grid": cfg.grid}
+                "receivers": list(cfg.receivers), "trace_every": cfg.trace_every,
+                "trace_batch": cfg.trace_batch, "n_steps": cfg.n_steps, "grid": cfg.grid}
     return {"ids": list(cfg.ids), "edges": [list(e) for e in cfg.edges], "events": [_event(e) for e in cfg.events],
             "dt": cfg.dt, "n_steps": cfg.n_steps, "seed": cfg.seed, "channel": channel_data(cfg.channel),
             "window": cfg.window}
@@ -178,7 +182,8 @@ def controller_from_data(d: Data) -> ControllerConfig:
 def plant_from_data(d: Data) -> PlantServerConfig:
     return PlantServerConfig(
         dt=float(d["dt"]), n_steps=int(d["n_steps"]), trace_every=int(d["trace_every"]),
-        clock_every=int(d["clock_every"]), agents=tuple(PlantAgent(**a) for a in d["agents"]),
+        trace_batch=int(d["trace_batch"]), clock_every=int(d["clock_every"]),
+        agents=tuple(PlantAgent(**a) for a in d["agents"]),
         case=case_from_dict(d["case"], source="the coordinator's configuration") if d["case"] else None,
         events=tuple(_GRID_EVENTS[e["type"]](**{k: v for k, v in e.items() if k != "type"}) for e in d["events"]))
 
@@ -187,7 +192,7 @@ def agent_from_data(d: Data) -> AgentNodeConfig:
     return AgentNodeConfig(id=d["id"], index=int(d["index"]), n_agents=int(d["n_agents"]),
                            controller=controller_from_data(d["controller"]), senders=tuple(d["senders"]),
                            receivers=tuple(d["receivers"]), trace_every=int(d["trace_every"]),
-                           n_steps=int(d["n_steps"]), grid=bool(d["grid"]))
+                           trace_batch=int(d["trace_batch"]), n_steps=int(d["n_steps"]), grid=bool(d["grid"]))
 
 
 def topology_from_data(d: Data) -> TopologyConfig:

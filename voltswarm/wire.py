@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from typing import Any, ClassVar, TypeVar
 
@@ -55,6 +55,7 @@ MAX_STEP = 2**31 - 1
 
 # field kinds: (python type, low, high, finite required)
 STEP = ("step", 0, MAX_STEP)
+STEPS = ("steps", 0, MAX_STEP)  # a list of steps
 ID = ("id",)
 TEXT = ("text",)
 FLAG = ("flag",)
@@ -66,9 +67,9 @@ def real(lo: float, hi: float, finite: bool = True) -> tuple[Any, ...]:
     return ("real", lo, hi, finite)
 
 
-def reals(lo: float, hi: float) -> tuple[Any, ...]:
-    """A list of finite floats, each in [lo, hi]."""
-    return ("reals", lo, hi)
+def reals(lo: float, hi: float, finite: bool = True) -> tuple[Any, ...]:
+    """A list of floats, each in [lo, hi] (finite unless finite=False)."""
+    return ("reals", lo, hi, finite)
 
 
 def flags() -> tuple[Any, ...]:
@@ -82,6 +83,7 @@ VOLT = real(0.0, 1e7)  # V, line to line RMS
 PU = real(0.0, 10.0)  # pu
 STATE = real(-1e12, 1e12)  # x1 (pu), x2 (pu/s); an agent whose |x| passes 1e6 has diverged and stops the run
 LOOSE = real(-math.inf, math.inf, finite=False)  # a diverged agent's last report may hold inf or nan
+LOOSES = reals(-math.inf, math.inf, finite=False)
 
 
 @dataclass(frozen=True)
@@ -152,19 +154,22 @@ class State(Message):
 
 @dataclass(frozen=True)
 class AgentTelemetry(Message):
-    """What an agent reports for trace row k: x1 (pu), x2 (pu/s), ρ, u (pu/s²), its V_n (V), the x1_ref it
-    used (pu); final marks its last report."""
+    """What an agent reports for a batch of trace rows at the steps ks (increasing): x1 (pu), x2 (pu/s), ρ,
+    u (pu/s²), its V_n (V) and the x1_ref it used (pu), one entry per row; final: the last row is its last
+    report. Rows go in batches of about 0.1 s of simulated time, so that the recorder's traffic costs the
+    lockstep little."""
 
     TYPE: ClassVar[str] = "at"
-    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (ID, STEP, LOOSE, LOOSE, LOOSE, LOOSE, VOLT, real(-1e12, 1e12), FLAG)
+    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (ID, STEPS, LOOSES, LOOSES, LOOSES, LOOSES, reals(0.0, 1e7),
+                                                   reals(-1e12, 1e12), FLAG)
     agent: str
-    k: int
-    x1: float
-    x2: float
-    rho: float
-    u: float
-    vn_v: float
-    x1_ref: float
+    ks: list[int]
+    x1: list[float]
+    x2: list[float]
+    rho: list[float]
+    u: list[float]
+    vn_v: list[float]
+    x1_ref: list[float]
     final: bool
 
 
@@ -185,14 +190,16 @@ class AgentReport(Message):
 
 @dataclass(frozen=True)
 class PlantTelemetry(Message):
-    """The plant at the start of step k: every IIDG's filtered Q (var) and in-service flag, the pilot
-    voltage (pu); final marks its last report, rejected its rejections {reason: count}."""
+    """The plant at the start of the steps ks (a batch of trace rows, like `AgentTelemetry`): every IIDG's
+    filtered Q (var) and in-service flag, row after row (len(ks) × IIDGs entries), and the pilot voltage
+    (pu) of each row; empty lists without a grid. final: the last row is its last report, and rejected
+    holds its rejections {reason: count}."""
 
     TYPE: ClassVar[str] = "pt"
-    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (STEP, reals(-1e12, 1e12), PU, flags(), FLAG, ANY)
-    k: int
+    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (STEPS, reals(-1e12, 1e12), reals(0.0, 10.0), flags(), FLAG, ANY)
+    ks: list[int]
     q_var: list[float]
-    v_pilot_pu: float
+    v_pilot_pu: list[float]
     alive: list[bool]
     final: bool
     rejected: dict[str, int]
@@ -266,64 +273,117 @@ MESSAGES: dict[str, type[Message]] = {c.TYPE: c for c in (Tick, Meas, Stop, SetP
 M = TypeVar("M", bound=Message)
 
 
+_PACK = msgpack.Packer(use_bin_type=True)  # one packer (packb makes a new one every call); the GIL serializes it
 _FIELDS: dict[type[Message], tuple[str, ...]] = {}
+
+
+def _names(cls: type[Message]) -> tuple[str, ...]:
+    names = _FIELDS.get(cls)
+    if names is None:
+        names = _FIELDS[cls] = tuple(f.name for f in fields(cls))
+    return names
 
 
 def encode(msg: Message) -> bytes:
     """The message as bytes on the wire."""
-    names = _FIELDS.get(type(msg))
-    if names is None:
-        names = _FIELDS[type(msg)] = tuple(f.name for f in fields(msg))
-    out: bytes = msgpack.packb([VERSION, msg.TYPE, *(getattr(msg, n) for n in names)], use_bin_type=True)
+    d = msg.__dict__
+    out: bytes = _PACK.pack([VERSION, msg.TYPE, *[d[n] for n in _names(type(msg))]])
     return out
 
 
-def _step(kind: tuple[Any, ...], v: Any) -> tuple[Any, str | None]:
-    if isinstance(v, bool) or not isinstance(v, int):
-        return None, MALFORMED
-    return (v, None) if kind[1] <= v <= kind[2] else (None, OUT_OF_RANGE)
+# -- validation: every field kind becomes a check that returns the value or raises _Bad(reason) -----------
 
 
-def _real(kind: tuple[Any, ...], v: Any) -> tuple[Any, str | None]:
-    if isinstance(v, bool) or not isinstance(v, int | float):
-        return None, MALFORMED
-    v = float(v)
-    if not math.isfinite(v):
-        return (v, None) if not kind[3] else (None, NOT_FINITE)
-    return (v, None) if kind[1] <= v <= kind[2] else (None, OUT_OF_RANGE)
+class _Bad(Exception):
+    def __init__(self, reason: str) -> None:
+        self.reason = reason
 
 
-def _reals(kind: tuple[Any, ...], v: Any) -> tuple[Any, str | None]:
-    if not isinstance(v, list):
-        return None, MALFORMED
-    out = []
-    for x in v:
-        x, why = _real(real(kind[1], kind[2]), x)
-        if why:
-            return None, why
-        out.append(x)
-    return out, None
+def _check_step(lo: int, hi: int) -> Callable[[Any], Any]:
+    def check(v: Any) -> Any:
+        if type(v) is int and lo <= v <= hi:
+            return v
+        raise _Bad(OUT_OF_RANGE if type(v) is int else MALFORMED)
+
+    return check
 
 
-def _is(test: Any) -> Any:
-    return lambda _kind, v: (v, None) if test(v) else (None, MALFORMED)
+def _check_real(lo: float, hi: float, finite: bool) -> Callable[[Any], Any]:
+    def check(v: Any) -> Any:
+        if type(v) is not float:
+            if type(v) is not int:
+                raise _Bad(MALFORMED)
+            v = float(v)
+        if lo <= v <= hi:
+            return v
+        if not math.isfinite(v):
+            if finite:
+                raise _Bad(NOT_FINITE)
+            return v
+        raise _Bad(OUT_OF_RANGE)
+
+    return check
 
 
-_CHECKS: dict[str, Any] = {
-    "step": _step, "real": _real, "reals": _reals,
-    "flags": _is(lambda v: isinstance(v, list) and all(isinstance(x, bool) for x in v)),
-    "id": _is(lambda v: isinstance(v, str) and NAME.match(v) is not None),
-    "text": _is(lambda v: isinstance(v, str) and len(v) <= 200),
-    "flag": _is(lambda v: isinstance(v, bool)),
-    "count": _is(lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0),
-    "any": lambda _kind, v: (v, None),
+def _check_steps(lo: int, hi: int) -> Callable[[Any], Any]:
+    one = _check_step(lo, hi)
+
+    def check(v: Any) -> Any:
+        if type(v) is not list:
+            raise _Bad(MALFORMED)
+        for x in v:
+            one(x)
+        return v
+
+    return check
+
+
+def _check_reals(lo: float, hi: float, finite: bool) -> Callable[[Any], Any]:
+    one = _check_real(lo, hi, finite)
+
+    def check(v: Any) -> Any:
+        if type(v) is not list:
+            raise _Bad(MALFORMED)
+        for x in v:
+            if type(x) is not float or not lo <= x <= hi:
+                return [one(x) for x in v]  # the slow path: converts ints, or says what is wrong
+        return v
+
+    return check
+
+
+def _check_is(test: Callable[[Any], bool]) -> Callable[[Any], Any]:
+    def check(v: Any) -> Any:
+        if test(v):
+            return v
+        raise _Bad(MALFORMED)
+
+    return check
+
+
+def _checker(kind: tuple[Any, ...]) -> Callable[[Any], Any]:
+    name = kind[0]
+    if name == "step":
+        return _check_step(kind[1], kind[2])
+    if name == "real":
+        return _check_real(kind[1], kind[2], kind[3])
+    if name == "reals":
+        return _check_reals(kind[1], kind[2], kind[3])
+    if name == "steps":
+        return _check_steps(kind[1], kind[2])
+    return _check_is({
+        "flags": lambda v: type(v) is list and all(type(x) is bool for x in v),
+        "id": lambda v: type(v) is str and NAME.match(v) is not None,
+        "text": lambda v: type(v) is str and len(v) <= 200,
+        "flag": lambda v: type(v) is bool,
+        "count": lambda v: type(v) is int and v >= 0,
+        "any": lambda v: True,
+    }[name])
+
+
+_CHECKERS: dict[type[Message], tuple[Callable[[Any], Any], ...]] = {
+    cls: tuple(_checker(kind) for kind in cls.SPEC) for cls in MESSAGES.values()
 }
-
-
-def _field(kind: tuple[Any, ...], v: Any) -> tuple[Any, str | None]:
-    """(the value, None) if v fits the field kind, else (None, reason)."""
-    out: tuple[Any, str | None] = _CHECKS[kind[0]](kind, v)
-    return out
 
 
 def decode(raw: bytes, expected: type[M] | tuple[type[M], ...], sender: str | None = None
@@ -334,23 +394,22 @@ def decode(raw: bytes, expected: type[M] | tuple[type[M], ...], sender: str | No
         items = msgpack.unpackb(raw, raw=False, use_list=True, strict_map_key=True)
     except (ValueError, TypeError, msgpack.UnpackException, RecursionError):
         return None, MALFORMED
-    if not isinstance(items, list) or len(items) < 2:
+    if type(items) is not list or len(items) < 2:
         return None, MALFORMED
     if items[0] != VERSION:
         return None, WRONG_VERSION
-    cls = MESSAGES.get(items[1]) if isinstance(items[1], str) else None
-    types = expected if isinstance(expected, tuple) else (expected,)
-    if cls is None or cls not in types:
+    cls = MESSAGES.get(items[1]) if type(items[1]) is str else None
+    if cls is None or not (cls is expected or (type(expected) is tuple and cls in expected)):
         return None, WRONG_TYPE
-    if len(items) != 2 + len(cls.SPEC):
+    checks = _CHECKERS[cls]
+    if len(items) != 2 + len(checks):
         return None, MALFORMED
-    values = []
-    for kind, v in zip(cls.SPEC, items[2:], strict=True):
-        v, why = _field(kind, v)
-        if why:
-            return None, why
-        values.append(v)
-    msg = cls(*values)
+    try:
+        values = [check(v) for check, v in zip(checks, items[2:])]  # noqa: B905 (lengths checked above)
+    except _Bad as bad:
+        return None, bad.reason
+    msg = object.__new__(cls)  # the fields were just checked: skip the frozen dataclass's __init__
+    msg.__dict__.update(zip(_names(cls), values))  # noqa: B905
     if sender is not None and getattr(msg, "agent", sender) != sender:
         return None, WRONG_SENDER
     return msg, None

@@ -110,7 +110,9 @@ def test_engines_read_the_plan_never_the_scenario_or_each_other():
     engines = [m for m in MODULES if m.startswith("voltswarm.engines.")]
     assert engines
     for e in engines:
-        bad = {m for m in GRAPH[e] if m.startswith(("voltswarm.scenario", "voltswarm.engines."))}
+        own = ".".join(e.split(".")[:3])  # an engine may be a package of its own modules
+        bad = {m for m in GRAPH[e] if m.startswith(("voltswarm.scenario", "voltswarm.engines."))
+               and m != own and not m.startswith(own + ".")}
         assert not bad, f"{e} imports {sorted(bad)}"
 
 

@@ -8,6 +8,12 @@ from voltswarm.plan import RunPlan
 
 WINDOW = 1000  # steps of link states the topology controller sends at a time
 CLOCK_EVERY = WINDOW // 4  # steps between the plant's clock messages
+TRACE_BATCH_S = 0.1  # simulated time of the trace rows a component sends in one message
+
+
+def trace_batch(plan: RunPlan) -> int:
+    """How many trace rows go in one telemetry message: about TRACE_BATCH_S of simulated time."""
+    return max(1, round(TRACE_BATCH_S / (plan.trace_every * plan.dt)))
 
 
 def components(plan: RunPlan) -> dict[str, cc.PlantServerConfig | cc.AgentNodeConfig | cc.TopologyConfig]:
@@ -20,14 +26,16 @@ def components(plan: RunPlan) -> dict[str, cc.PlantServerConfig | cc.AgentNodeCo
         agents.append(cc.PlantAgent(a.id, a.column if a.column is not None else -1, a.controller.pinned,
                                     *(t.vn_limits if t is not None else (0.0, 0.0))))
     out["plant"] = cc.PlantServerConfig(
-        dt=plan.dt, n_steps=plan.n_steps, trace_every=plan.trace_every, clock_every=CLOCK_EVERY, agents=tuple(agents),
+        dt=plan.dt, n_steps=plan.n_steps, trace_every=plan.trace_every, trace_batch=trace_batch(plan),
+        clock_every=CLOCK_EVERY, agents=tuple(agents),
         case=plan.grid.case if plan.grid is not None else None, events=plan.grid.events if plan.grid is not None else ())
     for a in plan.agents:
         senders = tuple(links.ids[j] for j in links.sender[links.incoming(a.index)])
         receivers = tuple(links.ids[j] for j in links.receiver[links.outgoing(a.index)])
         out[wire.component_name("agent", a.id)] = cc.AgentNodeConfig(
             id=a.id, index=a.index, n_agents=len(plan.ids), controller=a.controller, senders=senders,
-            receivers=receivers, trace_every=plan.trace_every, n_steps=plan.n_steps, grid=plan.grid is not None)
+            receivers=receivers, trace_every=plan.trace_every, trace_batch=trace_batch(plan), n_steps=plan.n_steps,
+            grid=plan.grid is not None)
     base = plan.schedule.base
     out["topology"] = cc.TopologyConfig(
         ids=plan.ids, edges=tuple((int(i), int(j)) for i, j in base.edge_array.tolist()), events=plan.link_events,

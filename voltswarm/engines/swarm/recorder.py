@@ -1,7 +1,8 @@
 """The swarm's recorder: trace rows assembled from what the components report on the bus, fed to the sinks.
 
 Row k (every trace period, and the step the run stopped at) is complete when every agent's
-`AgentTelemetry` of k and, on the grid, the plant's `PlantTelemetry` of k are in; rows go to the sinks
+row of k (`AgentTelemetry`, which carries rows in batches) and, on the grid, the plant's row of k
+(`PlantTelemetry`) are in; rows go to the sinks
 in order, through `voltswarm.outcome`, so they are the in-process engine's rows bit for bit. The link
 columns and the consensus at the end come from the run plan's link schedule, which the topology
 controller plays. The run is over when the plant's `Stop` has come, every row up to it is out, and
@@ -12,6 +13,7 @@ a report this recorder expects is dropped and counted by reason.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,6 +26,24 @@ from voltswarm.sinks import Sink
 from voltswarm.summary import CommSummary, Summary
 
 
+class Row(NamedTuple):
+    """One agent's trace row."""
+
+    x1: float
+    x2: float
+    rho: float
+    vn_v: float
+    x1_ref: float
+
+
+class PlantRow(NamedTuple):
+    """The plant's trace row: each IIDG's filtered Q (var), the pilot voltage (pu), each IIDG in service."""
+
+    q_var: list[float]
+    v_pilot_pu: float
+    alive: list[bool]
+
+
 class Recorder:
     """Assembles the rows of one run (see the module docstring)."""
 
@@ -32,17 +52,18 @@ class Recorder:
         self.acc = MetricsAccumulator(plan.metrics, plan.expect)
         self.grid = plan.grid is not None
         self.n_iidg = len(plan.grid.case.iidgs) if plan.grid is not None else 0
-        self.agents: dict[int, dict[str, wire.AgentTelemetry]] = {}
-        self.plant: dict[int, wire.PlantTelemetry] = {}
+        self.agents: dict[int, dict[str, Row]] = {}
+        self.plant: dict[int, PlantRow] = {}
         self.reports: dict[str, wire.AgentReport] = {}
         self.plant_final: wire.PlantTelemetry | None = None
+        self.plant_last: PlantRow | None = None  # the plant's final row
         self.refs: GridRefs | None = None
         self.cursor = plan.schedule.cursor()
         self.next_row = 0
         self.k_done: int | None = None
         self.reason = "end"
         self.last: Sample | None = None
-        self.final: dict[str, wire.AgentTelemetry] = {}
+        self.final: dict[str, Row] = {}
         self.rejected: dict[str, int] = {}
 
     # -- taking reports ------------------------------------------------------------------------------
@@ -71,24 +92,32 @@ class Recorder:
                 self._reject(wire.MALFORMED)
             else:
                 self.reports[agent] = m
-        elif not isinstance(m, wire.AgentTelemetry):
-            self._reject(wire.WRONG_TYPE)
-        elif (why := self._row_step(m.k, m.final)) is not None:
+        elif isinstance(m, wire.AgentTelemetry):
+            n = len(m.ks)
+            if n == 0 or any(len(c) != n for c in (m.x1, m.x2, m.rho, m.u, m.vn_v, m.x1_ref)):
+                self._reject(wire.MALFORMED)
+            for i in range(n) if n else ():
+                self._agent_row(agent, m.ks[i], Row(m.x1[i], m.x2[i], m.rho[i], m.vn_v[i], m.x1_ref[i]),
+                                m.final and i == n - 1)
+        self._emit_ready()
+
+    def _agent_row(self, agent: str, k: int, row: Row, final: bool) -> None:
+        if (why := self._row_step(k, final)) is not None:
             self._reject(why)
-        elif agent in self.agents.get(m.k, {}) and not m.final:
+        elif agent in self.agents.get(k, {}) and not final:
             self._reject(wire.DUPLICATE)
         else:
-            self.agents.setdefault(m.k, {})[agent] = m
-            if m.final:
-                self.final[agent] = m
-        self._emit_ready()
+            self.agents.setdefault(k, {})[agent] = row
+            if final:
+                self.final[agent] = row
 
     def plant_report(self, raw: bytes) -> None:
         m, why = wire.decode(raw, wire.PlantTelemetry)
         if m is None:
             self._reject(why or wire.MALFORMED)
             return
-        if self.grid and (len(m.q_var) != self.n_iidg or len(m.alive) != self.n_iidg):
+        n, c = len(m.ks), self.n_iidg
+        if self.grid and (len(m.v_pilot_pu) != n or len(m.q_var) != n * c or len(m.alive) != n * c):
             self._reject(wire.MALFORMED)
             return
         if m.final:
@@ -96,13 +125,17 @@ class Recorder:
                 self._reject(wire.DUPLICATE if self.plant_final is not None else wire.MALFORMED)
                 return
             self.plant_final = m
-        elif (why := self._row_step(m.k, False)) is not None:
-            self._reject(why)
-            return
-        if self.grid and (m.k not in self.plant or m.final):
-            self.plant[m.k] = m
-        if self.grid and self.refs is None and m.k == 0:
-            self.refs = GridRefs.of(self.plan, np.array(m.q_var))
+        for i, k in enumerate(m.ks if self.grid else ()):
+            final = m.final and i == n - 1
+            if not final and (why := self._row_step(k, False)) is not None:
+                self._reject(why)
+                continue
+            if k not in self.plant or final:
+                self.plant[k] = PlantRow(m.q_var[i * c:(i + 1) * c], m.v_pilot_pu[i], m.alive[i * c:(i + 1) * c])
+                if final:
+                    self.plant_last = self.plant[k]
+            if self.refs is None and k == 0:
+                self.refs = GridRefs.of(self.plan, np.array(self.plant[k].q_var))
         self._emit_ready()
 
     def stop(self, raw: bytes) -> None:
@@ -198,9 +231,9 @@ class Recorder:
                            sum(x.dropped_loss + x.dropped_down for x in r), sum(by.values()), by)
 
     def alive(self) -> NDArray[np.bool_]:
-        if not self.grid or self.plant_final is None or self.refs is None:
+        if not self.grid or self.plant_last is None or self.refs is None:
             return np.ones(len(self.plan.ids), dtype=bool)
-        return np.array(self.plant_final.alive, dtype=bool)[self.refs.cols]
+        return np.array(self.plant_last.alive, dtype=bool)[self.refs.cols]
 
     def summary(self, start: Summary, stop: str, error: str | None, wall_s: float) -> Summary:
         """The summary of what was recorded (stop: the run's stop reason as the engine saw it)."""
