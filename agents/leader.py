@@ -19,7 +19,7 @@ business: before it, do not step.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -103,11 +103,15 @@ class ReferenceProfile:
     value: float = 1.0
     times_s: tuple[float, ...] = ()
     values: tuple[float, ...] = ()
+    _k_s: dict[float, int] = field(default_factory=dict, init=False, repr=False, compare=False)  # step_at(t_s, dt)
 
     def at_step(self, k: int, dt: float) -> float:
         """x1_ref (pu) at control step k of dt (s)."""
         if self.kind == "step":
-            return self.value if k >= step_at(self.t_s, dt) else 0.0
+            k_s = self._k_s.get(dt)
+            if k_s is None:
+                k_s = self._k_s[dt] = step_at(self.t_s, dt)
+            return self.value if k >= k_s else 0.0
         return float(np.interp(k * dt, self.times_s, self.values))
 
     def last_change_s(self) -> float:

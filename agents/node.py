@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import math
 import sys
 from typing import Any
 
@@ -97,7 +96,8 @@ class Node:
             raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)}: are the plant "
                            "server, the recorder and this agent's neighbours up?")
         self.senders = set(cfg.senders)
-        self.kinds = (wire.Meas, wire.Stop) if cfg.grid else (wire.Tick, wire.Stop)  # what the plant sends
+        self.kinds: tuple[type[wire.Meas | wire.Tick], type[wire.Stop]] = (
+            (wire.Meas if cfg.grid else wire.Tick), wire.Stop)  # what the plant sends
         self.link: LinkLayer | None = None
         self.early: list[wire.State] = []  # states that came before the link layer was configured
         self.rejected: dict[str, int] = {}
@@ -117,11 +117,11 @@ class Node:
             if suffix == shell.QUIT:
                 raise _Quit(raw.decode(errors="replace"))
             m, why = wire.decode(raw, kinds)
-            if m is None or not isinstance(m, wire.Meas | wire.Tick | wire.Stop):
+            if m is None or not isinstance(m, (wire.Meas, wire.Tick, wire.Stop)):
                 self._reject(why or wire.MALFORMED)
             elif m.k != self.k:
                 self._reject(wire.STALE if m.k < self.k else wire.FUTURE)
-            elif isinstance(m, wire.Meas) and len(m.q_var) != self.cfg.n_agents:
+            elif isinstance(m, wire.Meas) and not len(m.q_var) == len(m.v_term_v) == len(m.vn_v) == self.cfg.n_agents:
                 self._reject(wire.MALFORMED)
             else:
                 return m
@@ -181,44 +181,51 @@ class Node:
     # -- the loop -----------------------------------------------------------------------------------
 
     def run(self) -> int:
-        st: ControllerState | None = None
-        i = self.cfg.index
         try:
-            while True:
-                msg = self._measurement()
-                if isinstance(msg, wire.Stop):
-                    self._finish(msg.k, st)
-                    shell.linger(self.box)
-                    return 0
-                meas = Measurement(msg.q_var[i], msg.v_term_v[i], msg.vn_v[i], msg.v_pilot_pu) \
-                    if isinstance(msg, wire.Meas) else None
-                st = self.ctrl.start(meas) if st is None else st
-                st = self._step(self.k, st, meas)
-                self.k += 1
+            while self.link is None:  # the topology controller sends the link layer's plan first
+                self._take()
+            return self._loop(self.link)
         except _Quit as why:
             with contextlib.suppress(BusError):  # the rows so far still reach the recorder if it is there
                 self._flush(final=False)
             print(f"agent {self.cfg.id}: stopped at step {self.k} ({why})", file=sys.stderr)
             return 0
 
-    def _step(self, k: int, st: ControllerState, meas: Measurement | None) -> ControllerState:
-        """Step k from the state st at its start: the plant and the neighbours wait for what is sent here, so
-        everything else (the trace row of st) comes after the set point."""
-        while self.link is None:
-            self._take()
-        if self.link.plan.publishes(k):
-            data = wire.encode(wire.State(self.cfg.id, k, st.x1, st.x2))
-            for p in self.out:
-                p.put(data)
-        while not self._ready(k):
-            self._take()
-        samples, weights = self.link.receiver.take(k, self.link.at(k))
-        new = self.ctrl.step(st, k, samples, weights, meas)
-        bad = not (math.isfinite(new.x1) and math.isfinite(new.x2)) or max(abs(new.x1), abs(new.x2)) > DIVERGED
-        self.sp.put(wire.encode(wire.SetPoint(self.cfg.id, k, new.vn if self.cfg.grid else 0.0, bad)))
-        if k % self.cfg.trace_every == 0:
-            self._telemetry(k, st, final=False)
-        return new
+    def _loop(self, link: LinkLayer) -> int:
+        """Steps until the plant's stop. The per-step path of the swarm, written flat: the plant and the
+        neighbours wait for what is sent here, so the trace row of step k comes after its set point."""
+        cfg, ctrl, rx, encode = self.cfg, self.ctrl, link.receiver, wire.encode
+        me, i, grid, every = cfg.id, cfg.index, cfg.grid, cfg.trace_every
+        c = link.plan.comm_period
+        due = {d % c for d in rx.delays}  # k % c of the steps at which a neighbour's message can be due
+        sp, out = self.sp.put, self.out
+        st: ControllerState | None = None
+        while True:
+            k = self.k
+            m = self._measurement()
+            if isinstance(m, wire.Stop):
+                self._finish(k, st)
+                shell.linger(self.box)
+                return 0
+            meas = Measurement(m.q_var[i], m.v_term_v[i], m.vn_v[i], m.v_pilot_pu) if isinstance(m, wire.Meas) else None
+            if st is None:
+                st = ctrl.start(meas)
+            if k % c == 0:
+                data = encode(wire.State(me, k, st.x1, st.x2))
+                for p in out:
+                    p.put(data)
+            if link.horizon <= k or (k % c in due and rx.awaited(k)):
+                while not self._ready(k):
+                    self._take()
+            samples, weights = rx.take(k, link.at(k))
+            new = ctrl.step(st, k, samples, weights, meas)
+            x1, x2 = new.x1, new.x2
+            bad = not (-DIVERGED <= x1 <= DIVERGED and -DIVERGED <= x2 <= DIVERGED)  # nan fails too
+            sp(encode(wire.SetPoint(me, k, new.vn if grid else 0.0, bad)))
+            if k % every == 0:
+                self._telemetry(k, st, final=False)
+            st = new
+            self.k = k + 1
 
     def _telemetry(self, k: int, st: ControllerState, final: bool) -> None:
         self.rows.append((k, st.x1, st.x2, st.rho, st.u, st.vn if self.cfg.grid else 0.0, st.x1_ref))

@@ -457,6 +457,11 @@ class Receiver:
                 out.append((self.senders[pos], s))
         return out
 
+    @property
+    def delays(self) -> tuple[int, ...]:
+        """The delay in steps of each incoming link, in `senders` order."""
+        return tuple(self._delay_l)
+
     def delay_of(self, sender: str) -> int:
         """The delay in steps of the link from `sender` to this agent."""
         return self._delay_l[self._pos[sender]]

@@ -11,7 +11,6 @@ import importlib
 import json
 import sys
 import traceback
-from collections.abc import Callable
 
 from voltswarm import __version__
 from voltswarm.errors import VoltswarmError
@@ -45,11 +44,16 @@ def _cases(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _bench(args: argparse.Namespace) -> int:
-    from voltswarm.bench import plant as bench_plant
+BENCHES = {
+    "plant": ("voltswarm.bench.plant", "real-time factor of the plant alone vs scipy solve_ivp"),
+    "bus": ("voltswarm.bench.bus", "round trip through the bus vs raw zenoh-python"),
+    "swarm": ("voltswarm.bench.swarm", "lockstep swarm speed vs the in-process engine and a bare exchange"),
+}
 
-    benches: dict[str, Callable[[argparse.Namespace], int]] = {"plant": lambda a: bench_plant.main(args=a)}
-    return benches[args.what](args)
+
+def _bench(args: argparse.Namespace) -> int:
+    code: int = importlib.import_module(BENCHES[args.what][0]).main(args=args)
+    return code
 
 
 COMPONENTS = {
@@ -114,11 +118,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="benchmarks measured against a baseline in the same call",
                        description="Benchmarks: each prints our figure next to a baseline run side by side.")
     bsub = p.add_subparsers(dest="what", metavar="WHAT", required=True)
-    from voltswarm.bench import plant as bench_plant
-
-    bp = bsub.add_parser("plant", help="real-time factor of the plant alone vs scipy solve_ivp",
-                         description=bench_plant.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    bench_plant.build_parser(bp)
+    for name, (module, what) in BENCHES.items():
+        mod = importlib.import_module(module)
+        mod.build_parser(bsub.add_parser(name, help=what, description=mod.__doc__,
+                                         formatter_class=argparse.RawDescriptionHelpFormatter))
     p.set_defaults(func=_bench)
     return parser
 

@@ -1,10 +1,12 @@
 """The swarm's wire: every message on the bus, as one versioned msgpack schema, and the run's key expressions.
 
 A message is a msgpack array `[VERSION, TYPE, field, ...]`, the fields in the order its class declares
-them. `encode(msg)` packs one; `decode(raw, expected, sender=...)` unpacks and validates one and
-returns `(message, None)` or `(None, reason)`: malformed bytes, another schema version, a type the key
-does not carry, a sender that is not who the key says, a value that is not finite or outside its
-physical range. It never raises: a receiver counts the reason and drops the message. Checks that need
+them; `SCHEMA` gives every class its TYPE and the kind of each field. Messages are named tuples: they
+cost the least to build, and the per-step path of a swarm builds a dozen every millisecond.
+`encode(msg)` packs one; `decode(raw, expected, sender=...)` unpacks and validates one and returns
+`(message, None)` or `(None, reason)`: malformed bytes, another schema version, a type the key does not
+carry, a sender that is not who the key says, a value that is not finite or outside its physical range.
+It never raises: a receiver counts the reason and drops the message. Checks that need
 the receiver's state (a stale, future or duplicate step) are the receiver's, with the reasons below.
 
 Keys live under one namespace per run, `voltswarm/<run-id>/...` (`Keys`), so two runs on one host never
@@ -29,8 +31,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, fields
-from typing import Any, ClassVar, TypeVar
+from typing import Any, NamedTuple, TypeVar
 
 import msgpack
 
@@ -86,31 +87,17 @@ LOOSE = real(-math.inf, math.inf, finite=False)  # a diverged agent's last repor
 LOOSES = reals(-math.inf, math.inf, finite=False)
 
 
-@dataclass(frozen=True)
-class Message:
-    """Base of every message; SPEC holds one field kind per dataclass field, in order."""
-
-    TYPE: ClassVar[str] = ""
-    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = ()
-
-
-@dataclass(frozen=True)
-class Tick(Message):
+class Tick(NamedTuple):
     """The plant's clock for a plant without measurements (double integrator): do step k."""
 
-    TYPE: ClassVar[str] = "tick"
-    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (STEP,)
     k: int
 
 
-@dataclass(frozen=True)
-class Meas(Message):
+class Meas(NamedTuple):
     """The agents' local measurements at the start of step k, one entry per agent in the run's order: their
     IIDGs' filtered Q (var), terminal voltages (V) and held V_n (V); and the pilot-bus voltage (pu), which
     only the leaders use. One message for all (one publication per step instead of one per agent)."""
 
-    TYPE: ClassVar[str] = "meas"
-    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (STEP, reals(-1e12, 1e12), reals(0.0, 1e7), reals(0.0, 1e7), PU)
     k: int
     q_var: list[float]
     v_term_v: list[float]
@@ -118,50 +105,37 @@ class Meas(Message):
     v_pilot_pu: float
 
 
-@dataclass(frozen=True)
-class Stop(Message):
+class Stop(NamedTuple):
     """The run ends at step k (steps 0..k−1 were done): reason end, diverged or interrupted."""
 
-    TYPE: ClassVar[str] = "stop"
-    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (STEP, TEXT)
     k: int
     reason: str
 
 
-@dataclass(frozen=True)
-class SetPoint(Message):
+class SetPoint(NamedTuple):
     """An agent's answer to step k: its V_n (V; 0 on the double integrator) and whether its new state diverged."""
 
-    TYPE: ClassVar[str] = "sp"
-    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (ID, STEP, VOLT, FLAG)
     agent: str
     k: int
     vn_v: float
     diverged: bool
 
 
-@dataclass(frozen=True)
-class State(Message):
+class State(NamedTuple):
     """An agent's reference-model state x(k) = [x1 pu, x2 pu/s], sent to one neighbour."""
 
-    TYPE: ClassVar[str] = "st"
-    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (ID, STEP, STATE, STATE)
     agent: str
     k: int
     x1: float
     x2: float
 
 
-@dataclass(frozen=True)
-class AgentTelemetry(Message):
+class AgentTelemetry(NamedTuple):
     """What an agent reports for a batch of trace rows at the steps ks (increasing): x1 (pu), x2 (pu/s), ρ,
     u (pu/s²), its V_n (V) and the x1_ref it used (pu), one entry per row; final: the last row is its last
     report. Rows go in batches of about 0.1 s of simulated time, so that the recorder's traffic costs the
     lockstep little."""
 
-    TYPE: ClassVar[str] = "at"
-    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (ID, STEPS, LOOSES, LOOSES, LOOSES, LOOSES, reals(0.0, 1e7),
-                                                   reals(-1e12, 1e12), FLAG)
     agent: str
     ks: list[int]
     x1: list[float]
@@ -173,12 +147,9 @@ class AgentTelemetry(Message):
     final: bool
 
 
-@dataclass(frozen=True)
-class AgentReport(Message):
+class AgentReport(NamedTuple):
     """An agent's link-layer counters at the end, and its rejections {reason: count}."""
 
-    TYPE: ClassVar[str] = "ar"
-    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (ID, COUNT, COUNT, COUNT, COUNT, COUNT, ANY)
     agent: str
     sent: int
     delivered: int
@@ -188,15 +159,12 @@ class AgentReport(Message):
     rejected: dict[str, int]
 
 
-@dataclass(frozen=True)
-class PlantTelemetry(Message):
+class PlantTelemetry(NamedTuple):
     """The plant at the start of the steps ks (a batch of trace rows, like `AgentTelemetry`): every IIDG's
     filtered Q (var) and in-service flag, row after row (len(ks) × IIDGs entries), and the pilot voltage
     (pu) of each row; empty lists without a grid. final: the last row is its last report, and rejected
     holds its rejections {reason: count}."""
 
-    TYPE: ClassVar[str] = "pt"
-    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (STEPS, reals(-1e12, 1e12), reals(0.0, 10.0), flags(), FLAG, ANY)
     ks: list[int]
     q_var: list[float]
     v_pilot_pu: list[float]
@@ -205,89 +173,77 @@ class PlantTelemetry(Message):
     rejected: dict[str, int]
 
 
-@dataclass(frozen=True)
-class LinkChanges(Message):
+class LinkChanges(NamedTuple):
     """Link states: every change [step, directed link, up] with step < horizon; `horizon` also says no
     other change happens before it. Directed links are numbered as in `topology.links.LinkIndex`."""
 
-    TYPE: ClassVar[str] = "lk"
-    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (STEP, ANY)
     horizon: int
     changes: list[list[int]]
 
 
-@dataclass(frozen=True)
-class LinkPlan(Message):
+class LinkPlan(NamedTuple):
     """The link layer's configuration for one agent: the run's link index and channel plan (topology core)."""
 
-    TYPE: ClassVar[str] = "lp"
-    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (ANY,)
     plan: dict[str, Any]
 
 
-@dataclass(frozen=True)
-class Clock(Message):
+class Clock(NamedTuple):
     """The plant's progress: step k has started."""
 
-    TYPE: ClassVar[str] = "clk"
-    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (STEP,)
     k: int
 
 
-@dataclass(frozen=True)
-class Go(Message):
+class Go(NamedTuple):
     """The coordinator: every component is up; start at step 0."""
 
-    TYPE: ClassVar[str] = "go"
 
-
-@dataclass(frozen=True)
-class Halt(Message):
+class Halt(NamedTuple):
     """The coordinator: stop at the next step boundary (why: interrupted, or a component failed)."""
 
-    TYPE: ClassVar[str] = "halt"
-    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (TEXT,)
     reason: str
 
 
-@dataclass(frozen=True)
-class Bye(Message):
+class Bye(NamedTuple):
     """The coordinator: everything is recorded; components that wait to leave may go."""
 
-    TYPE: ClassVar[str] = "bye"
 
-
-@dataclass(frozen=True)
-class Config(Message):
+class Config(NamedTuple):
     """A component's configuration, served by the coordinator (plain msgpack data)."""
 
-    TYPE: ClassVar[str] = "cfg"
-    SPEC: ClassVar[tuple[tuple[Any, ...], ...]] = (TEXT, ANY)
     component: str
     data: dict[str, Any]
 
 
-MESSAGES: dict[str, type[Message]] = {c.TYPE: c for c in (Tick, Meas, Stop, SetPoint, State, AgentTelemetry,
-                                                              AgentReport, PlantTelemetry, LinkChanges, LinkPlan,
-                                                              Clock, Go, Halt, Bye, Config)}
+Message = (Tick | Meas | Stop | SetPoint | State | AgentTelemetry | AgentReport | PlantTelemetry | LinkChanges
+           | LinkPlan | Clock | Go | Halt | Bye | Config)
+
+SCHEMA: dict[type[Any], tuple[str, tuple[tuple[Any, ...], ...]]] = {
+    # class: (its name on the wire, its field kinds in order)
+    Tick: ("tick", (STEP,)),
+    Meas: ("meas", (STEP, reals(-1e12, 1e12), reals(0.0, 1e7), reals(0.0, 1e7), PU)),
+    Stop: ("stop", (STEP, TEXT)),
+    SetPoint: ("sp", (ID, STEP, VOLT, FLAG)),
+    State: ("st", (ID, STEP, STATE, STATE)),
+    AgentTelemetry: ("at", (ID, STEPS, LOOSES, LOOSES, LOOSES, LOOSES, reals(0.0, 1e7), reals(-1e12, 1e12), FLAG)),
+    AgentReport: ("ar", (ID, COUNT, COUNT, COUNT, COUNT, COUNT, ANY)),
+    PlantTelemetry: ("pt", (STEPS, reals(-1e12, 1e12), reals(0.0, 10.0), flags(), FLAG, ANY)),
+    LinkChanges: ("lk", (STEP, ANY)),
+    LinkPlan: ("lp", (ANY,)),
+    Clock: ("clk", (STEP,)),
+    Go: ("go", ()),
+    Halt: ("halt", (TEXT,)),
+    Bye: ("bye", ()),
+    Config: ("cfg", (TEXT, ANY)),
+}
+MESSAGES: dict[str, type[Any]] = {name: cls for cls, (name, _) in SCHEMA.items()}
+_TYPE_OF: dict[type[Any], str] = {cls: name for cls, (name, _) in SCHEMA.items()}
 M = TypeVar("M", bound=Message)
 
 
 _PACK = msgpack.Packer(use_bin_type=True)  # one packer (packb makes a new one every call); the GIL serializes it
-_FIELDS: dict[type[Message], tuple[str, ...]] = {}
-
-
-def _names(cls: type[Message]) -> tuple[str, ...]:
-    names = _FIELDS.get(cls)
-    if names is None:
-        names = _FIELDS[cls] = tuple(f.name for f in fields(cls))
-    return names
-
-
 def encode(msg: Message) -> bytes:
     """The message as bytes on the wire."""
-    d = msg.__dict__
-    out: bytes = _PACK.pack([VERSION, msg.TYPE, *[d[n] for n in _names(type(msg))]])
+    out: bytes = _PACK.pack((VERSION, _TYPE_OF[type(msg)], *msg))
     return out
 
 
@@ -381,8 +337,37 @@ def _checker(kind: tuple[Any, ...]) -> Callable[[Any], Any]:
     }[name])
 
 
-_CHECKERS: dict[type[Message], tuple[Callable[[Any], Any], ...]] = {
-    cls: tuple(_checker(kind) for kind in cls.SPEC) for cls in MESSAGES.values()
+def _validator(cls: type[Any], spec: tuple[tuple[Any, ...], ...]) -> Callable[[list[Any]], Any]:
+    """The check of one message type, compiled from its field kinds: validate(items) → the message, or raise
+    _Bad(reason). Steps and floats in range are tested inline (the common case of every step); anything
+    else goes through the kind's check, which converts or says what is wrong."""
+    env: dict[str, Any] = {"_Bad": _Bad, "_make": cls._make, "MALFORMED": MALFORMED, "OUT_OF_RANGE": OUT_OF_RANGE,
+                           "inf": math.inf,
+                           "_name": NAME.match}
+    body = []
+    for i, kind in enumerate(spec):
+        v, env[f"check{i}"] = f"v{i}", _checker(kind)
+        body.append(f"    {v} = items[{i + 2}]")
+        if kind[0] == "step":
+            body.append(f"    if type({v}) is not int or not {kind[1]!r} <= {v} <= {kind[2]!r}: {v} = check{i}({v})")
+        elif kind[0] == "real":
+            lo, hi = (repr(x) if math.isfinite(x) else ("-inf" if x < 0 else "inf") for x in kind[1:3])
+            body.append(f"    if type({v}) is not float or not {lo} <= {v} <= {hi}: {v} = check{i}({v})")
+        elif kind[0] == "id":
+            body.append(f"    if type({v}) is not str or _name({v}) is None: raise _Bad(MALFORMED)")
+        elif kind[0] == "flag":
+            body.append(f"    if type({v}) is not bool: raise _Bad(MALFORMED)")
+        else:
+            body.append(f"    {v} = check{i}({v})")
+    names = "".join(f"v{i}, " for i in range(len(spec)))
+    src = "def validate(items):\n" + "\n".join(body) + f"\n    return _make(({names}))\n"
+    exec(src, env)  # our own source, built from the schema above
+    out: Callable[[list[Any]], Any] = env["validate"]
+    return out
+
+
+_VALIDATORS: dict[type[Any], tuple[int, Callable[[list[Any]], Any]]] = {
+    cls: (len(spec), _validator(cls, spec)) for cls, (_, spec) in SCHEMA.items()
 }
 
 
@@ -401,15 +386,13 @@ def decode(raw: bytes, expected: type[M] | tuple[type[M], ...], sender: str | No
     cls = MESSAGES.get(items[1]) if type(items[1]) is str else None
     if cls is None or not (cls is expected or (type(expected) is tuple and cls in expected)):
         return None, WRONG_TYPE
-    checks = _CHECKERS[cls]
-    if len(items) != 2 + len(checks):
+    n, validate = _VALIDATORS[cls]
+    if len(items) != 2 + n:
         return None, MALFORMED
     try:
-        values = [check(v) for check, v in zip(checks, items[2:])]  # noqa: B905 (lengths checked above)
+        msg = validate(items)
     except _Bad as bad:
         return None, bad.reason
-    msg = object.__new__(cls)  # the fields were just checked: skip the frozen dataclass's __init__
-    msg.__dict__.update(zip(_names(cls), values))  # noqa: B905
     if sender is not None and getattr(msg, "agent", sender) != sender:
         return None, WRONG_SENDER
     return msg, None

@@ -1,0 +1,180 @@
+"""The baseline of `bench swarm` and `bench bus`: the swarm's exchange with nothing around it, on raw zenoh-python.
+
+    python -m voltswarm.bench.bare plant --agents 4 --steps 4000 --comm-every 10 --port P   (the bench runs it)
+
+A plant process and N agent processes, each a bare zenoh-python session with the same transport
+settings as voltswarm's bus (peer mode on 127.0.0.1, gossip, the same runtime threads) and blocking
+FIFO receives, the fastest receive path measured here. Step k: the plant publishes one measurement
+message for all agents (N × 3 floats and the pilot voltage, msgpack); every agent, at a communication
+step (k a multiple of comm_every), sends its state to its two ring neighbours and waits for theirs,
+then answers with a set point; the plant waits for every answer. No controller, no plant model, no
+validation, no telemetry: what is left is the messages, so the swarm's steps per second over these
+are the price of everything voltswarm does on top. The plant prints one JSON line:
+{"steps_per_s": ..., "agents": N, "steps": ...}.
+
+`ping` / `echo`: a round trip between two processes (publish, the other answers at once), the raw
+counterpart of voltswarm's bus in `bench bus`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+
+import msgpack
+import zenoh
+
+from voltswarm.bus import RUNTIME, BusConfig
+
+READY_TIMEOUT_S = 60.0
+
+
+def _session(listen: str, connect: str | None) -> zenoh.Session:
+    os.environ.setdefault("ZENOH_RUNTIME", RUNTIME)
+    cfg = BusConfig(listen=(listen,), connect=(connect,) if connect else ())
+    return zenoh.open(cfg.zenoh_config())
+
+
+def _publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                     reliability=zenoh.Reliability.RELIABLE, express=True)
+
+
+def _wait_matched(pubs: list[zenoh.Publisher]) -> None:
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while not all(getattr(p.matching_status, "matching", False) for p in pubs):
+        if time.monotonic() > deadline:
+            raise SystemExit("bare exchange: peers did not connect within 60 s")
+        time.sleep(0.005)
+
+
+def plant(n: int, steps: int, comm_every: int, port: int) -> dict[str, float]:
+    root = f"bare/{os.getpid()}"
+    s = _session(f"tcp/127.0.0.1:{port}", None)
+    box = s.declare_subscriber(f"{root}/plant/**", zenoh.handlers.FifoChannel(1 << 16))
+    meas = _publisher(s, f"{root}/meas")
+    kids = [subprocess.Popen([sys.executable, "-m", "voltswarm.bench.bare", "agent", "--id", str(i), "--agents", str(n),
+                              "--comm-every", str(comm_every), "--port", str(port), "--root", root])
+            for i in range(n)]
+    try:
+        _wait_matched([meas])
+        ready: set[bytes] = set()
+        while len(ready) < n:  # every agent's publishers are matched: it says so once
+            ready.add(bytes(box.recv().payload.to_bytes()))
+        t0 = time.perf_counter()
+        for k in range(steps):
+            meas.put(msgpack.packb([k, [1e5] * n, [2e4] * n, [2e4] * n, 1.0]))
+            for _ in range(n):
+                msgpack.unpackb(box.recv().payload.to_bytes())
+        rate = steps / (time.perf_counter() - t0)
+        meas.put(msgpack.packb([-1]))
+        for kid in kids:
+            kid.wait(timeout=10)
+    finally:
+        for kid in kids:
+            if kid.poll() is None:
+                kid.kill()
+                kid.wait()
+        s.close()  # type: ignore[no-untyped-call]
+    return {"steps_per_s": rate, "agents": n, "steps": steps}
+
+
+def agent(i: int, n: int, comm_every: int, port: int, root: str) -> None:
+    s = _session("tcp/127.0.0.1:0", f"tcp/127.0.0.1:{port}")
+    clock = s.declare_subscriber(f"{root}/meas", zenoh.handlers.FifoChannel(1 << 16))
+    states = s.declare_subscriber(f"{root}/agent/{i}/**", zenoh.handlers.FifoChannel(1 << 16))
+    sp = _publisher(s, f"{root}/plant/sp/{i}")
+    ring = sorted({(i - 1) % n, (i + 1) % n} - {i})
+    out = [_publisher(s, f"{root}/agent/{j}/state/{i}") for j in ring]
+    _wait_matched([sp, *out])
+    sp.put(str(i).encode())
+    while True:
+        m = msgpack.unpackb(clock.recv().payload.to_bytes())
+        k = m[0]
+        if k < 0:
+            break
+        if k % comm_every == 0:
+            data = msgpack.packb([i, k, 0.1, 0.0])
+            for p in out:
+                p.put(data)
+            for _ in ring:
+                msgpack.unpackb(states.recv().payload.to_bytes())
+        sp.put(msgpack.packb([i, k, m[3][i], False]))
+    s.close()  # type: ignore[no-untyped-call]
+
+
+def echo(port: int, root: str) -> None:
+    """Answer every message on <root>/ping with the same bytes on <root>/pong, until b"stop"."""
+    s = _session("tcp/127.0.0.1:0", f"tcp/127.0.0.1:{port}")
+    box = s.declare_subscriber(f"{root}/ping", zenoh.handlers.FifoChannel(1 << 16))
+    pong = _publisher(s, f"{root}/pong")
+    _wait_matched([pong])
+    pong.put(b"ready")
+    while True:
+        raw = box.recv().payload.to_bytes()
+        if raw == b"stop":
+            break
+        msgpack.unpackb(raw)
+        pong.put(raw)
+    s.close()  # type: ignore[no-untyped-call]
+
+
+class Pinger:
+    """The measuring end of a raw round trip (its echo runs in a child process). Close it."""
+
+    def __init__(self, port: int) -> None:
+        self.root = f"bare/{os.getpid()}/rt"
+        self.s = _session(f"tcp/127.0.0.1:{port}", None)
+        self.box = self.s.declare_subscriber(f"{self.root}/pong", zenoh.handlers.FifoChannel(1 << 16))
+        self.ping = _publisher(self.s, f"{self.root}/ping")
+        self.kid = subprocess.Popen([sys.executable, "-m", "voltswarm.bench.bare", "echo", "--port", str(port),
+                                     "--root", self.root])
+        _wait_matched([self.ping])
+        self.box.recv()  # the echo's publisher is matched too
+
+    def round_trips(self, payload: bytes, n: int) -> list[float]:
+        """n round trips of payload, in µs each."""
+        out = []
+        for _ in range(n):
+            t = time.perf_counter()
+            self.ping.put(payload)
+            msgpack.unpackb(self.box.recv().payload.to_bytes())
+            out.append((time.perf_counter() - t) * 1e6)
+        return out
+
+    def close(self) -> None:
+        self.ping.put(b"stop")
+        try:
+            self.kid.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.kid.kill()
+            self.kid.wait()
+        self.s.close()  # type: ignore[no-untyped-call]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m voltswarm.bench.bare", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("role", choices=("plant", "agent", "echo"))
+    p.add_argument("--agents", type=int, default=4)
+    p.add_argument("--steps", type=int, default=4000)
+    p.add_argument("--comm-every", type=int, default=10)
+    p.add_argument("--port", type=int, required=True)
+    p.add_argument("--id", type=int, default=0)
+    p.add_argument("--root", default="")
+    a = p.parse_args(argv)
+    if a.role == "plant":
+        print(json.dumps(plant(a.agents, a.steps, a.comm_every, a.port)))
+    elif a.role == "agent":
+        agent(a.id, a.agents, a.comm_every, a.port, a.root)
+    else:
+        echo(a.port, a.root)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,162 @@
+"""Lockstep swarm speed next to the in-process engine and a bare exchange of the same shape, in the same call.
+
+    voltswarm bench swarm [--scenario scenarios/paper-s2.toml] [--seconds 4] [--agents 4,8,16] [--runs 3] [--json]
+
+1. The grid scenario (default paper-s2: the CIGRE MV feeder with four IIDG agents at a 1 ms control
+   period): the swarm engine in lockstep (a plant server, a topology controller and one process per
+   agent on this host), the in-process engine, and the bare exchange (`bench.bare`: the same messages
+   per step on raw zenoh-python, no work) with as many agents and the same communication period.
+2. Double integrators on a ring of N agents (one leader, a unit step, 1 ms control period, states
+   every 10 ms), for each N of --agents: the swarm and the bare exchange of the same shape.
+
+Speeds are real-time factors (simulated s / wall s) of the steps after the start; the swarm's start
+(processes, sessions, handshake, the plant's settling) is reported separately. Each line is the median
+of --runs rounds, and within a round the variants run one after the other, so that the machine's
+drifts hit all alike. The ratio swarm / bare is what voltswarm's shells, controller, plant model,
+validation and telemetry cost on top of the messages.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+DI_DT = 1e-3
+DI_COMM_EVERY = 10
+REPO_SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
+
+
+def _di_scenario(n: int, seconds: float, folder: Path) -> Path:
+    path = folder / f"bench-di-ring-{n}.toml"
+    path.write_text(f"""[scenario]
+name = "bench-di-ring-{n}"
+description = "bench swarm: double integrators on a ring of {n}, agent 1 pinned, a unit step at 0.1 s"
+duration_s = {seconds}
+
+[plant]
+model = "double-integrator"
+n_agents = {n}
+leaders = ["1"]
+
+[plant.reference]
+kind = "step"
+t_s = 0.1
+value = 1.0
+
+[controller]
+control_period_s = {DI_DT}
+comm_period_s = {DI_DT * DI_COMM_EVERY}
+
+[network]
+graph = "ring"
+""")
+    return path
+
+
+def _engine_rtf(path: Path, seconds: float, engine: str) -> tuple[float, float]:
+    """(rtf after the start, start in s) of one run."""
+    from voltswarm.engines import ENGINES, RunControl
+    from voltswarm.plan import load_plan
+
+    plan = load_plan(path, [f"scenario.duration_s={seconds}"])
+    s = ENGINES[engine].run(plan, [], RunControl(), "lockstep")
+    if s.stop != "end":
+        raise RuntimeError(f"bench swarm: the {engine} run of {path.name} stopped early ({s.stop}: {s.error})")
+    return s.sim_s / (s.wall_s - s.startup_s), s.startup_s
+
+
+def _bare_rtf(n: int, steps: int, comm_every: int, dt: float) -> float:
+    from voltswarm.engines.swarm import free_port
+
+    out = subprocess.run([sys.executable, "-m", "voltswarm.bench.bare", "plant", "--agents", str(n), "--steps",
+                          str(steps), "--comm-every", str(comm_every), "--port", str(free_port())],
+                         capture_output=True, text=True, timeout=600, check=True)
+    rate: float = json.loads(out.stdout.strip().splitlines()[-1])["steps_per_s"]
+    return rate * dt
+
+
+def run(scenario: Path, seconds: float = 4.0, agents: tuple[int, ...] = (4, 8, 16), runs: int = 3,
+        di_seconds: float = 2.0) -> dict[str, Any]:
+    from voltswarm.plan import load_plan
+
+    plan = load_plan(scenario, [f"scenario.duration_s={seconds}"])
+    n, dt, comm = len(plan.ids), plan.dt, plan.channel.comm_period
+    rows: dict[str, dict[str, list[float]]] = {"grid": {"swarm": [], "start": [], "inprocess": [], "bare": []}}
+    for a in agents:
+        rows[f"di-{a}"] = {"swarm": [], "start": [], "bare": []}
+    with tempfile.TemporaryDirectory(prefix="voltswarm-bench-") as tmp:
+        di = {a: _di_scenario(a, di_seconds, Path(tmp)) for a in agents}
+        for _ in range(runs):
+            g = rows["grid"]
+            rtf, start = _engine_rtf(scenario, seconds, "swarm")
+            g["swarm"].append(rtf)
+            g["start"].append(start)
+            g["inprocess"].append(_engine_rtf(scenario, seconds, "inprocess")[0])
+            g["bare"].append(_bare_rtf(n, round(seconds / dt), comm, dt))
+            for a, path in di.items():
+                r = rows[f"di-{a}"]
+                rtf, start = _engine_rtf(path, di_seconds, "swarm")
+                r["swarm"].append(rtf)
+                r["start"].append(start)
+                r["bare"].append(_bare_rtf(a, round(di_seconds / DI_DT), DI_COMM_EVERY, DI_DT))
+    res: dict[str, Any] = {"scenario": str(scenario), "agents": n, "dt_s": dt, "comm_every": comm, "seconds": seconds,
+                           "runs": runs, "di_seconds": di_seconds}
+    for name, r in rows.items():
+        med = {k: statistics.median(v) for k, v in r.items()}
+        med["swarm_over_bare"] = med["swarm"] / med["bare"]
+        res[name] = {**med, "runs": r}
+    return res
+
+
+def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+    p = parser or argparse.ArgumentParser(prog="voltswarm bench swarm", description=__doc__,
+                                          formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenario", type=Path, default=REPO_SCENARIOS / "paper-s2.toml",
+                   help="the grid scenario (default scenarios/paper-s2.toml of this clone)")
+    p.add_argument("--seconds", type=float, default=4.0, help="simulated seconds per grid run (default 4)")
+    p.add_argument("--agents", default="4,8,16", help="ring sizes of the double-integrator runs (default 4,8,16)")
+    p.add_argument("--di-seconds", type=float, default=2.0, help="simulated seconds per double-integrator run (default 2)")
+    p.add_argument("--runs", type=int, default=3, help="rounds; the median is reported (default 3)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    return p
+
+
+def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) -> int:
+    if args is None:
+        args = build_parser().parse_args(argv)
+    try:
+        agents = tuple(int(a) for a in args.agents.split(",") if a.strip())
+    except ValueError:
+        agents = ()
+    if not agents or min(agents) < 2 or args.runs < 1 or not args.seconds > 0 or not args.di_seconds > 0:
+        print("error: --agents takes ring sizes ≥ 2 like 4,8,16; --runs ≥ 1; --seconds and --di-seconds > 0",
+              file=sys.stderr)
+        return 2
+    if not args.scenario.is_file():
+        print(f"error: --scenario {args.scenario}: no such file (give a grid scenario file)", file=sys.stderr)
+        return 2
+    res = run(args.scenario, args.seconds, agents, args.runs, args.di_seconds)
+    if args.json:
+        print(json.dumps(res, indent=2))
+        return 0
+    g = res["grid"]
+    print(f"lockstep swarm on this host, medians of {res['runs']} rounds; rtf = simulated s / wall s after the start")
+    print(f"{res['scenario']}: {res['agents']} agents, dt {res['dt_s'] * 1e3:g} ms, states every {res['comm_every']} steps")
+    print(f"  swarm       rtf {g['swarm']:6.2f}   (start {g['start']:.1f} s)")
+    print(f"  in-process  rtf {g['inprocess']:6.2f}")
+    print(f"  bare        rtf {g['bare']:6.2f}   swarm / bare {g['swarm_over_bare']:.2f}")
+    for a in agents:
+        r = res[f"di-{a}"]
+        print(f"double integrators, ring of {a:>2}, dt 1 ms: swarm rtf {r['swarm']:6.2f} (start {r['start']:.1f} s)   "
+              f"bare rtf {r['bare']:6.2f}   swarm / bare {r['swarm_over_bare']:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
