@@ -7,9 +7,9 @@ toggling, outages, an agent's radio failing, random link and graph switching) an
 receive path its channel model (`LinkPlan`: per-link delay, loss, multiplicative noise on a_ij) and the
 states of its incoming links as windows of changes (`LinkChanges`) with a horizon: no change happens
 before the horizon other than those sent, so in lockstep an agent knows when it knows enough. It sends
-the next window when the plant's clock comes within half a window of the horizon. The agents'
-controllers see only delivered samples and weights: they cannot tell this emulation from a real
-network.
+the next window when the plant's clock comes within half a window of the horizon, and its rejections to
+the recorder at the end. The agents' controllers see only delivered samples and weights: they cannot
+tell this emulation from a real network.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import numpy as np
 
 from voltswarm import component_config as cc
 from voltswarm import shell, wire
-from voltswarm.bus import Bus, BusError
+from voltswarm.bus import Bus, BusError, Topic
 from voltswarm.topology.graphs import Graph
 from voltswarm.topology.schedule import LinkSchedule, compile_schedule
 
@@ -61,7 +61,8 @@ class Controller:
         self.box = bus.mailbox(keys.to("topology"))  # the plant's clock and stop, the coordinator's bye
         stopper.boxes.append(self.box)
         self.pubs = [bus.publisher(keys.to(wire.component_name("agent", a), "links")) for a in cfg.ids]
-        unmatched = bus.wait_matched(self.pubs, timeout_s)
+        self.report = bus.publisher(keys.to("recorder", "topology"), Topic.TELEMETRY)
+        unmatched = bus.wait_matched([*self.pubs, self.report], timeout_s)
         if unmatched:
             raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)}: are the agents up?")
         self.horizon = 0
@@ -92,6 +93,8 @@ class Controller:
                 if m is None:
                     self.rejected[why or wire.MALFORMED] = self.rejected.get(why or wire.MALFORMED, 0) + 1
                 elif isinstance(m, wire.Stop):
+                    self.report.put(wire.encode(wire.TopologyReport(dict(self.rejected))))
+                    shell.linger(self.box)
                     return 0
                 elif isinstance(m, wire.Clock) and self.horizon < self.schedule.n_steps \
                         and m.k >= self.horizon - self.cfg.window // 2:

@@ -102,6 +102,15 @@ def build_parser() -> argparse.ArgumentParser:
     runcmd.add_arguments(p)
     p.set_defaults(func=runcmd.main)
 
+    p = sub.add_parser("record", help="coordinate and record a swarm run whose processes you start yourself",
+                       description="The coordinator and recorder of a swarm run, without its processes: it serves "
+                       "their configurations, waits until the plant server, the topology controller and every agent "
+                       "(`voltswarm plant|topology|agent --run-id ID --connect ENDPOINT`, in other shells or on other "
+                       "hosts) have connected, runs the scenario in lockstep and writes DIR/summary.json and "
+                       "DIR/trace.csv. Exit status as for run.")
+    runcmd.add_record_arguments(p)
+    p.set_defaults(func=runcmd.record_main)
+
     for name, (module, text) in COMPONENTS.items():
         cp = sub.add_parser(name, help=text, description=f"Start {text}: it fetches its configuration from the "
                             "run's coordinator (`voltswarm run --engine swarm`, or `voltswarm record`) and runs until the "

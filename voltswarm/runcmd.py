@@ -10,21 +10,30 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
+from typing import TYPE_CHECKING
 
 from voltswarm.engines import CLOCKS, ENGINES, RunControl
 from voltswarm.errors import InputError, RunError
 from voltswarm.summary import Metrics, Summary, number
 
+if TYPE_CHECKING:
+    from voltswarm.plan import RunPlan
+    from voltswarm.sinks import Sink
+
 EXAMPLE = "--set controller.law=fixed --set network.loss=0.1"
+STARTUP_TIMEOUT_S = 60.0  # the swarm's processes on this host
+RECORD_TIMEOUT_S = 600.0  # components started by hand, in other shells or on other hosts
+RECORD_LISTEN = "tcp/127.0.0.1:7447"
 LABELS = {"v_pilot_error_pct": "pilot voltage error", "settling_s": "settling time", "sharing_spread_pct":
           "ΔQ/α spread", "rho_max": "largest ρ", "overshoot_pct": "overshoot", "final_error_pct": "final error"}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file (see scenarios/ and docs/scenario-reference.md)")
-    p.add_argument("--engine", choices=sorted(ENGINES), default="inprocess",
+    p.add_argument("--engine", choices=sorted(ENGINES), default="swarm",
                    help="; ".join(f"{e.name}: {e.help}" for e in ENGINES.values()))
     p.add_argument("--clock", choices=CLOCKS, default="lockstep",
                    help="lockstep: simulated time, as fast as the computer allows")
@@ -35,6 +44,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"override one scenario key by dotted path, validated like the file (e.g. {EXAMPLE} on "
                    "paper-s2, which still passes); repeatable")
     p.add_argument("--viz", choices=["none"], default="none", help="none: no dashboard (the only choice so far)")
+    p.add_argument("--timeout", type=float, default=None, metavar="S",
+                   help=f"swarm: how long the processes may take to come up (default {STARTUP_TIMEOUT_S:g} s)")
+    p.add_argument("-q", "--quiet", action="store_true", help="print only the verdict")
+
+
+def add_record_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file (see scenarios/ and docs/scenario-reference.md)")
+    p.add_argument("--run-id", required=True, help="the run's id, which every component is given too (1–64 letters, "
+                   "digits, '_', '.', '-')")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help=f"where the components connect (default {RECORD_LISTEN}; repeatable; an address other than "
+                   "127.0.0.1 lets other hosts join)")
+    p.add_argument("--seed", type=int, default=None, metavar="N", help="override scenario.seed")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="directory for summary.json and trace.csv (default runs/<scenario name>)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one scenario key by dotted path, validated like the file; repeatable")
+    p.add_argument("--timeout", type=float, default=RECORD_TIMEOUT_S, metavar="S",
+                   help=f"how long to wait for every component to come up (default {RECORD_TIMEOUT_S:g} s)")
     p.add_argument("-q", "--quiet", action="store_true", help="print only the verdict")
 
 
@@ -58,16 +86,61 @@ def _stop_on_signals(control: RunControl) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    """`voltswarm run`."""
+    return _main(args, _engine_of(args))
+
+
+def record_main(args: argparse.Namespace) -> int:
+    """`voltswarm record`: the coordinator and recorder of a swarm run whose components start elsewhere."""
+    from voltswarm import wire
+
+    if not wire.NAME.match(args.run_id):
+        raise InputError("--run-id", f"{args.run_id!r}: use 1–64 letters, digits, '_', '.' or '-'")
+    if not args.timeout > 0:
+        raise InputError("--timeout", "must be > 0 s")
+    listen = list(args.listen) or [RECORD_LISTEN]
+
+    def engine(plan: RunPlan, sinks: list[Sink], control: RunControl) -> Summary:
+        from voltswarm.engines import swarm
+
+        if not args.quiet:
+            print(f"recording run {args.run_id} of {plan.scenario}: waiting up to {args.timeout:g} s for the plant, "
+                  f"the topology controller and agents {', '.join(plan.ids)} to connect to {', '.join(listen)}",
+                  file=sys.stderr)
+        return swarm.record(plan, sinks, control, run_id=args.run_id, listen=listen, startup_timeout_s=args.timeout)
+
+    return _main(args, engine)
+
+
+Engine = Callable[["RunPlan", "list[Sink]", RunControl], Summary]
+
+
+def _engine_of(args: argparse.Namespace) -> Engine:
+    timeout = STARTUP_TIMEOUT_S if args.timeout is None else args.timeout
+    if args.timeout is not None and (args.engine != "swarm" or not args.timeout > 0):
+        raise InputError("--timeout", "is for the swarm engine (--engine swarm) and must be > 0 s")
+
+    def engine(plan: RunPlan, sinks: list[Sink], control: RunControl) -> Summary:
+        if args.engine == "swarm":
+            from voltswarm.engines import swarm
+
+            return swarm.run(plan, sinks, control, args.clock, startup_timeout_s=timeout)
+        return ENGINES[args.engine].run(plan, sinks, control, args.clock)
+
+    return engine
+
+
+def _main(args: argparse.Namespace, engine: Engine) -> int:
     control = RunControl()
     _stop_on_signals(control)  # first, so that a Ctrl-C while the plan loads is a clean stop too
     try:
-        return _run(args, control)
+        return _run(args, control, engine)
     except KeyboardInterrupt:  # a second Ctrl-C before the engine started
         print("interrupted before the run started; nothing was written", file=sys.stderr)
         return 130
 
 
-def _run(args: argparse.Namespace, control: RunControl) -> int:
+def _run(args: argparse.Namespace, control: RunControl, engine: Engine) -> int:
     from voltswarm.plan import load_plan
     from voltswarm.sinks import RunRecorder
 
@@ -89,7 +162,7 @@ def _run(args: argparse.Namespace, control: RunControl) -> int:
     control.progress = _progress if tty else None
     recorder = RunRecorder(out)
     try:
-        summary = ENGINES[args.engine].run(plan, [recorder], control, args.clock)
+        summary = engine(plan, [recorder], control)
     except RunError as exc:
         print(f"\nerror: the run could not complete: {exc}; what was recorded is in {out}", file=sys.stderr)
         return 3

@@ -19,6 +19,7 @@ names the sender where there is one, and the message must agree. Who publishes w
     to/agent-<i>/links            topology → agent      LinkPlan (once), LinkChanges (windows of link states)
     to/recorder/agent/<agent>     agent → recorder      AgentTelemetry at the trace period and at the end, AgentReport
     to/recorder/plant             plant → recorder      PlantTelemetry at the trace period and at the end
+    to/recorder/topology          topology → recorder   TopologyReport at the end
     to/recorder/end, to/topology/end   plant            Stop
     to/topology/clock             plant → topology      Clock, every so many steps
     to/plant/ctl                  coordinator → plant   Go, Halt;  to/<component>/ctl: Bye, everyone may leave
@@ -51,7 +52,7 @@ UNKNOWN_SENDER = "unknown sender"
 REASONS = (MALFORMED, WRONG_VERSION, WRONG_TYPE, WRONG_SENDER, NOT_FINITE, OUT_OF_RANGE, STALE, FUTURE, DUPLICATE,
            UNKNOWN_SENDER)
 
-NAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")  # agent ids and run ids: safe as key-expression chunks
+NAME = re.compile(r"[A-Za-z0-9_.-]{1,64}\Z")  # agent ids and run ids (used with .match): safe as key-expression chunks
 MAX_STEP = 2**31 - 1
 
 # field kinds: (python type, low, high, finite required)
@@ -173,6 +174,12 @@ class PlantTelemetry(NamedTuple):
     rejected: dict[str, int]
 
 
+class TopologyReport(NamedTuple):
+    """The topology controller's rejections {reason: count}, at the end."""
+
+    rejected: dict[str, int]
+
+
 class LinkChanges(NamedTuple):
     """Link states: every change [step, directed link, up] with step < horizon; `horizon` also says no
     other change happens before it. Directed links are numbered as in `topology.links.LinkIndex`."""
@@ -214,8 +221,8 @@ class Config(NamedTuple):
     data: dict[str, Any]
 
 
-Message = (Tick | Meas | Stop | SetPoint | State | AgentTelemetry | AgentReport | PlantTelemetry | LinkChanges
-           | LinkPlan | Clock | Go | Halt | Bye | Config)
+Message = (Tick | Meas | Stop | SetPoint | State | AgentTelemetry | AgentReport | PlantTelemetry | TopologyReport
+           | LinkChanges | LinkPlan | Clock | Go | Halt | Bye | Config)
 
 SCHEMA: dict[type[Any], tuple[str, tuple[tuple[Any, ...], ...]]] = {
     # class: (its name on the wire, its field kinds in order)
@@ -227,6 +234,7 @@ SCHEMA: dict[type[Any], tuple[str, tuple[tuple[Any, ...], ...]]] = {
     AgentTelemetry: ("at", (ID, STEPS, LOOSES, LOOSES, LOOSES, LOOSES, reals(0.0, 1e7), reals(-1e12, 1e12), FLAG)),
     AgentReport: ("ar", (ID, COUNT, COUNT, COUNT, COUNT, COUNT, ANY)),
     PlantTelemetry: ("pt", (STEPS, reals(-1e12, 1e12), reals(0.0, 10.0), flags(), FLAG, ANY)),
+    TopologyReport: ("tr", (ANY,)),
     LinkChanges: ("lk", (STEP, ANY)),
     LinkPlan: ("lp", (ANY,)),
     Clock: ("clk", (STEP,)),

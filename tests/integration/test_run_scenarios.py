@@ -40,7 +40,7 @@ def test_scenario_passes_its_expectations(scenario: Path, tmp_path: Path):
     assert set(summary) >= SUMMARY_KEYS and set(summary["metrics"]) >= METRIC_KEYS
     assert summary["engine"] == "inprocess" and summary["expect"]
     assert all(e["passed"] for e in summary["expect"]) and {"name", "passed", "value", "limit"} <= set(summary["expect"][0])
-    assert set(summary["comm"]) == {"sent", "delivered", "dropped", "rejected"}
+    assert set(summary["comm"]) == {"sent", "delivered", "dropped", "rejected", "rejected_by"}
     for agent in summary["agents"].values():
         assert set(agent) >= AGENT_KEYS
     with (tmp_path / "trace.csv").open() as fh:

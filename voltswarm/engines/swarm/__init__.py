@@ -60,20 +60,33 @@ def commands(plan: RunPlan, run_id: str, connect: str) -> list[tuple[str, list[s
 def run(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str = "lockstep", *,
         startup_timeout_s: float = STARTUP_TIMEOUT_S) -> Summary:
     """Run a plan on the swarm, all processes on this host (see the module docstring)."""
+    port = free_port()
+    return _coordinate(plan, sinks, control, clock, new_run_id(), (f"tcp/127.0.0.1:{port}",), startup_timeout_s,
+                       spawn=True)
+
+
+def record(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, *, run_id: str, listen: Sequence[str],
+           startup_timeout_s: float) -> Summary:
+    """Coordinate and record a run whose components are started elsewhere (`voltswarm record`): they connect
+    to one of the `listen` endpoints with the same run id; the run starts when all have announced themselves."""
+    return _coordinate(plan, sinks, control, "lockstep", run_id, tuple(listen), startup_timeout_s, spawn=False)
+
+
+def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str, run_id: str,
+                listen: tuple[str, ...], startup_timeout_s: float, *, spawn: bool) -> Summary:
     wall0 = time.perf_counter()
     start = outcome.head(plan, "swarm", clock)
     for s in sinks:
         s.on_start(TraceLayout(plan.ids, plan.links.edge_ids(), plan.grid is not None), start)
-    run_id, port = new_run_id(), free_port()
-    logs = Path(tempfile.mkdtemp(prefix=f"voltswarm-{run_id}-"))
-    children = Children(run_id, logs)
+    logs = Path(tempfile.mkdtemp(prefix=f"voltswarm-{run_id}-")) if spawn else None  # the components' logs
+    children = Children(run_id, logs or Path(tempfile.gettempdir()))
     coord: Coordinator | None = None
     stop, error = "end", None
     started = 0.0
     failure: BaseException | None = None
     try:
-        coord = Coordinator(plan, sinks, run_id, BusConfig(listen=(f"tcp/127.0.0.1:{port}",)))
-        for name, argv in commands(plan, run_id, f"tcp/127.0.0.1:{port}"):
+        coord = Coordinator(plan, sinks, run_id, BusConfig(listen=listen))
+        for name, argv in commands(plan, run_id, listen[0]) if spawn else ():
             children.start(name, argv)
 
         def check() -> None:
@@ -100,13 +113,14 @@ def run(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str = 
         coord.close()
     for s in sinks:
         s.on_end(summary)
-    if failure is None:
+    if failure is None and logs is not None:
         shutil.rmtree(logs, ignore_errors=True)
     if failure is not None:
         raise failure
     return summary
 
 
+HALT_WAIT_S = 2.5  # after an interrupt, how long the final reports may take before the launcher stops anyway
 GONE_GRACE_S = 2.0  # a component that left may still have its last report on the way
 
 
@@ -116,7 +130,7 @@ def _done(coord: Coordinator, name: str) -> bool:
     if name == "plant":
         return rec.plant_final is not None
     if name == "topology":
-        return rec.k_done is not None
+        return rec.topology is not None
     agent = name.removeprefix("agent-")
     return agent in rec.reports
 
@@ -133,7 +147,7 @@ def _check_gone(coord: Coordinator) -> None:
 
 def _record(plan: RunPlan, coord: Coordinator, children: Children, control: RunControl) -> str:
     """Record until the plant's stop (asking it to halt when the caller wants to stop); the stop reason."""
-    halted = False
+    halted, halted_at = False, 0.0
     last_t, last_progress = time.monotonic(), time.monotonic()
     seen = 0
     while not coord.recorder.complete:
@@ -142,7 +156,9 @@ def _record(plan: RunPlan, coord: Coordinator, children: Children, control: RunC
         _check_gone(coord)
         if control.stop is not None and not halted:
             coord.halt("interrupted")
-            halted = True
+            halted, halted_at = True, time.monotonic()
+        if halted and time.monotonic() - halted_at > HALT_WAIT_S:  # interrupted: keep what is recorded
+            return "interrupted"
         rec = coord.recorder
         now = time.monotonic()
         progress = rec.next_row + len(rec.reports)

@@ -31,6 +31,7 @@ class Coordinator:
         self.configs = {name: wire.encode(wire.Config(name, cc.to_data(cfg))) for name, cfg in components(plan).items()}
         self.expected = set(self.configs)
         self.alive: set[str] = set()
+        self.fetched: set[str] = set()  # components that asked for their configuration (so they started)
         self.gone: dict[str, float] = {}  # component -> when its token went away (monotonic s)
         self.recorder = Recorder(plan, sinks)
         self.inbox: Inbox = Inbox()
@@ -47,6 +48,7 @@ class Coordinator:
             bus.subscribe(keys.to("recorder", "agent", a), inbox, ("agent", a))
         bus.subscribe(keys.to("recorder", "plant"), inbox, ("plant",))
         bus.subscribe(keys.to("recorder", "end"), inbox, ("end",))
+        bus.subscribe(keys.to("recorder", "topology"), inbox, ("topology",))
         self.ctl = bus.publisher(keys.to("plant", "ctl"))
         self.byes = [bus.publisher(keys.to(c, "ctl")) for c in sorted(self.expected - {"plant"})]
         prefix = keys.alive("")
@@ -55,7 +57,13 @@ class Coordinator:
             inbox.put((("alive", key[len(prefix):], alive), b""))
 
         bus.watch(keys.alive_all, changed)
-        bus.serve(keys.config("**"), lambda key: self.configs.get(key.rsplit("/", 1)[-1]))
+        def answer(key: str) -> bytes | None:
+            name = key.rsplit("/", 1)[-1]
+            if name in self.configs:
+                self.fetched.add(name)
+            return self.configs.get(name)
+
+        bus.serve(keys.config("**"), answer)
         bus.announce(keys.alive("coordinator"))
 
     def close(self) -> None:
@@ -82,6 +90,8 @@ class Coordinator:
                 self.recorder.plant_report(raw)
             elif kind == "end":
                 self.recorder.stop(raw)
+            elif kind == "topology":
+                self.recorder.topology_report(raw)
             elif kind == "alive":
                 name, up = tag[1], tag[2]
                 if up:
@@ -98,10 +108,20 @@ class Coordinator:
         deadline = time.monotonic() + timeout_s
         while not self.expected <= self.alive:
             if time.monotonic() > deadline:
-                missing = sorted(self.expected - self.alive)
-                raise RunError("swarm", f"{', '.join(missing)} did not come up within {timeout_s:g} s")
+                raise RunError("swarm", self._not_ready(timeout_s))
             check()
             self.pump(0.05)
+
+    def _not_ready(self, timeout_s: float) -> str:
+        """Who is missing: those that never asked for their configuration first (a component that did waits
+        for its peers' subscribers, so one that never came up keeps its neighbours waiting too)."""
+        missing = self.expected - self.alive
+        never, waiting = sorted(missing - self.fetched), sorted(missing & self.fetched)
+        if never:
+            also = f" ({', '.join(waiting)} started but waited for their peers)" if waiting else ""
+            return f"{', '.join(never)} did not come up within {timeout_s:g} s{also}"
+        return (f"{', '.join(waiting)} started but were not ready within {timeout_s:g} s (each waits until its "
+                "peers have subscribed); see their logs")
 
     def go(self) -> None:
         if self.bus.wait_matched([self.ctl], 5.0):

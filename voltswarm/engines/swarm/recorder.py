@@ -6,8 +6,8 @@ row of k (`AgentTelemetry`, which carries rows in batches) and, on the grid, the
 in order, through `voltswarm.outcome`, so they are the in-process engine's rows bit for bit. The link
 columns and the consensus at the end come from the run plan's link schedule, which the topology
 controller plays. The run is over when the plant's `Stop` has come, every row up to it is out, and
-every agent's `AgentReport` and the plant's final report are in. Everything is validated; what is not
-a report this recorder expects is dropped and counted by reason.
+every agent's `AgentReport`, the plant's final report and the topology controller's are in. Everything
+is validated; what is not a report this recorder expects is dropped and counted by reason.
 """
 
 from __future__ import annotations
@@ -57,6 +57,7 @@ class Recorder:
         self.reports: dict[str, wire.AgentReport] = {}
         self.plant_final: wire.PlantTelemetry | None = None
         self.plant_last: PlantRow | None = None  # the plant's final row
+        self.topology: dict[str, int] | None = None  # the topology controller's rejections, at its end
         self.refs: GridRefs | None = None
         self.cursor = plan.schedule.cursor()
         self.next_row = 0
@@ -75,6 +76,8 @@ class Recorder:
         """Why a report for step k cannot be one of this run's rows, or None if it can."""
         if k > self.plan.n_steps or (self.k_done is not None and k > self.k_done):
             return wire.FUTURE
+        if final:  # the row of the stop, which may come before the plant's Stop does (another publisher)
+            return wire.STALE if self.last is not None and k <= self.last.k else None
         if k < self.next_row:
             return wire.STALE
         if not final and k % self.plan.trace_every:
@@ -137,6 +140,17 @@ class Recorder:
             if self.refs is None and k == 0:
                 self.refs = GridRefs.of(self.plan, np.array(self.plant[k].q_var))
         self._emit_ready()
+
+    def topology_report(self, raw: bytes) -> None:
+        m, why = wire.decode(raw, wire.TopologyReport)
+        if m is None:
+            self._reject(why or wire.MALFORMED)
+        elif self.topology is not None:
+            self._reject(wire.DUPLICATE)
+        elif not isinstance(m.rejected, dict) or not all(isinstance(v, int) for v in m.rejected.values()):
+            self._reject(wire.MALFORMED)
+        else:
+            self.topology = m.rejected
 
     def stop(self, raw: bytes) -> None:
         m, why = wire.decode(raw, wire.Stop)
@@ -211,18 +225,22 @@ class Recorder:
         missing = [f"agent-{a}" for a in self.plan.ids if a not in self.reports]
         if self.plant_final is None:
             missing.append("the plant")
+        if self.topology is None:
+            missing.append("the topology controller")
         return f"the final reports of {', '.join(missing)}"
 
     @property
     def complete(self) -> bool:
         return (self.k_done is not None and self.next_row > self.k_done and len(self.reports) == len(self.plan.ids)
-                and self.plant_final is not None)
+                and self.plant_final is not None and self.topology is not None)
 
     def comm(self) -> CommSummary:
         by: dict[str, int] = dict(self.rejected)
         sources = [r.rejected for r in self.reports.values()]
         if self.plant_final is not None:
             sources.append(self.plant_final.rejected)
+        if self.topology is not None:
+            sources.append(self.topology)
         for src in sources:
             for reason, n in src.items():
                 by[reason] = by.get(reason, 0) + int(n)

@@ -1,0 +1,320 @@
+"""The swarm engine: the in-process engine's traces bit for bit, a rogue peer on the run's keys, signals to the
+launcher, components that die or never come up, and the several-shells example of the README."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+from voltswarm import wire
+from voltswarm.bus import Bus, BusConfig
+from voltswarm.engines import RunControl, inprocess
+from voltswarm.engines import swarm as swarm_engine
+from voltswarm.plan import load_plan
+from voltswarm.scenario import load_scenario
+from voltswarm.sinks import RunRecorder
+
+ROOT = Path(__file__).resolve().parents[2]
+IDENTITY = ["paper-s1", "paper-s2", "paper-s3", "paper-s4", "di-ring", "di-ring-paper", "di-small-step",
+            "di-small-step-paper", "di-delays", "di-switching", "di-switching-paper"]
+
+
+def _cli(*args: str, env: dict[str, str] | None = None, timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "voltswarm.cli", *args], capture_output=True, text=True,
+                          timeout=timeout, env=env)
+
+
+def _duration(path: Path) -> float:
+    """Grid scenarios in full; double-integrator ones for 2 s, which passes their steps and switching (20
+    agent processes on two cores run at a tenth of real time)."""
+    sc = load_scenario(path)
+    return float(sc.meta["duration_s"]) if sc.grid else min(float(sc.meta["duration_s"]), 2.0)
+
+
+def _reference(path: Path, seconds: float, out: Path) -> bytes:
+    out.mkdir(parents=True, exist_ok=True)
+    inprocess.run(load_plan(path, [f"scenario.duration_s={seconds}"]), [RunRecorder(out)], RunControl())
+    return (out / "trace.csv").read_bytes()
+
+
+def _run_ids() -> set[str]:
+    """The run ids (VOLTSWARM_RUN_ID) of every process on this machine that has one."""
+    out = set()
+    for pid in os.listdir("/proc"):
+        if pid.isdigit():
+            try:
+                env = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            out |= {e.split(b"=", 1)[1].decode() for e in env if e.startswith(b"VOLTSWARM_RUN_ID=")}
+    return out
+
+
+def _children_of(pid: int) -> dict[int, str]:
+    """{pid: run id} of the processes whose parent is pid and that belong to a swarm run."""
+    out = {}
+    for p in os.listdir("/proc"):
+        if not p.isdigit():
+            continue
+        try:
+            status = Path(f"/proc/{p}/status").read_text()
+            env = Path(f"/proc/{p}/environ").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        ppid = int(re.search(r"^PPid:\s+(\d+)", status, re.M).group(1))  # type: ignore[union-attr]
+        ids = [e.split(b"=", 1)[1].decode() for e in env if e.startswith(b"VOLTSWARM_RUN_ID=")]
+        if ppid == pid and ids:
+            out[int(p)] = ids[0]
+    return out
+
+
+def _readable_trace(path: Path) -> list[list[str]]:
+    with path.open(newline="") as fh:
+        rows = list(csv.reader(fh))
+    assert rows and rows[0][0] == "t"
+    assert all(len(r) == len(rows[0]) for r in rows), "a trace row is cut short"
+    return rows
+
+
+# -- 1. the same bytes as the in-process engine -------------------------------------------------------------
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", IDENTITY)
+def test_swarm_trace_is_the_inprocess_trace_byte_for_byte(name: str, tmp_path: Path):
+    """Lockstep makes the swarm one deterministic discrete-time system: the scenario's trace.csv and its
+    metrics must be the in-process engine's exactly, however the processes were scheduled."""
+    path = ROOT / "scenarios" / f"{name}.toml"
+    seconds = _duration(path)
+    ref = _reference(path, seconds, tmp_path / "inprocess")
+    out = _cli("run", str(path), "--engine", "swarm", "--set", f"scenario.duration_s={seconds}",
+               "--out", str(tmp_path / "swarm"), "-q")
+    assert out.returncode in (0, 1), out.stdout + out.stderr
+    assert (tmp_path / "swarm/trace.csv").read_bytes() == ref
+    a = json.loads((tmp_path / "swarm/summary.json").read_text())
+    b = json.loads((tmp_path / "inprocess/summary.json").read_text())
+    assert a["engine"] == "swarm" and (a["completed"], a["stop"]) == (b["completed"], b["stop"])
+    assert a["metrics"] == b["metrics"] and a["agents"] == b["agents"] and a["expect"] == b["expect"]
+    assert {k: a["comm"][k] for k in ("sent", "delivered", "dropped")} == \
+        {k: b["comm"][k] for k in ("sent", "delivered", "dropped")}
+    assert a["comm"]["rejected"] == 0
+
+
+def test_swarm_is_the_default_engine(tmp_path: Path):
+    out = _cli("run", str(ROOT / "scenarios/di-ring.toml"), "--set", "scenario.duration_s=0.3", "--out", str(tmp_path),
+               "-q")
+    assert out.returncode in (0, 1), out.stdout + out.stderr  # 0.3 s is too short to settle: 1 is fine
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["engine"] == "swarm" and summary["completed"]
+
+
+# -- 2. a rogue peer -------------------------------------------------------------------------------------------
+
+
+def _rogue_messages(k: int) -> list[tuple[str, bytes, str, int]]:
+    """(key under the run's root, payload, the reason it must be rejected for, how many receivers reject it).
+    None of them may be taken: each is invalid, or for a step long past or far ahead."""
+    bad_version = b"\x94\x63\xa2sp\xa11\x00"  # [99, "sp", "1", 0]: another schema version
+    sp = "to/plant/sp/1"
+    st = "to/agent-2/state/1"  # agent 1 is a neighbour of agent 2 on paper-s2's ring
+    return [
+        (sp, b"\xc1 garbage \xff", wire.MALFORMED, 1),
+        (sp, bad_version, wire.WRONG_VERSION, 1),
+        (sp, wire.encode(wire.Tick(k)), wire.WRONG_TYPE, 1),
+        (sp, wire.encode(wire.SetPoint("1", k + 1000, math.nan, False)), wire.NOT_FINITE, 1),
+        (sp, wire.encode(wire.SetPoint("1", k + 1000, 1e9, False)), wire.OUT_OF_RANGE, 1),  # beyond any voltage
+        (sp, wire.encode(wire.SetPoint("1", k + 1000, 20e3, True)), wire.FUTURE, 1),
+        (sp, wire.encode(wire.SetPoint("1", 0, 20e3, True)), wire.STALE, 1),
+        (sp, wire.encode(wire.SetPoint("2", k + 1, 20e3, True)), wire.WRONG_SENDER, 1),  # agent 2 on agent 1's key
+        ("to/plant/sp/99", wire.encode(wire.SetPoint("99", k + 1, 20e3, True)), wire.UNKNOWN_SENDER, 1),
+        (st, b"\x00\x01\x02", wire.MALFORMED, 1),
+        (st, wire.encode(wire.State("1", k + 1, math.inf, 0.0)), wire.NOT_FINITE, 1),
+        (st, wire.encode(wire.State("1", k + 1, 1e13, 0.0)), wire.OUT_OF_RANGE, 1),
+        (st, wire.encode(wire.State("3", k + 1, 0.5, 0.0)), wire.WRONG_SENDER, 1),  # agent 3 under agent 1's key
+        (st, wire.encode(wire.State("1", k + 500, 0.5, 0.0)), wire.FUTURE, 1),
+        ("to/agent-2/state/4", wire.encode(wire.State("4", k + 1, 0.5, 0.0)), wire.UNKNOWN_SENDER, 1),  # no link 4→2
+        ("meas", b"\xde\xad\xbe\xef", wire.MALFORMED, 4),  # every agent reads the plant's clock
+        ("meas", wire.encode(wire.Meas(k + 1000, [1.0] * 4, [2e4] * 4, [2e4] * 4, 1.0)), wire.FUTURE, 4),
+        ("to/recorder/agent/1", b"not msgpack \xc1", wire.MALFORMED, 1),
+        ("to/recorder/plant", wire.encode(wire.Stop(3, "end")), wire.WRONG_TYPE, 1),
+        ("to/topology/clock", b"\xc1", wire.MALFORMED, 1),
+    ]
+
+
+@pytest.mark.slow
+def test_a_rogue_peer_changes_nothing_and_every_message_it_sends_is_counted(tmp_path: Path,
+                                                                           monkeypatch: pytest.MonkeyPatch):
+    """A peer on the run's keys sends garbage, another version, the wrong type, NaN/inf and out-of-range
+    states and set points, states and set points under another agent's id, and stale and future steps: no
+    process crashes, the trace is the in-process engine's, and comm.rejected_by counts each by reason."""
+    path = ROOT / "scenarios/paper-s2.toml"
+    seconds = 3.0  # past activation (0.55 s) and the first expectation's start (2.55 s)
+    ref = _reference(path, seconds, tmp_path / "inprocess")
+    run_id, port = f"rogue-{os.getpid()}", swarm_engine.free_port()
+    monkeypatch.setattr(swarm_engine, "new_run_id", lambda: run_id)
+    monkeypatch.setattr(swarm_engine, "free_port", lambda: port)
+    root = f"voltswarm/{run_id}/"
+    sent: Counter[str] = Counter()
+    rogue_error: list[BaseException] = []
+
+    def rogue() -> None:
+        try:
+            deadline = time.monotonic() + 120
+            while True:  # the coordinator listens once the run starts
+                try:
+                    socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                    break
+                except OSError:
+                    if time.monotonic() > deadline:
+                        raise
+                    time.sleep(0.1)
+            with Bus(BusConfig(connect=(f"tcp/127.0.0.1:{port}",))) as bus:
+                clock = bus.mailbox(root + "meas")
+                k = -1
+                while k < 300:  # well into the run: every component is up and subscribed
+                    m, _ = wire.decode(clock.recv()[1], (wire.Meas, wire.Stop))
+                    k = m.k if isinstance(m, wire.Meas) else 10**6
+                msgs = _rogue_messages(k)
+                pubs = {key: bus.publisher(root + key) for key in {key for key, *_ in msgs}}
+                assert not bus.wait_matched(list(pubs.values()), 10.0)
+                for key, payload, reason, receivers in msgs:
+                    pubs[key].put(payload)
+                    sent[reason] += receivers
+        except BaseException as exc:  # reported by the test below
+            rogue_error.append(exc)
+
+    t = threading.Thread(target=rogue, daemon=True)
+    t.start()
+    out = tmp_path / "swarm"
+    out.mkdir()
+    plan = load_plan(path, [f"scenario.duration_s={seconds}"])
+    summary = swarm_engine.run(plan, [RunRecorder(out)], RunControl())
+    t.join(30)
+    assert not rogue_error, rogue_error
+    assert summary.completed and summary.stop == "end", summary.error
+    assert (out / "trace.csv").read_bytes() == ref
+    assert summary.comm.rejected_by == dict(sent)
+    assert summary.comm.rejected == sum(sent.values())
+
+
+# -- 3. signals and failures -------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("when", ["mid-run", "at-start"])
+def test_a_signal_to_the_launcher_stops_everything_within_5_s_and_keeps_the_trace(sig: signal.Signals, when: str,
+                                                                                  tmp_path: Path):
+    proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "run", str(ROOT / "scenarios/paper-s2.toml"),
+                             "--engine", "swarm", "--set", "scenario.duration_s=60", "--out", str(tmp_path), "-q"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    trace = tmp_path / "trace.csv"
+    kids: dict[int, str] = {}
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        kids |= _children_of(proc.pid)
+        if when == "at-start" and kids:
+            break
+        if when == "mid-run" and trace.exists() and trace.read_text().count("\n") > 20:
+            break
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    else:
+        pytest.fail("the run did not get going within 120 s")
+    run_ids = set(kids.values())
+    assert len(run_ids) == 1
+    t0 = time.monotonic()
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=15)
+    took = time.monotonic() - t0
+    assert took < 5.0, f"the launcher took {took:.1f} s to exit"
+    assert proc.returncode == 3, err
+    assert not run_ids & _run_ids(), "a process of the run survived the launcher"
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["stop"] == "interrupted" and summary["completed"] is False
+    rows = _readable_trace(trace)
+    if when == "mid-run":
+        assert len(rows) > 20 and float(rows[-1][0]) == pytest.approx(summary["sim_s"], abs=1e-9)
+
+
+def _sitecustomize(tmp_path: Path, code: str) -> dict[str, str]:
+    """An environment whose Python processes run `code` first (agent 2 misbehaving, for instance)."""
+    d = tmp_path / "site"
+    d.mkdir()
+    (d / "sitecustomize.py").write_text(
+        "import os, sys, time\n"
+        "if 'VOLTSWARM_RUN_ID' in os.environ and sys.argv[1:2] == ['agent'] and '--id' in sys.argv and "
+        "sys.argv[sys.argv.index('--id') + 1] == '2':\n" + "".join(f"    {line}\n" for line in code.splitlines()))
+    return {**os.environ, "PYTHONPATH": str(d)}
+
+
+@pytest.mark.parametrize("fault, code, words", [
+    ("dies", "print('agent 2 fails to start', file=sys.stderr)\nsys.stderr.flush()\nos._exit(7)",
+     "agent-2: exited with status 7"),
+    ("hangs", "time.sleep(3600)", "agent-2 did not come up within 6 s"),
+], ids=["dies", "never-comes-up"])
+def test_a_component_that_fails_at_start_is_named_with_exit_3(fault: str, code: str, words: str, tmp_path: Path):
+    before = _run_ids()
+    t0 = time.monotonic()
+    out = _cli("run", str(ROOT / "scenarios/di-ring.toml"), "--engine", "swarm", "--timeout", "6", "--out",
+               str(tmp_path / "out"), env=_sitecustomize(tmp_path, code), timeout=120)
+    took = time.monotonic() - t0
+    assert not _run_ids() - before, "a process of the run survived the launcher"
+    assert out.returncode == 3, out.stdout + out.stderr
+    assert words in out.stderr
+    if fault == "dies":
+        assert "agent 2 fails to start" in out.stderr  # its last lines are shown
+    assert took < 6 + 15
+    assert (tmp_path / "out/summary.json").exists()
+
+
+# -- 4. the README's several-shells example ----------------------------------------------------------------------
+
+
+def _readme_shells() -> list[str]:
+    """The command lines of the README's several-shells example (its first ```sh block after that heading)."""
+    text = (ROOT / "README.md").read_text()
+    part = text[text.index("### Several shells"):]
+    block = part[part.index("```sh") + 5:]
+    block = block[:block.index("```")]
+    return [ln.split("#")[0].strip() for ln in block.splitlines() if ln.strip().startswith("voltswarm ")]
+
+
+@pytest.mark.slow
+def test_the_readme_several_shells_example_works_as_written(tmp_path: Path):
+    """Each command of the example in its own process from the clone's root, as in separate shells; the port
+    and run id are this test's own (so that runs can overlap), the rest is the README's text."""
+    lines = _readme_shells()
+    assert lines[0].startswith("voltswarm record ") and len(lines) >= 7
+    port, run_id = swarm_engine.free_port(), f"readme-{os.getpid()}"
+    procs = []
+    for i, line in enumerate(lines):
+        line = line.replace("7447", str(port)).replace("--run-id demo", f"--run-id {run_id}")
+        line = line.replace("runs/demo", str(tmp_path / "runs/demo"))
+        argv = [sys.executable, "-m", "voltswarm.cli", *line.split()[1:]]
+        procs.append(subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+        if i == 0:
+            time.sleep(0.5)
+    try:
+        results = [p.communicate(timeout=300) for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+    assert [p.returncode for p in procs] == [0] * len(procs), results
+    assert "PASS" in results[0][0]
+    scenario = ROOT / next(w for w in lines[0].split() if w.endswith(".toml"))
+    ref = _reference(scenario, float(load_scenario(scenario).meta["duration_s"]), tmp_path / "inprocess")
+    assert (tmp_path / "runs/demo/trace.csv").read_bytes() == ref
