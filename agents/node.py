@@ -8,11 +8,12 @@ model's `topology.channel.Receiver` configured and switched by the topology cont
 
 1. wait for the plant's measurements of step k (`Meas`, one entry per agent, or `Tick` without a plant) or
    its `Stop`;
-2. at a trace step, report x(k), ρ, V_n and x1_ref to the recorder; at a communication step, send
-   x(k) to every neighbour;
-3. wait until every neighbour's message due at k is in (the link layer knows which, from the delays)
+2. wait until every neighbour's message due at k is in (the link layer knows which, from the delays)
    and the link states of step k are known, then let the link layer deliver them;
-4. step the controller and answer the plant with V_n (and whether the state diverged).
+3. step the controller and answer the plant with V_n (and whether the state diverged);
+4. if k + 1 is a communication step, send x(k+1) to every neighbour now: it does not depend on the next
+   measurement, so it travels while the plant integrates (x(0) goes out at step 0, after the first
+   measurement); at a trace step, add x(k), ρ, V_n and x1_ref to the recorder's batch.
 
 Every message is validated (`voltswarm.wire`); what is malformed, from another version or sender, out of
 range, stale, from the future or duplicated is dropped and counted, and the counts go to the recorder
@@ -198,7 +199,7 @@ class Node:
         me, i, grid, every = cfg.id, cfg.index, cfg.grid, cfg.trace_every
         c = link.plan.comm_period
         due = {d % c for d in rx.delays}  # k % c of the steps at which a neighbour's message can be due
-        sp, out = self.sp.put, self.out
+        sp = self.sp.put
         st: ControllerState | None = None
         while True:
             k = self.k
@@ -208,12 +209,10 @@ class Node:
                 shell.linger(self.box)
                 return 0
             meas = Measurement(m.q_var[i], m.v_term_v[i], m.vn_v[i], m.v_pilot_pu) if isinstance(m, wire.Meas) else None
-            if st is None:
+            if st is None:  # the first step: x(k) comes from the measurement; later ones were sent ahead
                 st = ctrl.start(meas)
-            if k % c == 0:
-                data = encode(wire.State(me, k, st.x1, st.x2))
-                for p in out:
-                    p.put(data)
+                if k % c == 0:
+                    self._send_state(k, st)
             if link.horizon <= k or (k % c in due and rx.awaited(k)):
                 while not self._ready(k):
                     self._take()
@@ -222,10 +221,17 @@ class Node:
             x1, x2 = new.x1, new.x2
             bad = not (-DIVERGED <= x1 <= DIVERGED and -DIVERGED <= x2 <= DIVERGED)  # nan fails too
             sp(encode(wire.SetPoint(me, k, new.vn if grid else 0.0, bad)))
+            if (k + 1) % c == 0:  # x(k+1) is known now: on its way while the plant integrates
+                self._send_state(k + 1, new)
             if k % every == 0:
                 self._telemetry(k, st, final=False)
             st = new
             self.k = k + 1
+
+    def _send_state(self, k: int, st: ControllerState) -> None:
+        data = wire.encode(wire.State(self.cfg.id, k, st.x1, st.x2))
+        for p in self.out:
+            p.put(data)
 
     def _telemetry(self, k: int, st: ControllerState, final: bool) -> None:
         self.rows.append((k, st.x1, st.x2, st.rho, st.u, st.vn if self.cfg.grid else 0.0, st.x1_ref))
