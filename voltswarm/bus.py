@@ -19,8 +19,8 @@ otherwise keep the process from exiting, and a loop blocked in `recv` returns wi
 Zenoh's threads: one receiving thread per process, which also runs the acceptor's and the network's
 tasks (`ZENOH_RUNTIME`, unless the environment sets it). With the default runtimes (two receiving
 threads, and separate acceptor and network threads) every message woke two or three threads; in a
-lockstep paper-s2 swarm here this cut the voluntary context switches per step from about 40 to 24 and
-made it about 15 % faster. A context switch is the dearest thing on these virtual machines.
+lockstep paper-s2 swarm here one receiving thread cut the voluntary context switches per step from
+about 40 to 24, and a thread's wake-up is the dearest thing on these virtual machines.
 
 Per topic, how a publisher sends (`Topic`):
 - LOCKSTEP (meas, set points, states, links, control): congestion control BLOCK, reliable, express. In

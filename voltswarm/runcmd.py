@@ -8,6 +8,7 @@ stops at once (the files are still closed with what they hold).
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 from collections.abc import Callable
@@ -27,6 +28,7 @@ EXAMPLE = "--set controller.law=fixed --set network.loss=0.1"
 STARTUP_TIMEOUT_S = 60.0  # the swarm's processes on this host
 RECORD_TIMEOUT_S = 600.0  # components started by hand, in other shells or on other hosts
 RECORD_LISTEN = "tcp/127.0.0.1:7447"
+PROCESSES_PER_CORE = 4  # more agent processes per core than this: the run says how slow that is
 LABELS = {"v_pilot_error_pct": "pilot voltage error", "settling_s": "settling time", "sharing_spread_pct":
           "ΔQ/α spread", "rho_max": "largest ρ", "overshoot_pct": "overshoot", "final_error_pct": "final error"}
 
@@ -124,6 +126,11 @@ def _engine_of(args: argparse.Namespace) -> Engine:
         if args.engine == "swarm":
             from voltswarm.engines import swarm
 
+            cores = os.cpu_count() or 1
+            if len(plan.ids) > PROCESSES_PER_CORE * cores and not args.quiet:
+                print(f"note: {len(plan.ids)} agent processes on {cores} cores run far slower than real time "
+                      "(docs/swarm.md, Speed); --engine inprocess runs the same plan in one process, with the "
+                      "same trace", file=sys.stderr)
             return swarm.run(plan, sinks, control, args.clock, startup_timeout_s=timeout)
         return ENGINES[args.engine].run(plan, sinks, control, args.clock)
 

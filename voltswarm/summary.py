@@ -88,7 +88,7 @@ class CommSummary:
     rejected: int = doc("messages a receiver dropped because they were malformed, of another version or type, "
                         "from a sender that is not who the key says, not finite, out of range, stale, from the "
                         "future or duplicated (swarm engine)")
-    rejected_by: dict[str, int] = doc("the same by reason")
+    rejected_by: dict[str, int] = doc("the same by reason: {reason: count}, the reasons listed in docs/swarm.md")
 
 
 @dataclass(frozen=True)
