@@ -12,8 +12,8 @@ validation, no telemetry: what is left is the messages, so the swarm's steps per
 are the price of everything voltswarm does on top. The plant prints one JSON line:
 {"steps_per_s": ..., "agents": N, "steps": ...}.
 
-`ping` / `echo`: a round trip between two processes (publish, the other answers at once), the raw
-counterpart of voltswarm's bus in `bench bus`.
+`echo`: the other end of `Pinger`: a round trip between two processes (publish, the other answers at
+once), and a one-way flood it counts; the raw counterpart of voltswarm's bus in `bench bus`.
 """
 
 from __future__ import annotations
@@ -97,13 +97,18 @@ def agent(i: int, n: int, comm_every: int, port: int, root: str) -> None:
         k = m[0]
         if k < 0:
             break
-        if k % comm_every == 0:
+        if k == 0:  # later states go out right after the set point before them, as voltswarm's agents do
             data = msgpack.packb([i, k, 0.1, 0.0])
             for p in out:
                 p.put(data)
+        if k % comm_every == 0:
             for _ in ring:
                 msgpack.unpackb(states.recv().payload.to_bytes())
         sp.put(msgpack.packb([i, k, m[3][i], False]))
+        if (k + 1) % comm_every == 0:
+            data = msgpack.packb([i, k + 1, 0.1, 0.0])
+            for p in out:
+                p.put(data)
     s.close()  # type: ignore[no-untyped-call]
 
 
@@ -114,12 +119,22 @@ def echo(port: int, root: str) -> None:
     pong = _publisher(s, f"{root}/pong")
     _wait_matched([pong])
     pong.put(b"ready")
+    counting, count = False, 0
     while True:
         raw = box.recv().payload.to_bytes()
         if raw == b"stop":
             break
-        msgpack.unpackb(raw)
-        pong.put(raw)
+        if raw == b"flood":  # count what follows, without answering, until b"done"
+            counting, count = True, 0
+        elif raw == b"done":
+            counting = False
+            pong.put(msgpack.packb(count))
+        else:
+            msgpack.unpackb(raw)
+            if counting:
+                count += 1
+            else:
+                pong.put(raw)
     s.close()  # type: ignore[no-untyped-call]
 
 
@@ -145,6 +160,19 @@ class Pinger:
             msgpack.unpackb(self.box.recv().payload.to_bytes())
             out.append((time.perf_counter() - t) * 1e6)
         return out
+
+    def throughput(self, payload: bytes, n: int) -> float:
+        """Messages per second: n messages of payload one way, until the echo has counted them all."""
+        self.ping.put(b"flood")
+        t = time.perf_counter()
+        for _ in range(n):
+            self.ping.put(payload)
+        self.ping.put(b"done")
+        got = msgpack.unpackb(self.box.recv().payload.to_bytes())
+        rate = n / (time.perf_counter() - t)
+        if got != n:
+            raise RuntimeError(f"bare throughput: {got} of {n} messages arrived")
+        return rate
 
     def close(self) -> None:
         self.ping.put(b"stop")

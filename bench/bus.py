@@ -6,8 +6,11 @@ Two processes bounce one message back and forth: the bench publishes, the other 
 once, the bench waits for the answer. Ours: `voltswarm.bus` (a `Mailbox` receive, a publisher of the
 lockstep topic) with the agents' state message encoded and validated by `voltswarm.wire` on both
 ends. Raw: zenoh-python with the same session settings, a FIFO subscriber and msgpack (`bench.bare`).
-The rounds alternate between the two, so that the machine's drifts hit both alike; reported are the
-median and 99th percentile round trip over all trips, and the ratio of the medians (ours / raw).
+Then each floods the other end with FLOOD messages one way (the other end decodes and counts them and
+answers once at the end): messages per second. The rounds alternate between the two, so that the
+machine's drifts hit both alike; reported are the median and 99th percentile round trip over all
+trips and the ratio of the medians (ours / raw), and the median throughput of the rounds with its
+ratio (ours / raw).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from typing import Any
 from voltswarm import wire
 
 ROOT = "voltswarm/bench-bus"
+FLOOD = 20000  # messages per throughput round
 
 
 def echo(port: int) -> None:
@@ -35,12 +39,22 @@ def echo(port: int) -> None:
         if bus.wait_matched([pong], 60.0):
             raise SystemExit("bench bus: the pinger did not connect within 60 s")
         pong.put(wire.encode(wire.Bye()))
+        counting, count = False, 0
         while True:
             _, raw = box.recv()
-            st, _ = wire.decode(raw, (wire.State, wire.Stop))
-            if not isinstance(st, wire.State):
+            m, _ = wire.decode(raw, (wire.State, wire.Go, wire.Bye, wire.Stop), sender="pinger")
+            if isinstance(m, wire.State):
+                if counting:
+                    count += 1
+                else:
+                    pong.put(wire.encode(wire.State("echo", m.k, m.x1, m.x2)))
+            elif isinstance(m, wire.Go):  # count the states that follow, without answering, until Bye
+                counting, count = True, 0
+            elif isinstance(m, wire.Bye):
+                counting = False
+                pong.put(wire.encode(wire.Stop(count, "end")))
+            else:
                 break
-            pong.put(wire.encode(wire.State("echo", st.k, st.x1, st.x2)))
 
 
 class Pinger:
@@ -70,6 +84,20 @@ class Pinger:
                 raise RuntimeError(f"bench bus: round trip {k} came back wrong ({why or st})")
         return out
 
+    def throughput(self, n: int) -> float:
+        """States per second: n states one way (encoded here, decoded and validated there), until counted."""
+        self.ping.put(wire.encode(wire.Go()))
+        t = time.perf_counter()
+        for k in range(n):
+            self.ping.put(wire.encode(wire.State("pinger", k, 0.1, 0.0)))
+        self.ping.put(wire.encode(wire.Bye()))
+        _, raw = self.box.recv()
+        rate = n / (time.perf_counter() - t)
+        m, why = wire.decode(raw, wire.Stop)
+        if m is None or m.k != n:
+            raise RuntimeError(f"bench bus: {m.k if m else why} of {n} states arrived")
+        return rate
+
     def close(self) -> None:
         self.ping.put(wire.encode(wire.Stop(0, "end")))
         try:
@@ -96,15 +124,22 @@ def run(rounds: int = 5, trips: int = 2000) -> dict[str, Any]:
         raw.round_trips(payload, 200)
         a: list[float] = []
         b: list[float] = []
+        ta: list[float] = []
+        tb: list[float] = []
         for _ in range(rounds):
             a += ours.round_trips(trips)
             b += raw.round_trips(payload, trips)
+            ta.append(ours.throughput(FLOOD))
+            tb.append(raw.throughput(payload, FLOOD))
     finally:
         ours.close()
         raw.close()
-    res = {"rounds": rounds, "trips": trips, "ours_p50_us": statistics.median(a), "ours_p99_us": _pct(a, 0.99),
-           "raw_p50_us": statistics.median(b), "raw_p99_us": _pct(b, 0.99)}
+    res: dict[str, Any] = {
+        "rounds": rounds, "trips": trips, "ours_p50_us": statistics.median(a), "ours_p99_us": _pct(a, 0.99),
+        "raw_p50_us": statistics.median(b), "raw_p99_us": _pct(b, 0.99), "flood": FLOOD,
+        "ours_msgs_per_s": statistics.median(ta), "raw_msgs_per_s": statistics.median(tb)}
     res["ratio"] = res["ours_p50_us"] / res["raw_p50_us"]
+    res["throughput_ratio"] = res["ours_msgs_per_s"] / res["raw_msgs_per_s"]
     return res
 
 
@@ -131,6 +166,10 @@ def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) 
         print(f"  voltswarm bus + wire   p50 {res['ours_p50_us']:7.1f} µs   p99 {res['ours_p99_us']:7.1f} µs")
         print(f"  raw zenoh-python       p50 {res['raw_p50_us']:7.1f} µs   p99 {res['raw_p99_us']:7.1f} µs")
         print(f"  ratio {res['ratio']:.2f} (ours / raw, medians)")
+        print(f"throughput one way, {res['flood']} messages per round (median of the rounds)")
+        print(f"  voltswarm bus + wire   {res['ours_msgs_per_s']:9.0f} msg/s")
+        print(f"  raw zenoh-python       {res['raw_msgs_per_s']:9.0f} msg/s")
+        print(f"  ratio {res['throughput_ratio']:.2f} (ours / raw)")
     return 0
 
 

@@ -64,7 +64,7 @@ def _engine_rtf(path: Path, seconds: float, engine: str) -> tuple[float, float]:
     from voltswarm.engines import ENGINES, RunControl
     from voltswarm.plan import load_plan
 
-    plan = load_plan(path, [f"scenario.duration_s={seconds}"])
+    plan = load_plan(path, [f"scenario.duration_s={seconds}", "expect=[]"])  # speed only: any duration will do
     s = ENGINES[engine].run(plan, [], RunControl(), "lockstep")
     if s.stop != "end":
         raise RuntimeError(f"bench swarm: the {engine} run of {path.name} stopped early ({s.stop}: {s.error})")
@@ -85,7 +85,7 @@ def run(scenario: Path, seconds: float = 4.0, agents: tuple[int, ...] = (4, 8, 1
         di_seconds: float = 2.0) -> dict[str, Any]:
     from voltswarm.plan import load_plan
 
-    plan = load_plan(scenario, [f"scenario.duration_s={seconds}"])
+    plan = load_plan(scenario, [f"scenario.duration_s={seconds}", "expect=[]"])
     n, dt, comm = len(plan.ids), plan.dt, plan.channel.comm_period
     rows: dict[str, dict[str, list[float]]] = {"grid": {"swarm": [], "start": [], "inprocess": [], "bare": []}}
     for a in agents:

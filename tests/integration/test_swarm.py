@@ -318,3 +318,37 @@ def test_the_readme_several_shells_example_works_as_written(tmp_path: Path):
     scenario = ROOT / next(w for w in lines[0].split() if w.endswith(".toml"))
     ref = _reference(scenario, float(load_scenario(scenario).meta["duration_s"]), tmp_path / "inprocess")
     assert (tmp_path / "runs/demo/trace.csv").read_bytes() == ref
+
+
+# -- 5. the benches run and report their baselines --------------------------------------------------------------
+
+
+def test_bench_bus_reports_round_trips_and_throughput_next_to_raw_zenoh():
+    out = _cli("bench", "bus", "--rounds", "1", "--trips", "50", "--json", timeout=180)
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout)
+    assert 0 < res["raw_p50_us"] <= res["raw_p99_us"] and 0 < res["ours_p50_us"] <= res["ours_p99_us"]
+    assert res["ratio"] == pytest.approx(res["ours_p50_us"] / res["raw_p50_us"])
+    assert res["ours_msgs_per_s"] > 0 and res["raw_msgs_per_s"] > 0  # every message of the flood was counted
+    assert res["throughput_ratio"] == pytest.approx(res["ours_msgs_per_s"] / res["raw_msgs_per_s"])
+
+
+@pytest.mark.slow
+def test_bench_swarm_reports_the_swarm_next_to_the_inprocess_engine_and_the_bare_exchange():
+    out = _cli("bench", "swarm", "--seconds", "0.6", "--agents", "4", "--di-seconds", "0.3", "--runs", "1", "--json",
+               timeout=300)
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout)
+    for row in ("grid", "di-4"):
+        r = res[row]
+        assert r["swarm"] > 0 and r["bare"] > 0 and r["start"] > 0
+        assert r["swarm_over_bare"] == pytest.approx(r["swarm"] / r["bare"])
+    assert res["grid"]["inprocess"] > 0
+
+
+@pytest.mark.parametrize("args, words", [(["bus", "--rounds", "0"], "--rounds"),
+                                         (["swarm", "--agents", "1"], "--agents"),
+                                         (["swarm", "--scenario", "nope.toml"], "--scenario")])
+def test_bench_options_out_of_range_exit_2_naming_them(args: list[str], words: str):
+    out = _cli("bench", *args, timeout=60)
+    assert out.returncode == 2 and words in out.stderr, out.stderr
