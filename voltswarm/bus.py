@@ -192,12 +192,15 @@ class Bus:
 
     # -- configuration ------------------------------------------------------------------------------
 
-    def serve(self, key: str, answer: Callable[[str], bytes | None]) -> None:
-        """Answer queries on `key` (a key expression) with answer(queried key); None gives no reply."""
+    def serve(self, key: str, answer: Callable[[str], bytes | str | None]) -> None:
+        """Answer queries on `key` (a key expression) with answer(queried key): bytes are the reply, a str an
+        error reply (what the asker did wrong), None no reply."""
 
         def reply(query: zenoh.Query) -> None:
             data = answer(str(query.key_expr))
-            if data is not None:
+            if isinstance(data, str):
+                query.reply_err(data.encode())
+            elif data is not None:
                 query.reply(query.key_expr, data)
 
         self._keep.append(self.session.declare_queryable(key, reply))
@@ -209,9 +212,11 @@ class Bus:
             for reply in self.session.get(key, timeout=min(1.0, max(0.05, deadline - time.monotonic()))):
                 if reply.ok is not None:
                     return bytes(reply.ok.payload.to_bytes())
+                if reply.err is not None:
+                    raise BusError(reply.err.payload.to_bytes().decode(errors="replace"))
             time.sleep(0.05)
-        raise BusError(f"no answer on {key} within {timeout_s:g} s: is the coordinator of this run up and "
-                       "reachable (--connect)?")
+        raise BusError(f"no answer on {key} within {timeout_s:g} s: is the coordinator of this run up, reachable "
+                       "(--connect) and started with the same --run-id?")
 
 
 def _matching(p: zenoh.Publisher) -> bool:

@@ -413,6 +413,7 @@ class Keys:
     def __init__(self, run_id: str) -> None:
         if not NAME.match(run_id):
             raise ValueError(f"run id {run_id!r}: use 1–64 letters, digits, '_', '.' or '-'")
+        self.run_id = run_id
         self.root = f"voltswarm/{run_id}"
 
     def to(self, component: str, *parts: str) -> str:

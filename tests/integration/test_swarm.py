@@ -352,3 +352,25 @@ def test_bench_swarm_reports_the_swarm_next_to_the_inprocess_engine_and_the_bare
 def test_bench_options_out_of_range_exit_2_naming_them(args: list[str], words: str):
     out = _cli("bench", *args, timeout=60)
     assert out.returncode == 2 and words in out.stderr, out.stderr
+
+
+def test_a_component_with_an_id_the_run_does_not_have_is_told_which_ids_it_has(tmp_path: Path):
+    """A user's likely mistake in the several-shells setup: a wrong --id. The agent exits 1 at once with the
+    run's components; the coordinator, which nobody joined, exits 3 at its timeout naming who is missing."""
+    port, run_id = swarm_engine.free_port(), f"wrong-id-{os.getpid()}"
+    rec = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "record", str(ROOT / "scenarios/paper-s2.toml"),
+                            "--run-id", run_id, "--listen", f"tcp/127.0.0.1:{port}", "--out", str(tmp_path / "o"),
+                            "--timeout", "10", "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        t0 = time.monotonic()
+        out = _cli("agent", "--id", "9", "--run-id", run_id, "--connect", f"tcp/127.0.0.1:{port}", "--timeout", "8",
+                   timeout=60)
+        assert out.returncode == 1, out.stderr
+        assert "has no component 'agent-9'" in out.stderr and "agent-1, agent-2, agent-3, agent-4" in out.stderr
+        assert time.monotonic() - t0 < 8  # an answer, not the timeout
+        _, err = rec.communicate(timeout=60)
+    finally:
+        if rec.poll() is None:
+            rec.kill()
+            rec.wait()
+    assert rec.returncode == 3 and "did not come up within 10 s" in err and "plant" in err, err

@@ -57,11 +57,13 @@ class Coordinator:
             inbox.put((("alive", key[len(prefix):], alive), b""))
 
         bus.watch(keys.alive_all, changed)
-        def answer(key: str) -> bytes | None:
+        def answer(key: str) -> bytes | str:
             name = key.rsplit("/", 1)[-1]
-            if name in self.configs:
-                self.fetched.add(name)
-            return self.configs.get(name)
+            if name not in self.configs:
+                return (f"run {self.keys.run_id} has no component {name!r}; its components are "
+                        f"{', '.join(sorted(self.configs))} (agent ids as in the scenario: --id)")
+            self.fetched.add(name)
+            return self.configs[name]
 
         bus.serve(keys.config("**"), answer)
         bus.announce(keys.alive("coordinator"))
