@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import re
+from collections.abc import Callable
+from pathlib import Path
+
 import pytest
 
 from voltswarm.plant.case import Case, load_case
@@ -15,3 +20,46 @@ def cigre() -> Case:
 @pytest.fixture(scope="session")
 def pogaku() -> Case:
     return load_case("pogaku-4dg")
+
+
+def _run_ids() -> set[str]:
+    """The run ids (VOLTSWARM_RUN_ID) of every process on this machine that has one."""
+    out = set()
+    for pid in os.listdir("/proc"):
+        if pid.isdigit():
+            try:
+                env = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            out |= {e.split(b"=", 1)[1].decode() for e in env if e.startswith(b"VOLTSWARM_RUN_ID=")}
+    return out
+
+
+@pytest.fixture
+def run_ids() -> Callable[[], set[str]]:
+    """A function giving the run ids of the swarm processes alive now (to check that none survived)."""
+    return _run_ids
+
+
+def _children_of(pid: int) -> dict[int, str]:
+    """{pid: run id} of the processes whose parent is pid and that belong to a swarm run."""
+    out = {}
+    for p in os.listdir("/proc"):
+        if not p.isdigit():
+            continue
+        try:
+            status = Path(f"/proc/{p}/status").read_text()
+            env = Path(f"/proc/{p}/environ").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        ppid = int(re.search(r"^PPid:\s+(\d+)", status, re.M).group(1))  # type: ignore[union-attr]
+        ids = [e.split(b"=", 1)[1].decode() for e in env if e.startswith(b"VOLTSWARM_RUN_ID=")]
+        if ppid == pid and ids:
+            out[int(p)] = ids[0]
+    return out
+
+
+@pytest.fixture
+def children_of() -> Callable[[int], dict[int, str]]:
+    """A function giving {pid: run id} of a launcher's swarm processes."""
+    return _children_of

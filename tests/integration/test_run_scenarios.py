@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -155,30 +156,37 @@ def test_missing_file_and_bad_option(tmp_path: Path):
 
 
 def _stopped_run(tmp_path: Path, sig: int, after_s: float, scenario: str = "paper-s2.toml",
-                 duration: str = "100") -> tuple[subprocess.CompletedProcess[str], float]:
-    """Start a long run as a user would from a shell (SIGINT delivered as by Ctrl-C) and signal it."""
-    start = time.perf_counter()
+                 duration: str = "100", engine: str = "swarm",
+                 kids: Callable[[int], dict[int, str]] | None = None,
+                 ) -> tuple[subprocess.CompletedProcess[str], set[str]]:
+    """Start a long run as a user would from a shell (SIGINT delivered as by Ctrl-C) and signal it; the
+    result, and the run ids of its swarm processes just before the signal (if `kids` is given)."""
     proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "run", str(ROOT / "scenarios" / scenario),
-                             "--out", str(tmp_path), "--set", f"scenario.duration_s={duration}"],
+                             "--out", str(tmp_path), "--set", f"scenario.duration_s={duration}", "--engine", engine],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         time.sleep(after_s)
+        ids = set(kids(proc.pid).values()) if kids is not None else set()  # the run ids of its processes
         proc.send_signal(sig)
         out, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err), time.perf_counter() - start
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err), ids
 
 
-@pytest.mark.parametrize(("sig", "after_s"), [(signal.SIGINT, 1.0), (signal.SIGINT, 1.5), (signal.SIGINT, 2.0),
-                                              (signal.SIGTERM, 2.0)], ids=["int-1.0", "int-1.5", "int-2.0", "term-2.0"])
-def test_a_stopped_run_keeps_what_it_recorded(sig: int, after_s: float, tmp_path: Path):
-    """Ctrl-C or SIGTERM early in a long paper-s2 run: exit 3, summary.json says completed false with the
-    planned and reached times, the expectations it could not decide are 'not judged', trace.csv holds every
-    row up to the stop. 130 is right only if the signal came before the run started (then it says so)."""
-    res, _ = _stopped_run(tmp_path, sig, after_s)
+@pytest.mark.parametrize(("engine", "sig", "after_s"), [
+    ("swarm", signal.SIGINT, 1.0), ("swarm", signal.SIGINT, 1.5), ("swarm", signal.SIGINT, 2.0),
+    ("swarm", signal.SIGTERM, 2.0), ("swarm", signal.SIGINT, 4.0), ("inprocess", signal.SIGINT, 1.5),
+    ("inprocess", signal.SIGTERM, 2.0)],
+    ids=["int-1.0", "int-1.5", "int-2.0", "term-2.0", "int-4.0", "inprocess-int-1.5", "inprocess-term-2.0"])
+def test_a_stopped_run_keeps_what_it_recorded(engine: str, sig: int, after_s: float, tmp_path: Path):
+    """Ctrl-C or SIGTERM early in a long paper-s2 run, on either engine (the swarm's start takes about 2 s, so
+    its early signals come while it starts): exit 3, summary.json says completed false with the planned and
+    reached times, the expectations it could not decide are 'not judged', trace.csv holds every row up to
+    the stop. 130 is right only if the signal came before the run started (then it says so)."""
+    res, _ = _stopped_run(tmp_path, sig, after_s, engine=engine)
     if res.returncode == 130:
         assert "before the run started" in res.stderr, res.stderr
         return
@@ -197,10 +205,16 @@ def test_a_stopped_run_keeps_what_it_recorded(sig: int, after_s: float, tmp_path
     assert f"INTERRUPTED at t = {summary['sim_s']:.3f} of 100.000 s" in res.stdout
 
 
-def test_a_run_killed_outright_still_leaves_a_readable_summary_and_trace(tmp_path: Path):
-    """SIGKILL gives no chance to finish: what was flushed (every simulated second) stays readable."""
-    res, _ = _stopped_run(tmp_path, signal.SIGKILL, 6.0, "di-ring.toml", "3600")
+def test_a_run_killed_outright_still_leaves_a_readable_summary_and_trace(tmp_path: Path, run_ids, children_of):
+    """SIGKILL gives no chance to finish: what was flushed (every simulated second) stays readable, and the
+    swarm's processes, told by the kernel that their parent died, are all gone within 5 s."""
+    res, ours = _stopped_run(tmp_path, signal.SIGKILL, 6.0, "di-ring.toml", "3600", kids=children_of)
     assert res.returncode == -signal.SIGKILL
+    assert len(ours) == 1  # the swarm was running when the launcher was killed
+    deadline = time.monotonic() + 5
+    while ours & run_ids() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not ours & run_ids(), "a process of the killed launcher's run survived it"
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["stop"] == "running" and summary["completed"] is False and summary["sim_s"] >= 1.0
     rows = (tmp_path / "trace.csv").read_text().splitlines()

@@ -7,7 +7,6 @@ import csv
 import json
 import math
 import os
-import re
 import signal
 import socket
 import subprocess
@@ -48,37 +47,6 @@ def _reference(path: Path, seconds: float, out: Path) -> bytes:
     out.mkdir(parents=True, exist_ok=True)
     inprocess.run(load_plan(path, [f"scenario.duration_s={seconds}"]), [RunRecorder(out)], RunControl())
     return (out / "trace.csv").read_bytes()
-
-
-def _run_ids() -> set[str]:
-    """The run ids (VOLTSWARM_RUN_ID) of every process on this machine that has one."""
-    out = set()
-    for pid in os.listdir("/proc"):
-        if pid.isdigit():
-            try:
-                env = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
-            except OSError:
-                continue
-            out |= {e.split(b"=", 1)[1].decode() for e in env if e.startswith(b"VOLTSWARM_RUN_ID=")}
-    return out
-
-
-def _children_of(pid: int) -> dict[int, str]:
-    """{pid: run id} of the processes whose parent is pid and that belong to a swarm run."""
-    out = {}
-    for p in os.listdir("/proc"):
-        if not p.isdigit():
-            continue
-        try:
-            status = Path(f"/proc/{p}/status").read_text()
-            env = Path(f"/proc/{p}/environ").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        ppid = int(re.search(r"^PPid:\s+(\d+)", status, re.M).group(1))  # type: ignore[union-attr]
-        ids = [e.split(b"=", 1)[1].decode() for e in env if e.startswith(b"VOLTSWARM_RUN_ID=")]
-        if ppid == pid and ids:
-            out[int(p)] = ids[0]
-    return out
 
 
 def _readable_trace(path: Path) -> list[list[str]]:
@@ -216,7 +184,8 @@ def test_a_rogue_peer_changes_nothing_and_every_message_it_sends_is_counted(tmp_
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 @pytest.mark.parametrize("when", ["mid-run", "at-start"])
 def test_a_signal_to_the_launcher_stops_everything_within_5_s_and_keeps_the_trace(sig: signal.Signals, when: str,
-                                                                                  tmp_path: Path):
+                                                                                  tmp_path: Path, run_ids,
+                                                                                  children_of):
     proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "run", str(ROOT / "scenarios/paper-s2.toml"),
                              "--engine", "swarm", "--set", "scenario.duration_s=60", "--out", str(tmp_path), "-q"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -224,7 +193,7 @@ def test_a_signal_to_the_launcher_stops_everything_within_5_s_and_keeps_the_trac
     kids: dict[int, str] = {}
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
-        kids |= _children_of(proc.pid)
+        kids |= children_of(proc.pid)
         if when == "at-start" and kids:
             break
         if when == "mid-run" and trace.exists() and trace.read_text().count("\n") > 20:
@@ -233,15 +202,15 @@ def test_a_signal_to_the_launcher_stops_everything_within_5_s_and_keeps_the_trac
         time.sleep(0.05)
     else:
         pytest.fail("the run did not get going within 120 s")
-    run_ids = set(kids.values())
-    assert len(run_ids) == 1
+    ours = set(kids.values())
+    assert len(ours) == 1
     t0 = time.monotonic()
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=15)
     took = time.monotonic() - t0
     assert took < 5.0, f"the launcher took {took:.1f} s to exit"
     assert proc.returncode == 3, err
-    assert not run_ids & _run_ids(), "a process of the run survived the launcher"
+    assert not ours & run_ids(), "a process of the run survived the launcher"
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["stop"] == "interrupted" and summary["completed"] is False
     rows = _readable_trace(trace)
@@ -265,13 +234,14 @@ def _sitecustomize(tmp_path: Path, code: str) -> dict[str, str]:
      "agent-2: exited with status 7"),
     ("hangs", "time.sleep(3600)", "agent-2 did not come up within 6 s"),
 ], ids=["dies", "never-comes-up"])
-def test_a_component_that_fails_at_start_is_named_with_exit_3(fault: str, code: str, words: str, tmp_path: Path):
-    before = _run_ids()
+def test_a_component_that_fails_at_start_is_named_with_exit_3(fault: str, code: str, words: str, tmp_path: Path,
+                                                              run_ids):
+    before = run_ids()
     t0 = time.monotonic()
     out = _cli("run", str(ROOT / "scenarios/di-ring.toml"), "--engine", "swarm", "--timeout", "6", "--out",
                str(tmp_path / "out"), env=_sitecustomize(tmp_path, code), timeout=120)
     took = time.monotonic() - t0
-    assert not _run_ids() - before, "a process of the run survived the launcher"
+    assert not run_ids() - before, "a process of the run survived the launcher"
     assert out.returncode == 3, out.stdout + out.stderr
     assert words in out.stderr
     if fault == "dies":
