@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import sys
-from typing import Any
 
 import numpy as np
 
@@ -254,21 +253,8 @@ class Node:
             c.dropped_down if c else 0, c.late if c else 0, dict(self.rejected))))
 
 
-def _work(args: shell.ShellArgs, agent: str) -> Any:
-    def work(bus: Bus, stopper: shell.Stopper) -> int:
-        keys = wire.Keys(args.run_id)
-        name = wire.component_name("agent", agent)
-        cfg = cc.agent_from_data(shell.fetch_config(bus, keys, name, args.timeout_s).data)
-        node = Node(cfg, bus, keys, stopper, args.timeout_s)
-        shell.watch_coordinator(bus, keys, stopper)
-        bus.announce(keys.alive(name))
-        return node.run()
-
-    return work
-
-
 def main(args: argparse.Namespace) -> int:
     sa = shell.shell_args(args)
     if not wire.NAME.match(args.agent):
         raise SystemExit(f"error: --id {args.agent!r}: agent ids are 1–64 letters, digits, '_', '.' or '-'")
-    return shell.serve(_work(sa, args.agent), sa, f"agent {args.agent}")
+    return shell.start(sa, wire.component_name("agent", args.agent), cc.agent_from_data, Node, f"agent {args.agent}")

@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import sys
-from typing import Any
 
 import numpy as np
 
@@ -167,18 +166,5 @@ class Server:
         return reason
 
 
-def _work(args: shell.ShellArgs) -> Any:
-    def work(bus: Bus, stopper: shell.Stopper) -> int:
-        keys = wire.Keys(args.run_id)
-        cfg = cc.plant_from_data(shell.fetch_config(bus, keys, "plant", args.timeout_s).data)
-        server = Server(cfg, bus, keys, stopper, args.timeout_s)
-        shell.watch_coordinator(bus, keys, stopper)
-        bus.announce(keys.alive("plant"))
-        return server.run()
-
-    return work
-
-
 def main(args: argparse.Namespace) -> int:
-    sa = shell.shell_args(args)
-    return shell.serve(_work(sa), sa, "plant")
+    return shell.start(shell.shell_args(args), "plant", cc.plant_from_data, Server)

@@ -104,18 +104,5 @@ class Controller:
             return 0
 
 
-def _work(args: shell.ShellArgs) -> Any:
-    def work(bus: Bus, stopper: shell.Stopper) -> int:
-        keys = wire.Keys(args.run_id)
-        cfg = cc.topology_from_data(shell.fetch_config(bus, keys, "topology", args.timeout_s).data)
-        ctl = Controller(cfg, bus, keys, stopper, args.timeout_s)
-        shell.watch_coordinator(bus, keys, stopper)
-        bus.announce(keys.alive("topology"))
-        return ctl.run()
-
-    return work
-
-
 def main(args: argparse.Namespace) -> int:
-    sa = shell.shell_args(args)
-    return shell.serve(_work(sa), sa, "topology")
+    return shell.start(shell.shell_args(args), "topology", cc.topology_from_data, Controller)

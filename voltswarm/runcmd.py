@@ -33,39 +33,38 @@ LABELS = {"v_pilot_error_pct": "pilot voltage error", "settling_s": "settling ti
           "ΔQ/α spread", "rho_max": "largest ρ", "overshoot_pct": "overshoot", "final_error_pct": "final error"}
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
+def _scenario_arguments(p: argparse.ArgumentParser) -> None:
+    """What `run` and `record` both take: the scenario, its overrides, where the results go, -q."""
     p.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file (see scenarios/ and docs/scenario-reference.md)")
-    p.add_argument("--engine", choices=sorted(ENGINES), default="swarm",
-                   help="; ".join(f"{e.name}: {e.help}" for e in ENGINES.values()))
-    p.add_argument("--clock", choices=CLOCKS, default="lockstep",
-                   help="lockstep: simulated time, as fast as the computer allows")
     p.add_argument("--seed", type=int, default=None, metavar="N", help="override scenario.seed")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="directory for summary.json and trace.csv (default runs/<scenario name>)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help=f"override one scenario key by dotted path, validated like the file (e.g. {EXAMPLE} on "
                    "paper-s2, which still passes); repeatable")
-    p.add_argument("--viz", choices=["none"], default="none", help="none: no dashboard (the only choice so far)")
-    p.add_argument("--timeout", type=float, default=None, metavar="S",
-                   help=f"swarm: how long the processes may take to come up (default {STARTUP_TIMEOUT_S:g} s)")
     p.add_argument("-q", "--quiet", action="store_true", help="print only the verdict")
 
 
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    _scenario_arguments(p)
+    p.add_argument("--engine", choices=sorted(ENGINES), default="swarm",
+                   help="; ".join(f"{e.name}: {e.help}" for e in ENGINES.values()))
+    p.add_argument("--clock", choices=CLOCKS, default="lockstep",
+                   help="lockstep: simulated time, as fast as the computer allows")
+    p.add_argument("--viz", choices=["none"], default="none", help="none: no dashboard (the only choice so far)")
+    p.add_argument("--timeout", type=float, default=None, metavar="S",
+                   help=f"swarm: how long the processes may take to come up (default {STARTUP_TIMEOUT_S:g} s)")
+
+
 def add_record_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file (see scenarios/ and docs/scenario-reference.md)")
+    _scenario_arguments(p)
     p.add_argument("--run-id", required=True, help="the run's id, which every component is given too (1–64 letters, "
                    "digits, '_', '.', '-')")
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help=f"where the components connect (default {RECORD_LISTEN}; repeatable; an address other than "
                    "127.0.0.1 lets other hosts join)")
-    p.add_argument("--seed", type=int, default=None, metavar="N", help="override scenario.seed")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="directory for summary.json and trace.csv (default runs/<scenario name>)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override one scenario key by dotted path, validated like the file; repeatable")
     p.add_argument("--timeout", type=float, default=RECORD_TIMEOUT_S, metavar="S",
                    help=f"how long to wait for every component to come up (default {RECORD_TIMEOUT_S:g} s)")
-    p.add_argument("-q", "--quiet", action="store_true", help="print only the verdict")
 
 
 def _progress(t: float, total: float) -> None:

@@ -23,6 +23,7 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any, Protocol
 
 from voltswarm import wire
 from voltswarm.bus import Bus, BusClosed, BusConfig, BusError, Mailbox, opened
@@ -126,3 +127,24 @@ def serve(work: Callable[[Bus, Stopper], int], args: ShellArgs, name: str) -> in
             return 1
 
     return asyncio.run(main())
+
+
+class Component(Protocol):
+    def run(self) -> int: ...
+
+
+def start(args: ShellArgs, name: str, from_data: Callable[[Any], Any],
+          make: Callable[[Any, Bus, wire.Keys, Stopper, float], Component], label: str | None = None) -> int:
+    """A component's whole life (see the module docstring): fetch its configuration (`from_data` turns the
+    wire data into its typed config), `make` it (it declares and waits for its subscribers), watch the
+    coordinator, announce `alive/<name>`, and run it under `serve`; the exit status."""
+
+    def work(bus: Bus, stopper: Stopper) -> int:
+        keys = wire.Keys(args.run_id)
+        cfg = from_data(fetch_config(bus, keys, name, args.timeout_s).data)
+        component = make(cfg, bus, keys, stopper, args.timeout_s)
+        watch_coordinator(bus, keys, stopper)
+        bus.announce(keys.alive(name))
+        return component.run()
+
+    return serve(work, args, label or name)
