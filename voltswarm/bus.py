@@ -35,6 +35,7 @@ from __future__ import annotations
 import json
 import os
 import queue
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -135,6 +136,15 @@ class Bus:
             raise BusError(f"cannot open a Zenoh session (listen {list(config.listen)}, connect "
                            f"{list(config.connect)}): {exc}") from None
         self._keep: list[Any] = []  # declared entities live as long as the bus
+        self._interrupted = threading.Event()
+
+    def interrupt(self) -> None:
+        """Make the start-up waits (`wait_matched`, `fetch`) give up at once, from any thread, with BusClosed."""
+        self._interrupted.set()
+
+    def _check_interrupted(self) -> None:
+        if self._interrupted.is_set():
+            raise BusClosed("stopped while starting")
 
     def close(self) -> None:
         if not self.session.is_closed():
@@ -167,10 +177,12 @@ class Bus:
         self._keep.append(self.session.declare_subscriber(key, hand_over))
 
     def wait_matched(self, publishers: Sequence[zenoh.Publisher], timeout_s: float) -> list[str]:
-        """Wait until every publisher has a matching subscriber; the keys still unmatched at the timeout."""
+        """Wait until every publisher has a matching subscriber; the keys still unmatched at the timeout
+        (BusClosed if interrupted)."""
         deadline = time.monotonic() + timeout_s
         pending = list(publishers)
         while pending and time.monotonic() < deadline:
+            self._check_interrupted()
             pending = [p for p in pending if not _matching(p)]
             if pending:
                 time.sleep(0.005)
@@ -206,9 +218,11 @@ class Bus:
         self._keep.append(self.session.declare_queryable(key, reply))
 
     def fetch(self, key: str, timeout_s: float) -> bytes:
-        """The first answer to a query on `key`, asking again until one comes or the timeout passes."""
+        """The first answer to a query on `key`, asking again until one comes or the timeout passes (BusClosed if
+        interrupted)."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
+            self._check_interrupted()
             for reply in self.session.get(key, timeout=min(1.0, max(0.05, deadline - time.monotonic()))):
                 if reply.ok is not None:
                     return bytes(reply.ok.payload.to_bytes())

@@ -50,11 +50,22 @@ def shell_args(args: argparse.Namespace) -> ShellArgs:
 
 @dataclass
 class Stopper:
-    """The component's mailboxes, so that a stop request from any thread reaches its loop."""
+    """The component's bus and mailboxes, so that a stop request from any thread reaches it, whether it is
+    still starting (waiting for its configuration or its subscribers) or in its loop."""
 
     boxes: list[Mailbox] = field(default_factory=list)
+    bus: Bus | None = None
+    why: str | None = None
+
+    def attach(self, bus: Bus) -> None:
+        self.bus = bus
+        if self.why is not None:  # the stop came while the session opened
+            bus.interrupt()
 
     def stop(self, why: str) -> None:
+        self.why = why
+        if self.bus is not None:
+            self.bus.interrupt()
         for box in self.boxes:
             with contextlib.suppress(BusClosed):  # closing already: the loop ends with BusClosed
                 box.wake(QUIT, why.encode())
@@ -111,6 +122,7 @@ def serve(work: Callable[[Bus, Stopper], int], args: ShellArgs, name: str) -> in
             loop.add_signal_handler(sig, stopper.stop, signal.Signals(sig).name)
         try:
             with opened(args.bus) as bus:
+                stopper.attach(bus)
                 async with asyncio.TaskGroup() as tg:
                     task = tg.create_task(asyncio.to_thread(work, bus, stopper), name=name)
                 return task.result()

@@ -344,3 +344,25 @@ def test_a_component_with_an_id_the_run_does_not_have_is_told_which_ids_it_has(t
             rec.kill()
             rec.wait()
     assert rec.returncode == 3 and "did not come up within 10 s" in err and "plant" in err, err
+
+
+@pytest.mark.parametrize("component", ["plant", "topology", "agent"])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_component_still_starting_ends_cleanly_on_a_signal(component: str, sig: signal.Signals):
+    """A component waiting for a coordinator that is not there (it would wait 30 s) stops at once on Ctrl-C
+    or SIGTERM, with status 0: the launcher's SIGTERM during a run's start needs no SIGKILL."""
+    args = ["--id", "1"] if component == "agent" else []
+    proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", component, *args, "--run-id",
+                             f"nobody-{os.getpid()}", "--timeout", "30"], stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(3.0)  # past the imports: asking for its configuration
+        assert proc.poll() is None, proc.communicate()
+        t0 = time.monotonic()
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=20)
+        assert proc.returncode == 0 and "Traceback" not in err, err
+        assert time.monotonic() - t0 < 5.0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
