@@ -11,7 +11,8 @@ samples as its link layer delivered them):
 
 1. before `k_activation`, or for a law with no secondary control (droop): nothing; V_n stays at the
    IIDG's set point at the start;
-2. at `k_activation` (grid): bumpless switch-on: the reference model starts at the measured
+2. at `k_activation` (grid; in real time the first step from then on that the agent runs): bumpless
+   switch-on: the reference model starts at the measured
    ΔQ/α = (Q − Q0)/α with x2 = 0 (Q0 the IIDG's Q at step 0, the pre-event dispatch), the tracker at the
    present V_n, and a leader's PI integral at that x1;
 3. the leader's reference: on the grid a PI on the pilot voltage (measured at the end of step k − 1),
@@ -159,7 +160,7 @@ class AgentController:
         if not cfg.active(k):
             return st
         x1, x2, tracker = st.x1, st.x2, st.tracker
-        if k == cfg.k_activation and cfg.grid and meas is not None:
+        if tracker is None and cfg.grid and meas is not None:  # the first active step (k_activation in lockstep)
             x1, x2 = share(cfg, st.q0, meas), 0.0
             tracker = activate_tracker(cfg, st.q0, st.vn, meas)
         x1_ref, leader = reference_x1(cfg, k, st.leader, x1, meas)

@@ -15,16 +15,25 @@ model's `topology.channel.Receiver` configured and switched by the topology cont
    measurement, so it travels while the plant integrates (x(0) goes out at step 0, after the first
    measurement); at a trace step, add x(k), ρ, V_n and x1_ref to the recorder's batch.
 
+In real time (`voltswarm.clock`) nothing waits but for the measurement: step k runs when the plant's
+measurement of k comes, on the neighbours' states and link states that are in by then (a state that
+comes after its arrival step is delivered late and counted by the link layer). An agent that fell
+behind takes the newest measurement and skips the steps before it (counted): its controller was frozen
+in them, so their trace rows hold its state. x(k+1) goes out after the set point as in lockstep.
+
 Every message is validated (`voltswarm.wire`); what is malformed, from another version or sender, out of
 range, stale, from the future or duplicated is dropped and counted, and the counts go to the recorder
-with the link layer's counters at the end.
+with the link layer's counters at the end, with the latencies of the measurements and states and the
+process's CPU time (`ProcessReport`).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import sys
+import time
 
 import numpy as np
 
@@ -33,6 +42,8 @@ from voltswarm import shell, wire
 from voltswarm.agents.consensus import DIVERGED
 from voltswarm.agents.controller import AgentController, ControllerState, Measurement
 from voltswarm.bus import Bus, BusError, Topic
+from voltswarm.clock import REALTIME
+from voltswarm.latency import Histogram
 from voltswarm.topology.channel import ChannelPlan, Receiver
 
 
@@ -88,10 +99,15 @@ class Node:
         self.clock = bus.mailbox(keys.meas)  # the plant's measurements of every step, and its stop
         self.box = bus.mailbox(keys.to(me))  # neighbours' states, link commands, the coordinator's bye
         stopper.boxes += [self.clock, self.box]
-        self.sp = bus.publisher(keys.to("plant", "sp", cfg.id))
-        self.out = [bus.publisher(keys.to(wire.component_name("agent", r), "state", cfg.id)) for r in cfg.receivers]
+        self.realtime = cfg.clock == REALTIME
+        topic = Topic.REALTIME if self.realtime else Topic.LOCKSTEP
+        self.name = me
+        self.sp = bus.publisher(keys.to("plant", "sp", cfg.id), topic)
+        self.out = [bus.publisher(keys.to(wire.component_name("agent", r), "state", cfg.id), topic)
+                    for r in cfg.receivers]
         self.tel = bus.publisher(keys.to("recorder", "agent", cfg.id), Topic.TELEMETRY)
-        unmatched = bus.wait_matched([self.sp, *self.out, self.tel], timeout_s)
+        self.proc = bus.publisher(keys.to("recorder", "process", me), Topic.TELEMETRY)
+        unmatched = bus.wait_matched([self.sp, *self.out, self.tel, self.proc], timeout_s)
         if unmatched:
             raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)}: are the plant "
                            "server, the recorder and this agent's neighbours up?")
@@ -103,6 +119,11 @@ class Node:
         self.rejected: dict[str, int] = {}
         self.rows: list[tuple[int, float, float, float, float, float, float]] = []  # trace rows not sent yet
         self.k = 0
+        self.latency = {"meas": Histogram(), "state": Histogram()}
+        self.skipped = 0  # real time: steps this agent fell behind on
+        # how far ahead of this agent a neighbour's state may be: one step in lockstep (x(k+1) is sent during
+        # step k), up to a second in real time (this agent may be the one behind)
+        self.ahead = max(2, math.ceil(1.0 / cfg.controller.dt)) if self.realtime else 1
 
     # -- receiving ----------------------------------------------------------------------------------
 
@@ -110,25 +131,37 @@ class Node:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
 
     def _measurement(self) -> wire.Meas | wire.Tick | wire.Stop:
-        """The plant's message for step k (others are counted and dropped)."""
-        kinds = self.kinds
-        while True:
-            suffix, raw = self.clock.recv()
-            if suffix == shell.QUIT:
-                raise _Quit(raw.decode(errors="replace"))
-            m, why = wire.decode(raw, kinds)
-            if m is None or not isinstance(m, (wire.Meas, wire.Tick, wire.Stop)):
-                self._reject(why or wire.MALFORMED)
-            elif m.k != self.k:
-                self._reject(wire.STALE if m.k < self.k else wire.FUTURE)
-            elif isinstance(m, wire.Meas) and not len(m.q_var) == len(m.v_term_v) == len(m.vn_v) == self.cfg.n_agents:
-                self._reject(wire.MALFORMED)
-            else:
-                return m
+        """The plant's message for step k (others are counted and dropped); in real time the newest one there
+        is, for step k or later."""
+        m = self._plant_message(self.clock.recv())
+        while m is None:
+            m = self._plant_message(self.clock.recv())
+        while self.realtime and not isinstance(m, wire.Stop) and (got := self.clock.try_recv()) is not None:
+            m = self._plant_message(got) or m  # a newer one came meanwhile: this agent is behind
+        return m
+
+    def _plant_message(self, got: tuple[str, bytes]) -> wire.Meas | wire.Tick | wire.Stop | None:
+        suffix, raw = got
+        if suffix == shell.QUIT:
+            raise _Quit(raw.decode(errors="replace"))
+        m, why = wire.decode(raw, self.kinds)
+        if m is None or not isinstance(m, (wire.Meas, wire.Tick, wire.Stop)):
+            self._reject(why or wire.MALFORMED)
+        elif m.k != self.k and not (self.realtime and m.k > self.k):
+            self._reject(wire.STALE if m.k < self.k else wire.FUTURE)
+        elif isinstance(m, wire.Meas) and not len(m.q_var) == len(m.v_term_v) == len(m.vn_v) == self.cfg.n_agents:
+            self._reject(wire.MALFORMED)
+        else:
+            if not isinstance(m, wire.Stop) and m.t_ns:
+                self.latency["meas"].add(time.time_ns() - m.t_ns)
+            return m
+        return None
 
     def _take(self) -> None:
         """One message from the mailbox, validated and filed."""
-        suffix, raw = self.box.recv()
+        self._file(*self.box.recv())
+
+    def _file(self, suffix: str, raw: bytes) -> None:
         kind, _, sender = suffix.partition("/")
         if kind == shell.QUIT:
             raise _Quit(raw.decode(errors="replace"))
@@ -141,13 +174,15 @@ class Node:
             self._reject(wire.UNKNOWN_SENDER)
 
     def _state(self, st: wire.State) -> None:
+        if st.t_ns:
+            self.latency["state"].add(time.time_ns() - st.t_ns)
         if self.link is None:
             self.early.append(st)
             return
         d = self.link.receiver.delay_of(st.agent)
-        if st.k + d < self.k:
+        if st.k + d < self.k and not self.realtime:  # in real time the link layer counts it late
             self._reject(wire.STALE)
-        elif st.k > self.k + 1:
+        elif st.k > self.k + self.ahead:
             self._reject(wire.FUTURE)
         elif not self.link.receiver.receive(st.agent, st.k, (st.x1, st.x2)):
             self._reject(wire.DUPLICATE)
@@ -188,6 +223,7 @@ class Node:
         except _Quit as why:
             with contextlib.suppress(BusError):  # the rows so far still reach the recorder if it is there
                 self._flush(final=False)
+                self._report()
             print(f"agent {self.cfg.id}: stopped at step {self.k} ({why})", file=sys.stderr)
             return 0
 
@@ -204,22 +240,22 @@ class Node:
             k = self.k
             m = self._measurement()
             if isinstance(m, wire.Stop):
+                if st is not None and m.k > k:  # real time: the plant ended steps this agent did not get to
+                    k = self._skip(k, m.k, st)
                 self._finish(k, st)
                 shell.linger(self.box)
                 return 0
             meas = Measurement(m.q_var[i], m.v_term_v[i], m.vn_v[i], m.v_pilot_pu) if isinstance(m, wire.Meas) else None
             if st is None:  # the first step: x(k) comes from the measurement; later ones were sent ahead
                 st = ctrl.start(meas)
-                if k % c == 0:
-                    self._send_state(k, st)
-            if link.horizon <= k or (k % c in due and rx.awaited(k)):
-                while not self._ready(k):
-                    self._take()
+                if m.k % c == 0:
+                    self._send_state(m.k, st)
+            k = self._gather(k, m.k, st, due)
             samples, weights = rx.take(k, link.at(k))
             new = ctrl.step(st, k, samples, weights, meas)
             x1, x2 = new.x1, new.x2
             bad = not (-DIVERGED <= x1 <= DIVERGED and -DIVERGED <= x2 <= DIVERGED)  # nan fails too
-            sp(encode(wire.SetPoint(me, k, new.vn if grid else 0.0, bad)))
+            sp(encode(wire.SetPoint(me, k, new.vn if grid else 0.0, bad, time.time_ns())))
             if (k + 1) % c == 0:  # x(k+1) is known now: on its way while the plant integrates
                 self._send_state(k + 1, new)
             if k % every == 0:
@@ -227,8 +263,36 @@ class Node:
             st = new
             self.k = k + 1
 
+    def _gather(self, k: int, k_meas: int, st: ControllerState, due: set[int]) -> int:
+        """What step k needs besides the measurement (of step k_meas); the step to run. Lockstep: wait for every
+        neighbour's message due at k and the link states of k. Real time: take what is in, and if the
+        measurement is of a later step (this agent fell behind), skip to it."""
+        link = self.link
+        assert link is not None
+        if self.realtime:
+            while (got := self.box.try_recv()) is not None:
+                self._file(*got)
+            return self._skip(k, k_meas, st) if k_meas > k else k
+        if link.horizon <= k or (k % link.plan.comm_period in due and link.receiver.awaited(k)):
+            while not self._ready(k):
+                self._take()
+        return k
+
+    def _skip(self, k: int, to: int, st: ControllerState) -> int:
+        """Real time: the steps k..to−1 this agent fell behind on: the link layer goes through them, the
+        controller was frozen in them (their trace rows hold its state); the step to run now (to)."""
+        assert self.link is not None
+        rx, link = self.link.receiver, self.link
+        for j in range(k, to):
+            rx.take(j, link.at(j))
+            if j % self.cfg.trace_every == 0:
+                self._telemetry(j, st, final=False)
+        self.skipped += to - k
+        self.k = to
+        return to
+
     def _send_state(self, k: int, st: ControllerState) -> None:
-        data = wire.encode(wire.State(self.cfg.id, k, st.x1, st.x2))
+        data = wire.encode(wire.State(self.cfg.id, k, st.x1, st.x2, time.time_ns()))
         for p in self.out:
             p.put(data)
 
@@ -244,7 +308,11 @@ class Node:
             self.rows = []
             self.tel.put(wire.encode(wire.AgentTelemetry(self.cfg.id, ks, x1, x2, rho, u, vn, x1_ref, final)))
 
+    def _report(self) -> None:
+        self.proc.put(shell.process_report(self.name, self.latency, {self.cfg.id: self.skipped}, {}))
+
     def _finish(self, k_done: int, st: ControllerState | None) -> None:
+        self._report()
         if st is not None:
             self._telemetry(k_done, st, final=True)
         c = self.link.receiver.counters if self.link is not None else None

@@ -4,15 +4,22 @@
 
 A thin shell around `plant.simulator.Plant`. Once the coordinator says go, step k is: publish each
 agent's local measurement of step k (its IIDG's filtered Q, terminal voltage and held V_n, and the
-pilot voltage, in one message to every agent; without a plant, a `Tick`), wait for every agent's set point of step k,
-hold them for one control period (zero-order hold) and integrate, and report the plant to the
-recorder at the trace period. Grid events are part of the plant model and happen at their times.
+pilot voltage, in one message to every agent; without a plant, a `Tick`), take every agent's set point
+of step k, hold them for one control period (zero-order hold) and integrate, and report the plant to
+the recorder at the trace period. Grid events are part of the plant model and happen at their times.
+
+The clock (`voltswarm.clock`) decides when a step begins and how long set points are awaited: in
+lockstep, step k begins when every set point of step k − 1 is in; in real time, at t0 + k·dt, and the
+set points are taken until the step's deadline. An agent whose set point is not in by then misses the
+deadline (counted per agent): its IIDG keeps the V_n it had; a set point that comes later is late
+(counted, not used).
 The run ends after the last step, when an agent reports a diverged state (after that step), or at the
 next step after the coordinator's `Halt`: then every agent and the recorder get `Stop`.
 
 Set points are validated (`voltswarm.wire`); besides their shape, one must come from the agent its
 key names, be for the current step (else stale or future), be the first for that step (else
-duplicate), and lie within the agent's V_n limits. Rejections are counted and reported at the end.
+duplicate), and lie within the agent's V_n limits. Rejections are counted and reported at the end,
+with the deadline misses, the latencies of the set points and the process's CPU time (`ProcessReport`).
 """
 
 from __future__ import annotations
@@ -20,12 +27,15 @@ from __future__ import annotations
 import argparse
 import contextlib
 import sys
+import time
 
 import numpy as np
 
 from voltswarm import component_config as cc
 from voltswarm import shell, wire
-from voltswarm.bus import Bus, BusError, Topic
+from voltswarm.bus import Bus, BusClosed, BusError, Topic
+from voltswarm.clock import REALTIME, DeadlineTimer, Pacer, precise_sleeps
+from voltswarm.latency import Histogram
 from voltswarm.plant import model as mdl
 from voltswarm.plant.simulator import Measurements, Plant
 
@@ -42,13 +52,16 @@ class Server:
         self.cfg = cfg
         self.plant = Plant(cfg.case, events=cfg.events) if cfg.case is not None else None
         self.ids = [a.id for a in cfg.agents]
-        self.box = bus.mailbox(keys.to("plant"))  # set points, the coordinator's go / halt / bye
+        self.realtime = cfg.clock == REALTIME
+        self.box = bus.mailbox(keys.to("plant"))  # set points, the coordinator's go / halt / bye, deadlines
         stopper.boxes.append(self.box)
-        self.meas = bus.publisher(keys.meas)
+        topic = Topic.REALTIME if self.realtime else Topic.LOCKSTEP
+        self.meas = bus.publisher(keys.meas, topic)
         self.tel = bus.publisher(keys.to("recorder", "plant"), Topic.TELEMETRY)
+        self.proc = bus.publisher(keys.to("recorder", "process", "plant"), Topic.TELEMETRY)
         self.clock = bus.publisher(keys.to("topology", "clock"))
         self.ends = [bus.publisher(keys.to(c, "end")) for c in ("recorder", "topology")]
-        unmatched = bus.wait_matched([self.meas, self.tel, self.clock, *self.ends], timeout_s)
+        unmatched = bus.wait_matched([self.meas, self.tel, self.proc, self.clock, *self.ends], timeout_s)
         if unmatched:
             raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)}: are the agents, "
                            "the topology controller and the recorder up?")
@@ -62,16 +75,26 @@ class Server:
         self.vn: dict[str, float] = {}
         self.rows: list[tuple[int, list[float], float, list[bool]]] = []  # trace rows not sent yet
         self.flagged = False
-
+        self.latency = Histogram()  # of the set points
+        self.misses = dict.fromkeys(self.ids, 0)  # deadline misses per agent (real time)
+        self.late = dict.fromkeys(self.ids, 0)  # set points that came after their step was over (real time)
+        self.pacer: Pacer | None = None  # real time: when steps begin and end
+        self.collecting = -1  # real time: the step whose set points are awaited, -1 between
+        self.passed = False  # the deadline of that step has passed
     def _reject(self, reason: str) -> None:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
 
     def _take(self) -> None:
-        suffix, raw = self.box.recv()
+        self._file(*self.box.recv())
+
+    def _file(self, suffix: str, raw: bytes) -> None:
         kind, _, agent = suffix.partition("/")
         if kind == shell.QUIT:
             raise _Quit(raw.decode(errors="replace"))
-        if kind == "ctl":
+        if kind == "deadline":
+            if raw.isdigit() and int(raw) >= self.k:
+                self.passed = True
+        elif kind == "ctl":
             m, why = wire.decode(raw, (wire.Go, wire.Halt))
             if m is None:
                 self._reject(why or wire.MALFORMED)
@@ -88,6 +111,8 @@ class Server:
         sp, why = wire.decode(raw, wire.SetPoint, sender=agent)
         if sp is None:
             self._reject(why or wire.MALFORMED)
+        elif sp.k < self.k and self.realtime:  # came after its step was over
+            self.late[agent] += 1
         elif sp.k != self.k:
             self._reject(wire.STALE if sp.k < self.k else wire.FUTURE)
         elif agent in self.vn:
@@ -97,14 +122,17 @@ class Server:
         else:
             self.vn[agent] = sp.vn_v
             self.flagged = self.flagged or sp.diverged
+            if sp.t_ns:
+                self.latency.add(time.time_ns() - sp.t_ns)
 
     def _publish_meas(self, k: int, m: Measurements | None) -> None:
         if m is None or self.plant is None:
-            self.meas.put(wire.encode(wire.Tick(k)))
+            self.meas.put(wire.encode(wire.Tick(k, time.time_ns())))
             return
         cols = self.cols
         q, vt = m.iidg[cols][:, self.meas_cols].T.tolist()
-        self.meas.put(wire.encode(wire.Meas(k, q, vt, self.plant.u[cols, 0].tolist(), m.v_pilot_pu)))
+        vn = self.plant.u[cols, 0].tolist()
+        self.meas.put(wire.encode(wire.Meas(k, q, vt, vn, m.v_pilot_pu, time.time_ns())))
 
     def _telemetry(self, k: int, m: Measurements | None, final: bool) -> None:
         """Add trace row k (none without a plant) and send the rows when a batch is full or at the end."""
@@ -132,10 +160,54 @@ class Server:
         except _Quit as why:
             with contextlib.suppress(BusError):  # the rows so far still reach the recorder if it is there
                 self._flush(final=False)
+                self._report()
             print(f"plant: stopped at step {self.k} ({why})", file=sys.stderr)
         return 0
 
+    def _report(self) -> None:
+        self.proc.put(shell.process_report("plant", {"sp": self.latency}, self.misses, self.late))
+
+    def _collect(self, k: int) -> None:
+        """Take the set points of step k: in lockstep all of them, in real time those in by its deadline."""
+        n = len(self.ids)
+        if not self.realtime:
+            while len(self.vn) < n:
+                self._take()
+            return
+        assert self.pacer is not None
+        self.passed = False
+        self.collecting = k  # first: the deadline timer fires from now on (see clock.DeadlineTimer)
+        if time.monotonic() >= self.pacer.deadline(k):  # this step began too late to wait for anything
+            self.passed = True
+        while len(self.vn) < n and not self.passed and self.halt is None:
+            self._take()
+        self.collecting = -1
+        while len(self.vn) < n and (got := self.box.try_recv()) is not None:  # what came with the deadline
+            self._file(*got)
+        for a in self.ids:
+            if a not in self.vn:
+                self.misses[a] += 1
+
     def _loop(self, m: Measurements | None) -> str:
+        cfg = self.cfg
+        reason = "end"
+        timer = None
+        if self.realtime:
+            precise_sleeps()
+            self.pacer = Pacer(cfg.dt)
+            timer = DeadlineTimer(self.pacer, lambda: self.k, lambda k: self.collecting == k, self._deadline)
+        try:
+            reason = self._steps(m)
+        finally:
+            if timer is not None:
+                timer.stop()
+        return reason
+
+    def _deadline(self, k: int) -> None:
+        with contextlib.suppress(BusClosed):  # closing: the loop ends by itself
+            self.box.wake("deadline", str(k).encode())
+
+    def _steps(self, m: Measurements | None) -> str:
         cfg = self.cfg
         reason = "end"
         while self.k < cfg.n_steps:
@@ -143,16 +215,19 @@ class Server:
                 reason = "interrupted"
                 break
             k = self.k
+            if self.pacer is not None:
+                self.pacer.wait_start(k)
             self._publish_meas(k, m)  # the agents wait for this: everything else comes after it
             if m is not None and k % cfg.trace_every == 0 and k > 0:
                 self._telemetry(k, m, final=False)
             if k % cfg.clock_every == 0:
                 self.clock.put(wire.encode(wire.Clock(k)))
-            while len(self.vn) < len(self.ids):
-                self._take()
+            self._collect(k)
             if self.plant is not None:
-                v = self.plant.u[:, 0].copy()
-                v[self.cols] = [self.vn[a] for a in self.ids]
+                v = self.plant.u[:, 0].copy()  # an agent that missed the deadline: its V_n is held
+                for a, col in zip(self.ids, self.cols.tolist(), strict=True):
+                    if a in self.vn:
+                        v[col] = self.vn[a]
                 m = self.plant.advance(cfg.dt, v_n=v)
             self.vn.clear()
             self.k = k + 1
@@ -162,6 +237,7 @@ class Server:
         data = wire.encode(wire.Stop(self.k, reason))
         for p in (self.meas, *self.ends):
             p.put(data)
+        self._report()
         self._telemetry(self.k, m, final=True)
         return reason
 

@@ -214,6 +214,14 @@ class ChannelPlan:
         u = draws.uniform(self.key, draws.NOISE, draws.pair(np.minimum(sender, receiver), np.maximum(sender, receiver)), k)
         return 1.0 + self.noise * (2.0 * u - 1.0)
 
+    def weight_one(self, sender: int, receiver: int, k: int) -> float:
+        """`weights` of one link (agent indices), in pure Python: the same value."""
+        if self.noise <= 0.0:
+            return 1.0
+        lo, hi = min(sender, receiver), max(sender, receiver)
+        u = draws.uniform_one(self.key, draws.NOISE, (lo << 32) | hi, k)
+        return 1.0 + self.noise * (2.0 * u - 1.0)
+
 
 _A = TypeVar("_A", bound=NDArray[Any])
 
@@ -406,6 +414,7 @@ class Receiver:
         self._me = links.agent(agent)
         self.links = links.incoming(self._me)
         self._snd = links.sender[self.links]
+        self._snd_l = [int(j) for j in self._snd]
         self.senders = tuple(links.ids[j] for j in self._snd)
         self._pos = {a: p for p, a in enumerate(self.senders)}
         self._delay = plan.delay_steps[self.links]
@@ -508,11 +517,11 @@ class Receiver:
                 self._deliver(k, due, ua.tolist())
                 self._w = None
         self._k = k
-        if self.plan.noise > 0.0:
-            act = ua & self._ever
+        if self.plan.noise > 0.0:  # one draw per live link, in Python (numpy costs more on so few)
             w = np.zeros(m)
-            idx = np.flatnonzero(act)
-            w[idx] = self.plan.weights(self._snd[idx], np.full(idx.size, self._me), k)
+            weight, me = self.plan.weight_one, self._me
+            for p in np.flatnonzero(ua & self._ever).tolist():
+                w[p] = weight(self._snd_l[p], me, k)
             self._w, self._lists = w, None
             return ua, w
         up_key = ua.tobytes()

@@ -62,7 +62,8 @@ class Controller:
         stopper.boxes.append(self.box)
         self.pubs = [bus.publisher(keys.to(wire.component_name("agent", a), "links")) for a in cfg.ids]
         self.report = bus.publisher(keys.to("recorder", "topology"), Topic.TELEMETRY)
-        unmatched = bus.wait_matched([*self.pubs, self.report], timeout_s)
+        self.proc = bus.publisher(keys.to("recorder", "process", "topology"), Topic.TELEMETRY)
+        unmatched = bus.wait_matched([*self.pubs, self.report, self.proc], timeout_s)
         if unmatched:
             raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)}: are the agents up?")
         self.horizon = 0
@@ -93,6 +94,7 @@ class Controller:
                 if m is None:
                     self.rejected[why or wire.MALFORMED] = self.rejected.get(why or wire.MALFORMED, 0) + 1
                 elif isinstance(m, wire.Stop):
+                    self.proc.put(shell.process_report("topology", {}, {}, {}))
                     self.report.put(wire.encode(wire.TopologyReport(dict(self.rejected))))
                     shell.linger(self.box)
                     return 0

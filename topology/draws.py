@@ -83,6 +83,24 @@ def uniform(key: int, stream: int, *counters: ArrayLike) -> NDArray[np.float64]:
     return (h >> _S11).astype(np.float64) * (1.0 / 9007199254740992.0)
 
 
+def _mix1(z: int) -> int:
+    """`_mix` on one Python int (the same bits)."""
+    z ^= z >> 30
+    z = (z * 0xBF58476D1CE4E5B9) & MASK64
+    z ^= z >> 27
+    z = (z * 0x94D049BB133111EB) & MASK64
+    return z ^ (z >> 31)
+
+
+def uniform_one(key: int, stream: int, *counters: int) -> float:
+    """`uniform` for one set of integer counters, in pure Python: the same bits, at a few µs instead of the
+    tens that numpy's per-call overhead costs on one element (an agent's per-step path)."""
+    h = _mix1((key ^ ((stream * _GOLDEN) & MASK64)) & MASK64)
+    for c in counters:
+        h = _mix1(((h + _GOLDEN) & MASK64) ^ (c & MASK64))
+    return (h >> 11) * (1.0 / 9007199254740992.0)
+
+
 def integers(key: int, stream: int, lo: int, hi: int, *counters: ArrayLike) -> NDArray[np.int64]:
     """Uniform integers in [lo, hi] (both included), one per element of the broadcast of `counters`."""
     if hi < lo:

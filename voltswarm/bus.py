@@ -26,6 +26,9 @@ Per topic, how a publisher sends (`Topic`):
 - LOCKSTEP (meas, set points, states, links, control): congestion control BLOCK, reliable, express. In
   lockstep every message is awaited by someone, so one dropped message would stop the swarm; BLOCK
   turns overload into back-pressure instead of loss, express sends at once instead of batching.
+- REALTIME (meas, set points, states in real time): congestion control DROP, reliable, express. Nobody
+  waits for a message: one that comes too late is worth nothing, and a peer that stops reading (a hung
+  agent) must not stall its senders; the receivers count what they miss.
 - TELEMETRY (to the recorder): BLOCK and reliable (every trace row must arrive), not express (batching
   is fine, nobody waits for it).
 """
@@ -54,6 +57,7 @@ RUNTIME = "(rx: (worker_threads: 1), acc: (handover: rx), net: (handover: rx))" 
 
 class Topic(Enum):
     LOCKSTEP = (zenoh.CongestionControl.BLOCK, zenoh.Reliability.RELIABLE, True)
+    REALTIME = (zenoh.CongestionControl.DROP, zenoh.Reliability.RELIABLE, True)
     TELEMETRY = (zenoh.CongestionControl.BLOCK, zenoh.Reliability.RELIABLE, False)
 
 
@@ -103,16 +107,21 @@ class Mailbox:
             raise BusClosed(str(exc)) from None
         return str(sample.key_expr)[self._cut:], sample.payload.to_bytes()
 
+    def try_recv(self) -> tuple[str, bytes] | None:
+        """The next message if one is there, else None (never blocks)."""
+        try:
+            sample = self._sub.try_recv()
+        except zenoh.ZError as exc:
+            raise BusClosed(str(exc)) from None
+        return None if sample is None else (str(sample.key_expr)[self._cut:], sample.payload.to_bytes())
+
     def poll(self, timeout_s: float) -> tuple[str, bytes] | None:
         """The next message within timeout_s, else None (polls every millisecond: for the end of a run only)."""
         deadline = time.monotonic() + timeout_s
         while True:
-            try:
-                sample = self._sub.try_recv()
-            except zenoh.ZError as exc:
-                raise BusClosed(str(exc)) from None
-            if sample is not None:
-                return str(sample.key_expr)[self._cut:], sample.payload.to_bytes()
+            got = self.try_recv()
+            if got is not None:
+                return got
             if time.monotonic() >= deadline:
                 return None
             time.sleep(0.001)

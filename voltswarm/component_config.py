@@ -18,6 +18,7 @@ from voltswarm.agents.controller import ControllerConfig
 from voltswarm.agents.laws import LAWS, Law
 from voltswarm.agents.leader import LeaderPI, ReferenceProfile
 from voltswarm.agents.realization import TrackerConfig
+from voltswarm.clock import CLOCKS
 from voltswarm.plant.case import Case, case_from_dict, case_to_dict
 from voltswarm.plant.events import GridEvent, IidgTrip, LineSwitch, LoadStep
 from voltswarm.topology import schedule as sch
@@ -52,6 +53,7 @@ class PlantServerConfig:
     agents: tuple[PlantAgent, ...]
     case: Case | None
     events: tuple[GridEvent, ...]
+    clock: str = "lockstep"  # or realtime (`voltswarm.clock`)
 
 
 @dataclass(frozen=True)
@@ -70,6 +72,7 @@ class AgentNodeConfig:
     trace_batch: int
     n_steps: int
     grid: bool
+    clock: str = "lockstep"
 
 
 @dataclass(frozen=True)
@@ -128,12 +131,12 @@ def to_data(cfg: PlantServerConfig | AgentNodeConfig | TopologyConfig) -> Data:
         return {"dt": cfg.dt, "n_steps": cfg.n_steps, "trace_every": cfg.trace_every,
                 "trace_batch": cfg.trace_batch, "clock_every": cfg.clock_every, "agents": _plain(cfg.agents),
                 "case": case_to_dict(cfg.case) if cfg.case else None,
-                "events": [_event(e) for e in cfg.events]}
+                "events": [_event(e) for e in cfg.events], "clock": cfg.clock}
     if isinstance(cfg, AgentNodeConfig):
         return {"id": cfg.id, "index": cfg.index, "n_agents": cfg.n_agents, "controller": controller_data(cfg.controller),
                 "senders": list(cfg.senders),
                 "receivers": list(cfg.receivers), "trace_every": cfg.trace_every,
-                "trace_batch": cfg.trace_batch, "n_steps": cfg.n_steps, "grid": cfg.grid}
+                "trace_batch": cfg.trace_batch, "n_steps": cfg.n_steps, "grid": cfg.grid, "clock": cfg.clock}
     return {"ids": list(cfg.ids), "edges": [list(e) for e in cfg.edges], "events": [_event(e) for e in cfg.events],
             "dt": cfg.dt, "n_steps": cfg.n_steps, "seed": cfg.seed, "channel": channel_data(cfg.channel),
             "window": cfg.window}
@@ -157,6 +160,12 @@ def _args(d: Data) -> Data:
             v = tuple(tuple(x) for x in v)
         out[k] = v
     return out
+
+
+def _clock(v: Any) -> str:
+    if v not in CLOCKS:
+        raise ValueError(f"clock {v!r}: expected one of {', '.join(CLOCKS)}")
+    return str(v)
 
 
 def law_from_data(d: Data) -> Law:
@@ -185,14 +194,16 @@ def plant_from_data(d: Data) -> PlantServerConfig:
         trace_batch=int(d["trace_batch"]), clock_every=int(d["clock_every"]),
         agents=tuple(PlantAgent(**a) for a in d["agents"]),
         case=case_from_dict(d["case"], source="the coordinator's configuration") if d["case"] else None,
-        events=tuple(_GRID_EVENTS[e["type"]](**{k: v for k, v in e.items() if k != "type"}) for e in d["events"]))
+        events=tuple(_GRID_EVENTS[e["type"]](**{k: v for k, v in e.items() if k != "type"}) for e in d["events"]),
+        clock=_clock(d["clock"]))
 
 
 def agent_from_data(d: Data) -> AgentNodeConfig:
     return AgentNodeConfig(id=d["id"], index=int(d["index"]), n_agents=int(d["n_agents"]),
                            controller=controller_from_data(d["controller"]), senders=tuple(d["senders"]),
                            receivers=tuple(d["receivers"]), trace_every=int(d["trace_every"]),
-                           trace_batch=int(d["trace_batch"]), n_steps=int(d["n_steps"]), grid=bool(d["grid"]))
+                           trace_batch=int(d["trace_batch"]), n_steps=int(d["n_steps"]), grid=bool(d["grid"]),
+                           clock=_clock(d["clock"]))
 
 
 def topology_from_data(d: Data) -> TopologyConfig:

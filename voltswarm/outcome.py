@@ -48,7 +48,7 @@ def head(plan: RunPlan, engine: str, clock: str) -> Summary:
     return Summary(scenario=plan.scenario, source=plan.source, engine=engine, clock=clock, seed=plan.seed,
                    law=plan.law.name, sim_s=0.0, planned_s=plan.planned_s, wall_s=0.0, startup_s=0.0, completed=False,
                    stop="running",
-                   error=None, metrics=empty, agents={}, expect=(), comm=CommSummary(0, 0, 0, 0, {}),
+                   error=None, metrics=empty, agents={}, expect=(), comm=CommSummary(0, 0, 0, 0, {}), timing=None,
                    warnings=plan.warnings)
 
 

@@ -43,14 +43,15 @@ def _scenario_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"override one scenario key by dotted path, validated like the file (e.g. {EXAMPLE} on "
                    "paper-s2, which still passes); repeatable")
     p.add_argument("-q", "--quiet", action="store_true", help="print only the verdict")
+    p.add_argument("--clock", choices=CLOCKS, default="lockstep",
+                   help="lockstep: simulated time, as fast as the computer allows, deterministic; realtime (swarm): "
+                   "paced to the wall clock, each set point due before the next control step begins")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     _scenario_arguments(p)
     p.add_argument("--engine", choices=sorted(ENGINES), default="swarm",
                    help="; ".join(f"{e.name}: {e.help}" for e in ENGINES.values()))
-    p.add_argument("--clock", choices=CLOCKS, default="lockstep",
-                   help="lockstep: simulated time, as fast as the computer allows")
     p.add_argument("--viz", choices=["none"], default="none", help="none: no dashboard (the only choice so far)")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help=f"swarm: how long the processes may take to come up (default {STARTUP_TIMEOUT_S:g} s)")
@@ -108,7 +109,8 @@ def record_main(args: argparse.Namespace) -> int:
             print(f"recording run {args.run_id} of {plan.scenario}: waiting up to {args.timeout:g} s for the plant, "
                   f"the topology controller and agents {', '.join(plan.ids)} to connect to {', '.join(listen)}",
                   file=sys.stderr)
-        return swarm.record(plan, sinks, control, run_id=args.run_id, listen=listen, startup_timeout_s=args.timeout)
+        return swarm.record(plan, sinks, control, run_id=args.run_id, listen=listen, startup_timeout_s=args.timeout,
+                            clock=args.clock)
 
     return _main(args, engine)
 
@@ -120,6 +122,9 @@ def _engine_of(args: argparse.Namespace) -> Engine:
     timeout = STARTUP_TIMEOUT_S if args.timeout is None else args.timeout
     if args.timeout is not None and (args.engine != "swarm" or not args.timeout > 0):
         raise InputError("--timeout", "is for the swarm engine (--engine swarm) and must be > 0 s")
+    if args.clock not in ENGINES[args.engine].clocks:
+        raise InputError("--clock", f"{args.clock}: the {args.engine} engine has only "
+                         f"{', '.join(ENGINES[args.engine].clocks)}; the swarm engine (--engine swarm) runs in real time")
 
     def engine(plan: RunPlan, sinks: list[Sink], control: RunControl) -> Summary:
         if args.engine == "swarm":

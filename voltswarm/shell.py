@@ -27,9 +27,11 @@ from typing import Any, Protocol
 
 from voltswarm import wire
 from voltswarm.bus import Bus, BusClosed, BusConfig, BusError, Mailbox, opened
+from voltswarm.latency import Histogram
 
 QUIT = "quit"
 LINGER_S = 10.0
+STARTED = time.monotonic()  # about when this process started (the shell is imported first)
 
 
 @dataclass(frozen=True)
@@ -96,6 +98,12 @@ def watch_coordinator(bus: Bus, keys: wire.Keys, stopper: Stopper) -> None:
             stopper.stop("the coordinator is gone")
 
     bus.watch(keys.alive("coordinator"), changed)
+
+
+def process_report(name: str, latency: dict[str, Histogram], misses: dict[str, int], late: dict[str, int]) -> bytes:
+    """This process's `ProcessReport`: its CPU time and wall time so far, and what its loop counted."""
+    return wire.encode(wire.ProcessReport(name, time.process_time(), time.monotonic() - STARTED,
+                                          {t: h.counts for t, h in latency.items()}, misses, late))
 
 
 def linger(box: Mailbox) -> None:

@@ -92,6 +92,37 @@ class CommSummary:
 
 
 @dataclass(frozen=True)
+class LatencySummary:
+    """The latencies of one topic's messages, send to receive (wall clock; across hosts it includes their
+    clock offset), read from a histogram to within ±6 %."""
+
+    n: int = doc("messages timed")
+    median_us: float | None = doc("median (null if none)", "µs")
+    p99_us: float | None = doc("99th percentile", "µs")
+    max_us: float | None = doc("largest", "µs")
+
+
+@dataclass(frozen=True)
+class TimingSummary:
+    """How the swarm kept time (swarm engine; null for the in-process engine)."""
+
+    steps: int = doc("control steps the plant server did")
+    deadline_misses: int = doc("control steps of an agent whose set point was not at the plant server by the "
+                               "step's deadline (when the next step begins); the IIDG kept its V_n. Real time "
+                               "only: in lockstep nothing can miss")
+    deadline_miss_pct: float = doc("deadline_misses / (steps × agents) · 100", "%")
+    misses_by_agent: dict[str, int] = doc("the same per agent id")
+    late_setpoints: int = doc("set points that came after their deadline (not used)")
+    skipped_steps: dict[str, int] = doc("per agent id: steps it fell behind on (real time: it took a newer "
+                                        "measurement; its controller was frozen in them)")
+    late_states: int = doc("neighbour states that came after their arrival step (real time; delivered late)")
+    latency_us: dict[str, LatencySummary] = doc("per topic: meas (plant → agents), sp (agent → plant), state "
+                                                "(agent → agent)")
+    cpu_share: dict[str, float] = doc("per component (plant, topology, agent-<id>): CPU time of its process over "
+                                      "its wall time (1 = one core)")
+
+
+@dataclass(frozen=True)
 class Summary:
     """summary.json."""
 
@@ -113,6 +144,7 @@ class Summary:
     agents: dict[str, AgentSummary] = doc("per agent id (below)")
     expect: tuple[ExpectResult, ...] = doc("each expectation (below)")
     comm: CommSummary = doc("packet counts (below)")
+    timing: TimingSummary | None = doc("swarm: deadlines, latencies and CPU (below); null for the in-process engine")
     warnings: tuple[str, ...] = doc("problems of the configuration that did not stop the run (e.g. ρ(0) above the cap)")
 
     @property

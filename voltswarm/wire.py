@@ -20,6 +20,7 @@ names the sender where there is one, and the message must agree. Who publishes w
     to/recorder/agent/<agent>     agent → recorder      AgentTelemetry at the trace period and at the end, AgentReport
     to/recorder/plant             plant → recorder      PlantTelemetry at the trace period and at the end
     to/recorder/topology          topology → recorder   TopologyReport at the end
+    to/recorder/process/<name>    every component       ProcessReport at the end (CPU, latencies, deadline misses)
     to/recorder/end, to/topology/end   plant            Stop
     to/topology/clock             plant → topology      Clock, every so many steps
     to/plant/ctl                  coordinator → plant   Go, Halt;  to/<component>/ctl: Bye, everyone may leave
@@ -36,7 +37,7 @@ from typing import Any, NamedTuple, TypeVar
 
 import msgpack
 
-VERSION = 1
+VERSION = 2
 
 # rejection reasons (stable strings: they are the keys of summary.json comm.rejected_by)
 MALFORMED = "malformed"
@@ -62,6 +63,7 @@ ID = ("id",)
 TEXT = ("text",)
 FLAG = ("flag",)
 COUNT = ("count",)
+NS = ("ns",)  # a wall-clock time in integer nanoseconds since the Unix epoch (time.time_ns())
 
 
 def real(lo: float, hi: float, finite: bool = True) -> tuple[Any, ...]:
@@ -89,21 +91,24 @@ LOOSES = reals(-math.inf, math.inf, finite=False)
 
 
 class Tick(NamedTuple):
-    """The plant's clock for a plant without measurements (double integrator): do step k."""
+    """The plant's clock for a plant without measurements (double integrator): do step k (sent at t_ns)."""
 
     k: int
+    t_ns: int = 0
 
 
 class Meas(NamedTuple):
     """The agents' local measurements at the start of step k, one entry per agent in the run's order: their
     IIDGs' filtered Q (var), terminal voltages (V) and held V_n (V); and the pilot-bus voltage (pu), which
-    only the leaders use. One message for all (one publication per step instead of one per agent)."""
+    only the leaders use. One message for all (one publication per step instead of one per agent). t_ns:
+    when it was sent (wall clock, ns), for the receivers' latency figures."""
 
     k: int
     q_var: list[float]
     v_term_v: list[float]
     vn_v: list[float]
     v_pilot_pu: float
+    t_ns: int = 0
 
 
 class Stop(NamedTuple):
@@ -114,21 +119,24 @@ class Stop(NamedTuple):
 
 
 class SetPoint(NamedTuple):
-    """An agent's answer to step k: its V_n (V; 0 on the double integrator) and whether its new state diverged."""
+    """An agent's answer to step k: its V_n (V; 0 on the double integrator) and whether its new state diverged
+    (sent at t_ns)."""
 
     agent: str
     k: int
     vn_v: float
     diverged: bool
+    t_ns: int = 0
 
 
 class State(NamedTuple):
-    """An agent's reference-model state x(k) = [x1 pu, x2 pu/s], sent to one neighbour."""
+    """An agent's reference-model state x(k) = [x1 pu, x2 pu/s], sent to one neighbour at t_ns."""
 
     agent: str
     k: int
     x1: float
     x2: float
+    t_ns: int = 0
 
 
 class AgentTelemetry(NamedTuple):
@@ -172,6 +180,22 @@ class PlantTelemetry(NamedTuple):
     alive: list[bool]
     final: bool
     rejected: dict[str, int]
+
+
+class ProcessReport(NamedTuple):
+    """What a component (plant, topology, agent-<id>) measured of itself, at its end: the CPU time of its
+    process (s) and the wall time since its start (s); the latencies of the messages it received, per
+    topic (meas, sp, state), as `voltswarm.latency` histograms; `misses` {agent: count}: the plant
+    server's deadline misses (set points that were not in at the deadline), an agent's skipped
+    measurements (steps it fell behind on) under its own id; `late` {agent: count}: set points or
+    measurements that came after their step was over."""
+
+    component: str
+    cpu_s: float
+    wall_s: float
+    latency: dict[str, list[int]]
+    misses: dict[str, int]
+    late: dict[str, int]
 
 
 class TopologyReport(NamedTuple):
@@ -221,19 +245,21 @@ class Config(NamedTuple):
     data: dict[str, Any]
 
 
-Message = (Tick | Meas | Stop | SetPoint | State | AgentTelemetry | AgentReport | PlantTelemetry | TopologyReport
+Message = (Tick | Meas | Stop | SetPoint | State | AgentTelemetry | AgentReport | PlantTelemetry | ProcessReport
+           | TopologyReport
            | LinkChanges | LinkPlan | Clock | Go | Halt | Bye | Config)
 
 SCHEMA: dict[type[Any], tuple[str, tuple[tuple[Any, ...], ...]]] = {
     # class: (its name on the wire, its field kinds in order)
-    Tick: ("tick", (STEP,)),
-    Meas: ("meas", (STEP, reals(-1e12, 1e12), reals(0.0, 1e7), reals(0.0, 1e7), PU)),
+    Tick: ("tick", (STEP, NS)),
+    Meas: ("meas", (STEP, reals(-1e12, 1e12), reals(0.0, 1e7), reals(0.0, 1e7), PU, NS)),
     Stop: ("stop", (STEP, TEXT)),
-    SetPoint: ("sp", (ID, STEP, VOLT, FLAG)),
-    State: ("st", (ID, STEP, STATE, STATE)),
+    SetPoint: ("sp", (ID, STEP, VOLT, FLAG, NS)),
+    State: ("st", (ID, STEP, STATE, STATE, NS)),
     AgentTelemetry: ("at", (ID, STEPS, LOOSES, LOOSES, LOOSES, LOOSES, reals(0.0, 1e7), reals(-1e12, 1e12), FLAG)),
     AgentReport: ("ar", (ID, COUNT, COUNT, COUNT, COUNT, COUNT, ANY)),
     PlantTelemetry: ("pt", (STEPS, reals(-1e12, 1e12), reals(0.0, 10.0), flags(), FLAG, ANY)),
+    ProcessReport: ("pr", (TEXT, real(0.0, 1e9), real(0.0, 1e9), ANY, ANY, ANY)),
     TopologyReport: ("tr", (ANY,)),
     LinkChanges: ("lk", (STEP, ANY)),
     LinkPlan: ("lp", (ANY,)),
@@ -341,6 +367,7 @@ def _checker(kind: tuple[Any, ...]) -> Callable[[Any], Any]:
         "text": lambda v: type(v) is str and len(v) <= 200,
         "flag": lambda v: type(v) is bool,
         "count": lambda v: type(v) is int and v >= 0,
+        "ns": lambda v: type(v) is int and 0 <= v < 2**63,
         "any": lambda v: True,
     }[name])
 
@@ -365,6 +392,8 @@ def _validator(cls: type[Any], spec: tuple[tuple[Any, ...], ...]) -> Callable[[l
             body.append(f"    if type({v}) is not str or _name({v}) is None: raise _Bad(MALFORMED)")
         elif kind[0] == "flag":
             body.append(f"    if type({v}) is not bool: raise _Bad(MALFORMED)")
+        elif kind[0] == "ns":
+            body.append(f"    if type({v}) is not int or not 0 <= {v} < 9223372036854775808: raise _Bad(MALFORMED)")
         else:
             body.append(f"    {v} = check{i}({v})")
     names = "".join(f"v{i}, " for i in range(len(spec)))

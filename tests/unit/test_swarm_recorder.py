@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from voltswarm import wire
+from voltswarm import latency, wire
 from voltswarm.engines.swarm.recorder import Recorder
 from voltswarm.metrics import Sample
 from voltswarm.plan import load_plan
@@ -40,6 +40,11 @@ def _report(agent: str) -> bytes:
     return wire.encode(wire.AgentReport(agent, 0, 0, 0, 0, 0, {}))
 
 
+def _proc(component: str, latency: dict[str, list[int]] | None = None, misses: dict[str, int] | None = None,
+          late: dict[str, int] | None = None, cpu_s: float = 1.0, wall_s: float = 4.0) -> bytes:
+    return wire.encode(wire.ProcessReport(component, cpu_s, wall_s, latency or {}, misses or {}, late or {}))
+
+
 @pytest.mark.parametrize("order", list(itertools.permutations(["stop", "final-rows", "reports"])))
 def test_an_interrupted_run_keeps_its_last_row_whatever_order_the_reports_come_in(order):
     """Halted at a step between two trace steps: the agents' final rows, the plant's Stop and the final reports
@@ -56,7 +61,8 @@ def test_an_interrupted_run_keeps_its_last_row_whatever_order_the_reports_come_i
         "final-rows": lambda: [rec.agent(a, _tel(a, [k_stop], True)) for a in plan.ids],
         "reports": lambda: ([rec.agent(a, _report(a)) for a in plan.ids],
                             rec.plant_report(wire.encode(wire.PlantTelemetry([], [], [], [], True, {}))),
-                            rec.topology_report(wire.encode(wire.TopologyReport({})))),
+                            rec.topology_report(wire.encode(wire.TopologyReport({}))),
+                            [rec.process_report(c, _proc(c)) for c in rec.components]),
     }
     for part in order:
         parts[part]()
@@ -72,3 +78,44 @@ def test_a_second_final_row_of_an_emitted_step_is_stale():
         rec.agent(a, _tel(a, [0, plan.trace_every], False))
     rec.agent(plan.ids[0], _tel(plan.ids[0], [plan.trace_every], True))
     assert rec.rejected == {wire.STALE: 1}
+
+
+def test_timing_adds_up_what_the_components_report():
+    """Deadline misses from the plant, skipped steps from each agent, latency histograms merged bin by bin,
+    CPU shares as CPU time over wall time."""
+    plan = load_plan(ROOT / "scenarios/di-ring.toml")
+    rec = Recorder(plan, [Rows()])
+    ids = plan.ids
+    rec.stop(wire.encode(wire.Stop(1000, "end")))
+    one_ms = [0] * latency.N_BINS
+    one_ms[latency.bin_of(1_000_000)] = 3  # three messages of 1 ms
+    rec.process_report("plant", _proc("plant", {"sp": one_ms}, {ids[0]: 10, ids[1]: 0}, {ids[0]: 4}, 2.0, 4.0))
+    ten_us = [0] * latency.N_BINS
+    ten_us[latency.bin_of(10_000)] = 1
+    for a in ids:
+        rec.process_report(f"agent-{a}", _proc(f"agent-{a}", {"meas": ten_us, "sp": one_ms}, {a: 2}))
+    t = rec.timing()
+    assert t.steps == 1000 and t.deadline_misses == 10 and t.late_setpoints == 4
+    assert t.deadline_miss_pct == pytest.approx(100 * 10 / (1000 * len(ids)))
+    assert t.skipped_steps == dict.fromkeys(ids, 2)
+    assert t.latency_us["sp"].n == 3 * (1 + len(ids))
+    assert t.latency_us["sp"].median_us == pytest.approx(1000, rel=0.06)  # the bin's accuracy
+    assert t.latency_us["meas"].p99_us == pytest.approx(10, rel=0.06)
+    assert t.latency_us["state"].n == 0 and t.latency_us["state"].median_us is None
+    assert t.cpu_share["plant"] == pytest.approx(0.5) and t.cpu_share[f"agent-{ids[0]}"] == pytest.approx(0.25)
+
+
+@pytest.mark.parametrize("bad", [
+    ("plant", lambda: _proc("agent-1")),  # a report under another component's key
+    ("plant", lambda: _proc("plant", {"sp": [1, 2, 3]})),  # not a histogram
+    ("plant", lambda: _proc("plant", {"nonsense": [0] * latency.N_BINS})),  # no such topic
+    ("plant", lambda: _proc("plant", misses={"nobody": 1})),  # no such agent
+    ("plant", lambda: _proc("plant", misses={"1": -1})),
+    ("recorder", lambda: _proc("recorder")),  # not a component of the run
+])
+def test_a_bad_process_report_is_rejected(bad):
+    plan = load_plan(ROOT / "scenarios/di-ring.toml")
+    rec = Recorder(plan, [Rows()])
+    name, make = bad
+    rec.process_report(name, make())
+    assert sum(rec.rejected.values()) == 1 and rec.procs == {}

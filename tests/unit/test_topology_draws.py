@@ -58,3 +58,17 @@ def test_broadcasting_shapes() -> None:
 def test_bad_seeds(seed: object) -> None:
     with pytest.raises(ValueError, match="seed must be an integer"):
         draws.seed_key(seed)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2**64 - 1, 12345])
+def test_the_pure_python_draw_has_the_same_bits_as_numpys(seed):
+    """uniform_one is the agent processes' fast path: it must give the in-process engine's numbers exactly."""
+    key = draws.seed_key(seed)
+    rng = np.random.default_rng(seed % 1000)
+    for _ in range(300):
+        a, b = (int(v) for v in rng.integers(0, 2**31, 2))
+        k = int(rng.integers(-5, 2**40))
+        stream = int(rng.integers(0, 12))
+        pair = int(draws.pair(a, b))
+        assert draws.uniform_one(key, stream, pair, k) == float(draws.uniform(key, stream, pair, k))
+        assert draws.uniform_one(key, stream, k) == float(draws.uniform(key, stream, k))

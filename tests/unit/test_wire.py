@@ -49,12 +49,13 @@ KIND_STRATEGIES: dict[str, Callable[[tuple[Any, ...]], st.SearchStrategy[Any]]] 
     "flag": lambda k: st.booleans(),
     "flags": lambda k: st.lists(st.booleans(), max_size=6),
     "count": lambda k: st.integers(0, 2**63 - 1),
+    "ns": lambda k: st.integers(0, 2**63 - 1),
     "any": lambda k: PLAIN,
 }
 
 # for each kind, whether a value has an acceptable Python type at all (the value itself may still be bad)
 RIGHT_TYPE: dict[str, Callable[[Any], bool]] = {
-    "step": lambda v: type(v) is int, "count": lambda v: type(v) is int,
+    "step": lambda v: type(v) is int, "count": lambda v: type(v) is int, "ns": lambda v: type(v) is int,
     "real": lambda v: type(v) in (int, float),
     "steps": lambda v: type(v) is list, "reals": lambda v: type(v) is list, "flags": lambda v: type(v) is list,
     "id": lambda v: type(v) is str, "text": lambda v: type(v) is str,

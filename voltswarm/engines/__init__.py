@@ -44,7 +44,7 @@ class Engine:
 
 
 ENGINES = {e.name: e for e in (
-    Engine("swarm", ("lockstep",), "every agent its own process, with a plant server and a topology controller, "
+    Engine("swarm", ("lockstep", "realtime"), "every agent its own process, with a plant server and a topology controller, "
            "over Zenoh on this host", "voltswarm.engines.swarm"),
     Engine("inprocess", ("lockstep",), "plant, agents and channel stepped in one process: the deterministic "
            "reference", "voltswarm.engines.inprocess"),

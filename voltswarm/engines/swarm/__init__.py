@@ -66,10 +66,10 @@ def run(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str = 
 
 
 def record(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, *, run_id: str, listen: Sequence[str],
-           startup_timeout_s: float) -> Summary:
+           startup_timeout_s: float, clock: str = "lockstep") -> Summary:
     """Coordinate and record a run whose components are started elsewhere (`voltswarm record`): they connect
     to one of the `listen` endpoints with the same run id; the run starts when all have announced themselves."""
-    return _coordinate(plan, sinks, control, "lockstep", run_id, tuple(listen), startup_timeout_s, spawn=False)
+    return _coordinate(plan, sinks, control, clock, run_id, tuple(listen), startup_timeout_s, spawn=False)
 
 
 def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str, run_id: str,
@@ -85,7 +85,7 @@ def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock
     started = 0.0
     failure: BaseException | None = None
     try:
-        coord = Coordinator(plan, sinks, run_id, BusConfig(listen=listen))
+        coord = Coordinator(plan, sinks, run_id, BusConfig(listen=listen), clock)
         for name, argv in commands(plan, run_id, listen[0]) if spawn else ():
             children.start(name, argv)
 

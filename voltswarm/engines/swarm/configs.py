@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from voltswarm import component_config as cc
 from voltswarm import wire
+from voltswarm.clock import LOCKSTEP
 from voltswarm.plan import RunPlan
 
 WINDOW = 1000  # steps of link states the topology controller sends at a time
@@ -16,7 +17,8 @@ def trace_batch(plan: RunPlan) -> int:
     return max(1, round(TRACE_BATCH_S / (plan.trace_every * plan.dt)))
 
 
-def components(plan: RunPlan) -> dict[str, cc.PlantServerConfig | cc.AgentNodeConfig | cc.TopologyConfig]:
+def components(plan: RunPlan, clock: str = LOCKSTEP
+               ) -> dict[str, cc.PlantServerConfig | cc.AgentNodeConfig | cc.TopologyConfig]:
     """Every component's configuration by its name on the bus (plant, topology, agent-<id>)."""
     links = plan.links
     out: dict[str, cc.PlantServerConfig | cc.AgentNodeConfig | cc.TopologyConfig] = {}
@@ -28,14 +30,15 @@ def components(plan: RunPlan) -> dict[str, cc.PlantServerConfig | cc.AgentNodeCo
     out["plant"] = cc.PlantServerConfig(
         dt=plan.dt, n_steps=plan.n_steps, trace_every=plan.trace_every, trace_batch=trace_batch(plan),
         clock_every=CLOCK_EVERY, agents=tuple(agents),
-        case=plan.grid.case if plan.grid is not None else None, events=plan.grid.events if plan.grid is not None else ())
+        case=plan.grid.case if plan.grid is not None else None, events=plan.grid.events if plan.grid is not None else (),
+        clock=clock)
     for a in plan.agents:
         senders = tuple(links.ids[j] for j in links.sender[links.incoming(a.index)])
         receivers = tuple(links.ids[j] for j in links.receiver[links.outgoing(a.index)])
         out[wire.component_name("agent", a.id)] = cc.AgentNodeConfig(
             id=a.id, index=a.index, n_agents=len(plan.ids), controller=a.controller, senders=senders,
             receivers=receivers, trace_every=plan.trace_every, trace_batch=trace_batch(plan), n_steps=plan.n_steps,
-            grid=plan.grid is not None)
+            grid=plan.grid is not None, clock=clock)
     base = plan.schedule.base
     out["topology"] = cc.TopologyConfig(
         ids=plan.ids, edges=tuple((int(i), int(j)) for i, j in base.edge_array.tolist()), events=plan.link_events,

@@ -16,6 +16,7 @@ from collections.abc import Callable, Sequence
 from voltswarm import component_config as cc
 from voltswarm import wire
 from voltswarm.bus import Bus, BusConfig, Inbox
+from voltswarm.clock import LOCKSTEP
 from voltswarm.engines.swarm.configs import components
 from voltswarm.engines.swarm.recorder import Recorder
 from voltswarm.errors import RunError
@@ -26,9 +27,10 @@ from voltswarm.sinks import Sink
 class Coordinator:
     """One run's coordinator (see the module docstring). Close it (it is a context manager)."""
 
-    def __init__(self, plan: RunPlan, sinks: Sequence[Sink], run_id: str, bus: BusConfig) -> None:
+    def __init__(self, plan: RunPlan, sinks: Sequence[Sink], run_id: str, bus: BusConfig, clock: str = LOCKSTEP) -> None:
         self.plan, self.keys = plan, wire.Keys(run_id)
-        self.configs = {name: wire.encode(wire.Config(name, cc.to_data(cfg))) for name, cfg in components(plan).items()}
+        self.configs = {name: wire.encode(wire.Config(name, cc.to_data(cfg)))
+                        for name, cfg in components(plan, clock).items()}
         self.expected = set(self.configs)
         self.alive: set[str] = set()
         self.fetched: set[str] = set()  # components that asked for their configuration (so they started)
@@ -49,6 +51,8 @@ class Coordinator:
         bus.subscribe(keys.to("recorder", "plant"), inbox, ("plant",))
         bus.subscribe(keys.to("recorder", "end"), inbox, ("end",))
         bus.subscribe(keys.to("recorder", "topology"), inbox, ("topology",))
+        for name in self.recorder.components:
+            bus.subscribe(keys.to("recorder", "process", name), inbox, ("process", name))
         self.ctl = bus.publisher(keys.to("plant", "ctl"))
         self.byes = [bus.publisher(keys.to(c, "ctl")) for c in sorted(self.expected - {"plant"})]
         prefix = keys.alive("")
@@ -94,6 +98,8 @@ class Coordinator:
                 self.recorder.stop(raw)
             elif kind == "topology":
                 self.recorder.topology_report(raw)
+            elif kind == "process":
+                self.recorder.process_report(tag[1], raw)
             elif kind == "alive":
                 name, up = tag[1], tag[2]
                 if up:

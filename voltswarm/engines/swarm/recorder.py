@@ -6,24 +6,27 @@ row of k (`AgentTelemetry`, which carries rows in batches) and, on the grid, the
 in order, through `voltswarm.outcome`, so they are the in-process engine's rows bit for bit. The link
 columns and the consensus at the end come from the run plan's link schedule, which the topology
 controller plays. The run is over when the plant's `Stop` has come, every row up to it is out, and
-every agent's `AgentReport`, the plant's final report and the topology controller's are in. Everything
-is validated; what is not a report this recorder expects is dropped and counted by reason.
+every agent's `AgentReport`, the plant's final report and the topology controller's are in, and every
+component's `ProcessReport` (its CPU time, the latencies it saw, the plant's deadline misses: the
+summary's `timing`). Everything is validated; what is not a report this recorder expects is dropped
+and counted by reason.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
-from voltswarm import outcome, wire
+from voltswarm import latency, outcome, wire
 from voltswarm.metrics import MetricsAccumulator, Sample
 from voltswarm.outcome import GridRefs
 from voltswarm.plan import RunPlan
 from voltswarm.sinks import Sink
-from voltswarm.summary import CommSummary, Summary
+from voltswarm.summary import CommSummary, LatencySummary, Summary, TimingSummary
 
 
 class Row(NamedTuple):
@@ -66,6 +69,8 @@ class Recorder:
         self.last: Sample | None = None
         self.final: dict[str, Row] = {}
         self.rejected: dict[str, int] = {}
+        self.components = ("plant", "topology", *(wire.component_name("agent", a) for a in plan.ids))
+        self.procs: dict[str, wire.ProcessReport] = {}
 
     # -- taking reports ------------------------------------------------------------------------------
 
@@ -152,6 +157,20 @@ class Recorder:
         else:
             self.topology = m.rejected
 
+    def process_report(self, name: str, raw: bytes) -> None:
+        m, why = wire.decode(raw, wire.ProcessReport)
+        if m is None:
+            self._reject(why or wire.MALFORMED)
+        elif m.component != name or name not in self.components:
+            self._reject(wire.WRONG_SENDER)
+        elif name in self.procs:
+            self._reject(wire.DUPLICATE)
+        elif not (_counts(m.misses, self.plan.ids) and _counts(m.late, self.plan.ids) and isinstance(m.latency, dict)
+                  and all(t in latency.TOPICS and latency.valid_counts(h) for t, h in m.latency.items())):
+            self._reject(wire.MALFORMED)
+        else:
+            self.procs[name] = m
+
     def stop(self, raw: bytes) -> None:
         m, why = wire.decode(raw, wire.Stop)
         if m is None:
@@ -227,12 +246,37 @@ class Recorder:
             missing.append("the plant")
         if self.topology is None:
             missing.append("the topology controller")
+        missing += [f"{c} (its process report)" for c in self.components if c not in self.procs]
         return f"the final reports of {', '.join(missing)}"
 
     @property
     def complete(self) -> bool:
         return (self.k_done is not None and self.next_row > self.k_done and len(self.reports) == len(self.plan.ids)
-                and self.plant_final is not None and self.topology is not None)
+                and self.plant_final is not None and self.topology is not None
+                and len(self.procs) == len(self.components))
+
+    def timing(self) -> TimingSummary:
+        """Deadlines, latencies and CPU as the components reported them (what came of it, if a run was cut short)."""
+        steps = self.k_done if self.k_done is not None else (self.last.k if self.last is not None else 0)
+        plant = self.procs.get("plant")
+        misses = dict(plant.misses) if plant is not None else {}
+        skipped = {a: int(p.misses.get(a, 0)) for a in self.plan.ids
+                   if (p := self.procs.get(wire.component_name("agent", a))) is not None}
+        hists: dict[str, list[list[int]]] = {t: [] for t in latency.TOPICS}
+        for p in self.procs.values():
+            for t, h in p.latency.items():
+                hists[t].append(h)
+        lat = {}
+        for t, hs in hists.items():
+            m = latency.merged(hs)
+            lat[t] = LatencySummary(m.n, m.quantile_us(0.5), m.quantile_us(0.99), m.max_us())
+        total = sum(misses.values())
+        slots = steps * len(self.plan.ids)
+        return TimingSummary(
+            steps=steps, deadline_misses=total, deadline_miss_pct=100.0 * total / slots if slots else 0.0,
+            misses_by_agent=misses, late_setpoints=sum(plant.late.values()) if plant is not None else 0,
+            skipped_steps=skipped, late_states=sum(r.late for r in self.reports.values()), latency_us=lat,
+            cpu_share={c: p.cpu_s / p.wall_s if p.wall_s > 0 else 0.0 for c, p in sorted(self.procs.items())})
 
     def comm(self) -> CommSummary:
         by: dict[str, int] = dict(self.rejected)
@@ -262,5 +306,11 @@ class Recorder:
             tel = [self.final[a] for a in plan.ids]
             final = (np.array([[t.x1, t.x2] for t in tel]), np.array([t.rho for t in tel]))
         in_cons = outcome.in_consensus(plan, self.cursor.advance(max(k_done, self.cursor.step)))
-        return outcome.finish(plan, start, self.acc, self.last, stop, error, k_done, wall_s, final, in_cons,
-                              self.alive(), self.comm())
+        out = outcome.finish(plan, start, self.acc, self.last, stop, error, k_done, wall_s, final, in_cons,
+                             self.alive(), self.comm())
+        return replace(out, timing=self.timing())
+
+
+def _counts(v: object, ids: Sequence[str]) -> bool:
+    """Whether v is {agent id: count ≥ 0} over ids of this run."""
+    return isinstance(v, dict) and all(k in ids and type(n) is int and n >= 0 for k, n in v.items())

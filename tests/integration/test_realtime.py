@@ -1,0 +1,52 @@
+"""The swarm in real time: the paper's grid scenarios hold their expectations with the wall clock running, and
+the timing figures of summary.json add up (every set point is either on time or a deadline miss)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from voltswarm.plan import load_plan
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.parametrize("name", ["paper-s2", "paper-s3", "paper-s4"])
+def test_paper_scenarios_hold_in_real_time_and_account_for_every_set_point(name: str, tmp_path: Path):
+    scenario = ROOT / "scenarios" / f"{name}.toml"
+    plan = load_plan(scenario)
+    out = subprocess.run([sys.executable, "-m", "voltswarm.cli", "run", str(scenario), "--clock", "realtime",
+                          "--out", str(tmp_path), "-q"], capture_output=True, text=True, timeout=120)
+    s = json.loads((tmp_path / "summary.json").read_text())
+    t = s["timing"]
+    assert out.returncode == 0, (out.stderr[-2000:], s["expect"], t)
+    assert s["clock"] == "realtime" and s["completed"]
+    n, steps = len(plan.ids), plan.n_steps
+    assert t["steps"] == steps
+    # every agent's set point of every step was either in by its deadline (and timed) or a miss
+    assert t["latency_us"]["sp"]["n"] + t["deadline_misses"] == steps * n
+    assert sum(t["misses_by_agent"].values()) == t["deadline_misses"]
+    assert t["late_setpoints"] <= t["deadline_misses"]  # a late one missed its deadline
+    assert t["deadline_miss_pct"] == pytest.approx(100 * t["deadline_misses"] / (steps * n))
+    # the measurements reached the agents (DROP congestion control may lose one under overload, no more)
+    assert 0.99 * steps * n <= t["latency_us"]["meas"]["n"] <= steps * n
+    for topic in ("meas", "sp", "state"):
+        lat = t["latency_us"][topic]
+        assert 1 <= lat["median_us"] <= lat["p99_us"] <= lat["max_us"] < 1e6, (topic, lat)
+    assert set(t["cpu_share"]) == {"plant", "topology", *(f"agent-{a}" for a in plan.ids)}
+    assert all(0 < c < 2.5 for c in t["cpu_share"].values())
+    # the controller keeps regulating however many steps the machine made it miss (measured in bench realtime)
+    assert t["deadline_miss_pct"] < 50
+
+
+def test_the_inprocess_engine_refuses_real_time_and_says_what_runs_it(tmp_path: Path):
+    out = subprocess.run([sys.executable, "-m", "voltswarm.cli", "run", str(ROOT / "scenarios/paper-s2.toml"),
+                          "--engine", "inprocess", "--clock", "realtime", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert "--clock" in out.stderr and "--engine swarm" in out.stderr
+    assert not (tmp_path / "summary.json").exists()
