@@ -112,8 +112,8 @@ class Node:
             raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)}: are the plant "
                            "server, the recorder and this agent's neighbours up?")
         self.senders = set(cfg.senders)
-        self.kinds: tuple[type[wire.Meas | wire.Tick], type[wire.Stop]] = (
-            (wire.Meas if cfg.grid else wire.Tick), wire.Stop)  # what the plant sends
+        self.kinds: tuple[type[wire.Meas | wire.Tick], type[wire.Stop], type[wire.Hello]] = (
+            (wire.Meas if cfg.grid else wire.Tick), wire.Stop, wire.Hello)  # what the plant sends
         self.link: LinkLayer | None = None
         self.early: list[wire.State] = []  # states that came before the link layer was configured
         self.rejected: dict[str, int] = {}
@@ -121,6 +121,7 @@ class Node:
         self.k = 0
         self.latency = {"meas": Histogram(), "state": Histogram()}
         self.skipped = 0  # real time: steps this agent fell behind on
+        self.meter = shell.Meter()
         # how far ahead of this agent a neighbour's state may be: one step in lockstep (x(k+1) is sent during
         # step k), up to a second in real time (this agent may be the one behind)
         self.ahead = max(2, math.ceil(1.0 / cfg.controller.dt)) if self.realtime else 1
@@ -145,7 +146,9 @@ class Node:
         if suffix == shell.QUIT:
             raise _Quit(raw.decode(errors="replace"))
         m, why = wire.decode(raw, self.kinds)
-        if m is None or not isinstance(m, (wire.Meas, wire.Tick, wire.Stop)):
+        if isinstance(m, wire.Hello):  # the plant's start handshake
+            self.sp.put(wire.encode(wire.Ready(self.cfg.id)))
+        elif m is None or not isinstance(m, (wire.Meas, wire.Tick, wire.Stop)):
             self._reject(why or wire.MALFORMED)
         elif m.k != self.k and not (self.realtime and m.k > self.k):
             self._reject(wire.STALE if m.k < self.k else wire.FUTURE)
@@ -247,6 +250,7 @@ class Node:
                 return 0
             meas = Measurement(m.q_var[i], m.v_term_v[i], m.vn_v[i], m.v_pilot_pu) if isinstance(m, wire.Meas) else None
             if st is None:  # the first step: x(k) comes from the measurement; later ones were sent ahead
+                self.meter.start()
                 st = ctrl.start(meas)
                 if m.k % c == 0:
                     self._send_state(m.k, st)
@@ -309,7 +313,7 @@ class Node:
             self.tel.put(wire.encode(wire.AgentTelemetry(self.cfg.id, ks, x1, x2, rho, u, vn, x1_ref, final)))
 
     def _report(self) -> None:
-        self.proc.put(shell.process_report(self.name, self.latency, {self.cfg.id: self.skipped}, {}))
+        self.proc.put(self.meter.report(self.name, self.latency, {self.cfg.id: self.skipped}, {}))
 
     def _finish(self, k_done: int, st: ControllerState | None) -> None:
         self._report()

@@ -4,7 +4,9 @@
 
 A plant process and N agent processes, each a bare zenoh-python session with the same transport
 settings as voltswarm's bus (peer mode on 127.0.0.1, gossip, the same runtime threads) and blocking
-FIFO receives, the fastest receive path measured here. Step k: the plant publishes one measurement
+FIFO receives, the fastest receive path measured here. With --period-s P it runs in real time
+(`_paced`: the plant on the wall clock, answers due before the next step, agents waiting for nothing but
+the measurement), the baseline of `bench realtime`. Step k in lockstep: the plant publishes one measurement
 message for all agents (N × 3 floats and the pilot voltage, msgpack); every agent, at a communication
 step (k a multiple of comm_every), sends its state to its two ring neighbours and waits for theirs,
 then answers with a set point; the plant waits for every answer. No controller, no plant model, no
@@ -24,11 +26,13 @@ import os
 import subprocess
 import sys
 import time
+from typing import Any
 
 import msgpack
 import zenoh
 
 from voltswarm.bus import RUNTIME, BusConfig
+from voltswarm.clock import DeadlineTimer, Pacer, precise_sleeps
 
 READY_TIMEOUT_S = 60.0
 
@@ -52,19 +56,27 @@ def _wait_matched(pubs: list[zenoh.Publisher]) -> None:
         time.sleep(0.005)
 
 
-def plant(n: int, steps: int, comm_every: int, port: int) -> dict[str, float]:
+def plant(n: int, steps: int, comm_every: int, port: int, period_s: float = 0.0) -> dict[str, float]:
+    """Lockstep (period_s = 0: each step as soon as every answer of the last is in) or real time."""
     root = f"bare/{os.getpid()}"
     s = _session(f"tcp/127.0.0.1:{port}", None)
     box = s.declare_subscriber(f"{root}/plant/**", zenoh.handlers.FifoChannel(1 << 16))
     meas = _publisher(s, f"{root}/meas")
     kids = [subprocess.Popen([sys.executable, "-m", "voltswarm.bench.bare", "agent", "--id", str(i), "--agents", str(n),
-                              "--comm-every", str(comm_every), "--port", str(port), "--root", root])
+                              "--comm-every", str(comm_every), "--port", str(port), "--root", root,
+                              "--period-s", repr(period_s)])
             for i in range(n)]
     try:
         _wait_matched([meas])
         ready: set[bytes] = set()
         while len(ready) < n:  # every agent's publishers are matched: it says so once
             ready.add(bytes(box.recv().payload.to_bytes()))
+        if period_s > 0:
+            out = _paced(s, box, meas, root, n, steps, period_s)
+            meas.put(msgpack.packb([-1]))
+            for kid in kids:
+                kid.wait(timeout=30)
+            return out
         t0 = time.perf_counter()
         for k in range(steps):
             meas.put(msgpack.packb([k, [1e5] * n, [2e4] * n, [2e4] * n, 1.0]))
@@ -83,7 +95,51 @@ def plant(n: int, steps: int, comm_every: int, port: int) -> dict[str, float]:
     return {"steps_per_s": rate, "agents": n, "steps": steps}
 
 
-def agent(i: int, n: int, comm_every: int, port: int, root: str) -> None:
+def _paced(s: zenoh.Session, box: Any, meas: zenoh.Publisher, root: str, n: int, steps: int,
+           period_s: float) -> dict[str, float]:
+    """The plant in real time: step k's message at t0 + k·period, its answers due before the next step begins
+    (a deadline timer as voltswarm's plant server has; answers for a step already over are dropped)."""
+    pacer = Pacer(period_s)
+    at, waits = [0], [-1]
+
+    def fire(k: int) -> None:
+        s.put(f"{root}/plant/deadline", str(k), allowed_destination=zenoh.Locality.SESSION_LOCAL)
+
+    precise_sleeps()
+    timer = DeadlineTimer(pacer, lambda: at[0], lambda k: waits[0] == k, fire)
+    latencies: list[int] = []
+    misses = 0
+    try:
+        for k in range(steps):
+            at[0] = k
+            pacer.wait_start(k)
+            meas.put(msgpack.packb([k, [1e5] * n, [2e4] * n, [2e4] * n, 1.0, time.time_ns()]))
+            have, waits[0] = 0, k
+            passed = time.monotonic() >= pacer.deadline(k)
+            while have < n and not passed:
+                sample = box.recv()
+                raw = sample.payload.to_bytes()
+                if str(sample.key_expr).endswith("/deadline"):
+                    passed = int(raw) >= k
+                    continue
+                m = msgpack.unpackb(raw)
+                if m[1] == k:
+                    have += 1
+                    latencies.append(time.time_ns() - m[4])
+            waits[0] = -1
+            misses += n - have
+    finally:
+        timer.stop()
+    latencies.sort()
+
+    def quantile_us(f: float) -> float:
+        return latencies[min(len(latencies) - 1, int(f * len(latencies)))] / 1e3 if latencies else 0.0
+
+    return {"miss_pct": 100.0 * misses / (steps * n), "sp_p50_us": quantile_us(0.5), "sp_p99_us": quantile_us(0.99),
+            "agents": n, "steps": steps}
+
+
+def agent(i: int, n: int, comm_every: int, port: int, root: str, period_s: float = 0.0) -> None:
     s = _session("tcp/127.0.0.1:0", f"tcp/127.0.0.1:{port}")
     clock = s.declare_subscriber(f"{root}/meas", zenoh.handlers.FifoChannel(1 << 16))
     states = s.declare_subscriber(f"{root}/agent/{i}/**", zenoh.handlers.FifoChannel(1 << 16))
@@ -92,21 +148,27 @@ def agent(i: int, n: int, comm_every: int, port: int, root: str) -> None:
     out = [_publisher(s, f"{root}/agent/{j}/state/{i}") for j in ring]
     _wait_matched([sp, *out])
     sp.put(str(i).encode())
+    paced = period_s > 0
     while True:
         m = msgpack.unpackb(clock.recv().payload.to_bytes())
+        while paced and m[0] >= 0 and (newer := clock.try_recv()) is not None:  # behind: the newest one
+            m = msgpack.unpackb(newer.payload.to_bytes())
         k = m[0]
         if k < 0:
             break
         if k == 0:  # later states go out right after the set point before them, as voltswarm's agents do
-            data = msgpack.packb([i, k, 0.1, 0.0])
+            data = msgpack.packb([i, k, 0.1, 0.0, time.time_ns()])
             for p in out:
                 p.put(data)
-        if k % comm_every == 0:
+        if paced:  # real time: what has come, without waiting
+            while (st := states.try_recv()) is not None:
+                msgpack.unpackb(st.payload.to_bytes())
+        elif k % comm_every == 0:
             for _ in ring:
                 msgpack.unpackb(states.recv().payload.to_bytes())
-        sp.put(msgpack.packb([i, k, m[3][i], False]))
+        sp.put(msgpack.packb([i, k, m[3][i], False, time.time_ns()]))
         if (k + 1) % comm_every == 0:
-            data = msgpack.packb([i, k + 1, 0.1, 0.0])
+            data = msgpack.packb([i, k + 1, 0.1, 0.0, time.time_ns()])
             for p in out:
                 p.put(data)
     s.close()  # type: ignore[no-untyped-call]
@@ -194,11 +256,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--port", type=int, required=True)
     p.add_argument("--id", type=int, default=0)
     p.add_argument("--root", default="")
+    p.add_argument("--period-s", type=float, default=0.0, help="real time at this control period (0: lockstep)")
     a = p.parse_args(argv)
     if a.role == "plant":
-        print(json.dumps(plant(a.agents, a.steps, a.comm_every, a.port)))
+        print(json.dumps(plant(a.agents, a.steps, a.comm_every, a.port, a.period_s)))
     elif a.role == "agent":
-        agent(a.id, a.agents, a.comm_every, a.port, a.root)
+        agent(a.id, a.agents, a.comm_every, a.port, a.root, a.period_s)
     else:
         echo(a.port, a.root)
     return 0

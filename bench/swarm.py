@@ -32,7 +32,8 @@ DI_COMM_EVERY = 10
 REPO_SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 
 
-def _di_scenario(n: int, seconds: float, folder: Path) -> Path:
+def di_scenario(n: int, seconds: float, folder: Path, dt: float = DI_DT, comm_every: int = DI_COMM_EVERY) -> Path:
+    """A scenario file of double integrators on a ring of n (agent 1 pinned, a unit step at 0.1 s)."""
     path = folder / f"bench-di-ring-{n}.toml"
     path.write_text(f"""[scenario]
 name = "bench-di-ring-{n}"
@@ -50,8 +51,8 @@ t_s = 0.1
 value = 1.0
 
 [controller]
-control_period_s = {DI_DT}
-comm_period_s = {DI_DT * DI_COMM_EVERY}
+control_period_s = {dt}
+comm_period_s = {dt * comm_every}
 
 [network]
 graph = "ring"
@@ -91,7 +92,7 @@ def run(scenario: Path, seconds: float = 4.0, agents: tuple[int, ...] = (4, 8, 1
     for a in agents:
         rows[f"di-{a}"] = {"swarm": [], "start": [], "bare": []}
     with tempfile.TemporaryDirectory(prefix="voltswarm-bench-") as tmp:
-        di = {a: _di_scenario(a, di_seconds, Path(tmp)) for a in agents}
+        di = {a: di_scenario(a, di_seconds, Path(tmp)) for a in agents}
         for _ in range(runs):
             g = rows["grid"]
             rtf, start = _engine_rtf(scenario, seconds, "swarm")

@@ -57,14 +57,16 @@ class Server:
         stopper.boxes.append(self.box)
         topic = Topic.REALTIME if self.realtime else Topic.LOCKSTEP
         self.meas = bus.publisher(keys.meas, topic)
+        self.stop = bus.publisher(f"{keys.meas}/stop")  # never dropped, whatever the clock
         self.tel = bus.publisher(keys.to("recorder", "plant"), Topic.TELEMETRY)
         self.proc = bus.publisher(keys.to("recorder", "process", "plant"), Topic.TELEMETRY)
         self.clock = bus.publisher(keys.to("topology", "clock"))
         self.ends = [bus.publisher(keys.to(c, "end")) for c in ("recorder", "topology")]
-        unmatched = bus.wait_matched([self.meas, self.tel, self.proc, self.clock, *self.ends], timeout_s)
+        unmatched = bus.wait_matched([self.meas, self.stop, self.tel, self.proc, self.clock, *self.ends], timeout_s)
         if unmatched:
             raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)}: are the agents, "
                            "the topology controller and the recorder up?")
+        self.stopper = stopper
         self.cols = np.array([a.column for a in cfg.agents], dtype=np.int64)
         self.meas_cols = [mdl.M_Q, mdl.M_VT]  # filtered Q and terminal voltage in `Measurements.iidg`
         self.limits = {a.id: (a.vn_min, a.vn_max) for a in cfg.agents}
@@ -76,11 +78,35 @@ class Server:
         self.rows: list[tuple[int, list[float], float, list[bool]]] = []  # trace rows not sent yet
         self.flagged = False
         self.latency = Histogram()  # of the set points
+        self.meter = shell.Meter()
         self.misses = dict.fromkeys(self.ids, 0)  # deadline misses per agent (real time)
         self.late = dict.fromkeys(self.ids, 0)  # set points that came after their step was over (real time)
         self.pacer: Pacer | None = None  # real time: when steps begin and end
+        self._handshake(timeout_s)
         self.collecting = -1  # real time: the step whose set points are awaited, -1 between
         self.passed = False  # the deadline of that step has passed
+    def _handshake(self, timeout_s: float) -> None:
+        """Say Hello on the measurement key until every agent has answered Ready: a publisher counts as matched
+        once any subscriber is known, so only this proves that each agent hears the plant (with many peers
+        one may be known later, or not at all if no transport joins the two)."""
+        deadline = time.monotonic() + timeout_s
+        hello, ready = wire.encode(wire.Hello()), set[str]()
+        while len(ready) < len(self.ids):
+            if self.stopper.why is not None:
+                raise BusClosed("stopped while starting")
+            if time.monotonic() > deadline:
+                missing = ", ".join(f"agent-{a}" for a in self.ids if a not in ready)
+                raise BusError(f"{missing} did not answer the plant server within {timeout_s:g} s: the plant cannot "
+                               "reach them (no transport between the two sessions); see docs/swarm.md")
+            self.meas.put(hello)
+            until = time.monotonic() + 0.02
+            while (got := self.box.poll(max(0.0, until - time.monotonic()))) is not None:
+                kind, _, agent = got[0].partition("/")
+                if kind == "sp" and agent in self.limits:
+                    m, _why = wire.decode(got[1], wire.Ready, sender=agent)
+                    if m is not None:
+                        ready.add(agent)
+
     def _reject(self, reason: str) -> None:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
 
@@ -165,7 +191,7 @@ class Server:
         return 0
 
     def _report(self) -> None:
-        self.proc.put(shell.process_report("plant", {"sp": self.latency}, self.misses, self.late))
+        self.proc.put(self.meter.report("plant", {"sp": self.latency}, self.misses, self.late))
 
     def _collect(self, k: int) -> None:
         """Take the set points of step k: in lockstep all of them, in real time those in by its deadline."""
@@ -191,6 +217,7 @@ class Server:
     def _loop(self, m: Measurements | None) -> str:
         cfg = self.cfg
         reason = "end"
+        self.meter.start()
         timer = None
         if self.realtime:
             precise_sleeps()
@@ -235,7 +262,7 @@ class Server:
                 reason = "diverged"
                 break
         data = wire.encode(wire.Stop(self.k, reason))
-        for p in (self.meas, *self.ends):
+        for p in (self.stop, *self.ends):
             p.put(data)
         self._report()
         self._telemetry(self.k, m, final=True)

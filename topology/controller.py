@@ -79,6 +79,8 @@ class Controller:
         self.horizon = horizon
 
     def run(self) -> int:
+        self.meter = shell.Meter()
+        self.meter.start()
         plan = wire.encode(wire.LinkPlan(cc.channel_data(self.cfg.channel)))
         for p in self.pubs:
             p.put(plan)
@@ -94,7 +96,7 @@ class Controller:
                 if m is None:
                     self.rejected[why or wire.MALFORMED] = self.rejected.get(why or wire.MALFORMED, 0) + 1
                 elif isinstance(m, wire.Stop):
-                    self.proc.put(shell.process_report("topology", {}, {}, {}))
+                    self.proc.put(self.meter.report("topology", {}, {}, {}))
                     self.report.put(wire.encode(wire.TopologyReport(dict(self.rejected))))
                     shell.linger(self.box)
                     return 0

@@ -219,8 +219,8 @@ class Bus:
 
         def reply(query: zenoh.Query) -> None:
             data = answer(str(query.key_expr))
-            if isinstance(data, str):
-                query.reply_err(data.encode())
+            if isinstance(data, str):  # text/plain tells it from Zenoh's own errors (a query's timeout)
+                query.reply_err(data.encode(), encoding=zenoh.Encoding.TEXT_PLAIN)
             elif data is not None:
                 query.reply(query.key_expr, data)
 
@@ -235,8 +235,9 @@ class Bus:
             for reply in self.session.get(key, timeout=min(1.0, max(0.05, deadline - time.monotonic()))):
                 if reply.ok is not None:
                     return bytes(reply.ok.payload.to_bytes())
-                if reply.err is not None:
+                if reply.err is not None and str(reply.err.encoding) == str(zenoh.Encoding.TEXT_PLAIN):
                     raise BusError(reply.err.payload.to_bytes().decode(errors="replace"))
+                # any other error is Zenoh's (this attempt timed out on a busy machine): ask again
             time.sleep(0.05)
         raise BusError(f"no answer on {key} within {timeout_s:g} s: is the coordinator of this run up, reachable "
                        "(--connect) and started with the same --run-id?")

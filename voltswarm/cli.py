@@ -48,6 +48,7 @@ BENCHES = {
     "plant": ("voltswarm.bench.plant", "real-time factor of the plant alone vs scipy solve_ivp"),
     "bus": ("voltswarm.bench.bus", "round trip through the bus vs raw zenoh-python"),
     "swarm": ("voltswarm.bench.swarm", "lockstep swarm speed vs the in-process engine and a bare exchange"),
+    "realtime": ("voltswarm.bench.realtime", "real-time deadline misses and latencies vs a bare exchange"),
 }
 
 

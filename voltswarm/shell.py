@@ -18,6 +18,7 @@ import argparse
 import asyncio
 import contextlib
 import ctypes
+import resource
 import signal
 import sys
 import time
@@ -31,7 +32,6 @@ from voltswarm.latency import Histogram
 
 QUIT = "quit"
 LINGER_S = 10.0
-STARTED = time.monotonic()  # about when this process started (the shell is imported first)
 
 
 @dataclass(frozen=True)
@@ -100,10 +100,23 @@ def watch_coordinator(bus: Bus, keys: wire.Keys, stopper: Stopper) -> None:
     bus.watch(keys.alive("coordinator"), changed)
 
 
-def process_report(name: str, latency: dict[str, Histogram], misses: dict[str, int], late: dict[str, int]) -> bytes:
-    """This process's `ProcessReport`: its CPU time and wall time so far, and what its loop counted."""
-    return wire.encode(wire.ProcessReport(name, time.process_time(), time.monotonic() - STARTED,
-                                          {t: h.counts for t, h in latency.items()}, misses, late))
+class Meter:
+    """A component's own figures for its `ProcessReport`: CPU time of the whole process (Zenoh's threads too)
+    and wall time, both from `start()` (call it at the loop's first step, so that the imports and the wait
+    for the other components do not count), and its peak resident memory."""
+
+    def __init__(self) -> None:
+        self.t0: tuple[float, float] | None = None
+
+    def start(self) -> None:
+        if self.t0 is None:
+            self.t0 = (time.monotonic(), time.process_time())
+
+    def report(self, name: str, latency: dict[str, Histogram], misses: dict[str, int], late: dict[str, int]) -> bytes:
+        wall0, cpu0 = self.t0 if self.t0 is not None else (time.monotonic(), time.process_time())
+        rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+        return wire.encode(wire.ProcessReport(name, time.process_time() - cpu0, time.monotonic() - wall0, rss_mib,
+                                              {t: h.counts for t, h in latency.items()}, misses, late))
 
 
 def linger(box: Mailbox) -> None:

@@ -118,8 +118,10 @@ class TimingSummary:
     late_states: int = doc("neighbour states that came after their arrival step (real time; delivered late)")
     latency_us: dict[str, LatencySummary] = doc("per topic: meas (plant → agents), sp (agent → plant), state "
                                                 "(agent → agent)")
-    cpu_share: dict[str, float] = doc("per component (plant, topology, agent-<id>): CPU time of its process over "
-                                      "its wall time (1 = one core)")
+    cpu_share: dict[str, float] = doc("per component (plant, topology, agent-<id>): CPU time of its process "
+                                      "(Zenoh's threads included) over wall time, from its first step to its "
+                                      "end (1 = one core)")
+    memory_mib: dict[str, float] = doc("per component: the peak resident memory of its process", "MiB")
 
 
 @dataclass(frozen=True)

@@ -13,8 +13,10 @@ Keys live under one namespace per run, `voltswarm/<run-id>/...` (`Keys`), so two
 see each other's traffic. A component reads what is addressed to it, `to/<component>/...`; the key
 names the sender where there is one, and the message must agree. Who publishes what:
 
-    meas                          plant → agents        Meas (grid) or Tick (no plant) of step k; at the end Stop
-    to/plant/sp/<agent>           agent → plant         SetPoint of step k: V_n, and whether its state diverged
+    meas                          plant → agents        Meas (grid) or Tick (no plant) of step k; Hello at the start,
+                                                        until every agent has answered; meas/stop: Stop at the end
+    to/plant/sp/<agent>           agent → plant         SetPoint of step k: V_n, and whether its state diverged;
+                                                        Ready, the answer to Hello
     to/agent-<i>/state/<j>        agent j → agent i     State x(k) at the communication period
     to/agent-<i>/links            topology → agent      LinkPlan (once), LinkChanges (windows of link states)
     to/recorder/agent/<agent>     agent → recorder      AgentTelemetry at the trace period and at the end, AgentReport
@@ -184,15 +186,16 @@ class PlantTelemetry(NamedTuple):
 
 class ProcessReport(NamedTuple):
     """What a component (plant, topology, agent-<id>) measured of itself, at its end: the CPU time of its
-    process (s) and the wall time since its start (s); the latencies of the messages it received, per
-    topic (meas, sp, state), as `voltswarm.latency` histograms; `misses` {agent: count}: the plant
-    server's deadline misses (set points that were not in at the deadline), an agent's skipped
-    measurements (steps it fell behind on) under its own id; `late` {agent: count}: set points or
-    measurements that came after their step was over."""
+    process (s), the wall time since its start (s) and its peak resident memory (MiB); the latencies of the
+    messages it received, per topic (meas, sp, state), as `voltswarm.latency` histograms; `misses`
+    {agent: count}: the plant server's deadline misses (set points that were not in at the deadline), an
+    agent's skipped measurements (steps it fell behind on) under its own id; `late` {agent: count}: set
+    points that came after their step was over."""
 
     component: str
     cpu_s: float
     wall_s: float
+    rss_mib: float
     latency: dict[str, list[int]]
     misses: dict[str, int]
     late: dict[str, int]
@@ -224,6 +227,16 @@ class Clock(NamedTuple):
     k: int
 
 
+class Hello(NamedTuple):
+    """The plant server, before it announces itself: whoever hears this on `meas` answers `Ready`."""
+
+
+class Ready(NamedTuple):
+    """An agent's answer to `Hello`: it hears the plant server (and the plant hears it)."""
+
+    agent: str
+
+
 class Go(NamedTuple):
     """The coordinator: every component is up; start at step 0."""
 
@@ -247,7 +260,7 @@ class Config(NamedTuple):
 
 Message = (Tick | Meas | Stop | SetPoint | State | AgentTelemetry | AgentReport | PlantTelemetry | ProcessReport
            | TopologyReport
-           | LinkChanges | LinkPlan | Clock | Go | Halt | Bye | Config)
+           | LinkChanges | LinkPlan | Clock | Hello | Ready | Go | Halt | Bye | Config)
 
 SCHEMA: dict[type[Any], tuple[str, tuple[tuple[Any, ...], ...]]] = {
     # class: (its name on the wire, its field kinds in order)
@@ -259,11 +272,13 @@ SCHEMA: dict[type[Any], tuple[str, tuple[tuple[Any, ...], ...]]] = {
     AgentTelemetry: ("at", (ID, STEPS, LOOSES, LOOSES, LOOSES, LOOSES, reals(0.0, 1e7), reals(-1e12, 1e12), FLAG)),
     AgentReport: ("ar", (ID, COUNT, COUNT, COUNT, COUNT, COUNT, ANY)),
     PlantTelemetry: ("pt", (STEPS, reals(-1e12, 1e12), reals(0.0, 10.0), flags(), FLAG, ANY)),
-    ProcessReport: ("pr", (TEXT, real(0.0, 1e9), real(0.0, 1e9), ANY, ANY, ANY)),
+    ProcessReport: ("pr", (TEXT, real(0.0, 1e9), real(0.0, 1e9), real(0.0, 1e9), ANY, ANY, ANY)),
     TopologyReport: ("tr", (ANY,)),
     LinkChanges: ("lk", (STEP, ANY)),
     LinkPlan: ("lp", (ANY,)),
     Clock: ("clk", (STEP,)),
+    Hello: ("hello", ()),
+    Ready: ("ready", (ID,)),
     Go: ("go", ()),
     Halt: ("halt", (TEXT,)),
     Bye: ("bye", ()),

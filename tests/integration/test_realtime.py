@@ -39,6 +39,7 @@ def test_paper_scenarios_hold_in_real_time_and_account_for_every_set_point(name:
         assert 1 <= lat["median_us"] <= lat["p99_us"] <= lat["max_us"] < 1e6, (topic, lat)
     assert set(t["cpu_share"]) == {"plant", "topology", *(f"agent-{a}" for a in plan.ids)}
     assert all(0 < c < 2.5 for c in t["cpu_share"].values())
+    assert set(t["memory_mib"]) == set(t["cpu_share"]) and all(20 < m < 2000 for m in t["memory_mib"].values())
     # the controller keeps regulating however many steps the machine made it miss (measured in bench realtime)
     assert t["deadline_miss_pct"] < 50
 
@@ -50,3 +51,23 @@ def test_the_inprocess_engine_refuses_real_time_and_says_what_runs_it(tmp_path: 
     assert out.returncode == 2
     assert "--clock" in out.stderr and "--engine swarm" in out.stderr
     assert not (tmp_path / "summary.json").exists()
+
+
+def test_bench_realtime_reports_the_swarm_next_to_the_bare_exchange():
+    out = subprocess.run([sys.executable, "-m", "voltswarm.cli", "bench", "realtime", "--agents", "3", "--seconds", "1",
+                          "--json"], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    res = json.loads(out.stdout)
+    for name, n in (("grid", 4), ("di-3", 3)):
+        r = res[name]
+        assert r["agents"] == n and not r["swarm"]["failed"]
+        for side in ("swarm", "bare"):
+            assert 0 <= r[side]["miss_pct"] <= 100 and 0 < r[side]["sp_p50_us"] <= r[side]["sp_p99_us"], (name, side, r)
+        assert r["swarm"]["rss_mib_max"] > 20 and r["swarm"]["cpu_cores"] > 0
+
+
+@pytest.mark.parametrize("args", [["--agents", "2"], ["--runs", "0"], ["--seconds", "-1"], ["--agents", "x"]])
+def test_bench_realtime_options_out_of_range_exit_2(args: list[str]):
+    out = subprocess.run([sys.executable, "-m", "voltswarm.cli", "bench", "realtime", *args], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 2 and "error:" in out.stderr

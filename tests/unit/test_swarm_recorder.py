@@ -42,7 +42,7 @@ def _report(agent: str) -> bytes:
 
 def _proc(component: str, latency: dict[str, list[int]] | None = None, misses: dict[str, int] | None = None,
           late: dict[str, int] | None = None, cpu_s: float = 1.0, wall_s: float = 4.0) -> bytes:
-    return wire.encode(wire.ProcessReport(component, cpu_s, wall_s, latency or {}, misses or {}, late or {}))
+    return wire.encode(wire.ProcessReport(component, cpu_s, wall_s, 60.0, latency or {}, misses or {}, late or {}))
 
 
 @pytest.mark.parametrize("order", list(itertools.permutations(["stop", "final-rows", "reports"])))
@@ -103,6 +103,7 @@ def test_timing_adds_up_what_the_components_report():
     assert t.latency_us["meas"].p99_us == pytest.approx(10, rel=0.06)
     assert t.latency_us["state"].n == 0 and t.latency_us["state"].median_us is None
     assert t.cpu_share["plant"] == pytest.approx(0.5) and t.cpu_share[f"agent-{ids[0]}"] == pytest.approx(0.25)
+    assert t.memory_mib["plant"] == 60.0
 
 
 @pytest.mark.parametrize("bad", [

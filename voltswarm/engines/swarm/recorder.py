@@ -276,7 +276,8 @@ class Recorder:
             steps=steps, deadline_misses=total, deadline_miss_pct=100.0 * total / slots if slots else 0.0,
             misses_by_agent=misses, late_setpoints=sum(plant.late.values()) if plant is not None else 0,
             skipped_steps=skipped, late_states=sum(r.late for r in self.reports.values()), latency_us=lat,
-            cpu_share={c: p.cpu_s / p.wall_s if p.wall_s > 0 else 0.0 for c, p in sorted(self.procs.items())})
+            cpu_share={c: p.cpu_s / p.wall_s if p.wall_s > 0 else 0.0 for c, p in sorted(self.procs.items())},
+            memory_mib={c: p.rss_mib for c, p in sorted(self.procs.items())})
 
     def comm(self) -> CommSummary:
         by: dict[str, int] = dict(self.rejected)
