@@ -102,10 +102,12 @@ class Server:
             until = time.monotonic() + 0.02
             while (got := self.box.poll(max(0.0, until - time.monotonic()))) is not None:
                 kind, _, agent = got[0].partition("/")
-                if kind == "sp" and agent in self.limits:
-                    m, _why = wire.decode(got[1], wire.Ready, sender=agent)
-                    if m is not None:
-                        ready.add(agent)
+                if kind == shell.QUIT:
+                    raise BusClosed("stopped while starting")
+                if kind == "sp" and agent in self.limits and wire.decode(got[1], wire.Ready, sender=agent)[0]:
+                    ready.add(agent)
+                else:  # anything else is counted as always (a set point now is for a step that has not begun)
+                    self._file(*got)
 
     def _reject(self, reason: str) -> None:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
@@ -137,6 +139,8 @@ class Server:
         sp, why = wire.decode(raw, wire.SetPoint, sender=agent)
         if sp is None:
             self._reject(why or wire.MALFORMED)
+        elif not self.go:
+            self._reject(wire.FUTURE)
         elif sp.k < self.k and self.realtime:  # came after its step was over
             self.late[agent] += 1
         elif sp.k != self.k:

@@ -153,8 +153,9 @@ def test_a_rogue_peer_changes_nothing_and_every_message_it_sends_is_counted(tmp_
                 clock = bus.mailbox(root + "meas")
                 k = -1
                 while k < 300:  # well into the run: every component is up and subscribed
-                    m, _ = wire.decode(clock.recv()[1], (wire.Meas, wire.Stop))
-                    k = m.k if isinstance(m, wire.Meas) else 10**6
+                    m, _ = wire.decode(clock.recv()[1], (wire.Meas, wire.Stop, wire.Hello))
+                    if not isinstance(m, wire.Hello):  # the plant's start handshake
+                        k = m.k if isinstance(m, wire.Meas) else 10**6
                 msgs = _rogue_messages(k)
                 pubs = {key: bus.publisher(root + key) for key in {key for key, *_ in msgs}}
                 assert not bus.wait_matched(list(pubs.values()), 10.0)
