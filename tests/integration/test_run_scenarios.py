@@ -160,9 +160,12 @@ def _stopped_run(tmp_path: Path, sig: int, after_s: float, scenario: str = "pape
                  kids: Callable[[int], dict[int, str]] | None = None,
                  ) -> tuple[subprocess.CompletedProcess[str], set[str]]:
     """Start a long run as a user would from a shell (SIGINT delivered as by Ctrl-C) and signal it; the
-    result, and the run ids of its swarm processes just before the signal (if `kids` is given)."""
+    result, and the run ids of its swarm processes just before the signal (if `kids` is given). engine:
+    swarm, inprocess, or swarm:realtime (the swarm with --clock realtime)."""
+    engine, _, clock = engine.partition(":")
     proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "run", str(ROOT / "scenarios" / scenario),
-                             "--out", str(tmp_path), "--set", f"scenario.duration_s={duration}", "--engine", engine],
+                             "--out", str(tmp_path), "--set", f"scenario.duration_s={duration}", "--engine", engine,
+                             "--clock", clock or "lockstep"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
@@ -179,8 +182,9 @@ def _stopped_run(tmp_path: Path, sig: int, after_s: float, scenario: str = "pape
 @pytest.mark.parametrize(("engine", "sig", "after_s"), [
     ("swarm", signal.SIGINT, 1.0), ("swarm", signal.SIGINT, 1.5), ("swarm", signal.SIGINT, 2.0),
     ("swarm", signal.SIGTERM, 2.0), ("swarm", signal.SIGINT, 4.0), ("inprocess", signal.SIGINT, 1.5),
-    ("inprocess", signal.SIGTERM, 2.0)],
-    ids=["int-1.0", "int-1.5", "int-2.0", "term-2.0", "int-4.0", "inprocess-int-1.5", "inprocess-term-2.0"])
+    ("inprocess", signal.SIGTERM, 2.0), ("swarm:realtime", signal.SIGINT, 4.0), ("swarm:realtime", signal.SIGTERM, 4.0)],
+    ids=["int-1.0", "int-1.5", "int-2.0", "term-2.0", "int-4.0", "inprocess-int-1.5", "inprocess-term-2.0",
+         "realtime-int-4.0", "realtime-term-4.0"])
 def test_a_stopped_run_keeps_what_it_recorded(engine: str, sig: int, after_s: float, tmp_path: Path):
     """Ctrl-C or SIGTERM early in a long paper-s2 run, on either engine (the swarm's start takes about 2 s, so
     its early signals come while it starts): exit 3, summary.json says completed false with the planned and
