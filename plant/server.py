@@ -68,7 +68,11 @@ class Server:
                            "the topology controller and the recorder up?")
         self.stopper = stopper
         self.cols = np.array([a.column for a in cfg.agents], dtype=np.int64)
-        self.meas_cols = [mdl.M_Q, mdl.M_VT]  # filtered Q and terminal voltage in `Measurements.iidg`
+        # where each agent's filtered Q and terminal voltage lie in `Measurements.iidg`, and its V_n in
+        # `Plant.u`, flattened: one gather per step (fancy indexing cost three times more, and the start of a
+        # step runs on a cold cache)
+        self.meas_flat = np.concatenate([self.cols * mdl.NMEAS + mdl.M_Q, self.cols * mdl.NMEAS + mdl.M_VT])
+        self.vn_flat = self.cols * 2
         self.limits = {a.id: (a.vn_min, a.vn_max) for a in cfg.agents}
         self.rejected: dict[str, int] = {}
         self.go = False
@@ -159,10 +163,10 @@ class Server:
         if m is None or self.plant is None:
             self.meas.put(wire.encode(wire.Tick(k, time.time_ns())))
             return
-        cols = self.cols
-        q, vt = m.iidg[cols][:, self.meas_cols].T.tolist()
-        vn = self.plant.u[cols, 0].tolist()
-        self.meas.put(wire.encode(wire.Meas(k, q, vt, vn, m.v_pilot_pu, time.time_ns())))
+        n = len(self.ids)
+        q_vt = m.iidg.take(self.meas_flat).tolist()
+        vn = self.plant.u.take(self.vn_flat).tolist()
+        self.meas.put(wire.encode(wire.Meas(k, q_vt[:n], q_vt[n:], vn, m.v_pilot_pu, time.time_ns())))
 
     def _telemetry(self, k: int, m: Measurements | None, final: bool) -> None:
         """Add trace row k (none without a plant) and send the rows when a batch is full or at the end."""
