@@ -68,6 +68,7 @@ class Controller:
             raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)}: are the agents up?")
         self.horizon = 0
         self.rejected: dict[str, int] = {}
+        self.meter = shell.Meter()
 
     def _send(self, k0: int) -> None:
         changes, horizon = windows(self.schedule, k0, self.cfg.window)
@@ -79,7 +80,6 @@ class Controller:
         self.horizon = horizon
 
     def run(self) -> int:
-        self.meter = shell.Meter()
         self.meter.start()
         plan = wire.encode(wire.LinkPlan(cc.channel_data(self.cfg.channel)))
         for p in self.pubs:
