@@ -28,7 +28,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from voltswarm.bench.swarm import REPO_SCENARIOS, di_scenario
+from voltswarm.bench.swarm import REPO_SCENARIOS, di_scenario, ring_sizes
 
 DI_DT = 10e-3
 
@@ -101,10 +101,7 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
 def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) -> int:
     if args is None:
         args = build_parser().parse_args(argv)
-    try:
-        agents = tuple(int(a) for a in args.agents.split(",") if a.strip())
-    except ValueError:
-        agents = ()
+    agents = ring_sizes(args.agents)
     if not agents or min(agents) < 3 or args.runs < 1 or not args.seconds > 0:
         print("error: --agents takes ring sizes ≥ 3 like 16,32,64; --runs ≥ 1; --seconds > 0", file=sys.stderr)
         return 2

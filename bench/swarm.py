@@ -128,13 +128,18 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     return p
 
 
+def ring_sizes(text: str) -> tuple[int, ...]:
+    """The ring sizes of an --agents option like 4,8,16 (empty if it is not a list of integers)."""
+    try:
+        return tuple(int(a) for a in text.split(",") if a.strip())
+    except ValueError:
+        return ()
+
+
 def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) -> int:
     if args is None:
         args = build_parser().parse_args(argv)
-    try:
-        agents = tuple(int(a) for a in args.agents.split(",") if a.strip())
-    except ValueError:
-        agents = ()
+    agents = ring_sizes(args.agents)
     if not agents or min(agents) < 2 or args.runs < 1 or not args.seconds > 0 or not args.di_seconds > 0:
         print("error: --agents takes ring sizes ≥ 2 like 4,8,16; --runs ≥ 1; --seconds and --di-seconds > 0",
               file=sys.stderr)

@@ -86,9 +86,10 @@ class Server:
         self.misses = dict.fromkeys(self.ids, 0)  # deadline misses per agent (real time)
         self.late = dict.fromkeys(self.ids, 0)  # set points that came after their step was over (real time)
         self.pacer: Pacer | None = None  # real time: when steps begin and end
-        self._handshake(timeout_s)
         self.collecting = -1  # real time: the step whose set points are awaited, -1 between
         self.passed = False  # the deadline of that step has passed
+        self._handshake(timeout_s)
+
     def _handshake(self, timeout_s: float) -> None:
         """Say Hello on the measurement key until every agent has answered Ready: a publisher counts as matched
         once any subscriber is known, so only this proves that each agent hears the plant (with many peers
@@ -223,20 +224,17 @@ class Server:
                 self.misses[a] += 1
 
     def _loop(self, m: Measurements | None) -> str:
-        cfg = self.cfg
-        reason = "end"
         self.meter.start()
         timer = None
         if self.realtime:
             precise_sleeps()
-            self.pacer = Pacer(cfg.dt)
+            self.pacer = Pacer(self.cfg.dt)
             timer = DeadlineTimer(self.pacer, lambda: self.k, lambda k: self.collecting == k, self._deadline)
         try:
-            reason = self._steps(m)
+            return self._steps(m)
         finally:
             if timer is not None:
                 timer.stop()
-        return reason
 
     def _deadline(self, k: int) -> None:
         with contextlib.suppress(BusClosed):  # closing: the loop ends by itself

@@ -255,9 +255,14 @@ class Recorder:
                 and self.plant_final is not None and self.topology is not None
                 and len(self.procs) == len(self.components))
 
+    @property
+    def reached(self) -> int:
+        """The steps done: the plant's stop, or (a run cut short) the last row recorded."""
+        return self.k_done if self.k_done is not None else (self.last.k if self.last is not None else 0)
+
     def timing(self) -> TimingSummary:
         """Deadlines, latencies and CPU as the components reported them (what came of it, if a run was cut short)."""
-        steps = self.k_done if self.k_done is not None else (self.last.k if self.last is not None else 0)
+        steps = self.reached
         plant = self.procs.get("plant")
         misses = dict(plant.misses) if plant is not None else {}
         skipped = {a: int(p.misses.get(a, 0)) for a in self.plan.ids
@@ -301,7 +306,7 @@ class Recorder:
     def summary(self, start: Summary, stop: str, error: str | None, wall_s: float) -> Summary:
         """The summary of what was recorded (stop: the run's stop reason as the engine saw it)."""
         plan = self.plan
-        k_done = self.k_done if self.k_done is not None else (self.last.k if self.last is not None else 0)
+        k_done = self.reached
         final = None
         if len(self.final) == len(plan.ids):
             tel = [self.final[a] for a in plan.ids]
