@@ -152,6 +152,21 @@ class AgentController:
         a = cfg.law.init_agent()
         return ControllerState(0.0, 0.0, a.rho, a.u, None, None, float(q0), float(vn), x1_ref)
 
+    def restart(self, k: int, meas: Measurement | None, q0_var: float | None) -> ControllerState:
+        """The state of a controller restarted at step k (its process was killed): as at the start, with ρ and a
+        leader's PI at their initial values, but Q0 (var) is the IIDG's Q at step 0 from the plan (q0_var; the
+        agent cannot measure it any more) and x1 = ΔQ/α from its local measurement, so that the first state it
+        sends its neighbours is where its IIDG is; its tracker takes over from the V_n the IIDG has (bumpless)."""
+        cfg = self.cfg
+        st = self.start(meas)
+        q0 = float(q0_var) if q0_var is not None else st.q0
+        x1 = share(cfg, q0, meas) if cfg.grid and meas is not None else 0.0
+        x1_ref = cfg.reference.at_step(k, cfg.dt) if cfg.reference is not None else 0.0
+        tracker = None
+        if cfg.grid and meas is not None and cfg.active(k):  # bumpless: V_n goes on from the IIDG's present V_n
+            tracker = activate_tracker(cfg, q0, meas.vn_v, meas)._replace(held=True)
+        return st._replace(x1=x1, q0=q0, x1_ref=x1_ref, tracker=tracker)
+
     def step(self, st: ControllerState, k: int, samples: Sequence[Sequence[float]], weights: Sequence[float],
              meas: Measurement | None = None) -> ControllerState:
         """Control step k from the neighbours' samples [[x1, x2], ...] as delivered and the weights a_ij (0 for

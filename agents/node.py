@@ -31,20 +31,26 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import math
 import sys
 import time
+from collections import deque
 
 import numpy as np
 
 from voltswarm import component_config as cc
+from voltswarm import faults as flt
 from voltswarm import shell, wire
 from voltswarm.agents.consensus import DIVERGED
 from voltswarm.agents.controller import AgentController, ControllerState, Measurement
-from voltswarm.bus import Bus, BusError, Topic
+from voltswarm.bus import LEASE_MS, Bus, BusError, Topic
 from voltswarm.clock import REALTIME
 from voltswarm.latency import Histogram
-from voltswarm.topology.channel import ChannelPlan, Receiver
+from voltswarm.topology.channel import FOREVER, ChannelPlan, Receiver
+
+PAUSED_S = LEASE_MS / 1000  # real time: a loop that did not run for this long was paused; its peers dropped it
+REJOIN_S = 5.0  # how long a process back from a pause waits for its peers
 
 
 class _Quit(Exception):
@@ -54,12 +60,14 @@ class _Quit(Exception):
 class LinkLayer:
     """The agent's receive path: the channel model, and the link states the topology controller commands."""
 
-    def __init__(self, plan: ChannelPlan, me: str) -> None:
+    def __init__(self, plan: ChannelPlan, me: str, frozen: tuple[flt.Outage, ...] = ()) -> None:
         self.plan = plan
         self.receiver = Receiver(plan, me)
         self.up = np.ones(plan.links.n_links, dtype=bool)
         self.horizon = 0
         self.changes: list[tuple[int, int, bool]] = []
+        self.frozen = frozen  # lockstep: the topology controller's outages, through which the links hold their states
+        self.synced = -1  # the step of the last LinkSync
 
     def command(self, msg: wire.LinkChanges) -> str | None:
         """Take a window of link states; the reason if it is not valid."""
@@ -80,11 +88,33 @@ class LinkLayer:
         self.horizon = msg.horizon
         return None
 
+    def sync(self, msg: wire.LinkSync) -> str | None:
+        """Take the link states from step msg.k on (a restarted agent, or a restarted topology controller); the
+        reason if it is not valid."""
+        mine = set(self.receiver.links.tolist())
+        if not (isinstance(msg.down, list) and all(type(v) is int and v in mine for v in msg.down)):
+            return wire.MALFORMED
+        if msg.horizon <= msg.k:
+            return wire.OUT_OF_RANGE
+        old = self.changes, self.horizon
+        keep = [c for c in self.changes if c[0] < msg.k]
+        self.changes, self.horizon = [], msg.k
+        if why := self.command(wire.LinkChanges(msg.horizon, msg.changes)):
+            self.changes, self.horizon = old
+            return why
+        down = set(msg.down)
+        self.changes = keep + [(msg.k, link, link not in down) for link in sorted(mine)] + self.changes
+        self.changes.sort(key=lambda c: c[0])
+        self.synced = msg.k
+        return None
+
     def at(self, k: int) -> np.ndarray:
-        """The state of every directed link at step k (changes with step ≤ k applied)."""
+        """The state of every directed link at step k (changes with step ≤ k applied, except those in an outage
+        of the topology controller, lockstep)."""
         while self.changes and self.changes[0][0] <= k:
-            _, link, up = self.changes.pop(0)
-            self.up[link] = up
+            step, link, up = self.changes.pop(0)
+            if not any(o.covers(step) for o in self.frozen):
+                self.up[link] = up
         return self.up
 
 
@@ -107,7 +137,9 @@ class Node:
                     for r in cfg.receivers]
         self.tel = bus.publisher(keys.to("recorder", "agent", cfg.id), Topic.TELEMETRY)
         self.proc = bus.publisher(keys.to("recorder", "process", me), Topic.TELEMETRY)
-        unmatched = bus.wait_matched([self.sp, *self.out, self.tel, self.proc], timeout_s)
+        # a restarted agent does not wait for its neighbours: one may be dead or hung (what it sends them meanwhile
+        # is lost, as on a real network)
+        unmatched = bus.wait_matched([self.sp, *([] if cfg.start_k else self.out), self.tel, self.proc], timeout_s)
         if unmatched:
             raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)}: are the plant "
                            "server, the recorder and this agent's neighbours up?")
@@ -115,16 +147,61 @@ class Node:
         self.kinds: tuple[type[wire.Meas | wire.Tick], type[wire.Stop], type[wire.Hello]] = (
             (wire.Meas if cfg.grid else wire.Tick), wire.Stop, wire.Hello)  # what the plant sends
         self.link: LinkLayer | None = None
+        self.link_plan: object = None  # the LinkPlan's data, as it came
+        self.last_sp = b""  # lockstep: the last set point, sent again when the plant asks again
+        self.resent = 0
+        self.finished = False
         self.early: list[wire.State] = []  # states that came before the link layer was configured
         self.rejected: dict[str, int] = {}
         self.rows: list[tuple[int, float, float, float, float, float, float]] = []  # trace rows not sent yet
-        self.k = 0
+        self.k = cfg.start_k
         self.latency = {"meas": Histogram(), "state": Histogram()}
         self.skipped = 0  # real time: steps this agent fell behind on
         self.meter = shell.Meter()
         # how far ahead of this agent a neighbour's state may be: one step in lockstep (x(k+1) is sent during
         # step k), up to a second in real time (this agent may be the one behind)
         self.ahead = max(2, math.ceil(1.0 / cfg.controller.dt)) if self.realtime else 1
+        self._faults(cfg, bus, keys, me)
+
+    def _faults(self, cfg: cc.AgentNodeConfig, bus: Bus, keys: wire.Keys, me: str) -> None:
+        """What this agent does about process faults. Lockstep: the outages are known from the plan, and the rules
+        are step-exact, so every run gives the same trace: a neighbour's states sent in its outage [a, b) are
+        neither awaited nor used, and its held sample counts again only from one sent at b; a paused agent uses
+        nothing sent in [a, b], skips the steps [a, b) with its controller frozen, and sends x(b) when it
+        resumes; a restarted agent uses nothing sent up to its restart; through an outage of the topology
+        controller the links hold their states, and at its end the agents wait for its link states. Real time:
+        a neighbour whose liveliness token goes away (its process died, or hangs past the transport lease) is
+        dropped from ζ̄ until it is back and a state it sent since comes in."""
+        lock = not self.realtime
+        self.k0 = cfg.start_k + 1 if cfg.start_k else 0  # a restarted agent uses nothing sent up to its restart
+        self.peer_out = {a: o for a in cfg.senders if (o := flt.outages(cfg.faults, wire.component_name("agent", a)))
+                         } if lock else {}
+        mine = flt.outages(cfg.faults, me)
+        self.pauses = tuple(o for o in mine if not o.restart) if lock else ()
+        self.excuse = bool(self.peer_out or self.pauses)
+        self.flush_at = {o.k - 1 for o in mine if o.restart} if lock else set()  # rows all sent before a kill
+        self.topo_out = flt.outages(cfg.faults, flt.TOPOLOGY) if lock else ()
+        self.join = bus.publisher(keys.to("topology", "join", cfg.id))  # asks for the link states (see _rejoin)
+        self.bus = bus
+        self.t_step = 0.0  # real time: when the last step ran (monotonic s), to see that this process was paused
+        self.presence: deque[tuple[str, bool]] = deque()  # real time: neighbours' tokens that came or went
+        self.gone: set[str] = set()
+        self.lost = 0  # real time: how often a neighbour was seen gone
+        if self.realtime:
+            for a in cfg.senders:
+                bus.watch(keys.alive(wire.component_name("agent", a)), functools.partial(self._neighbour_seen, a))
+        for other in (flt.PLANT, flt.TOPOLOGY):
+            bus.watch(keys.alive(other), functools.partial(self._presence_of, other))
+
+    def _neighbour_seen(self, agent: str, _key: str, alive: bool) -> None:
+        self.presence.append((agent, alive))
+
+    def _presence_of(self, other: str, _key: str, alive: bool) -> None:
+        """The plant server or the topology controller left during the run: say what this agent does (it holds)."""
+        if not alive and not self.finished:
+            what = ("the plant server is gone: holding (the IIDG keeps its last set point and its droop)"
+                    if other == flt.PLANT else "the topology controller is gone: the links keep their last states")
+            print(f"agent {self.cfg.id}: at step {self.k}, {what}", file=sys.stderr, flush=True)
 
     # -- receiving ----------------------------------------------------------------------------------
 
@@ -150,7 +227,13 @@ class Node:
             self.sp.put(wire.encode(wire.Ready(self.cfg.id)))
         elif m is None or not isinstance(m, (wire.Meas, wire.Tick, wire.Stop)):
             self._reject(why or wire.MALFORMED)
-        elif m.k != self.k and not (self.realtime and m.k > self.k):
+        elif self.pauses and not isinstance(m, wire.Stop) and any(o.covers(m.k) for o in self.pauses):
+            return None  # lockstep: a measurement of this agent's pause (it hung), never to be run
+        elif m.k == self.k - 1 and not self.realtime and not isinstance(m, wire.Stop) and self.last_sp:
+            self.resent += 1  # lockstep: the plant asks again (a measurement or this set point was lost)
+            self.sp.put(self.last_sp)
+        elif m.k != self.k and not (self.realtime and m.k > self.k) and not any(
+                (o.k, o.k_back) == (self.k, m.k) for o in self.pauses):
             self._reject(wire.STALE if m.k < self.k else wire.FUTURE)
         elif isinstance(m, wire.Meas) and not len(m.q_var) == len(m.v_term_v) == len(m.vn_v) == self.cfg.n_agents:
             self._reject(wire.MALFORMED)
@@ -179,6 +262,8 @@ class Node:
     def _state(self, st: wire.State) -> None:
         if st.t_ns:
             self.latency["state"].add(time.time_ns() - st.t_ns)
+        if st.k < self.k0 or (self.excuse and self._excused(st.agent, st.k)):
+            return  # sent before this agent's restart, or in an outage (lockstep): never used, in every run
         if self.link is None:
             self.early.append(st)
             return
@@ -191,15 +276,17 @@ class Node:
             self._reject(wire.DUPLICATE)
 
     def _links(self, raw: bytes) -> None:
-        m, why = wire.decode(raw, (wire.LinkPlan, wire.LinkChanges))
+        m, why = wire.decode(raw, (wire.LinkPlan, wire.LinkChanges, wire.LinkSync))
         if m is None:
             self._reject(why or wire.MALFORMED)
         elif isinstance(m, wire.LinkPlan):
             if self.link is not None:
-                self._reject(wire.DUPLICATE)
+                if m.plan != self.link_plan:  # a restarted topology controller sends the same plan again
+                    self._reject(wire.DUPLICATE)
                 return
             try:
-                self.link = LinkLayer(cc.channel_from_data(m.plan), self.cfg.id)
+                self.link = LinkLayer(cc.channel_from_data(m.plan), self.cfg.id, self.topo_out)
+                self.link_plan = m.plan
             except (KeyError, TypeError, ValueError):
                 self._reject(wire.MALFORMED)
                 return
@@ -208,18 +295,55 @@ class Node:
                 self._state(st)
         elif self.link is None:
             self._reject(wire.FUTURE)
-        elif isinstance(m, wire.LinkChanges):
-            why = self.link.command(m)
+        elif isinstance(m, wire.LinkChanges | wire.LinkSync):
+            why = self.link.command(m) if isinstance(m, wire.LinkChanges) else self.link.sync(m)
             if why:
                 self._reject(why)
 
+    def _excused(self, sender: str, s: int) -> bool:
+        """Lockstep: whether a state sent at step s by a neighbour is not to be awaited nor used (see _faults)."""
+        return any(o.covers(s) for o in self.peer_out.get(sender, ())) or any(
+            o.k <= s <= (o.k_back or 0) for o in self.pauses)
+
+    def _links_known(self, link: LinkLayer, k: int) -> bool:
+        """Lockstep: whether the link states of step k are known (through an outage of the topology controller
+        they hold; at its end, the restarted or resumed controller's LinkSync of that step is awaited)."""
+        for o in self.topo_out:
+            if o.covers(k):
+                return True
+            if o.k_back == k:
+                return link.synced == k
+        return link.horizon > k
+
     def _ready(self, k: int) -> bool:
-        return self.link is not None and self.link.horizon > k and not self.link.receiver.awaited(k)
+        link = self.link
+        if link is None or not self._links_known(link, k):
+            return False
+        return all(self._excused(a, s) for a, s in link.receiver.awaited(k, self.k0))
+
+    def _presence(self, k: int) -> None:
+        """Real time: a neighbour whose token went away is dropped from ζ̄; when it is back, it counts again from the
+        first state it sends from now on."""
+        assert self.link is not None
+        rx = self.link.receiver
+        while self.presence:
+            a, alive = self.presence.popleft()
+            if not alive and a not in self.gone:
+                self.gone.add(a)
+                self.lost += 1
+                rx.forget(a, FOREVER)
+                print(f"agent {self.cfg.id}: neighbour {a} is gone at step {k} (liveliness): out of ζ̄", file=sys.stderr)
+            elif alive and a in self.gone:
+                self.gone.discard(a)
+                rx.forget(a, k)
+                print(f"agent {self.cfg.id}: neighbour {a} is back at step {k}", file=sys.stderr)
 
     # -- the loop -----------------------------------------------------------------------------------
 
     def run(self) -> int:
         try:
+            if self.cfg.start_k:  # restarted: ask the topology controller for the link states
+                self.join.put(wire.encode(wire.Ready(self.cfg.id)))
             while self.link is None:  # the topology controller sends the link layer's plan first
                 self._take()
             return self._loop(self.link)
@@ -227,7 +351,8 @@ class Node:
             with contextlib.suppress(BusError):  # the rows so far still reach the recorder if it is there
                 self._flush(final=False)
                 self._report()
-            print(f"agent {self.cfg.id}: stopped at step {self.k} ({why})", file=sys.stderr)
+            print(f"agent {self.cfg.id}: stopped at step {self.k} ({why}); rejected: {self.rejected or 'none'}",
+                  file=sys.stderr)
             return 0
 
     def _loop(self, link: LinkLayer) -> int:
@@ -251,19 +376,26 @@ class Node:
             meas = Measurement(m.q_var[i], m.v_term_v[i], m.vn_v[i], m.v_pilot_pu) if isinstance(m, wire.Meas) else None
             if st is None:  # the first step: x(k) comes from the measurement; later ones were sent ahead
                 self.meter.start()
-                st = ctrl.start(meas)
+                if cfg.start_k:  # restarted: from the first measurement that comes (the recorder has no rows before)
+                    k = self.k = m.k
+                st = ctrl.restart(m.k, meas, cfg.q0_var) if cfg.start_k else ctrl.start(meas)
                 if m.k % c == 0:
                     self._send_state(m.k, st)
+            if self.presence:
+                self._presence(k)
             k = self._gather(k, m.k, st, due)
             samples, weights = rx.take(k, link.at(k))
             new = ctrl.step(st, k, samples, weights, meas)
             x1, x2 = new.x1, new.x2
             bad = not (-DIVERGED <= x1 <= DIVERGED and -DIVERGED <= x2 <= DIVERGED)  # nan fails too
-            sp(encode(wire.SetPoint(me, k, new.vn if grid else 0.0, bad, time.time_ns())))
+            self.last_sp = encode(wire.SetPoint(me, k, new.vn if grid else 0.0, bad, time.time_ns()))
+            sp(self.last_sp)
             if (k + 1) % c == 0:  # x(k+1) is known now: on its way while the plant integrates
                 self._send_state(k + 1, new)
             if k % every == 0:
                 self._telemetry(k, st, final=False)
+            if k in self.flush_at:  # lockstep: this agent is killed at the next step; its rows are all sent first
+                self._flush(final=False)
             st = new
             self.k = k + 1
 
@@ -274,13 +406,33 @@ class Node:
         link = self.link
         assert link is not None
         if self.realtime:
+            now = time.monotonic()
+            if self.t_step and now - self.t_step > PAUSED_S:
+                self._rejoin()
+            self.t_step = now
             while (got := self.box.try_recv()) is not None:
                 self._file(*got)
             return self._skip(k, k_meas, st) if k_meas > k else k
-        if link.horizon <= k or (k % link.plan.comm_period in due and link.receiver.awaited(k)):
+        c = link.plan.comm_period
+        if k_meas > k:  # back from a pause: its steps are skipped (the controller was frozen), x(b) goes out
+            self._rejoin()
+            k = self._skip(k, k_meas, st)
+            if k % c == 0:
+                self._send_state(k, st)
+        if (k % c in due and link.receiver.awaited(k, self.k0)) or not self._links_known(link, k):
             while not self._ready(k):
                 self._take()
         return k
+
+    def _rejoin(self) -> None:
+        """This process was paused (SIGSTOP) long enough for its peers to drop it (the transport lease): wait until
+        its session has them back (what it sends before is lost), and ask the topology controller for the link
+        states it sent meanwhile."""
+        unmatched = self.bus.wait_matched([self.sp, *self.out, self.tel, self.proc], REJOIN_S)
+        print(f"agent {self.cfg.id}: at step {self.k}, back from a pause"
+              + (f"; not reached again within {REJOIN_S:g} s: {', '.join(unmatched)}" if unmatched else ""),
+              file=sys.stderr, flush=True)
+        self.join.put(wire.encode(wire.Ready(self.cfg.id)))
 
     def _skip(self, k: int, to: int, st: ControllerState) -> int:
         """Real time: the steps k..to−1 this agent fell behind on: the link layer goes through them, the
@@ -316,6 +468,7 @@ class Node:
         self.proc.put(self.meter.report(self.name, self.latency, {self.cfg.id: self.skipped}, {}))
 
     def _finish(self, k_done: int, st: ControllerState | None) -> None:
+        self.finished = True
         self._report()
         if st is not None:
             self._telemetry(k_done, st, final=True)

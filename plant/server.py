@@ -32,12 +32,15 @@ import time
 import numpy as np
 
 from voltswarm import component_config as cc
+from voltswarm import faults as flt
 from voltswarm import shell, wire
 from voltswarm.bus import Bus, BusClosed, BusError, Topic
-from voltswarm.clock import REALTIME, DeadlineTimer, Pacer, precise_sleeps
+from voltswarm.clock import REALTIME, DeadlineTimer, Pacer, Watchdog, precise_sleeps
 from voltswarm.latency import Histogram
 from voltswarm.plant import model as mdl
 from voltswarm.plant.simulator import Measurements, Plant
+
+RESEND_S = 0.5  # lockstep: a step that waits this long for its set points sends its measurement again
 
 
 class _Quit(Exception):
@@ -62,7 +65,13 @@ class Server:
         self.proc = bus.publisher(keys.to("recorder", "process", "plant"), Topic.TELEMETRY)
         self.clock = bus.publisher(keys.to("topology", "clock"))
         self.ends = [bus.publisher(keys.to(c, "end")) for c in ("recorder", "topology")]
-        unmatched = bus.wait_matched([self.meas, self.stop, self.tel, self.proc, self.clock, *self.ends], timeout_s)
+        self.ops: dict[int, list[flt.Operation]] = {}
+        for op in flt.operations(cfg.faults):
+            self.ops.setdefault(op.k, []).append(op)
+        self.launcher = bus.publisher(keys.to("launcher", "fault")) if self.ops else None
+        self.sync = bus.publisher(keys.to("topology", "sync")) if any(f.target == flt.TOPOLOGY for f in cfg.faults) else None
+        pubs = [self.meas, self.stop, self.tel, self.proc, self.clock, *self.ends]
+        unmatched = bus.wait_matched([*pubs, *(p for p in (self.launcher, self.sync) if p is not None)], timeout_s)
         if unmatched:
             raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)}: are the agents, "
                            "the topology controller and the recorder up?")
@@ -88,19 +97,27 @@ class Server:
         self.pacer: Pacer | None = None  # real time: when steps begin and end
         self.collecting = -1  # real time: the step whose set points are awaited, -1 between
         self.passed = False  # the deadline of that step has passed
-        self._handshake(timeout_s)
+        self.absent: set[str] = set()  # agents killed or paused by a fault: their set points are not awaited
+        self.returning: set[str] = set()  # real time: agents restarted or resumed that have not answered Hello yet
+        self.done: set[tuple[int, str, str]] = set()  # the launcher's answers to fault requests
+        self.timeout_s = timeout_s
+        self.last_meas = b""  # the last measurement message, sent again if the step stalls (lockstep)
+        self.resent = 0
+        self.waiting_sp = False  # lockstep: collecting set points
+        self._handshake(timeout_s, set(self.ids))
 
-    def _handshake(self, timeout_s: float) -> None:
-        """Say Hello on the measurement key until every agent has answered Ready: a publisher counts as matched
-        once any subscriber is known, so only this proves that each agent hears the plant (with many peers
-        one may be known later, or not at all if no transport joins the two)."""
+    def _handshake(self, timeout_s: float, agents: set[str]) -> None:
+        """Say Hello on the measurement key until every agent of `agents` has answered Ready: a publisher counts
+        as matched once any subscriber is known, so only this proves that each agent hears the plant (with
+        many peers one may be known later, or not at all if no transport joins the two). Also when an agent
+        comes back after a fault."""
         deadline = time.monotonic() + timeout_s
         hello, ready = wire.encode(wire.Hello()), set[str]()
-        while len(ready) < len(self.ids):
+        while not agents <= ready:
             if self.stopper.why is not None:
                 raise BusClosed("stopped while starting")
             if time.monotonic() > deadline:
-                missing = ", ".join(f"agent-{a}" for a in self.ids if a not in ready)
+                missing = ", ".join(f"agent-{a}" for a in self.ids if a in agents and a not in ready)
                 raise BusError(f"{missing} did not answer the plant server within {timeout_s:g} s: the plant cannot "
                                "reach them (no transport between the two sessions); see docs/swarm.md")
             self.meas.put(hello)
@@ -108,7 +125,7 @@ class Server:
             while (got := self.box.poll(max(0.0, until - time.monotonic()))) is not None:
                 kind, _, agent = got[0].partition("/")
                 if kind == shell.QUIT:
-                    raise BusClosed("stopped while starting")
+                    raise _Quit(got[1].decode(errors="replace")) if self.go else BusClosed("stopped while starting")
                 if kind == "sp" and agent in self.limits and wire.decode(got[1], wire.Ready, sender=agent)[0]:
                     ready.add(agent)
                 else:  # anything else is counted as always (a set point now is for a step that has not begun)
@@ -127,6 +144,8 @@ class Server:
         if kind == "deadline":
             if raw.isdigit() and int(raw) >= self.k:
                 self.passed = True
+        elif kind == "resend":
+            self._resend_now(raw)
         elif kind == "ctl":
             m, why = wire.decode(raw, (wire.Go, wire.Halt))
             if m is None:
@@ -137,12 +156,37 @@ class Server:
                 self.halt = m.reason
         elif kind == "sp" and agent in self.limits:
             self._setpoint(raw, agent)
+        elif kind == "fault":
+            self._fault_done(raw)
         else:
             self._reject(wire.UNKNOWN_SENDER)
 
+    def _resend_now(self, raw: bytes) -> None:
+        """Lockstep: nothing came for RESEND_S; a measurement or a set point may be lost: send the measurement again
+        (an agent that has answered sends its set point again)."""
+        if raw.isdigit() and int(raw) == self.k and self.last_meas:
+            self.resent += 1
+            self.meas.put(self.last_meas)
+            waiting = ", ".join(a for a in self.ids if a not in self.vn and a not in self.absent)
+            print(f"plant: step {self.k} waited {RESEND_S:g} s for the set points of {waiting}: its measurement "
+                  "is sent again", file=sys.stderr, flush=True)
+
+    def _fault_done(self, raw: bytes) -> None:
+        m, why = wire.decode(raw, wire.FaultDone)
+        if m is None:
+            self._reject(why or wire.MALFORMED)
+        elif m.error:
+            raise _Quit(f"the launcher could not {m.op} {m.target}: {m.error}")
+        else:
+            self.done.add((m.k, m.target, m.op))
+
     def _setpoint(self, raw: bytes, agent: str) -> None:
         sp, why = wire.decode(raw, wire.SetPoint, sender=agent)
-        if sp is None:
+        if why == wire.WRONG_TYPE and wire.decode(raw, wire.Ready, sender=agent)[0] is not None:
+            if agent in self.returning:  # an answer to Hello: at the start, or an agent back after a fault
+                self.returning.discard(agent)
+                self.absent.discard(agent)
+        elif sp is None:
             self._reject(why or wire.MALFORMED)
         elif not self.go:
             self._reject(wire.FUTURE)
@@ -162,12 +206,14 @@ class Server:
 
     def _publish_meas(self, k: int, m: Measurements | None) -> None:
         if m is None or self.plant is None:
-            self.meas.put(wire.encode(wire.Tick(k, time.time_ns())))
-            return
-        n = len(self.ids)
-        q_vt = m.iidg.take(self.meas_flat).tolist()
-        vn = self.plant.u.take(self.vn_flat).tolist()
-        self.meas.put(wire.encode(wire.Meas(k, q_vt[:n], q_vt[n:], vn, m.v_pilot_pu, time.time_ns())))
+            data = wire.encode(wire.Tick(k, time.time_ns()))
+        else:
+            n = len(self.ids)
+            q_vt = m.iidg.take(self.meas_flat).tolist()
+            vn = self.plant.u.take(self.vn_flat).tolist()
+            data = wire.encode(wire.Meas(k, q_vt[:n], q_vt[n:], vn, m.v_pilot_pu, time.time_ns()))
+        self.meas.put(data)
+        self.last_meas = data
 
     def _telemetry(self, k: int, m: Measurements | None, final: bool) -> None:
         """Add trace row k (none without a plant) and send the rows when a batch is full or at the end."""
@@ -196,7 +242,9 @@ class Server:
             with contextlib.suppress(BusError):  # the rows so far still reach the recorder if it is there
                 self._flush(final=False)
                 self._report()
-            print(f"plant: stopped at step {self.k} ({why})", file=sys.stderr)
+            waiting = [a for a in self.ids if a not in self.vn and a not in self.absent]
+            print(f"plant: stopped at step {self.k} ({why}); set points of this step not in: "
+                  f"{', '.join(waiting) or 'none'}; rejected: {self.rejected or 'none'}", file=sys.stderr)
         return 0
 
     def _report(self) -> None:
@@ -204,10 +252,12 @@ class Server:
 
     def _collect(self, k: int) -> None:
         """Take the set points of step k: in lockstep all of them, in real time those in by its deadline."""
-        n = len(self.ids)
+        n = len(self.ids) - len(self.absent)
         if not self.realtime:
+            self.waiting_sp = True
             while len(self.vn) < n:
                 self._take()
+            self.waiting_sp = False
             return
         assert self.pacer is not None
         self.passed = False
@@ -220,13 +270,15 @@ class Server:
         while len(self.vn) < n and (got := self.box.try_recv()) is not None:  # what came with the deadline
             self._file(*got)
         for a in self.ids:
-            if a not in self.vn:
+            if a not in self.vn and a not in self.absent:
                 self.misses[a] += 1
 
     def _loop(self, m: Measurements | None) -> str:
         self.meter.start()
-        timer = None
-        if self.realtime:
+        timer: DeadlineTimer | Watchdog | None = None
+        if not self.realtime:  # a message lost by the transport would stall the swarm: ask again
+            timer = Watchdog(RESEND_S, lambda: self.k, lambda k: self.waiting_sp, self._resend)
+        else:
             precise_sleeps()
             self.pacer = Pacer(self.cfg.dt)
             timer = DeadlineTimer(self.pacer, lambda: self.k, lambda k: self.collecting == k, self._deadline)
@@ -236,9 +288,45 @@ class Server:
             if timer is not None:
                 timer.stop()
 
+    def _resend(self, k: int) -> None:
+        with contextlib.suppress(BusClosed):
+            self.box.wake("resend", str(k).encode())
+
     def _deadline(self, k: int) -> None:
         with contextlib.suppress(BusClosed):  # closing: the loop ends by itself
             self.box.wake("deadline", str(k).encode())
+
+    def _faults_at(self, k: int) -> None:
+        """The fault operations due at the start of step k; real time: a Hello for the agents that came back."""
+        for op in self.ops.get(k, ()):
+            self._fault(op)
+        if self.returning:  # they answer it, and are awaited again from then on
+            self.meas.put(wire.encode(wire.Hello()))
+
+    def _fault(self, op: flt.Operation) -> None:
+        """Ask the launcher for a fault's operation at the start of its step. Lockstep: wait until it is done, and
+        until an agent that comes back answers Hello, so every run gives the same trace; real time: go on, and
+        await the agent's set points again once it answers."""
+        assert self.launcher is not None
+        self.launcher.put(wire.encode(wire.FaultRequest(op.k, op.target, op.op)))
+        agent = op.target.removeprefix("agent-") if op.target.startswith("agent-") else None
+        back = op.op in (flt.RESTART, flt.RESUME)
+        if agent is not None and not back:
+            self.absent.add(agent)
+        if not self.realtime:
+            deadline = time.monotonic() + self.timeout_s
+            while (op.k, op.target, op.op) not in self.done:
+                got = self.box.poll(max(0.0, deadline - time.monotonic()))
+                if got is None:
+                    raise _Quit(f"the launcher did not {op.op} {op.target} within {self.timeout_s:g} s")
+                self._file(*got)
+            if agent is not None and back:
+                self._handshake(self.timeout_s, {agent})
+                self.absent.discard(agent)
+        elif agent is not None and back:
+            self.returning.add(agent)
+        if op.target == flt.TOPOLOGY and back and self.sync is not None:  # it sends every agent its links from here
+            self.sync.put(wire.encode(wire.Clock(op.k)))
 
     def _steps(self, m: Measurements | None) -> str:
         cfg = self.cfg
@@ -250,6 +338,7 @@ class Server:
             k = self.k
             if self.pacer is not None:
                 self.pacer.wait_start(k)
+            self._faults_at(k)
             self._publish_meas(k, m)  # the agents wait for this: everything else comes after it
             if m is not None and k % cfg.trace_every == 0 and k > 0:
                 self._telemetry(k, m, final=False)

@@ -402,6 +402,9 @@ class NetworkChannel:
         return {a: CommCounters(**{f: int(v[i]) for f, v in per.items()}) for i, a in enumerate(links.ids)}
 
 
+FOREVER = 2**62  # `Receiver.forget`: no sample counts again until the neighbour is back
+
+
 class Receiver:
     """One agent's link layer: `receive` messages in any order, then `advance(k, up)` every step."""
 
@@ -425,6 +428,7 @@ class Receiver:
         self._x = np.zeros((m, dim))
         self._sent_step = np.full(m, -1, dtype=np.int64)
         self._ever = np.zeros(m, dtype=bool)
+        self._fresh = np.zeros(m, dtype=np.int64)  # a sample counts only if sent at or after this step (see forget)
         self._count = {f: np.zeros(m, dtype=np.int64) for f in ("sent", "delivered", "dropped_loss", "dropped_down")}
         self.rejected = 0
         self.late = 0
@@ -465,6 +469,14 @@ class Receiver:
             if s >= k0 and s % c == 0 and s not in self._pending[pos]:
                 out.append((self.senders[pos], s))
         return out
+
+    def forget(self, sender: str, fresh_from: int) -> None:
+        """A neighbour left (its process died or hangs): its held sample no longer counts (a_ij = 0) until one it
+        sent at step ≥ fresh_from is delivered (FOREVER: not before another call sets a step)."""
+        pos = self._pos[sender]
+        self._ever[pos] = False
+        self._fresh[pos] = fresh_from
+        self._w, self._lists = None, None
 
     @property
     def delays(self) -> tuple[int, ...]:
@@ -552,7 +564,7 @@ class Receiver:
                 if s > self._sent_step[pos]:
                     self._x[pos] = xs
                     self._sent_step[pos] = s
-                    self._ever[pos] = True
+                    self._ever[pos] = s >= self._fresh[pos]
 
     def link_counters(self) -> dict[str, IntArray]:
         """Per incoming link counts (m,) of sent, delivered, dropped_loss, dropped_down (copies)."""

@@ -48,6 +48,15 @@ def windows(schedule: LinkSchedule, k0: int, size: int) -> tuple[list[list[Any]]
     return changes, int(later[0]) if later.size else schedule.n_steps
 
 
+def sync_of(schedule: LinkSchedule, receiver: np.ndarray, agent: int, k: int, horizon: int) -> wire.LinkSync:
+    """One agent's link states from step k on (the links down at k, the changes after it up to `horizon`)."""
+    up = schedule.cursor().advance(k)
+    mine = np.flatnonzero(receiver == agent)
+    down = [int(link) for link in mine if not up[link]]
+    changes, _ = windows(schedule, k + 1, max(0, horizon - k - 1))
+    return wire.LinkSync(k, down, horizon, [c for c in changes if int(receiver[c[1]]) == agent])
+
+
 class Controller:
     """The topology controller of one run (see the module docstring)."""
 
@@ -69,6 +78,9 @@ class Controller:
         self.horizon = 0
         self.rejected: dict[str, int] = {}
         self.meter = shell.Meter()
+        self.index = {a: i for i, a in enumerate(cfg.ids)}
+        self.plan = wire.encode(wire.LinkPlan(cc.channel_data(cfg.channel)))
+        self.k = -1  # the plant's last clock; -1: none yet (a restarted controller syncs every agent at the first)
 
     def _send(self, k0: int) -> None:
         changes, horizon = windows(self.schedule, k0, self.cfg.window)
@@ -79,30 +91,62 @@ class Controller:
             p.put(wire.encode(wire.LinkChanges(horizon, mine)))
         self.horizon = horizon
 
+    def _sync(self, k: int, agents: list[int]) -> None:
+        """Send agents their link states from step k on (a restarted agent; every agent after this controller
+        restarted or resumed, when `self.horizon` is set anew)."""
+        if k >= self.horizon:
+            _, self.horizon = windows(self.schedule, k + 1, self.cfg.window)
+        for i in agents:
+            self.pubs[i].put(self.plan)
+            self.pubs[i].put(wire.encode(sync_of(self.schedule, self.receiver, i, k, self.horizon)))
+
+    def _reject(self, why: str | None) -> None:
+        self.rejected[why or wire.MALFORMED] = self.rejected.get(why or wire.MALFORMED, 0) + 1
+
+    def _handle(self, kind: str, raw: bytes) -> bool:
+        """One message; whether it was the plant's Stop."""
+        if kind == shell.QUIT:
+            raise _Quit(raw.decode(errors="replace"))
+        if kind == "ctl":
+            return False
+        if kind.startswith("join/"):  # a restarted agent asks for its link states
+            agent = self.index.get(kind.removeprefix("join/"))
+            if agent is None or wire.decode(raw, wire.Ready, sender=kind.removeprefix("join/"))[0] is None:
+                self._reject(wire.UNKNOWN_SENDER if agent is None else wire.MALFORMED)
+            elif self.k >= 0:
+                self._sync(self.k, [agent])
+            return False
+        if kind not in ("clock", "sync"):
+            stop, why = wire.decode(raw, wire.Stop)
+            if stop is None:
+                self._reject(why)
+            return stop is not None
+        m, why = wire.decode(raw, wire.Clock)
+        if m is None:
+            self._reject(why)
+        elif kind == "sync" or self.k < 0:  # after this controller's outage: every agent's links from this step
+            self.k = self.horizon = m.k
+            self._sync(m.k, list(range(len(self.pubs))))
+        else:
+            self.k = max(self.k, m.k)
+            if self.horizon < self.schedule.n_steps and m.k >= self.horizon - self.cfg.window // 2:
+                self._send(self.horizon)
+        return False
+
     def run(self) -> int:
         self.meter.start()
-        plan = wire.encode(wire.LinkPlan(cc.channel_data(self.cfg.channel)))
         for p in self.pubs:
-            p.put(plan)
-        self._send(0)
+            p.put(self.plan)
+        if not self.cfg.start_k:  # a restarted controller waits for the plant's clock and syncs every agent then
+            self.k = 0
+            self._send(0)
         try:
-            while True:
-                kind, raw = self.box.recv()
-                if kind == shell.QUIT:
-                    raise _Quit(raw.decode(errors="replace"))
-                if kind == "ctl":
-                    continue
-                m, why = wire.decode(raw, wire.Clock if kind == "clock" else wire.Stop)
-                if m is None:
-                    self.rejected[why or wire.MALFORMED] = self.rejected.get(why or wire.MALFORMED, 0) + 1
-                elif isinstance(m, wire.Stop):
-                    self.proc.put(self.meter.report("topology", {}, {}, {}))
-                    self.report.put(wire.encode(wire.TopologyReport(dict(self.rejected))))
-                    shell.linger(self.box)
-                    return 0
-                elif isinstance(m, wire.Clock) and self.horizon < self.schedule.n_steps \
-                        and m.k >= self.horizon - self.cfg.window // 2:
-                    self._send(self.horizon)
+            while not self._handle(*self.box.recv()):
+                pass
+            self.proc.put(self.meter.report("topology", {}, {}, {}))
+            self.report.put(wire.encode(wire.TopologyReport(dict(self.rejected))))
+            shell.linger(self.box)
+            return 0
         except _Quit as why:
             print(f"topology: stopped ({why})", file=sys.stderr)
             return 0

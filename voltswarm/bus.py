@@ -52,6 +52,10 @@ Inbox = queue.SimpleQueue[tuple[Any, bytes]]  # (tag, payload bytes)
 
 AUTOCONNECT = {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
 LEASE_MS = 1000
+# a BLOCK message that cannot be queued for a peer (it has not read for so long: hung) for this long closes the
+# transport to that peer: Zenoh's default of 5 s held up the sending thread, which on these sessions is also the
+# one that sends keep-alives, long enough for the other peers' leases to expire (a paused agent cut the plant off)
+BLOCK_CLOSE_US = 500_000
 RUNTIME = "(rx: (worker_threads: 1), acc: (handover: rx), net: (handover: rx))"  # see the module docstring
 
 
@@ -78,6 +82,7 @@ class BusConfig:
             ("scouting/gossip/enabled", True),
             ("scouting/gossip/autoconnect_strategy", AUTOCONNECT),
             ("transport/link/tx/lease", LEASE_MS),
+            ("transport/link/tx/queue/congestion_control/block/wait_before_close", BLOCK_CLOSE_US),
         ):
             c.insert_json5(key, json.dumps(value))
         return c

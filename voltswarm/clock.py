@@ -96,3 +96,27 @@ class DeadlineTimer:
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(timeout=1.0)
+
+
+class Watchdog:
+    """Calls fire(k) from its own thread when the loop has been at step k (`current()`) for every_s and
+    `waiting(k)` is true; again every every_s while it stays there. Stop it with `stop()`."""
+
+    def __init__(self, every_s: float, current: Callable[[], int], waiting: Callable[[int], bool],
+                 fire: Callable[[int], None]) -> None:
+        self.every_s, self.current, self.waiting, self.fire = every_s, current, waiting, fire
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="watchdog", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        last = -1
+        while not self._stop.wait(self.every_s):
+            k = self.current()
+            if k == last and self.waiting(k):
+                self.fire(k)
+            last = k
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1.0)

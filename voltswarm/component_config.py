@@ -19,6 +19,7 @@ from voltswarm.agents.laws import LAWS, Law
 from voltswarm.agents.leader import LeaderPI, ReferenceProfile
 from voltswarm.agents.realization import TrackerConfig
 from voltswarm.clock import CLOCKS
+from voltswarm.faults import Fault
 from voltswarm.plant.case import Case, case_from_dict, case_to_dict
 from voltswarm.plant.events import GridEvent, IidgTrip, LineSwitch, LoadStep
 from voltswarm.topology import schedule as sch
@@ -54,6 +55,7 @@ class PlantServerConfig:
     case: Case | None
     events: tuple[GridEvent, ...]
     clock: str = "lockstep"  # or realtime (`voltswarm.clock`)
+    faults: tuple[Fault, ...] = ()  # the scripted process faults, whose operations the plant asks for
 
 
 @dataclass(frozen=True)
@@ -73,6 +75,9 @@ class AgentNodeConfig:
     n_steps: int
     grid: bool
     clock: str = "lockstep"
+    faults: tuple[Fault, ...] = ()  # the run's process faults (in lockstep, the outages of its peers)
+    start_k: int = 0  # a restarted agent: the step of its restart (it starts at the first measurement from then)
+    q0_var: float | None = None  # a restarted agent: its IIDG's Q at step 0 (var), which it cannot measure now
 
 
 @dataclass(frozen=True)
@@ -87,6 +92,7 @@ class TopologyConfig:
     seed: int
     channel: ChannelPlan
     window: int
+    start_k: int = 0  # restarted: the step of its restart (it sends every agent its link states from then)
 
 
 # -- to plain data ----------------------------------------------------------------------------------
@@ -131,15 +137,16 @@ def to_data(cfg: PlantServerConfig | AgentNodeConfig | TopologyConfig) -> Data:
         return {"dt": cfg.dt, "n_steps": cfg.n_steps, "trace_every": cfg.trace_every,
                 "trace_batch": cfg.trace_batch, "clock_every": cfg.clock_every, "agents": _plain(cfg.agents),
                 "case": case_to_dict(cfg.case) if cfg.case else None,
-                "events": [_event(e) for e in cfg.events], "clock": cfg.clock}
+                "events": [_event(e) for e in cfg.events], "clock": cfg.clock, "faults": _plain(cfg.faults)}
     if isinstance(cfg, AgentNodeConfig):
         return {"id": cfg.id, "index": cfg.index, "n_agents": cfg.n_agents, "controller": controller_data(cfg.controller),
                 "senders": list(cfg.senders),
                 "receivers": list(cfg.receivers), "trace_every": cfg.trace_every,
-                "trace_batch": cfg.trace_batch, "n_steps": cfg.n_steps, "grid": cfg.grid, "clock": cfg.clock}
+                "trace_batch": cfg.trace_batch, "n_steps": cfg.n_steps, "grid": cfg.grid, "clock": cfg.clock,
+                "faults": _plain(cfg.faults), "start_k": cfg.start_k, "q0_var": cfg.q0_var}
     return {"ids": list(cfg.ids), "edges": [list(e) for e in cfg.edges], "events": [_event(e) for e in cfg.events],
             "dt": cfg.dt, "n_steps": cfg.n_steps, "seed": cfg.seed, "channel": channel_data(cfg.channel),
-            "window": cfg.window}
+            "window": cfg.window, "start_k": cfg.start_k}
 
 
 # -- from plain data --------------------------------------------------------------------------------
@@ -195,7 +202,11 @@ def plant_from_data(d: Data) -> PlantServerConfig:
         agents=tuple(PlantAgent(**a) for a in d["agents"]),
         case=case_from_dict(d["case"], source="the coordinator's configuration") if d["case"] else None,
         events=tuple(_GRID_EVENTS[e["type"]](**{k: v for k, v in e.items() if k != "type"}) for e in d["events"]),
-        clock=_clock(d["clock"]))
+        clock=_clock(d["clock"]), faults=_faults(d["faults"]))
+
+
+def _faults(rows: list[Data]) -> tuple[Fault, ...]:
+    return tuple(Fault(**r) for r in rows)
 
 
 def agent_from_data(d: Data) -> AgentNodeConfig:
@@ -203,11 +214,12 @@ def agent_from_data(d: Data) -> AgentNodeConfig:
                            controller=controller_from_data(d["controller"]), senders=tuple(d["senders"]),
                            receivers=tuple(d["receivers"]), trace_every=int(d["trace_every"]),
                            trace_batch=int(d["trace_batch"]), n_steps=int(d["n_steps"]), grid=bool(d["grid"]),
-                           clock=_clock(d["clock"]))
+                           clock=_clock(d["clock"]), faults=_faults(d["faults"]), start_k=int(d["start_k"]),
+                           q0_var=float(d["q0_var"]) if d["q0_var"] is not None else None)
 
 
 def topology_from_data(d: Data) -> TopologyConfig:
     events = tuple(_LINK_EVENTS[e["type"]](**_args({k: v for k, v in e.items() if k != "type"})) for e in d["events"])
     return TopologyConfig(ids=tuple(d["ids"]), edges=tuple((int(a), int(b)) for a, b in d["edges"]), events=events,
                           dt=float(d["dt"]), n_steps=int(d["n_steps"]), seed=int(d["seed"]),
-                          channel=channel_from_data(d["channel"]), window=int(d["window"]))
+                          channel=channel_from_data(d["channel"]), window=int(d["window"]), start_k=int(d["start_k"]))

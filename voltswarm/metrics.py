@@ -16,6 +16,7 @@ import math
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,6 +35,8 @@ class Expectation:
     kind: str
     k_after: int = 0
     after_s: float = 0.0
+    k_at: int = 0  # spread: judged on the tail before this step (0: the end)
+    at_s: float = 0.0
     tol_pct: float = 0.5
     a: str = ""
     b: str = ""
@@ -114,15 +117,27 @@ class MetricsAccumulator:
         self.settle = _Settle(n if not spec.grid else 1)
         self.excess = np.full(n, -np.inf)
         self.band_max = [-math.inf] * len(self.expect)
+        self.windows: dict[int, list[F64]] = {j: [] for j, ex in enumerate(self.expect) if ex.kind == "spread" and ex.k_at}
+        # rejoin: [whether the agent's controller was out (nan rows: its process killed), when it was back (s),
+        # when it was back in the consensus (s)]
+        self.rejoins: dict[int, list[Any]] = {j: [False, None, None] for j, ex in enumerate(self.expect)
+                                              if ex.kind == "rejoin"}
 
     def on_sample(self, s: Sample) -> None:
         sp = self.spec
         self.tail.append(s)
         self.last = s
-        self.finite = self.finite and bool(np.all(np.isfinite(s.share)))
-        if s.rho.size:
-            r = float(np.max(s.rho)) if np.all(np.isfinite(s.rho)) else math.inf
+        # nan: an agent whose controller is not running (its process was killed); inf: a divergence
+        self.finite = self.finite and not bool(np.any(np.isinf(s.share)))
+        running = s.rho[~np.isnan(s.rho)]
+        if running.size:
+            r = float(np.max(running))
             self.rho_max = r if self.rho_max is None else max(self.rho_max, r)
+        for j, state in self.rejoins.items():
+            self._rejoin(state, self.expect[j], s)
+        for j, rows in self.windows.items():
+            if self.expect[j].k_at - sp.tail_steps <= s.k <= self.expect[j].k_at:
+                rows.append(s.share)
         after = s.k >= sp.k_disturbance
         if sp.grid and sp.v_ref_pu is not None:
             if after:
@@ -135,7 +150,16 @@ class MetricsAccumulator:
         elif not sp.grid and sp.step != 0 and after:
             err = s.share - s.dq_ref
             self.settle.add(s.t, np.abs(err) <= 0.02 * abs(sp.step))
-            self.excess = np.maximum(self.excess, np.sign(sp.step) * err)
+            self.excess = np.fmax(self.excess, np.sign(sp.step) * err)
+
+    def _rejoin(self, r: list[Any], ex: Expectation, s: Sample) -> None:
+        out = np.isnan(s.x1)
+        if out[self.idx[ex.agent]]:
+            r[:] = [True, None, None]
+        elif r[0] and r[1] is None:
+            r[1] = s.t
+        if r[1] is not None and r[2] is None and _spread(s.share[~out]) <= ex.tol_pct:
+            r[2] = s.t
 
     # -- at the end -------------------------------------------------------------------------------
 
@@ -212,9 +236,9 @@ class MetricsAccumulator:
         def res_end(passed: bool | None, value: object, limit: object, unit: str, text: str) -> ExpectResult:
             return res(passed if completed else None, value, limit, unit, text)
 
-        return self._judge_end(ex, m, in_cons, alive, res_end)
+        return self._judge_end(j, ex, m, in_cons, alive, res_end)
 
-    def _judge_end(self, ex: Expectation, m: Metrics, in_cons: NDArray[np.bool_], alive: NDArray[np.bool_],
+    def _judge_end(self, j: int, ex: Expectation, m: Metrics, in_cons: NDArray[np.bool_], alive: NDArray[np.bool_],
                    res: Callable[[bool | None, object, object, str, str], ExpectResult]) -> ExpectResult:
         """The expectations about the end state (tail means over the last 0.2 s)."""
         idx = self.idx
@@ -229,9 +253,24 @@ class MetricsAccumulator:
         share = self._tail_mean("share")
         if ex.kind == "spread":
             cols = [idx[a] for a in ex.agents] if ex.agents else [int(i) for i in np.flatnonzero(cons)]
+            when = ""
+            if ex.k_at:
+                rows = self.windows[j]
+                if not rows:
+                    return res(None, None, ex.max, "%", f"no sample before {ex.at_s:g} s")
+                share, when = np.nanmean(np.array(rows), axis=0), f" at {ex.at_s:g} s"
             v = _spread(share[cols])
-            text = f"ΔQ/α spread over {len(cols)} agents: {number(v, '%')} (limit ≤ {number(ex.max, '%')})"
+            text = f"ΔQ/α spread over {len(cols)} agents{when}: {number(v, '%')} (limit ≤ {number(ex.max, '%')})"
             return res(v <= ex.max, v, ex.max, "%", text)
+        if ex.kind == "rejoin":
+            _, back, joined = self.rejoins[j]
+            if back is None:
+                return res(False, None, ex.max, "s", f"agent {ex.agent}'s controller was not restarted")
+            took: float | None = joined - back if joined is not None else None
+            text = (f"agent {ex.agent} within {number(ex.tol_pct, '%')} of the others "
+                    + (f"{number(took, 's')} after its restarted controller's first step" if took is not None else
+                       "never after its restart") + f" (limit ≤ {number(ex.max, 's')})")
+            return res(took is not None and took <= ex.max, took, ex.max, "s", text)
         if ex.kind == "excluded":
             k = idx[ex.agent]
             others = [j for j in np.flatnonzero(cons) if j != k]

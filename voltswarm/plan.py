@@ -24,6 +24,7 @@ from voltswarm.agents.leader import LeaderPI, ReferenceProfile
 from voltswarm.agents.realization import TrackerConfig
 from voltswarm.agents.riccati import gain_from_M
 from voltswarm.errors import ScenarioError
+from voltswarm.faults import Fault
 from voltswarm.metrics import Expectation, MetricSpec
 from voltswarm.plant.case import Case
 from voltswarm.plant.events import GridEvent, IidgTrip, LineSwitch, LoadStep
@@ -78,6 +79,7 @@ class RunPlan:
     metrics: MetricSpec
     expect: tuple[Expectation, ...]
     warnings: tuple[str, ...]
+    faults: tuple[Fault, ...] = ()  # scripted process faults (swarm engine only), in step order
 
     @property
     def ids(self) -> tuple[str, ...]:
@@ -177,7 +179,7 @@ def _expectations(rows: Sequence[Mapping[str, Any]], dt: float) -> tuple[Expecta
     for ex in rows:
         vals = {f.name: ex[f.name] for f in dataclasses.fields(Expectation) if f.name in ex}
         vals["agents"] = tuple(ex["agents"])
-        out.append(Expectation(k_after=step_at(ex["after_s"], dt), **vals))
+        out.append(Expectation(k_after=step_at(ex["after_s"], dt), k_at=step_at(ex["at_s"], dt), **vals))
     return tuple(out)
 
 
@@ -214,7 +216,13 @@ def build_plan(sc: Scenario) -> RunPlan:
         scenario=sc.name, source=src, seed=seed, dt=dt, n_steps=n_steps,
         trace_every=steps_exact(meta["trace_period_s"], dt, "scenario.trace_period_s"), law=law, agents=agents,
         grid=grid, reference=sc.reference, link_events=tuple(events), schedule=schedule, channel=channel, metrics=spec,
-        expect=_expectations(sc.expect, dt), warnings=tuple(law.check(dt)))
+        expect=_expectations(sc.expect, dt), warnings=tuple(law.check(dt)), faults=_faults(sc.faults, dt))
+
+
+def _faults(rows: Sequence[Mapping[str, Any]], dt: float) -> tuple[Fault, ...]:
+    out = [Fault(f["target"], f["action"], step_at(f["t_s"], dt), step_at(f["until_s"], dt) if f["until_s"] else None,
+                 f["t_s"], f["until_s"] or None) for f in rows]
+    return tuple(sorted(out, key=lambda f: (f.k, f.target)))
 
 
 def load_plan(path: str | Path, overrides: Sequence[str] = ()) -> RunPlan:

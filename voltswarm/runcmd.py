@@ -89,7 +89,9 @@ def _stop_on_signals(control: RunControl) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """`voltswarm run`."""
-    return _main(args, _engine_of(args))
+    no_faults = None if args.engine == "swarm" else (
+        "swarm only: the in-process engine has no processes to kill or pause; run it with --engine swarm")
+    return _main(args, _engine_of(args), no_faults)
 
 
 def record_main(args: argparse.Namespace) -> int:
@@ -112,7 +114,8 @@ def record_main(args: argparse.Namespace) -> int:
         return swarm.record(plan, sinks, control, run_id=args.run_id, listen=listen, startup_timeout_s=args.timeout,
                             clock=args.clock)
 
-    return _main(args, engine)
+    return _main(args, engine, "need the launcher, which starts the processes: run the scenario with voltswarm run "
+                 "(voltswarm record only records processes started elsewhere)")
 
 
 Engine = Callable[["RunPlan", "list[Sink]", RunControl], Summary]
@@ -141,17 +144,18 @@ def _engine_of(args: argparse.Namespace) -> Engine:
     return engine
 
 
-def _main(args: argparse.Namespace, engine: Engine) -> int:
+def _main(args: argparse.Namespace, engine: Engine, no_faults: str | None) -> int:
+    """Run the scenario on `engine`; no_faults: why this engine refuses a scenario's [[faults]] (None: it runs them)."""
     control = RunControl()
     _stop_on_signals(control)  # first, so that a Ctrl-C while the plan loads is a clean stop too
     try:
-        return _run(args, control, engine)
+        return _run(args, control, engine, no_faults)
     except KeyboardInterrupt:  # a second Ctrl-C before the engine started
         print("interrupted before the run started; nothing was written", file=sys.stderr)
         return 130
 
 
-def _run(args: argparse.Namespace, control: RunControl, engine: Engine) -> int:
+def _run(args: argparse.Namespace, control: RunControl, engine: Engine, no_faults: str | None) -> int:
     from voltswarm.plan import load_plan
     from voltswarm.sinks import RunRecorder
 
@@ -161,6 +165,8 @@ def _run(args: argparse.Namespace, control: RunControl, engine: Engine) -> int:
             raise InputError("--seed", "must be an integer ≥ 0")
         overrides.append(f"scenario.seed={args.seed}")
     plan = load_plan(args.scenario, overrides)
+    if plan.faults and no_faults is not None:
+        raise InputError(f"{args.scenario}: [[faults]]", f"{len(plan.faults)} process fault(s) {no_faults}")
     out = args.out if args.out is not None else Path("runs") / plan.scenario
     try:
         out.mkdir(parents=True, exist_ok=True)

@@ -18,6 +18,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
 
+from voltswarm import faults
 from voltswarm.agents import laws
 from voltswarm.agents.leader import ReferenceProfile
 from voltswarm.errors import ScenarioError
@@ -31,7 +32,7 @@ if TYPE_CHECKING:
 LAWS = tuple(laws.LAWS)
 GRID_EVENT_KINDS = ("load_step", "load_off", "line_trip", "line_reclose", "iidg_trip")
 LINK_EVENT_KINDS = ("toggle", "link_down", "agent_down", "random_links", "random_graph")
-EXPECT_KINDS = ("band", "ratio", "spread", "rho_bounded", "excluded", "metric", "diverged")
+EXPECT_KINDS = ("band", "ratio", "spread", "rho_bounded", "excluded", "metric", "diverged", "rejoin")
 METRICS = ("v_pilot_error_pct", "settling_s", "sharing_spread_pct", "rho_max", "overshoot_pct",
            "final_error_pct", "v_pilot_final_pu")
 
@@ -162,21 +163,34 @@ EXPECT_FIELDS = (
     Field("name", str, "", "what the check claims, in words"),
     Field("kind", str, "", "band: |v_pilot − V_ref| ≤ tol_pct after after_s; ratio: ΔQ_a/ΔQ_b = value ± tol_pct; "
           "spread: x1 spread over agents ≤ max; rho_bounded: ρ ≤ max; excluded: agent out of the consensus; "
-          "metric: a summary metric within [min, max]; diverged: the run diverged (or not)", choices=EXPECT_KINDS),
+          "metric: a summary metric within [min, max]; diverged: the run diverged (or not); rejoin: an agent whose "
+          "process was killed and restarted is within tol_pct of the others (x1 spread) at most max s after its "
+          "restarted controller's first step", choices=EXPECT_KINDS),
     Field("after_s", float, "s", "band: from this time to the end", default=0.0, lo=0),
-    Field("tol_pct", float, "%", "band, ratio: tolerance", default=0.5, lo=0),
+    Field("tol_pct", float, "%", "band, ratio, rejoin: tolerance", default=0.5, lo=0),
     Field("a", str, "", "ratio: numerator agent", default=""),
     Field("b", str, "", "ratio: denominator agent", default=""),
     Field("value", float, "", "ratio: expected ΔQ_a/ΔQ_b", default=1.0),
     Field("agents", "list[str]", "", "spread: agents (default: those in the consensus at the end)", default=[]),
-    Field("agent", str, "", "excluded: the agent", default=""),
+    Field("at_s", float, "s", "spread: judged on the 0.2 s before this time instead of the run's last 0.2 s (0: the "
+          "end)", default=0.0, lo=0),
+    Field("agent", str, "", "excluded, rejoin: the agent", default=""),
     Field("metric", str, "", "metric: which summary metric", default="", choices=("", *METRICS)),
     Field("min", float, "", "metric: lower bound", default=-math.inf),
-    Field("max", float, "", "spread (%), rho_bounded, metric: upper bound", default=math.inf),
+    Field("max", float, "", "spread (%), rho_bounded, metric, rejoin (s): upper bound", default=math.inf),
     Field("expected", bool, "", "diverged: true if the scenario is meant to show a divergence", default=True),
 )
 
-SECTIONS = {"scenario", "plant", "grid_events", "controller", "agents", "network", "expect"}
+FAULT_FIELDS = (
+    Field("target", str, "", "the process: plant, topology or agent-<id> (swarm engine only)"),
+    Field("action", str, "", "kill: SIGKILL, restarted at until_s (the plant server cannot be: the run ends "
+          "with exit 3); pause: SIGSTOP, a hung process, resumed (SIGCONT) at until_s", choices=faults.ACTIONS),
+    Field("t_s", float, "s", "when: the start of the control step at or after it", **_pos()),
+    Field("until_s", float, "s", "kill: restart, pause: resume, at the start of the step at or after it; 0 means "
+          "never (kill only)", default=0.0, lo=0),
+)
+
+SECTIONS = {"scenario", "plant", "grid_events", "controller", "agents", "network", "expect", "faults"}
 Section = Mapping[str, Any]
 
 
@@ -211,6 +225,7 @@ class Scenario:
     link_delays: tuple[Section, ...]
     link_events: tuple[Section, ...]
     expect: tuple[Section, ...]
+    faults: tuple[Section, ...]
     case: Case | None
 
     @property
@@ -354,6 +369,7 @@ def _parse(data: Mapping[str, Any], problems: list[Problem]) -> Parsed:
         link_delays=rows(net_raw.get("delay"), LINK_DELAY_FIELDS, "network.delay"),
         link_events=rows(net_raw.get("events"), LINK_EVENT_FIELDS, "network.events"),
         expect=rows(data.get("expect"), EXPECT_FIELDS, "expect"),
+        faults=rows(data.get("faults"), FAULT_FIELDS, "faults"),
     )
 
 
@@ -379,4 +395,4 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir
         grid_events=tuple(_frozen(e) for e in p.grid_events), controller=_frozen(p.controller),
         leader=_frozen(p.leader), tracker=_frozen(p.tracker), agents=agents, network=_frozen(p.network),
         link_delays=tuple(_frozen(d) for d in p.link_delays), link_events=tuple(_frozen(e) for e in p.link_events),
-        expect=tuple(_frozen(e) for e in p.expect), case=case)
+        expect=tuple(_frozen(e) for e in p.expect), faults=tuple(_frozen(f) for f in p.faults), case=case)

@@ -46,6 +46,7 @@ class Parsed:
     link_delays: Sequence[Row]
     link_events: Sequence[Row]
     expect: Sequence[Row]
+    faults: Sequence[Row] = ()
 
     @property
     def model(self) -> str | None:
@@ -85,6 +86,7 @@ def check(p: Parsed, base_dir: Path | None) -> tuple[list[Problem], Case | None]
     _delays(p, graph, add)
     _link_events(p, graph, add)
     _expect(p, add)
+    _faults(p, add)
     return problems, case
 
 
@@ -352,6 +354,19 @@ def _random(path: str, ev: Row, dt: float | None, n: int, add: Add) -> None:
 # -- expectations ---------------------------------------------------------------------------------
 
 
+def _expect_faults(p: Parsed, path: str, ex: Row, add: Add) -> None:
+    """A spread at a time within the run; a rejoin of an agent that a fault kills and restarts."""
+    kind, duration = ex.get("kind"), p.meta.get("duration_s")
+    if ex.get("at_s", 0.0) and kind != "spread":
+        add(f"{path}.at_s", "is for spread only (the other kinds have their own times)")
+    elif duration is not None and ex.get("at_s", 0.0) > duration:
+        add(f"{path}.at_s", f"must be within the run ({duration:g} s)")
+    agent = ex.get("agent")
+    if kind == "rejoin" and agent in p.ids and not any(
+            f.get("target") == f"agent-{agent}" and f.get("action") == "kill" and f.get("until_s") for f in p.faults):
+        add(f"{path}.agent", f"rejoin needs a [[faults]] entry that kills agent-{agent} and restarts it (until_s)")
+
+
 def _expect(p: Parsed, add: Add) -> None:
     ids = set(p.ids)
     duration = p.meta.get("duration_s")
@@ -361,7 +376,8 @@ def _expect(p: Parsed, add: Add) -> None:
             add(f"{path}.kind", "band checks the pilot voltage: grid plant only (use metric on the double-integrator)")
         if kind == "band" and duration is not None and ex.get("after_s", 0.0) >= duration:
             add(f"{path}.after_s", "must be before the end of the run")
-        names = {"ratio": ("a", "b"), "excluded": ("agent",)}.get(kind or "", ())
+        _expect_faults(p, path, ex, add)
+        names = {"ratio": ("a", "b"), "excluded": ("agent",), "rejoin": ("agent",)}.get(kind or "", ())
         for key in names:
             if key in ex and ex[key] not in ids:
                 add(f"{path}.{key}", f"{kind} needs an agent id, got {ex[key]!r}")
@@ -373,5 +389,54 @@ def _expect(p: Parsed, add: Add) -> None:
             add(f"{path}.metric", "metric needs the name of a summary metric")
         if kind == "metric" and math.isinf(ex.get("min", 0.0)) and math.isinf(ex.get("max", 0.0)):
             add(f"{path}.max", "give min, max or both")
-        if kind in ("spread", "rho_bounded") and math.isinf(ex.get("max", 0.0)):
+        if kind in ("spread", "rho_bounded", "rejoin") and math.isinf(ex.get("max", 0.0)):
             add(f"{path}.max", f"{kind} needs max")
+
+
+# -- process faults -------------------------------------------------------------------------------
+
+
+def _faults(p: Parsed, add: Add) -> None:
+    """Targets that exist, times inside the run and a whole step apart, one fault at a time per process,
+    nothing after the plant server's kill (it ends the run)."""
+    targets = {"plant", "topology", *(f"agent-{a}" for a in p.ids)}
+    spans: dict[str, list[tuple[float, float, int]]] = {}
+    for k, f in enumerate(p.faults):
+        target = _fault_row(p, f"faults[{k}]", f, targets, add)
+        if target is not None and "t_s" in f:
+            spans.setdefault(target, []).append((f["t_s"], f.get("until_s") or math.inf, k))
+    for target, rows in spans.items():
+        rows.sort()
+        for (_, end0, k0), (start1, _, k1) in itertools.pairwise(rows):
+            if start1 < end0:
+                add(f"faults[{k1}].t_s", f"{target} is still killed or paused by faults[{k0}] then; one fault at a "
+                    "time per process")
+    plant_kill = min((t for t, _, _ in spans.get("plant", [])), default=None)
+    for k, f in enumerate(p.faults if plant_kill is not None else ()):
+        if f.get("target") != "plant" and max(f.get("t_s", 0.0), f.get("until_s") or 0.0) >= plant_kill:
+            add(f"faults[{k}].t_s", f"comes after the plant server's kill at {plant_kill:g} s, which ends the run")
+
+
+def _fault_row(p: Parsed, path: str, f: Row, targets: set[str], add: Add) -> str | None:
+    """The checks of one fault on its own; its target if that exists."""
+    target, action, t, until = f.get("target"), f.get("action"), f.get("t_s"), f.get("until_s", 0.0)
+    duration, dt = p.meta.get("duration_s"), p.controller.get("control_period_s")
+    if target is not None and target not in targets:
+        add(f"{path}.target", f"no process {target!r}; the processes are plant, topology and agent-<id> "
+            f"(agent-{p.ids[0] if p.ids else '1'}, ...)")
+        target = None
+    if target == "plant" and action == "pause":
+        add(f"{path}.action", "the plant server can only be killed (it is the grid: pausing it pauses time)")
+    if target == "plant" and until:
+        add(f"{path}.until_s", "the plant server cannot be restarted (its state is the grid's); leave until_s out: "
+            "the run ends with exit 3 at its kill")
+    if action == "pause" and not until:
+        add(f"{path}.until_s", "a pause needs the time it ends (a process paused to the end would hold the run)")
+    if t is not None and duration is not None and t >= duration:
+        add(f"{path}.t_s", f"must be before the end of the run ({duration:g} s)")
+    if t is not None and until:
+        if until <= t or (dt is not None and steps_ceil(until, dt) <= steps_ceil(t, dt)):
+            add(f"{path}.until_s", "must be at least one control step after t_s (or 0 for never)")
+        elif duration is not None and until >= duration:
+            add(f"{path}.until_s", f"must be before the end of the run ({duration:g} s), or 0 for never")
+    return target

@@ -21,6 +21,7 @@ import ctypes
 import resource
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -90,12 +91,22 @@ def fetch_config(bus: Bus, keys: wire.Keys, component: str, timeout_s: float) ->
     return cfg
 
 
-def watch_coordinator(bus: Bus, keys: wire.Keys, stopper: Stopper) -> None:
-    """Stop the loop when the coordinator's liveliness token goes away."""
+COORDINATOR_GRACE_S = 3.0
+
+
+def watch_coordinator(bus: Bus, keys: wire.Keys, stopper: Stopper, grace_s: float = COORDINATOR_GRACE_S) -> None:
+    """Stop the loop when the coordinator's liveliness token has been gone for grace_s: a process that was
+    paused (SIGSTOP) past the transport lease sees every peer go, and back once it has reconnected."""
+    timer: list[threading.Timer] = []
 
     def changed(_key: str, alive: bool) -> None:
+        for t in timer:
+            t.cancel()
+        timer.clear()
         if not alive:
-            stopper.stop("the coordinator is gone")
+            timer.append(threading.Timer(grace_s, stopper.stop, ("the coordinator is gone",)))
+            timer[0].daemon = True
+            timer[0].start()
 
     bus.watch(keys.alive("coordinator"), changed)
 

@@ -39,7 +39,7 @@ from typing import Any, NamedTuple, TypeVar
 
 import msgpack
 
-VERSION = 2
+VERSION = 3
 
 # rejection reasons (stable strings: they are the keys of summary.json comm.rejected_by)
 MALFORMED = "malformed"
@@ -221,6 +221,36 @@ class LinkPlan(NamedTuple):
     plan: dict[str, Any]
 
 
+class LinkSync(NamedTuple):
+    """Link states for a link layer that starts late (a restarted agent, or any agent after the topology
+    controller restarted): at step k the directed links in `down` are down and all others up; the changes
+    [step, directed link, up] with k < step < horizon follow, and nothing else changes before the horizon.
+    It replaces whatever the link layer held for steps ≥ k."""
+
+    k: int
+    down: list[int]
+    horizon: int
+    changes: list[list[int]]
+
+
+class FaultRequest(NamedTuple):
+    """The plant server to the launcher: do a scripted fault's operation (`voltswarm.faults`: kill,
+    restart, pause or resume) on the target process at the start of step k."""
+
+    k: int
+    target: str
+    op: str
+
+
+class FaultDone(NamedTuple):
+    """The launcher's answer to a `FaultRequest`: done (error empty) or why not."""
+
+    k: int
+    target: str
+    op: str
+    error: str
+
+
 class Clock(NamedTuple):
     """The plant's progress: step k has started."""
 
@@ -260,7 +290,7 @@ class Config(NamedTuple):
 
 Message = (Tick | Meas | Stop | SetPoint | State | AgentTelemetry | AgentReport | PlantTelemetry | ProcessReport
            | TopologyReport
-           | LinkChanges | LinkPlan | Clock | Hello | Ready | Go | Halt | Bye | Config)
+           | LinkChanges | LinkPlan | LinkSync | FaultRequest | FaultDone | Clock | Hello | Ready | Go | Halt | Bye | Config)
 
 SCHEMA: dict[type[Any], tuple[str, tuple[tuple[Any, ...], ...]]] = {
     # class: (its name on the wire, its field kinds in order)
@@ -276,6 +306,9 @@ SCHEMA: dict[type[Any], tuple[str, tuple[tuple[Any, ...], ...]]] = {
     TopologyReport: ("tr", (ANY,)),
     LinkChanges: ("lk", (STEP, ANY)),
     LinkPlan: ("lp", (ANY,)),
+    LinkSync: ("ls", (STEP, ANY, STEP, ANY)),
+    FaultRequest: ("fq", (STEP, TEXT, TEXT)),
+    FaultDone: ("fd", (STEP, TEXT, TEXT, TEXT)),
     Clock: ("clk", (STEP,)),
     Hello: ("hello", ()),
     Ready: ("ready", (ID,)),

@@ -12,7 +12,7 @@ from voltswarm.scenario import load_scenario
 from voltswarm.sinks import RunRecorder
 
 ROOT = Path(__file__).resolve().parents[2]
-SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
+SCENARIOS = [p for p in sorted((ROOT / "scenarios").glob("*.toml")) if not load_scenario(p).faults]  # faults: swarm
 
 
 def _duration(path: Path) -> float:

@@ -16,6 +16,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
+IN_PROCESS = [p for p in SCENARIOS if "[[faults]]" not in p.read_text()]  # process faults are for the swarm only
 SUMMARY_KEYS = {"scenario", "engine", "clock", "seed", "sim_s", "wall_s", "metrics", "agents", "expect", "comm"}
 METRIC_KEYS = {"v_ref_pu", "v_pilot_final_pu", "v_pilot_error_pct", "settling_s", "sharing_spread_pct", "rho_max"}
 AGENT_KEYS = {"rho_final", "x1_final", "dq_final_mvar", "alive", "in_consensus"}
@@ -29,11 +30,11 @@ def run(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
 def test_the_shipped_scenarios_are_there():
     names = {p.stem for p in SCENARIOS}
     assert {"paper-s1", "paper-s2", "paper-s3", "paper-s4"} <= names
-    assert {"di-ring", "di-switching", "di-switching-paper", "di-delays", "di-100"} <= names
+    assert {"di-ring", "di-switching", "di-switching-paper", "di-delays", "di-100", "faults"} <= names
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("scenario", SCENARIOS, ids=[p.stem for p in SCENARIOS])
+@pytest.mark.parametrize("scenario", IN_PROCESS, ids=[p.stem for p in IN_PROCESS])
 def test_scenario_passes_its_expectations(scenario: Path, tmp_path: Path):
     out = run(str(scenario), "--engine", "inprocess", "--out", str(tmp_path))
     assert out.returncode == 0, out.stdout + out.stderr

@@ -61,12 +61,14 @@ def test_spread_only_over_agents_in_consensus():
     assert m.sharing_spread_pct == pytest.approx(0.0)
 
 
-def test_rho_max_is_the_largest_and_infinite_if_one_was_not_finite():
+def test_rho_max_is_the_largest_of_running_controllers_and_infinite_if_one_diverged():
     t = _t(1.0)
     rho = np.tile([1.0, 2.0], (t.size, 1))
     rho[50, 1] = 7.5
     assert _metrics(_feed(t, np.ones_like(t), np.ones((t.size, 2)), rho=rho)).rho_max == 7.5
-    rho[60, 0] = np.nan
+    rho[40:70, 1] = np.nan  # agent 2's process was killed then: no ρ, not a divergence
+    assert _metrics(_feed(t, np.ones_like(t), np.ones((t.size, 2)), rho=rho)).rho_max == 2.0
+    rho[60, 0] = np.inf
     assert _metrics(_feed(t, np.ones_like(t), np.ones((t.size, 2)), rho=rho)).rho_max == np.inf
 
 

@@ -22,6 +22,7 @@ from pathlib import Path
 from voltswarm import outcome, wire
 from voltswarm.bus import BusConfig, BusError
 from voltswarm.engines import RunControl
+from voltswarm.engines.swarm import injector
 from voltswarm.engines.swarm.coordinator import Coordinator
 from voltswarm.engines.swarm.launcher import Children
 from voltswarm.engines.swarm.recorder import Recorder
@@ -97,7 +98,7 @@ def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock
         coord.wait_ready(startup_timeout_s, check)
         coord.go()
         started = time.perf_counter() - wall0
-        stop = _record(plan, coord, children, control)
+        stop = _record(plan, coord, children, control, clock, startup_timeout_s)
     except (KeyboardInterrupt, _Interrupted):
         stop = "interrupted"
     except (RunError, BusError) as exc:
@@ -106,7 +107,7 @@ def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock
     except Exception as exc:  # recorded in the summary, then raised again below with its traceback
         stop, error, failure = "error", f"{type(exc).__name__}: {exc}", exc
     finally:
-        children.stop_all()
+        children.stop_all(wait=coord.pump if coord is not None else time.sleep)  # what the processes still send is kept
     recorder = coord.recorder if coord is not None else Recorder(plan, [])
     summary = replace(recorder.summary(start, stop, error, time.perf_counter() - wall0), startup_s=started)
     if coord is not None:
@@ -136,22 +137,28 @@ def _done(coord: Coordinator, name: str) -> bool:
 
 
 def _check_gone(coord: Coordinator) -> None:
-    """RunError for a component that left before doing its part (its token went away)."""
+    """RunError for a component that left before doing its part (its token went away), unless a fault did it."""
     now = time.monotonic()
     for name, since in list(coord.gone.items()):
+        if name in coord.faulted:
+            continue
         if _done(coord, name):
             del coord.gone[name]
         elif now - since > GONE_GRACE_S:
             raise RunError(name, "left the run before it ended (its liveliness token went away)")
 
 
-def _record(plan: RunPlan, coord: Coordinator, children: Children, control: RunControl) -> str:
-    """Record until the plant's stop (asking it to halt when the caller wants to stop); the stop reason."""
+def _record(plan: RunPlan, coord: Coordinator, children: Children, control: RunControl, clock: str,
+            startup_timeout_s: float) -> str:
+    """Record until the plant's stop (asking it to halt when the caller wants to stop), doing the faults the plant
+    asks for; the stop reason."""
+    faults = injector.Injector(plan, coord, children, clock, startup_timeout_s)
     halted, halted_at = False, 0.0
     last_t, last_progress = time.monotonic(), time.monotonic()
     seen = 0
     while not coord.recorder.complete:
         coord.pump(0.05)
+        faults.poll()
         children.check()
         _check_gone(coord)
         if control.stop is not None and not halted:

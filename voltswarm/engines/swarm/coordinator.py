@@ -12,9 +12,11 @@ from __future__ import annotations
 import queue
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
+from typing import Any
 
 from voltswarm import component_config as cc
-from voltswarm import wire
+from voltswarm import faults, wire
 from voltswarm.bus import Bus, BusConfig, Inbox
 from voltswarm.clock import LOCKSTEP
 from voltswarm.engines.swarm.configs import components
@@ -29,9 +31,11 @@ class Coordinator:
 
     def __init__(self, plan: RunPlan, sinks: Sequence[Sink], run_id: str, bus: BusConfig, clock: str = LOCKSTEP) -> None:
         self.plan, self.keys = plan, wire.Keys(run_id)
-        self.configs = {name: wire.encode(wire.Config(name, cc.to_data(cfg)))
-                        for name, cfg in components(plan, clock).items()}
+        self.typed = components(plan, clock)
+        self.configs = {name: wire.encode(wire.Config(name, cc.to_data(cfg))) for name, cfg in self.typed.items()}
         self.expected = set(self.configs)
+        self.requests: list[wire.FaultRequest] = []  # the plant's fault requests, for the launcher
+        self.faulted: set[str] = set()  # components killed or paused by a fault: their tokens may go
         self.alive: set[str] = set()
         self.fetched: set[str] = set()  # components that asked for their configuration (so they started)
         self.gone: dict[str, float] = {}  # component -> when its token went away (monotonic s)
@@ -51,6 +55,8 @@ class Coordinator:
         bus.subscribe(keys.to("recorder", "plant"), inbox, ("plant",))
         bus.subscribe(keys.to("recorder", "end"), inbox, ("end",))
         bus.subscribe(keys.to("recorder", "topology"), inbox, ("topology",))
+        bus.subscribe(keys.to("launcher", "fault"), inbox, ("fault",))
+        self.fault_done = bus.publisher(keys.to("plant", "fault"))
         for name in self.recorder.components:
             bus.subscribe(keys.to("recorder", "process", name), inbox, ("process", name))
         self.ctl = bus.publisher(keys.to("plant", "ctl"))
@@ -89,26 +95,41 @@ class Coordinator:
                 tag, raw = self.inbox.get(timeout=max(0.0, deadline - time.monotonic()))
             except queue.Empty:
                 return
-            kind = tag[0]
-            if kind == "agent":
-                self.recorder.agent(tag[1], raw)
-            elif kind == "plant":
-                self.recorder.plant_report(raw)
-            elif kind == "end":
-                self.recorder.stop(raw)
-            elif kind == "topology":
-                self.recorder.topology_report(raw)
-            elif kind == "process":
-                self.recorder.process_report(tag[1], raw)
-            elif kind == "alive":
-                name, up = tag[1], tag[2]
-                if up:
-                    self.alive.add(name)
-                elif name in self.alive:
-                    self.alive.discard(name)
-                    self.gone[name] = time.monotonic()
+            self._take(tag, raw)
             if self.inbox.empty() or time.monotonic() >= deadline:
                 return
+
+    def _take(self, tag: tuple[Any, ...], raw: bytes) -> None:
+        kind, rec = tag[0], self.recorder
+        if kind == "agent":
+            rec.agent(tag[1], raw)
+        elif kind == "plant":
+            rec.plant_report(raw)
+        elif kind == "end":
+            rec.stop(raw)
+        elif kind == "topology":
+            rec.topology_report(raw)
+        elif kind == "process":
+            rec.process_report(tag[1], raw)
+        elif kind == "fault":
+            self._fault_request(raw)
+        elif kind == "alive":
+            self._presence(tag[1], tag[2])
+
+    def _fault_request(self, raw: bytes) -> None:
+        m, why = wire.decode(raw, wire.FaultRequest)
+        if m is None or m.op not in faults.OPERATIONS or m.target not in self.configs:
+            self.recorder.count_rejected(why or wire.MALFORMED)
+        else:
+            self.requests.append(m)
+
+    def _presence(self, name: str, up: bool) -> None:
+        if up:
+            self.alive.add(name)
+            self.gone.pop(name, None)  # back (a restarted or resumed process)
+        elif name in self.alive:
+            self.alive.discard(name)
+            self.gone[name] = time.monotonic()
 
     def wait_ready(self, timeout_s: float, check: Callable[[], None]) -> None:
         """Until every component's token is up; `check()` may raise (a component that died). RunError at the
@@ -130,6 +151,21 @@ class Coordinator:
             return f"{', '.join(never)} did not come up within {timeout_s:g} s{also}"
         return (f"{', '.join(waiting)} started but were not ready within {timeout_s:g} s (each waits until its "
                 "peers have subscribed); see their logs")
+
+    def restart_config(self, name: str, k: int) -> None:
+        """Serve a component restarted at step k its configuration: its restart step, and an agent's Q0 (the IIDG's
+        Q at step 0, from the plant's first trace row)."""
+        cfg = self.typed[name]
+        if isinstance(cfg, cc.AgentNodeConfig):
+            refs = self.recorder.refs
+            q0 = float(refs.q0[cfg.index]) if refs is not None else None
+            cfg = replace(cfg, start_k=k, q0_var=q0)
+        elif isinstance(cfg, cc.TopologyConfig):
+            cfg = replace(cfg, start_k=k)
+        self.configs[name] = wire.encode(wire.Config(name, cc.to_data(cfg)))
+
+    def answer_fault(self, m: wire.FaultRequest, error: str = "") -> None:
+        self.fault_done.put(wire.encode(wire.FaultDone(m.k, m.target, m.op, error)))
 
     def go(self) -> None:
         if self.bus.wait_matched([self.ctl], 5.0):

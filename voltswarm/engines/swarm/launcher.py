@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -29,6 +30,8 @@ class Child:
     proc: subprocess.Popen[bytes]
     log: Path
     fh: IO[bytes]
+    argv: list[str]
+    killed: bool = False  # by a scripted fault: its exit is not a failure
 
 
 class Children:
@@ -40,12 +43,32 @@ class Children:
         self.children: list[Child] = []
 
     def start(self, name: str, argv: list[str]) -> None:
-        log = self.log_dir / f"{name}.log"
+        lives = sum(1 for c in self.children if c.name == name)
+        log = self.log_dir / (f"{name}.log" if not lives else f"{name}.{lives + 1}.log")  # a restart: its own log
         fh = log.open("wb")
         env = {**os.environ, "VOLTSWARM_RUN_ID": self.run_id, "PYTHONUNBUFFERED": "1"}
         proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", *argv], stdin=subprocess.DEVNULL,
                                 stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
-        self.children.append(Child(name, proc, log, fh))
+        self.children.append(Child(name, proc, log, fh, argv))
+
+    def current(self, name: str) -> Child:
+        """The latest process of a component (a restarted one has had several)."""
+        return next(c for c in reversed(self.children) if c.name == name)
+
+    def kill(self, name: str) -> None:
+        """SIGKILL a component's process group (a scripted fault) and wait for it."""
+        c = self.current(name)
+        c.killed = True
+        _signal(c.proc.pid, signal.SIGKILL)
+        c.proc.wait()
+
+    def restart(self, name: str) -> None:
+        """Start a killed component again, with the same command line."""
+        self.start(name, self.current(name).argv)
+
+    def pause(self, name: str, paused: bool) -> None:
+        """SIGSTOP (paused) or SIGCONT a component's process group (a scripted fault: a hung process)."""
+        _signal(self.current(name).proc.pid, signal.SIGSTOP if paused else signal.SIGCONT)
 
     def tail(self, child: Child) -> str:
         child.fh.flush()
@@ -56,20 +79,22 @@ class Children:
         """RunError naming the first component that exited with a failure, with its last lines."""
         for c in self.children:
             code = c.proc.poll()
-            if code is not None and code != 0:
+            if code is not None and code != 0 and not c.killed:
                 raise RunError(c.name, f"exited with status {code}; its last lines ({c.log}):\n{self.tail(c)}")
 
     def all_exited(self) -> bool:
         return all(c.proc.poll() is not None for c in self.children)
 
-    def stop_all(self, grace_s: float = 3.0) -> None:
-        """SIGTERM to every process group still running, SIGKILL after grace_s; waits for all."""
+    def stop_all(self, grace_s: float = 3.0, wait: Callable[[float], None] = time.sleep) -> None:
+        """SIGTERM (and SIGCONT, for one a fault paused) to every process group still running, SIGKILL after
+        grace_s; waits for all. `wait(s)` passes the time meanwhile (the coordinator records what still comes)."""
         for c in self.children:
             if c.proc.poll() is None:
                 _signal(c.proc.pid, signal.SIGTERM)
+                _signal(c.proc.pid, signal.SIGCONT)
         deadline = time.monotonic() + grace_s
         while time.monotonic() < deadline and not self.all_exited():
-            time.sleep(0.02)
+            wait(0.02)
         for c in self.children:
             _signal(c.proc.pid, signal.SIGKILL)  # the group, in case a component left a child of its own
             c.proc.wait()

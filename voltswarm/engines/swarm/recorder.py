@@ -39,6 +39,9 @@ class Row(NamedTuple):
     x1_ref: float
 
 
+NOT_RUNNING = Row(*[float("nan")] * 5)  # the row of an agent whose process was killed
+
+
 class PlantRow(NamedTuple):
     """The plant's trace row: each IIDG's filtered Q (var), the pilot voltage (pu), each IIDG in service."""
 
@@ -71,11 +74,51 @@ class Recorder:
         self.rejected: dict[str, int] = {}
         self.components = ("plant", "topology", *(wire.component_name("agent", a) for a in plan.ids))
         self.procs: dict[str, wire.ProcessReport] = {}
+        # agents whose process was killed: [first trace step with no row, first step of the restarted process's
+        # rows (None: not known yet), the step of its restart (None: never restarted)]
+        self.out: dict[str, list[int | None]] = {}
+        self.gone_for_good: set[str] = set()  # components killed and not restarted: no final reports from them
+
+    # -- process faults ------------------------------------------------------------------------------
+
+    def has_rows(self, agent: str, k: int) -> bool:
+        """Whether every trace row of `agent` before step k is in (or already out to the sinks)."""
+        return all(agent in self.agents.get(j, {}) for j in range(self.next_row, k, self.plan.trace_every))
+
+    def killed(self, name: str) -> None:
+        """A component's process was killed: an agent's rows from the first missing one on are nan (its controller
+        is not running) until its restarted process sends rows; until a restart, no final report is awaited."""
+        self.gone_for_good.add(name)
+        agent = name.removeprefix("agent-") if name.startswith("agent-") else None
+        if agent is None:
+            return
+        j = self.next_row
+        while agent in self.agents.get(j, {}):
+            j += self.plan.trace_every
+        self.out[agent] = [j, self.plan.n_steps + 1, None]
+        self._emit_ready()
+
+    def restarted(self, name: str, k: int) -> None:
+        """A killed component was started again at step k: its reports are awaited; an agent's outage ends at its
+        first row from step k on."""
+        self.gone_for_good.discard(name)
+        agent = name.removeprefix("agent-")
+        if agent in self.out:
+            self.out[agent][1:] = [None, k]
+
+    def _absent(self, agent: str, k: int) -> bool | None:
+        """Whether agent has no row k because its process was not running (None: not known yet)."""
+        o = self.out.get(agent)
+        if o is None or k < (o[0] or 0):
+            return False
+        return None if o[1] is None else k < o[1]
 
     # -- taking reports ------------------------------------------------------------------------------
 
     def _reject(self, reason: str) -> None:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
+
+    count_rejected = _reject  # for what the coordinator drops
 
     def _row_step(self, k: int, final: bool) -> str | None:
         """Why a report for step k cannot be one of this run's rows, or None if it can."""
@@ -110,6 +153,9 @@ class Recorder:
         self._emit_ready()
 
     def _agent_row(self, agent: str, k: int, row: Row, final: bool) -> None:
+        o = self.out.get(agent)
+        if o is not None and o[1] is None and o[2] is not None and k >= o[2]:  # the first row of the restarted process
+            o[1] = k
         if (why := self._row_step(k, final)) is not None:
             self._reject(why)
         elif agent in self.agents.get(k, {}) and not final:
@@ -191,7 +237,7 @@ class Recorder:
 
     def _row_ready(self, k: int) -> bool:
         have = self.agents.get(k, {})
-        if len(have) < len(self.plan.ids):
+        if len(have) < len(self.plan.ids) and not all(a in have or self._absent(a, k) for a in self.plan.ids):
             return False
         return not self.grid or (k in self.plant and self.refs is not None)
 
@@ -211,8 +257,8 @@ class Recorder:
                 return
 
     def _emit(self, k: int) -> None:
-        rows = self.agents.pop(k)
-        tel = [rows[a] for a in self.plan.ids]
+        rows = self.agents.pop(k, {})
+        tel = [rows.get(a, NOT_RUNNING) for a in self.plan.ids]
         x = np.array([[t.x1, t.x2] for t in tel])
         rho = np.array([t.rho for t in tel])
         vn = np.array([t.vn_v if self.grid else np.nan for t in tel])
@@ -241,19 +287,22 @@ class Recorder:
             if self.k_done is None and not missing:
                 missing.append("the plant's stop")
             return f"the reports of step {k} from {', '.join(missing)}"
-        missing = [f"agent-{a}" for a in self.plan.ids if a not in self.reports]
+        gone = self.gone_for_good
+        missing = [f"agent-{a}" for a in self.plan.ids if a not in self.reports and f"agent-{a}" not in gone]
         if self.plant_final is None:
             missing.append("the plant")
         if self.topology is None:
             missing.append("the topology controller")
-        missing += [f"{c} (its process report)" for c in self.components if c not in self.procs]
+        missing += [f"{c} (its process report)" for c in self.components if c not in self.procs and c not in gone]
         return f"the final reports of {', '.join(missing)}"
 
     @property
     def complete(self) -> bool:
-        return (self.k_done is not None and self.next_row > self.k_done and len(self.reports) == len(self.plan.ids)
-                and self.plant_final is not None and self.topology is not None
-                and len(self.procs) == len(self.components))
+        gone = self.gone_for_good
+        return (self.k_done is not None and self.next_row > self.k_done
+                and all(a in self.reports for a in self.plan.ids if wire.component_name("agent", a) not in gone)
+                and self.plant_final is not None and (self.topology is not None or "topology" in gone)
+                and all(c in self.procs for c in self.components if c not in gone))
 
     @property
     def reached(self) -> int:
@@ -299,15 +348,21 @@ class Recorder:
                            sum(x.dropped_loss + x.dropped_down for x in r), sum(by.values()), by)
 
     def alive(self) -> NDArray[np.bool_]:
+        """Each agent's IIDG in service at the end, and its controller running."""
+        running = np.array([wire.component_name("agent", a) not in self.gone_for_good for a in self.plan.ids])
         if not self.grid or self.plant_last is None or self.refs is None:
-            return np.ones(len(self.plan.ids), dtype=bool)
-        return np.array(self.plant_last.alive, dtype=bool)[self.refs.cols]
+            return running
+        alive: NDArray[np.bool_] = np.array(self.plant_last.alive, dtype=bool)[self.refs.cols] & running
+        return alive
 
     def summary(self, start: Summary, stop: str, error: str | None, wall_s: float) -> Summary:
         """The summary of what was recorded (stop: the run's stop reason as the engine saw it)."""
         plan = self.plan
         k_done = self.reached
         final = None
+        for a in plan.ids:
+            if wire.component_name("agent", a) in self.gone_for_good:
+                self.final.setdefault(a, NOT_RUNNING)
         if len(self.final) == len(plan.ids):
             tel = [self.final[a] for a in plan.ids]
             final = (np.array([[t.x1, t.x2] for t in tel]), np.array([t.rho for t in tel]))

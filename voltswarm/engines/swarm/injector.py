@@ -1,0 +1,88 @@
+"""The launcher's side of scripted process faults (`voltswarm.faults`): the plant server asks, this does it.
+
+The plant server sends a `FaultRequest` at the start of the step a fault is due; the launcher SIGKILLs,
+restarts, SIGSTOPs or SIGCONTs the target's process group and answers `FaultDone`. A kill waits for the
+process to be gone; a restart for its old liveliness token to go and its new one to come (the new
+process is served its restart step, and an agent its IIDG's Q0, with its configuration). In lockstep an
+agent is killed only once the recorder has all its trace rows before the fault's step, so that every
+run records the same. Killing the plant server ends the run: a `RunError` naming it (exit 3).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+from voltswarm import faults as flt
+from voltswarm import wire
+from voltswarm.clock import LOCKSTEP
+from voltswarm.engines.swarm.coordinator import Coordinator
+from voltswarm.engines.swarm.launcher import Children
+from voltswarm.errors import RunError
+from voltswarm.plan import RunPlan
+
+WAIT_S = 10.0  # at most, for a killed process's token to go, or for rows before a kill (lockstep)
+
+
+def _until(coord: Coordinator, done: Callable[[], bool], timeout_s: float, check: Callable[[], None] = lambda: None
+           ) -> bool:
+    """Record (pump the bus) until done() or the timeout; whether done."""
+    deadline = time.monotonic() + timeout_s
+    while not done():
+        if time.monotonic() > deadline:
+            return False
+        check()
+        coord.pump(0.01)
+    return True
+
+
+class Injector:
+    """The faults of one run: `perform` each request as it comes, `poll` in the recording loop (a restart is
+    answered once the new process is up, and the loop records meanwhile)."""
+
+    def __init__(self, plan: RunPlan, coord: Coordinator, children: Children, clock: str, startup_timeout_s: float
+                 ) -> None:
+        self.plan, self.coord, self.children, self.clock = plan, coord, children, clock
+        self.startup_timeout_s = startup_timeout_s
+        self.starting: list[tuple[wire.FaultRequest, float]] = []  # restarts not up yet, with their deadlines
+
+    def poll(self) -> None:
+        """Take the plant's requests; answer the restarts whose process is up (RunError for one that is not in time)."""
+        coord = self.coord
+        while coord.requests:
+            self.perform(coord.requests.pop(0))
+        for m, deadline in list(self.starting):
+            if m.target in coord.alive:
+                self.starting.remove((m, deadline))
+                coord.faulted.discard(m.target)
+                coord.answer_fault(m)
+            elif time.monotonic() > deadline:
+                raise RunError(m.target, f"was restarted at step {m.k} but did not come up within "
+                               f"{self.startup_timeout_s:g} s")
+
+    def perform(self, m: wire.FaultRequest) -> None:
+        """Do one fault operation and answer the plant server (see the module docstring)."""
+        coord, children = self.coord, self.children
+        name, op = m.target, m.op
+        agent = name.removeprefix("agent-") if name.startswith("agent-") else None
+        if op == flt.KILL:
+            if name == flt.PLANT:
+                children.kill(name)
+                raise RunError(name, f"was killed by the scenario's fault at step {m.k} (t = {m.k * self.plan.dt:g} s): "
+                               "a run cannot go on without its grid (the agents held their last set points)")
+            if agent is not None and self.clock == LOCKSTEP:
+                _until(coord, lambda: coord.recorder.has_rows(agent, m.k), WAIT_S)
+            coord.faulted.add(name)
+            children.kill(name)
+            coord.recorder.killed(name)
+        elif op == flt.RESTART:
+            _until(coord, lambda: name not in coord.alive, WAIT_S)  # the killed process's token
+            coord.restart_config(name, m.k)
+            coord.recorder.restarted(name, m.k)
+            children.restart(name)
+            self.starting.append((m, time.monotonic() + self.startup_timeout_s))
+            return
+        elif op in (flt.PAUSE, flt.RESUME):
+            children.pause(name, op == flt.PAUSE)
+            (coord.faulted.add if op == flt.PAUSE else coord.faulted.discard)(name)
+        coord.answer_fault(m)
