@@ -428,10 +428,11 @@ class Node:
         """This process was paused (SIGSTOP) long enough for its peers to drop it (the transport lease): wait until
         its session has them back (what it sends before is lost), and ask the topology controller for the link
         states it sent meanwhile."""
+        print(f"agent {self.cfg.id}: at step {self.k}, back from a pause", file=sys.stderr, flush=True)
         unmatched = self.bus.wait_matched([self.sp, *self.out, self.tel, self.proc], REJOIN_S)
-        print(f"agent {self.cfg.id}: at step {self.k}, back from a pause"
-              + (f"; not reached again within {REJOIN_S:g} s: {', '.join(unmatched)}" if unmatched else ""),
-              file=sys.stderr, flush=True)
+        if unmatched:
+            print(f"agent {self.cfg.id}: not reached again within {REJOIN_S:g} s: {', '.join(unmatched)}",
+                  file=sys.stderr, flush=True)
         self.join.put(wire.encode(wire.Ready(self.cfg.id)))
 
     def _skip(self, k: int, to: int, st: ControllerState) -> int:

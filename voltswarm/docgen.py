@@ -71,6 +71,8 @@ def scenario_reference() -> str:
         reference_markdown("[[network.delay]]", s.LINK_DELAY_FIELDS),
         reference_markdown("[[network.events]]", s.LINK_EVENT_FIELDS),
         reference_markdown("[[expect]]", s.EXPECT_FIELDS),
+        reference_markdown("[[faults]] (swarm engine only: what they do is in docs/swarm.md, Process faults)",
+                           s.FAULT_FIELDS),
         limits_markdown(),
     ]
     return head + "\n".join(parts)

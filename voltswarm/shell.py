@@ -18,6 +18,7 @@ import argparse
 import asyncio
 import contextlib
 import ctypes
+import faulthandler
 import resource
 import signal
 import sys
@@ -146,6 +147,7 @@ def serve(work: Callable[[Bus, Stopper], int], args: ShellArgs, name: str) -> in
     """Run `work(bus, stopper)` in a worker thread under asyncio, with the session always closed and SIGINT and
     SIGTERM turned into a stop; the exit status is work's, 1 for a bus error."""
     die_with_parent()
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # the launcher's last word to a process that hangs
     stopper = Stopper()
 
     async def main() -> int:

@@ -140,7 +140,7 @@ def _check_gone(coord: Coordinator) -> None:
     """RunError for a component that left before doing its part (its token went away), unless a fault did it."""
     now = time.monotonic()
     for name, since in list(coord.gone.items()):
-        if name in coord.faulted:
+        if name in coord.faulted or coord.returning.get(name, 0.0) > now:
             continue
         if _done(coord, name):
             del coord.gone[name]

@@ -36,6 +36,7 @@ class Coordinator:
         self.expected = set(self.configs)
         self.requests: list[wire.FaultRequest] = []  # the plant's fault requests, for the launcher
         self.faulted: set[str] = set()  # components killed or paused by a fault: their tokens may go
+        self.returning: dict[str, float] = {}  # resumed components: until when their token may be away (monotonic s)
         self.alive: set[str] = set()
         self.fetched: set[str] = set()  # components that asked for their configuration (so they started)
         self.gone: dict[str, float] = {}  # component -> when its token went away (monotonic s)
@@ -127,6 +128,7 @@ class Coordinator:
         if up:
             self.alive.add(name)
             self.gone.pop(name, None)  # back (a restarted or resumed process)
+            self.returning.pop(name, None)
         elif name in self.alive:
             self.alive.discard(name)
             self.gone[name] = time.monotonic()

@@ -22,6 +22,7 @@ from voltswarm.errors import RunError
 from voltswarm.plan import RunPlan
 
 WAIT_S = 10.0  # at most, for a killed process's token to go, or for rows before a kill (lockstep)
+REJOIN_S = 10.0  # how long a resumed process has for its liveliness token to come back
 
 
 def _until(coord: Coordinator, done: Callable[[], bool], timeout_s: float, check: Callable[[], None] = lambda: None
@@ -82,7 +83,11 @@ class Injector:
             children.restart(name)
             self.starting.append((m, time.monotonic() + self.startup_timeout_s))
             return
-        elif op in (flt.PAUSE, flt.RESUME):
-            children.pause(name, op == flt.PAUSE)
-            (coord.faulted.add if op == flt.PAUSE else coord.faulted.discard)(name)
+        elif op == flt.PAUSE:
+            children.pause(name, True)
+            coord.faulted.add(name)
+        elif op == flt.RESUME:  # its token may have gone (the lease): it has REJOIN_S to be back
+            children.pause(name, False)
+            coord.faulted.discard(name)
+            coord.returning[name] = time.monotonic() + REJOIN_S
         coord.answer_fault(m)

@@ -96,6 +96,9 @@ class Children:
         while time.monotonic() < deadline and not self.all_exited():
             wait(0.02)
         for c in self.children:
+            if c.proc.poll() is None:  # it did not stop: its threads' stacks go to its log (faulthandler), then KILL
+                _signal(c.proc.pid, signal.SIGUSR1)
+                time.sleep(0.2)
             _signal(c.proc.pid, signal.SIGKILL)  # the group, in case a component left a child of its own
             c.proc.wait()
             c.fh.close()

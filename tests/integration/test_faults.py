@@ -1,0 +1,117 @@
+"""Scripted process faults on the swarm: the shipped fault scenario in lockstep (the same bytes every run) and in
+real time, killing the plant server, and the engines that refuse faults."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from voltswarm.plan import load_plan
+
+ROOT = Path(__file__).resolve().parents[2]
+FAULTS = ROOT / "scenarios/faults.toml"
+PLANT_KILL = ROOT / "tests/data/plant-kill.toml"
+
+
+def _cli(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "voltswarm.cli", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _between(rows: list[dict[str, str]], t0: float, t1: float) -> list[dict[str, str]]:
+    return [r for r in rows if t0 <= float(r["t"]) < t1]
+
+
+def test_engines_that_cannot_run_faults_refuse_them_with_exit_2(tmp_path: Path):
+    out = _cli("run", str(FAULTS), "--engine", "inprocess", "--out", str(tmp_path))
+    assert out.returncode == 2 and "[[faults]]" in out.stderr and "swarm only" in out.stderr, out.stderr
+    out = _cli("record", str(FAULTS), "--run-id", "r1", "--out", str(tmp_path))
+    assert out.returncode == 2 and "need the launcher" in out.stderr, out.stderr
+    assert not (tmp_path / "trace.csv").exists()
+
+
+@pytest.mark.slow
+def test_the_fault_scenario_passes_in_lockstep_with_the_same_bytes_every_run(tmp_path: Path):
+    traces = []
+    for run in ("a", "b"):
+        out = _cli("run", str(FAULTS), "--out", str(tmp_path / run), "-q")
+        assert out.returncode == 0, out.stdout + out.stderr
+        traces.append((tmp_path / run / "trace.csv").read_bytes())
+    assert traces[0] == traces[1]
+    summary = json.loads((tmp_path / "a/summary.json").read_text())
+    assert summary["completed"] and all(e["passed"] for e in summary["expect"])
+    rows = _rows(tmp_path / "a/trace.csv")
+    # agent 3's process is dead over [3, 4.5) s: no controller, so no state; its IIDG is still measured
+    dead = _between(rows, 3.0, 4.5)
+    assert dead and all(r["x1_3"] == "" and r["rho_3"] == "" and r["dq_3_mvar"] != "" for r in dead)
+    assert all(r["x1_3"] != "" for r in _between(rows, 4.5, 10.01))
+    # agent 4 hangs over [6, 8) s: its controller frozen, its rows hold its state
+    hung = _between(rows, 6.0, 8.0)
+    assert len({(r["x1_4"], r["x2_4"], r["rho_4"]) for r in hung}) == 1
+    assert len({r["x1_4"] for r in _between(rows, 8.0, 10.01)}) > 1
+
+
+@pytest.mark.slow
+def test_the_fault_scenario_passes_in_real_time(tmp_path: Path):
+    out = _cli("run", str(FAULTS), "--clock", "realtime", "--out", str(tmp_path), "-q")
+    assert out.returncode == 0, out.stdout + out.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["clock"] == "realtime" and all(e["passed"] for e in summary["expect"])
+    timing = summary["timing"]
+    # agent 3 was dead for 1.5 s (1500 steps) and then took a second or so to start: not deadline misses
+    assert timing["misses_by_agent"]["3"] < 1500 and timing["steps"] == 10_000
+    rows = _rows(tmp_path / "trace.csv")
+    assert any(r["x1_3"] == "" for r in _between(rows, 3.0, 4.5))
+
+
+@pytest.mark.slow
+def test_killing_the_plant_server_ends_the_run_with_exit_3_naming_it_within_5_s(tmp_path: Path, run_ids,
+                                                                                children_of):
+    proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "run", str(PLANT_KILL), "--clock", "realtime",
+                             "--out", str(tmp_path), "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    kids: dict[int, str] = {}
+    plant = None
+    deadline = time.monotonic() + 120
+    while plant is None and time.monotonic() < deadline:  # the plant server's process
+        kids |= children_of(proc.pid)
+        for pid in kids:
+            try:
+                if b"plant" in Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0"):
+                    plant = pid
+            except OSError:
+                pass
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.02)
+    assert plant is not None, "the plant server did not start within 120 s"
+    while Path(f"/proc/{plant}").exists() and Path(f"/proc/{plant}/stat").read_text().split()[2] != "Z":
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.01)
+    t_kill = time.monotonic()
+    _, err = proc.communicate(timeout=30)
+    took = time.monotonic() - t_kill
+    assert proc.returncode == 3, err
+    assert took < 5.0, f"the launcher took {took:.1f} s after the plant's kill to exit"
+    assert "plant" in err and "killed by the scenario's fault at step 2000" in err, err
+    assert not set(kids.values()) & run_ids(), "a process of the run survived the launcher"
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["stop"] == "error" and not summary["completed"] and "plant" in summary["error"]
+    rows = _rows(tmp_path / "trace.csv")
+    assert rows and float(rows[-1]["t"]) <= 2.0 + 1e-9 and len(rows) > 100
+    plan = load_plan(PLANT_KILL)
+    for a in plan.agents:  # every agent's last set point is one its IIDG may hold
+        t = a.controller.tracker
+        assert t is not None
+        vn = float(rows[-1][f"vn_{a.id}_pu"])
+        assert math.isfinite(vn) and t.vn_limits[0] / t.v_nom <= vn <= t.vn_limits[1] / t.v_nom
