@@ -93,6 +93,7 @@ class Server:
         self.latency = Histogram()  # of the set points
         self.meter = shell.Meter()
         self.misses = dict.fromkeys(self.ids, 0)  # deadline misses per agent (real time)
+        self.absent_steps = dict.fromkeys(self.ids, 0)  # steps an agent was dead or paused by a fault
         self.late = dict.fromkeys(self.ids, 0)  # set points that came after their step was over (real time)
         self.pacer: Pacer | None = None  # real time: when steps begin and end
         self.collecting = -1  # real time: the step whose set points are awaited, -1 between
@@ -248,7 +249,7 @@ class Server:
         return 0
 
     def _report(self) -> None:
-        self.proc.put(self.meter.report("plant", {"sp": self.latency}, self.misses, self.late))
+        self.proc.put(self.meter.report("plant", {"sp": self.latency}, self.misses, self.late, self.absent_steps))
 
     def _collect(self, k: int) -> None:
         """Take the set points of step k: in lockstep all of them, in real time those in by its deadline."""
@@ -258,6 +259,8 @@ class Server:
             while len(self.vn) < n:
                 self._take()
             self.waiting_sp = False
+            for a in self.absent:
+                self.absent_steps[a] += 1
             return
         assert self.pacer is not None
         self.passed = False
@@ -269,8 +272,12 @@ class Server:
         self.collecting = -1
         while len(self.vn) < n and (got := self.box.try_recv()) is not None:  # what came with the deadline
             self._file(*got)
-        for a in self.ids:
-            if a not in self.vn and a not in self.absent:
+        for a in self.ids:  # each agent's slot of this step: its set point is in, or it was absent, or it missed
+            if a in self.vn:
+                continue
+            if a in self.absent:
+                self.absent_steps[a] += 1
+            else:
                 self.misses[a] += 1
 
     def _loop(self, m: Measurements | None) -> str:

@@ -124,11 +124,12 @@ class Meter:
         if self.t0 is None:
             self.t0 = (time.monotonic(), time.process_time())
 
-    def report(self, name: str, latency: dict[str, Histogram], misses: dict[str, int], late: dict[str, int]) -> bytes:
+    def report(self, name: str, latency: dict[str, Histogram], misses: dict[str, int], late: dict[str, int],
+               absent: dict[str, int] | None = None) -> bytes:
         wall0, cpu0 = self.t0 if self.t0 is not None else (time.monotonic(), time.process_time())
         rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
         return wire.encode(wire.ProcessReport(name, time.process_time() - cpu0, time.monotonic() - wall0, rss_mib,
-                                              {t: h.counts for t, h in latency.items()}, misses, late))
+                                              {t: h.counts for t, h in latency.items()}, misses, late, absent or {}))
 
 
 def linger(box: Mailbox) -> None:

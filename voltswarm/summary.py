@@ -113,6 +113,9 @@ class TimingSummary:
     deadline_miss_pct: float = doc("deadline_misses / (steps × agents) · 100", "%")
     misses_by_agent: dict[str, int] = doc("the same per agent id")
     late_setpoints: int = doc("set points that came after their deadline (not used)")
+    absent_steps: dict[str, int] = doc("per agent id: steps in which a scripted fault had its process dead or paused "
+                                       "(in real time, until it answered the plant again): its set point was not "
+                                       "awaited, and these are not misses")
     skipped_steps: dict[str, int] = doc("per agent id: steps it fell behind on (real time: it took a newer "
                                         "measurement; its controller was frozen in them)")
     late_states: int = doc("neighbour states that came after their arrival step (real time; delivered late)")

@@ -190,7 +190,8 @@ class ProcessReport(NamedTuple):
     messages it received, per topic (meas, sp, state), as `voltswarm.latency` histograms; `misses`
     {agent: count}: the plant server's deadline misses (set points that were not in at the deadline), an
     agent's skipped measurements (steps it fell behind on) under its own id; `late` {agent: count}: set
-    points that came after their step was over."""
+    points that came after their step was over; `absent` {agent: count}: the plant server's steps in which an
+    agent's process was dead or paused by a scripted fault (its set point not awaited)."""
 
     component: str
     cpu_s: float
@@ -199,6 +200,7 @@ class ProcessReport(NamedTuple):
     latency: dict[str, list[int]]
     misses: dict[str, int]
     late: dict[str, int]
+    absent: dict[str, int]
 
 
 class TopologyReport(NamedTuple):
@@ -302,7 +304,7 @@ SCHEMA: dict[type[Any], tuple[str, tuple[tuple[Any, ...], ...]]] = {
     AgentTelemetry: ("at", (ID, STEPS, LOOSES, LOOSES, LOOSES, LOOSES, reals(0.0, 1e7), reals(-1e12, 1e12), FLAG)),
     AgentReport: ("ar", (ID, COUNT, COUNT, COUNT, COUNT, COUNT, ANY)),
     PlantTelemetry: ("pt", (STEPS, reals(-1e12, 1e12), reals(0.0, 10.0), flags(), FLAG, ANY)),
-    ProcessReport: ("pr", (TEXT, real(0.0, 1e9), real(0.0, 1e9), real(0.0, 1e9), ANY, ANY, ANY)),
+    ProcessReport: ("pr", (TEXT, real(0.0, 1e9), real(0.0, 1e9), real(0.0, 1e9), ANY, ANY, ANY, ANY)),
     TopologyReport: ("tr", (ANY,)),
     LinkChanges: ("lk", (STEP, ANY)),
     LinkPlan: ("lp", (ANY,)),

@@ -69,9 +69,13 @@ def test_the_fault_scenario_passes_in_real_time(tmp_path: Path):
     assert out.returncode == 0, out.stdout + out.stderr
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["clock"] == "realtime" and all(e["passed"] for e in summary["expect"])
-    timing = summary["timing"]
-    # agent 3 was dead for 1.5 s (1500 steps) and then took a second or so to start: not deadline misses
-    assert timing["misses_by_agent"]["3"] < 1500 and timing["steps"] == 10_000
+    t = summary["timing"]
+    # every agent's set point of every step was timed on arrival, a miss, or not awaited because a fault had its
+    # process dead (agent 3: 1.5 s, and its restart) or paused (agent 4: 2 s, until it answered the plant again)
+    assert t["steps"] == 10_000
+    assert t["latency_us"]["sp"]["n"] + t["deadline_misses"] + sum(t["absent_steps"].values()) == 4 * t["steps"]
+    assert 1500 <= t["absent_steps"]["3"] < 4000 and 2000 <= t["absent_steps"]["4"] < 3500
+    assert t["absent_steps"]["1"] == t["absent_steps"]["2"] == 0
     rows = _rows(tmp_path / "trace.csv")
     assert any(r["x1_3"] == "" for r in _between(rows, 3.0, 4.5))
 

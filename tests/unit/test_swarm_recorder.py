@@ -42,7 +42,7 @@ def _report(agent: str) -> bytes:
 
 def _proc(component: str, latency: dict[str, list[int]] | None = None, misses: dict[str, int] | None = None,
           late: dict[str, int] | None = None, cpu_s: float = 1.0, wall_s: float = 4.0) -> bytes:
-    return wire.encode(wire.ProcessReport(component, cpu_s, wall_s, 60.0, latency or {}, misses or {}, late or {}))
+    return wire.encode(wire.ProcessReport(component, cpu_s, wall_s, 60.0, latency or {}, misses or {}, late or {}, {}))
 
 
 @pytest.mark.parametrize("order", list(itertools.permutations(["stop", "final-rows", "reports"])))

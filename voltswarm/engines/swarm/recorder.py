@@ -211,7 +211,8 @@ class Recorder:
             self._reject(wire.WRONG_SENDER)
         elif name in self.procs:
             self._reject(wire.DUPLICATE)
-        elif not (_counts(m.misses, self.plan.ids) and _counts(m.late, self.plan.ids) and isinstance(m.latency, dict)
+        elif not (_counts(m.misses, self.plan.ids) and _counts(m.late, self.plan.ids)
+                  and _counts(m.absent, self.plan.ids) and isinstance(m.latency, dict)
                   and all(t in latency.TOPICS and latency.valid_counts(h) for t, h in m.latency.items())):
             self._reject(wire.MALFORMED)
         else:
@@ -329,6 +330,7 @@ class Recorder:
         return TimingSummary(
             steps=steps, deadline_misses=total, deadline_miss_pct=100.0 * total / slots if slots else 0.0,
             misses_by_agent=misses, late_setpoints=sum(plant.late.values()) if plant is not None else 0,
+            absent_steps=dict(plant.absent) if plant is not None else {},
             skipped_steps=skipped, late_states=sum(r.late for r in self.reports.values()), latency_us=lat,
             cpu_share={c: p.cpu_s / p.wall_s if p.wall_s > 0 else 0.0 for c, p in sorted(self.procs.items())},
             memory_mib={c: p.rss_mib for c, p in sorted(self.procs.items())})
