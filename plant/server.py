@@ -116,7 +116,7 @@ class Server:
         hello, ready = wire.encode(wire.Hello()), set[str]()
         while not agents <= ready:
             if self.stopper.why is not None:
-                raise BusClosed("stopped while starting")
+                raise _Quit(self.stopper.why) if self.go else BusClosed("stopped while starting")
             if time.monotonic() > deadline:
                 missing = ", ".join(f"agent-{a}" for a in self.ids if a in agents and a not in ready)
                 raise BusError(f"{missing} did not answer the plant server within {timeout_s:g} s: the plant cannot "
