@@ -51,6 +51,7 @@ from voltswarm.topology.channel import FOREVER, ChannelPlan, Receiver
 
 PAUSED_S = LEASE_MS / 1000  # real time: a loop that did not run for this long was paused; its peers dropped it
 REJOIN_S = 5.0  # how long a process back from a pause waits for its peers
+REJOIN_ASK_S = 0.5  # lockstep: a restarted or resumed agent that waits this long for its link states asks again
 
 
 class _Quit(Exception):
@@ -421,7 +422,12 @@ class Node:
                 self._send_state(k, st)
         if (k % c in due and link.receiver.awaited(k, self.k0)) or not self._links_known(link, k):
             while not self._ready(k):
-                self._take()
+                if self._links_known(link, k) or not (self.cfg.start_k or self.skipped):
+                    self._take()
+                elif (got := self.box.poll(REJOIN_ASK_S)) is not None:  # restarted or resumed: the link states
+                    self._file(*got)
+                else:  # its request or the answer went with a transport that was closing: ask again
+                    self.join.put(wire.encode(wire.Ready(self.cfg.id)))
         return k
 
     def _rejoin(self) -> None:
@@ -429,7 +435,7 @@ class Node:
         its session has them back (what it sends before is lost), and ask the topology controller for the link
         states it sent meanwhile."""
         print(f"agent {self.cfg.id}: at step {self.k}, back from a pause", file=sys.stderr, flush=True)
-        unmatched = self.bus.wait_matched([self.sp, *self.out, self.tel, self.proc], REJOIN_S)
+        unmatched = self.bus.wait_matched([self.sp, *self.out, self.tel, self.proc, self.join], REJOIN_S)
         if unmatched:
             print(f"agent {self.cfg.id}: not reached again within {REJOIN_S:g} s: {', '.join(unmatched)}",
                   file=sys.stderr, flush=True)

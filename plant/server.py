@@ -323,10 +323,13 @@ class Server:
         if not self.realtime:
             deadline = time.monotonic() + self.timeout_s
             while (op.k, op.target, op.op) not in self.done:
-                got = self.box.poll(max(0.0, deadline - time.monotonic()))
-                if got is None:
+                got = self.box.poll(min(RESEND_S, max(0.0, deadline - time.monotonic())))
+                if got is not None:
+                    self._file(*got)
+                elif time.monotonic() > deadline:
                     raise _Quit(f"the launcher did not {op.op} {op.target} within {self.timeout_s:g} s")
-                self._file(*got)
+                else:  # the request or its answer may be lost with a transport: ask again (the launcher does it once)
+                    self.launcher.put(wire.encode(wire.FaultRequest(op.k, op.target, op.op)))
             if agent is not None and back:
                 self._handshake(self.timeout_s, {agent})
                 self.absent.discard(agent)

@@ -35,6 +35,7 @@ class Coordinator:
         self.configs = {name: wire.encode(wire.Config(name, cc.to_data(cfg))) for name, cfg in self.typed.items()}
         self.expected = set(self.configs)
         self.requests: list[wire.FaultRequest] = []  # the plant's fault requests, for the launcher
+        self.go_at: float | None = None  # when the run was started (monotonic s)
         self.faulted: set[str] = set()  # components killed or paused by a fault: their tokens may go
         self.returning: dict[str, float] = {}  # resumed components: until when their token may be away (monotonic s)
         self.alive: set[str] = set()
@@ -173,6 +174,7 @@ class Coordinator:
         if self.bus.wait_matched([self.ctl], 5.0):
             raise RunError("swarm", "the plant server does not listen for the start")
         self.ctl.put(wire.encode(wire.Go()))
+        self.go_at = time.monotonic()
 
     def bye(self) -> None:
         """Everything is recorded: the components may leave."""

@@ -10,6 +10,7 @@ run records the same. Killing the plant server ends the run: a `RunError` naming
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Callable
 
@@ -23,6 +24,7 @@ from voltswarm.plan import RunPlan
 
 WAIT_S = 10.0  # at most, for a killed process's token to go, or for rows before a kill (lockstep)
 REJOIN_S = 10.0  # how long a resumed process has for its liveliness token to come back
+LATE_S = 1.0  # real time: a planned operation the plant has not asked for this long after its step is done anyway
 
 
 def _until(coord: Coordinator, done: Callable[[], bool], timeout_s: float, check: Callable[[], None] = lambda: None
@@ -46,12 +48,22 @@ class Injector:
         self.plan, self.coord, self.children, self.clock = plan, coord, children, clock
         self.startup_timeout_s = startup_timeout_s
         self.starting: list[tuple[wire.FaultRequest, float]] = []  # restarts not up yet, with their deadlines
+        self.done: set[tuple[int, str, str]] = set()  # operations performed (a request may come twice)
+        self.planned = list(flt.operations(plan.faults))  # real time: done on the wall clock if no request came
 
     def poll(self) -> None:
         """Take the plant's requests; answer the restarts whose process is up (RunError for one that is not in time)."""
         coord = self.coord
         while coord.requests:
             self.perform(coord.requests.pop(0))
+        if self.clock != LOCKSTEP and coord.go_at is not None:  # the plant's request may be lost with a transport
+            late = time.monotonic() - coord.go_at - LATE_S
+            while self.planned and self.planned[0].k * self.plan.dt < late:
+                op = self.planned.pop(0)
+                if (op.k, op.target, op.op) not in self.done:
+                    print(f"voltswarm: the plant server did not ask for {op.op} {op.target} at step {op.k}; done "
+                          f"{LATE_S:g} s late on the wall clock", file=sys.stderr)
+                    self.perform(wire.FaultRequest(op.k, op.target, op.op))
         for m, deadline in list(self.starting):
             if m.target in coord.alive:
                 self.starting.remove((m, deadline))
@@ -65,6 +77,11 @@ class Injector:
         """Do one fault operation and answer the plant server (see the module docstring)."""
         coord, children = self.coord, self.children
         name, op = m.target, m.op
+        if (m.k, name, op) in self.done:  # asked again (lockstep: the answer was lost): answer again
+            if not any(s == m for s, _ in self.starting):
+                coord.answer_fault(m)
+            return
+        self.done.add((m.k, name, op))
         agent = name.removeprefix("agent-") if name.startswith("agent-") else None
         if op == flt.KILL:
             if name == flt.PLANT:
