@@ -150,7 +150,6 @@ class Node:
         self.link: LinkLayer | None = None
         self.link_plan: object = None  # the LinkPlan's data, as it came
         self.last_sp = b""  # lockstep: the last set point, sent again when the plant asks again
-        self.resent = 0
         self.finished = False
         self.early: list[wire.State] = []  # states that came before the link layer was configured
         self.rejected: dict[str, int] = {}
@@ -186,8 +185,7 @@ class Node:
         self.bus = bus
         self.t_step = 0.0  # real time: when the last step ran (monotonic s), to see that this process was paused
         self.presence: deque[tuple[str, bool]] = deque()  # real time: neighbours' tokens that came or went
-        self.gone: set[str] = set()
-        self.lost = 0  # real time: how often a neighbour was seen gone
+        self.gone: set[str] = set()  # real time: neighbours seen gone and not back yet
         if self.realtime:
             for a in cfg.senders:
                 bus.watch(keys.alive(wire.component_name("agent", a)), functools.partial(self._neighbour_seen, a))
@@ -231,8 +229,7 @@ class Node:
         elif self.pauses and not isinstance(m, wire.Stop) and any(o.covers(m.k) for o in self.pauses):
             return None  # lockstep: a measurement of this agent's pause (it hung), never to be run
         elif m.k == self.k - 1 and not self.realtime and not isinstance(m, wire.Stop) and self.last_sp:
-            self.resent += 1  # lockstep: the plant asks again (a measurement or this set point was lost)
-            self.sp.put(self.last_sp)
+            self.sp.put(self.last_sp)  # lockstep: the plant asks again (a measurement or this set point was lost)
         elif m.k != self.k and not (self.realtime and m.k > self.k) and not any(
                 (o.k, o.k_back) == (self.k, m.k) for o in self.pauses):
             self._reject(wire.STALE if m.k < self.k else wire.FUTURE)
@@ -331,7 +328,6 @@ class Node:
             a, alive = self.presence.popleft()
             if not alive and a not in self.gone:
                 self.gone.add(a)
-                self.lost += 1
                 rx.forget(a, FOREVER)
                 print(f"agent {self.cfg.id}: neighbour {a} is gone at step {k} (liveliness): out of ζ̄", file=sys.stderr)
             elif alive and a in self.gone:

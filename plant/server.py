@@ -103,7 +103,6 @@ class Server:
         self.done: set[tuple[int, str, str]] = set()  # the launcher's answers to fault requests
         self.timeout_s = timeout_s
         self.last_meas = b""  # the last measurement message, sent again if the step stalls (lockstep)
-        self.resent = 0
         self.waiting_sp = False  # lockstep: collecting set points
         self._handshake(timeout_s, set(self.ids))
 
@@ -166,7 +165,6 @@ class Server:
         """Lockstep: nothing came for RESEND_S; a measurement or a set point may be lost: send the measurement again
         (an agent that has answered sends its set point again)."""
         if raw.isdigit() and int(raw) == self.k and self.last_meas:
-            self.resent += 1
             self.meas.put(self.last_meas)
             waiting = ", ".join(a for a in self.ids if a not in self.vn and a not in self.absent)
             print(f"plant: step {self.k} waited {RESEND_S:g} s for the set points of {waiting}: its measurement "
@@ -316,7 +314,7 @@ class Server:
         await the agent's set points again once it answers."""
         assert self.launcher is not None
         self.launcher.put(wire.encode(wire.FaultRequest(op.k, op.target, op.op)))
-        agent = op.target.removeprefix("agent-") if op.target.startswith("agent-") else None
+        agent = flt.agent_of(op.target)
         back = op.op in (flt.RESTART, flt.RESUME)
         if agent is not None and not back:
             self.absent.add(agent)

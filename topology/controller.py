@@ -48,15 +48,6 @@ def windows(schedule: LinkSchedule, k0: int, size: int) -> tuple[list[list[Any]]
     return changes, int(later[0]) if later.size else schedule.n_steps
 
 
-def sync_of(schedule: LinkSchedule, receiver: np.ndarray, agent: int, k: int, horizon: int) -> wire.LinkSync:
-    """One agent's link states from step k on (the links down at k, the changes after it up to `horizon`)."""
-    up = schedule.cursor().advance(k)
-    mine = np.flatnonzero(receiver == agent)
-    down = [int(link) for link in mine if not up[link]]
-    changes, _ = windows(schedule, k + 1, max(0, horizon - k - 1))
-    return wire.LinkSync(k, down, horizon, [c for c in changes if int(receiver[c[1]]) == agent])
-
-
 class Controller:
     """The topology controller of one run (see the module docstring)."""
 
@@ -96,9 +87,13 @@ class Controller:
         restarted or resumed, when `self.horizon` is set anew)."""
         if k >= self.horizon:
             _, self.horizon = windows(self.schedule, k + 1, self.cfg.window)
-        for i in agents:
+        up = self.schedule.cursor().advance(k)
+        changes, _ = windows(self.schedule, k + 1, max(0, self.horizon - k - 1))
+        for i in agents:  # each agent gets the states and changes of its incoming links
+            down = [int(link) for link in np.flatnonzero((self.receiver == i) & ~up)]
+            mine = [c for c in changes if int(self.receiver[c[1]]) == i]
             self.pubs[i].put(self.plan)
-            self.pubs[i].put(wire.encode(sync_of(self.schedule, self.receiver, i, k, self.horizon)))
+            self.pubs[i].put(wire.encode(wire.LinkSync(k, down, self.horizon, mine)))
 
     def _reject(self, why: str | None) -> None:
         self.rejected[why or wire.MALFORMED] = self.rejected.get(why or wire.MALFORMED, 0) + 1

@@ -69,7 +69,23 @@ class Pacer:
         return max(0.0, time.monotonic() - self.start_of(k))
 
 
-class DeadlineTimer:
+class _Thread:
+    """A daemon thread that runs `_run` until `stop()` (which waits for it, at most 1 s)."""
+
+    def _start(self, name: str) -> None:
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        raise NotImplementedError
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1.0)
+
+
+class DeadlineTimer(_Thread):
     """Calls fire(k) from its own thread at the deadline of step k, for every k from 0, if waiting(k) is
     true then (the loop waits for step k's set points); fire must not raise. It follows the loop's step
     (`current()`): a loop that is late for a step it has not begun waiting on must see for itself that
@@ -78,9 +94,7 @@ class DeadlineTimer:
     def __init__(self, pacer: Pacer, current: Callable[[], int], waiting: Callable[[int], bool],
                  fire: Callable[[int], None]) -> None:
         self.pacer, self.current, self.waiting, self.fire = pacer, current, waiting, fire
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="deadlines", daemon=True)
-        self._thread.start()
+        self._start("deadlines")
 
     def _run(self) -> None:
         precise_sleeps()
@@ -93,21 +107,15 @@ class DeadlineTimer:
                 self.fire(k)
             k = max(k + 1, self.current())
 
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=1.0)
 
-
-class Watchdog:
+class Watchdog(_Thread):
     """Calls fire(k) from its own thread when the loop has been at step k (`current()`) for every_s and
     `waiting(k)` is true; again every every_s while it stays there. Stop it with `stop()`."""
 
     def __init__(self, every_s: float, current: Callable[[], int], waiting: Callable[[int], bool],
                  fire: Callable[[int], None]) -> None:
         self.every_s, self.current, self.waiting, self.fire = every_s, current, waiting, fire
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="watchdog", daemon=True)
-        self._thread.start()
+        self._start("watchdog")
 
     def _run(self) -> None:
         last = -1
@@ -116,7 +124,3 @@ class Watchdog:
             if k == last and self.waiting(k):
                 self.fire(k)
             last = k
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=1.0)

@@ -23,19 +23,17 @@ PLANT, TOPOLOGY = "plant", "topology"
 @dataclass(frozen=True)
 class Fault:
     """One `[[faults]]` entry: `target` (plant, topology or agent-<id>) is killed or paused at the start of
-    step k (t_s) and restarted or resumed at the start of step k_back (until_s), or never (None)."""
+    step k and restarted or resumed at the start of step k_back, or never (None)."""
 
     target: str
     action: str
     k: int
     k_back: int | None
-    t_s: float
-    until_s: float | None
 
-    @property
-    def agent(self) -> str | None:
-        """The agent id if the target is an agent."""
-        return self.target.removeprefix("agent-") if self.target.startswith("agent-") else None
+
+def agent_of(target: str) -> str | None:
+    """The agent id of a process name (agent-<id>), None for the plant server and the topology controller."""
+    return target.removeprefix("agent-") if target.startswith("agent-") else None
 
 
 @dataclass(frozen=True)
@@ -74,7 +72,3 @@ def outages(faults: Sequence[Fault], target: str) -> tuple[Outage, ...]:
     """The outages of one process, in step order."""
     return tuple(sorted((Outage(f.k, f.k_back, f.action == KILL) for f in faults if f.target == target),
                         key=lambda o: o.k))
-
-
-def kills_plant(faults: Sequence[Fault]) -> Fault | None:
-    return next((f for f in faults if f.target == PLANT), None)

@@ -16,7 +16,6 @@ import math
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -102,6 +101,16 @@ class _Settle:
         return float(max(0.0, float(np.max(self.since[sel])) - t0))
 
 
+@dataclass
+class _Rejoin:
+    """A rejoin expectation's agent: whether its controller was out, when it was back and when back in the
+    consensus (s)."""
+
+    out: bool = False
+    back: float | None = None
+    joined: float | None = None
+
+
 class MetricsAccumulator:
     """Running metrics of one run (see the module docstring)."""
 
@@ -118,10 +127,7 @@ class MetricsAccumulator:
         self.excess = np.full(n, -np.inf)
         self.band_max = [-math.inf] * len(self.expect)
         self.windows: dict[int, list[F64]] = {j: [] for j, ex in enumerate(self.expect) if ex.kind == "spread" and ex.k_at}
-        # rejoin: [whether the agent's controller was out (nan rows: its process killed), when it was back (s),
-        # when it was back in the consensus (s)]
-        self.rejoins: dict[int, list[Any]] = {j: [False, None, None] for j, ex in enumerate(self.expect)
-                                              if ex.kind == "rejoin"}
+        self.rejoins = {j: _Rejoin() for j, ex in enumerate(self.expect) if ex.kind == "rejoin"}
 
     def on_sample(self, s: Sample) -> None:
         sp = self.spec
@@ -152,14 +158,14 @@ class MetricsAccumulator:
             self.settle.add(s.t, np.abs(err) <= 0.02 * abs(sp.step))
             self.excess = np.fmax(self.excess, np.sign(sp.step) * err)
 
-    def _rejoin(self, r: list[Any], ex: Expectation, s: Sample) -> None:
-        out = np.isnan(s.x1)
+    def _rejoin(self, r: _Rejoin, ex: Expectation, s: Sample) -> None:
+        out = np.isnan(s.x1)  # agents whose controller is not running (their process was killed)
         if out[self.idx[ex.agent]]:
-            r[:] = [True, None, None]
-        elif r[0] and r[1] is None:
-            r[1] = s.t
-        if r[1] is not None and r[2] is None and _spread(s.share[~out]) <= ex.tol_pct:
-            r[2] = s.t
+            r.out, r.back, r.joined = True, None, None
+        elif r.out and r.back is None:
+            r.back = s.t
+        if r.back is not None and r.joined is None and _spread(s.share[~out]) <= ex.tol_pct:
+            r.joined = s.t
 
     # -- at the end -------------------------------------------------------------------------------
 
@@ -263,7 +269,7 @@ class MetricsAccumulator:
             text = f"ΔQ/α spread over {len(cols)} agents{when}: {number(v, '%')} (limit ≤ {number(ex.max, '%')})"
             return res(v <= ex.max, v, ex.max, "%", text)
         if ex.kind == "rejoin":
-            _, back, joined = self.rejoins[j]
+            back, joined = self.rejoins[j].back, self.rejoins[j].joined
             if back is None:
                 return res(False, None, ex.max, "s", f"agent {ex.agent}'s controller was not restarted")
             took: float | None = joined - back if joined is not None else None

@@ -220,8 +220,8 @@ def build_plan(sc: Scenario) -> RunPlan:
 
 
 def _faults(rows: Sequence[Mapping[str, Any]], dt: float) -> tuple[Fault, ...]:
-    out = [Fault(f["target"], f["action"], step_at(f["t_s"], dt), step_at(f["until_s"], dt) if f["until_s"] else None,
-                 f["t_s"], f["until_s"] or None) for f in rows]
+    out = [Fault(f["target"], f["action"], step_at(f["t_s"], dt), step_at(f["until_s"], dt) if f["until_s"] else None)
+           for f in rows]
     return tuple(sorted(out, key=lambda f: (f.k, f.target)))
 
 

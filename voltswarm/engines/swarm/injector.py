@@ -23,7 +23,7 @@ from voltswarm.errors import RunError
 from voltswarm.plan import RunPlan
 
 WAIT_S = 10.0  # at most, for a killed process's token to go, or for rows before a kill (lockstep)
-REJOIN_S = 10.0  # how long a resumed process has for its liveliness token to come back
+RESUME_GRACE_S = 10.0  # how long a resumed process has for its liveliness token to come back
 LATE_S = 1.0  # real time: a planned operation the plant has not asked for this long after its step is done anyway
 
 
@@ -82,7 +82,7 @@ class Injector:
                 coord.answer_fault(m)
             return
         self.done.add((m.k, name, op))
-        agent = name.removeprefix("agent-") if name.startswith("agent-") else None
+        agent = flt.agent_of(name)
         if op == flt.KILL:
             if name == flt.PLANT:
                 children.kill(name)
@@ -103,8 +103,8 @@ class Injector:
         elif op == flt.PAUSE:
             children.pause(name, True)
             coord.faulted.add(name)
-        elif op == flt.RESUME:  # its token may have gone (the lease): it has REJOIN_S to be back
+        elif op == flt.RESUME:  # its token may have gone (the lease): it has RESUME_GRACE_S to be back
             children.pause(name, False)
             coord.faulted.discard(name)
-            coord.returning[name] = time.monotonic() + REJOIN_S
+            coord.returning[name] = time.monotonic() + RESUME_GRACE_S
         coord.answer_fault(m)

@@ -21,7 +21,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from voltswarm import latency, outcome, wire
+from voltswarm import faults, latency, outcome, wire
 from voltswarm.metrics import MetricsAccumulator, Sample
 from voltswarm.outcome import GridRefs
 from voltswarm.plan import RunPlan
@@ -89,7 +89,7 @@ class Recorder:
         """A component's process was killed: an agent's rows from the first missing one on are nan (its controller
         is not running) until its restarted process sends rows; until a restart, no final report is awaited."""
         self.gone_for_good.add(name)
-        agent = name.removeprefix("agent-") if name.startswith("agent-") else None
+        agent = faults.agent_of(name)
         if agent is None:
             return
         j = self.next_row
@@ -102,7 +102,7 @@ class Recorder:
         """A killed component was started again at step k: its reports are awaited; an agent's outage ends at its
         first row from step k on."""
         self.gone_for_good.discard(name)
-        agent = name.removeprefix("agent-")
+        agent = faults.agent_of(name)
         if agent in self.out:
             self.out[agent][1:] = [None, k]
 
