@@ -18,8 +18,12 @@ model's `topology.channel.Receiver` configured and switched by the topology cont
 In real time (`voltswarm.clock`) nothing waits but for the measurement: step k runs when the plant's
 measurement of k comes, on the neighbours' states and link states that are in by then (a state that
 comes after its arrival step is delivered late and counted by the link layer). An agent that fell
-behind takes the newest measurement and skips the steps before it (counted): its controller was frozen
-in them, so their trace rows hold its state. x(k+1) goes out after the set point as in lockstep.
+behind (the CPU was busy elsewhere) takes the newest measurement and catches up: it steps its controller
+through the steps it missed on that measurement (held) and what its link layer delivered in them, so that
+its controller keeps the wall clock's time, sends no set point for them (their deadlines are over) and
+counts them. Only a process that was stopped (no step for longer than the transport lease: a pause) skips
+them with its controller frozen, as the hung process it was. x(k+1) goes out after the set point as in
+lockstep.
 
 Every message is validated (`voltswarm.wire`); what is malformed, from another version or sender, out of
 range, stale, from the future or duplicated is dropped and counted, and the counts go to the recorder
@@ -361,12 +365,13 @@ class Node:
         due = {d % c for d in rx.delays}  # k % c of the steps at which a neighbour's message can be due
         sp = self.sp.put
         st: ControllerState | None = None
+        meas: Measurement | None = None
         while True:
             k = self.k
             m = self._measurement()
             if isinstance(m, wire.Stop):
                 if st is not None and m.k > k:  # real time: the plant ended steps this agent did not get to
-                    k = self._skip(k, m.k, st)
+                    k, st = self._skip(k, m.k, st, meas, catch_up=True)
                 self._finish(k, st)
                 shell.linger(self.box)
                 return 0
@@ -380,7 +385,7 @@ class Node:
                     self._send_state(m.k, st)
             if self.presence:
                 self._presence(k)
-            k = self._gather(k, m.k, st, due)
+            k, st = self._gather(k, m.k, st, due, meas)
             samples, weights = rx.take(k, link.at(k))
             new = ctrl.step(st, k, samples, weights, meas)
             x1, x2 = new.x1, new.x2
@@ -396,24 +401,27 @@ class Node:
             st = new
             self.k = k + 1
 
-    def _gather(self, k: int, k_meas: int, st: ControllerState, due: set[int]) -> int:
-        """What step k needs besides the measurement (of step k_meas); the step to run. Lockstep: wait for every
-        neighbour's message due at k and the link states of k. Real time: take what is in, and if the
-        measurement is of a later step (this agent fell behind), skip to it."""
+    def _gather(self, k: int, k_meas: int, st: ControllerState, due: set[int],
+                meas: Measurement | None) -> tuple[int, ControllerState]:
+        """What step k needs besides the measurement (of step k_meas, `meas`); the step to run and the controller's
+        state at it. Lockstep: wait for every neighbour's message due at k and the link states of k. Real
+        time: take what is in, and if the measurement is of a later step (this agent fell behind), catch up
+        to it (skip to it frozen if this process was paused)."""
         link = self.link
         assert link is not None
         if self.realtime:
             now = time.monotonic()
-            if self.t_step and now - self.t_step > PAUSED_S:
+            paused = bool(self.t_step) and now - self.t_step > PAUSED_S
+            if paused:
                 self._rejoin()
             self.t_step = now
             while (got := self.box.try_recv()) is not None:
                 self._file(*got)
-            return self._skip(k, k_meas, st) if k_meas > k else k
+            return self._skip(k, k_meas, st, meas, catch_up=not paused) if k_meas > k else (k, st)
         c = link.plan.comm_period
         if k_meas > k:  # back from a pause: its steps are skipped (the controller was frozen), x(b) goes out
             self._rejoin()
-            k = self._skip(k, k_meas, st)
+            k, st = self._skip(k, k_meas, st, meas, catch_up=False)
             if k % c == 0:
                 self._send_state(k, st)
         if (k % c in due and link.receiver.awaited(k, self.k0)) or not self._links_known(link, k):
@@ -424,7 +432,7 @@ class Node:
                     self._file(*got)
                 else:  # its request or the answer went with a transport that was closing: ask again
                     self.join.put(wire.encode(wire.Ready(self.cfg.id)))
-        return k
+        return k, st
 
     def _rejoin(self) -> None:
         """This process was paused (SIGSTOP) long enough for its peers to drop it (the transport lease): wait until
@@ -437,18 +445,29 @@ class Node:
                   file=sys.stderr, flush=True)
         self.join.put(wire.encode(wire.Ready(self.cfg.id)))
 
-    def _skip(self, k: int, to: int, st: ControllerState) -> int:
-        """Real time: the steps k..to−1 this agent fell behind on: the link layer goes through them, the
-        controller was frozen in them (their trace rows hold its state); the step to run now (to)."""
+    def _skip(self, k: int, to: int, st: ControllerState, meas: Measurement | None,
+              catch_up: bool) -> tuple[int, ControllerState]:
+        """The steps k..to−1 this agent did not run on time; the step to run now (to) and the controller's state at
+        it. The link layer goes through them. Caught up (real time, the agent fell behind): the controller steps
+        through them on `meas` held, and the newest state due to the neighbours among them goes out; else (a
+        paused process) it was frozen in them. Their trace rows hold the controller's state at each."""
         assert self.link is not None
-        rx, link = self.link.receiver, self.link
+        rx, link, ctrl, every = self.link.receiver, self.link, self.ctrl, self.cfg.trace_every
+        c = link.plan.comm_period
+        due: tuple[int, ControllerState] | None = None
         for j in range(k, to):
-            rx.take(j, link.at(j))
-            if j % self.cfg.trace_every == 0:
+            samples, weights = rx.take(j, link.at(j))
+            if j % every == 0:
                 self._telemetry(j, st, final=False)
+            if catch_up:
+                st = ctrl.step(st, j, samples, weights, meas)
+                if (j + 1) % c == 0:
+                    due = (j + 1, st)
+        if due is not None:  # only the newest of the states due in these steps: the others are older still
+            self._send_state(*due)
         self.skipped += to - k
         self.k = to
-        return to
+        return to, st
 
     def _send_state(self, k: int, st: ControllerState) -> None:
         data = wire.encode(wire.State(self.cfg.id, k, st.x1, st.x2, time.time_ns()))

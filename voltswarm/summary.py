@@ -116,8 +116,12 @@ class TimingSummary:
     absent_steps: dict[str, int] = doc("per agent id: steps in which a scripted fault had its process dead or paused "
                                        "(in real time, until it answered the plant again): its set point was not "
                                        "awaited, and these are not misses")
-    skipped_steps: dict[str, int] = doc("per agent id: steps it fell behind on (real time: it took a newer "
-                                        "measurement; its controller was frozen in them)")
+    skipped_steps: dict[str, int] = doc("per agent id: steps it did not run on time (real time: it took a newer "
+                                        "measurement and caught up, its controller stepped on that one; frozen in "
+                                        "them if its process was paused)")
+    lost_rows: dict[str, int] = doc("per agent id: trace rows that never reached the recorder (a transport closed "
+                                    "with them queued: the process was paused past the lease just after sending "
+                                    "them); written empty in trace.csv")
     late_states: int = doc("neighbour states that came after their arrival step (real time; delivered late)")
     latency_us: dict[str, LatencySummary] = doc("per topic: meas (plant → agents), sp (agent → plant), state "
                                                 "(agent → agent)")

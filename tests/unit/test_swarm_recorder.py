@@ -21,11 +21,13 @@ class Rows:
 
     def __init__(self) -> None:
         self.ks: list[int] = []
+        self.rho: list[list[float]] = []
 
     def on_start(self, *_: object) -> None: ...
 
     def on_sample(self, s: Sample) -> None:
         self.ks.append(s.k)
+        self.rho.append(s.rho.tolist())
 
     def on_end(self, *_: object) -> None: ...
 
@@ -120,3 +122,24 @@ def test_a_bad_process_report_is_rejected(bad):
     name, make = bad
     rec.process_report(name, make())
     assert sum(rec.rejected.values()) == 1 and rec.procs == {}
+
+
+def test_rows_an_agent_sent_but_that_never_came_are_written_empty_and_counted_not_waited_for():
+    """An agent's rows come in order: when its row 4·every comes and rows every..3·every did not (a transport closed
+    with them queued), those are lost: the sinks get every step, that agent's values empty (nan), and the
+    summary counts them; the other agents' rows are untouched."""
+    plan = load_plan(ROOT / "scenarios/di-ring.toml")
+    every, rows = plan.trace_every, Rows()
+    rec = Recorder(plan, [rows])
+    hit, *others = plan.ids
+    for a in others:
+        rec.agent(a, _tel(a, [j * every for j in range(5)], False))
+    rec.agent(hit, _tel(hit, [0], False))
+    assert rows.ks == [0]  # rows 1..3 wait for the hit agent's
+    rec.agent(hit, _tel(hit, [4 * every], False))
+    assert rows.ks == [j * every for j in range(5)]
+    i = plan.ids.index(hit)
+    assert [r[i] == 1.0 for r in rows.rho] == [True, False, False, False, True]  # lost: nan
+    assert all(v == 1.0 for r in rows.rho for j, v in enumerate(r) if j != i)
+    assert rec.lost == {hit: 3} and rec.rejected == {}
+    assert rec.timing().lost_rows == {hit: 3}

@@ -78,6 +78,8 @@ class Recorder:
         # rows (None: not known yet), the step of its restart (None: never restarted)]
         self.out: dict[str, list[int | None]] = {}
         self.gone_for_good: set[str] = set()  # components killed and not restarted: no final reports from them
+        self.seen: dict[str, int] = {}  # each agent's latest trace step in
+        self.lost: dict[str, int] = {}  # each agent's trace rows lost on the way (see _agent_row)
 
     # -- process faults ------------------------------------------------------------------------------
 
@@ -161,9 +163,22 @@ class Recorder:
         elif agent in self.agents.get(k, {}) and not final:
             self._reject(wire.DUPLICATE)
         else:
+            self._lost_before(agent, k)
             self.agents.setdefault(k, {})[agent] = row
             if final:
                 self.final[agent] = row
+
+    def _lost_before(self, agent: str, k: int) -> None:
+        """An agent's rows come in order (one publisher, a reliable transport), so the rows it has not sent before
+        row k, while its process was running, are lost: a transport closed with them queued (its process was
+        paused past the lease just after sending them). They are written empty and counted, not waited for."""
+        every = self.plan.trace_every
+        first = max(self.next_row, self.seen.get(agent, -every) + every)
+        for j in range(first + -first % every, k, every):
+            if agent not in self.agents.get(j, {}) and self._absent(agent, j) is False:
+                self.agents.setdefault(j, {})[agent] = NOT_RUNNING
+                self.lost[agent] = self.lost.get(agent, 0) + 1
+        self.seen[agent] = max(k, self.seen.get(agent, k))
 
     def plant_report(self, raw: bytes) -> None:
         m, why = wire.decode(raw, wire.PlantTelemetry)
@@ -282,7 +297,7 @@ class Recorder:
         if self.k_done is None or self.next_row <= self.k_done:
             k = self.next_row
             have = self.agents.get(k, {})
-            missing = [f"agent-{a}" for a in self.plan.ids if a not in have]
+            missing = [f"agent-{a}" for a in self.plan.ids if a not in have and not self._absent(a, k)]
             if self.grid and k not in self.plant:
                 missing.append("the plant")
             if self.k_done is None and not missing:
@@ -331,7 +346,8 @@ class Recorder:
             steps=steps, deadline_misses=total, deadline_miss_pct=100.0 * total / slots if slots else 0.0,
             misses_by_agent=misses, late_setpoints=sum(plant.late.values()) if plant is not None else 0,
             absent_steps=dict(plant.absent) if plant is not None else {},
-            skipped_steps=skipped, late_states=sum(r.late for r in self.reports.values()), latency_us=lat,
+            skipped_steps=skipped, lost_rows=dict(self.lost), late_states=sum(r.late for r in self.reports.values()),
+            latency_us=lat,
             cpu_share={c: p.cpu_s / p.wall_s if p.wall_s > 0 else 0.0 for c, p in sorted(self.procs.items())},
             memory_mib={c: p.rss_mib for c, p in sorted(self.procs.items())})
 
