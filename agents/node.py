@@ -55,6 +55,7 @@ from voltswarm.topology.channel import FOREVER, ChannelPlan, Receiver
 
 PAUSED_S = LEASE_MS / 1000  # real time: a loop that did not run for this long was paused; its peers dropped it
 REJOIN_S = 5.0  # how long a process back from a pause waits for its peers
+REJOIN_DROP_S = 0.5  # how long it waits first to see them go (they closed their transports to it; see _rejoin)
 REJOIN_ASK_S = 0.5  # lockstep: a restarted or resumed agent that waits this long for its link states asks again
 
 
@@ -436,10 +437,13 @@ class Node:
 
     def _rejoin(self) -> None:
         """This process was paused (SIGSTOP) long enough for its peers to drop it (the transport lease): wait until
-        its session has them back (what it sends before is lost), and ask the topology controller for the link
-        states it sent meanwhile."""
+        its session has seen them go (at most REJOIN_DROP_S: until then it still sends into the closed
+        transports, and its trace rows were lost there) and has them back (what it sends before is lost), and
+        ask the topology controller for the link states it sent meanwhile."""
         print(f"agent {self.cfg.id}: at step {self.k}, back from a pause", file=sys.stderr, flush=True)
-        unmatched = self.bus.wait_matched([self.sp, *self.out, self.tel, self.proc, self.join], REJOIN_S)
+        pubs = [self.sp, *self.out, self.tel, self.proc, self.join]
+        self.bus.wait_unmatched(pubs, REJOIN_DROP_S)  # its session first learns that its peers dropped it
+        unmatched = self.bus.wait_matched(pubs, REJOIN_S)
         if unmatched:
             print(f"agent {self.cfg.id}: not reached again within {REJOIN_S:g} s: {', '.join(unmatched)}",
                   file=sys.stderr, flush=True)

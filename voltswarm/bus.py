@@ -29,8 +29,10 @@ Per topic, how a publisher sends (`Topic`):
 - REALTIME (meas, set points, states in real time): congestion control DROP, reliable, express. Nobody
   waits for a message: one that comes too late is worth nothing, and a peer that stops reading (a hung
   agent) must not stall its senders; the receivers count what they miss.
-- TELEMETRY (to the recorder): BLOCK and reliable (every trace row must arrive), not express (batching
-  is fine, nobody waits for it).
+- TELEMETRY (to the recorder): BLOCK and reliable (every trace row must arrive), and express too: a
+  non-express batch waited in its sender's queue for up to 0.2 s, and one queued when its process was
+  SIGSTOPped was lost with the transport when the lease expired (the rows are already batched, 10 to a
+  message, so express costs one send per batch).
 """
 
 from __future__ import annotations
@@ -60,9 +62,11 @@ RUNTIME = "(rx: (worker_threads: 1), acc: (handover: rx), net: (handover: rx))" 
 
 
 class Topic(Enum):
-    LOCKSTEP = (zenoh.CongestionControl.BLOCK, zenoh.Reliability.RELIABLE, True)
-    REALTIME = (zenoh.CongestionControl.DROP, zenoh.Reliability.RELIABLE, True)
-    TELEMETRY = (zenoh.CongestionControl.BLOCK, zenoh.Reliability.RELIABLE, False)
+    """(congestion control, reliability, express, name): the name keeps TELEMETRY from being LOCKSTEP's alias."""
+
+    LOCKSTEP = (zenoh.CongestionControl.BLOCK, zenoh.Reliability.RELIABLE, True, "lockstep")
+    REALTIME = (zenoh.CongestionControl.DROP, zenoh.Reliability.RELIABLE, True, "realtime")
+    TELEMETRY = (zenoh.CongestionControl.BLOCK, zenoh.Reliability.RELIABLE, True, "telemetry")
 
 
 @dataclass(frozen=True)
@@ -173,7 +177,7 @@ class Bus:
     # -- data ---------------------------------------------------------------------------------------
 
     def publisher(self, key: str, topic: Topic = Topic.LOCKSTEP) -> zenoh.Publisher:
-        cc, rel, express = topic.value
+        cc, rel, express, _ = topic.value
         return self.session.declare_publisher(key, congestion_control=cc, reliability=rel, express=express)
 
     def mailbox(self, prefix: str) -> Mailbox:
@@ -201,6 +205,18 @@ class Bus:
             if pending:
                 time.sleep(0.005)
         return [str(p.key_expr) for p in pending]
+
+    def wait_unmatched(self, publishers: Sequence[zenoh.Publisher], timeout_s: float) -> bool:
+        """Wait until one of the publishers has no matching subscriber any more; whether one lost them within
+        timeout_s. A process back from a SIGSTOP longer than the lease still sees its peers until its session
+        has read that they closed their transports: what it sends before then is lost."""
+        deadline = time.monotonic() + timeout_s
+        while all(_matching(p) for p in publishers):
+            self._check_interrupted()
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.005)
+        return True
 
     # -- presence -----------------------------------------------------------------------------------
 

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from voltswarm.engines.swarm.injector import RESUME_GRACE_S
 from voltswarm.plan import load_plan
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -79,10 +80,16 @@ def test_the_fault_scenario_passes_in_real_time(tmp_path: Path):
     # process dead (agent 3: 1.5 s, and its restart) or paused (agent 4: 2 s, until it answered the plant again)
     assert t["steps"] == 10_000
     assert t["latency_us"]["sp"]["n"] + t["deadline_misses"] + sum(t["absent_steps"].values()) == 4 * t["steps"]
-    assert 1500 <= t["absent_steps"]["3"] < 4000 and 2000 <= t["absent_steps"]["4"] < 3500
-    assert t["absent_steps"]["1"] == t["absent_steps"]["2"] == 0
     rows = _rows(tmp_path / "trace.csv")
     assert any(r["x1_3"] == "" for r in _between(rows, 3.0, 4.5))
+    # agent 3 is absent from its kill (step 3000) until its restarted process answered the plant, just before its
+    # controller's first step (its first row with a state, rows every 10 steps; a fresh process's first steps are
+    # slow: up to 60 ms were seen), however long its start took
+    back = next(round(float(r["t"]) / 1e-3) for r in _between(rows, 4.5, 10.01) if r["x1_3"] != "")
+    assert back - 3000 - 200 <= t["absent_steps"]["3"] <= back - 3000 + 10, back
+    # agent 4 from its pause (step 6000) until it answered again, within the launcher's grace for a resumed process
+    assert 2000 <= t["absent_steps"]["4"] <= 2000 + RESUME_GRACE_S / 1e-3
+    assert t["absent_steps"]["1"] == t["absent_steps"]["2"] == 0
 
 
 @pytest.mark.slow
