@@ -21,9 +21,9 @@ STOP_REASONS = {
 }
 
 
-def doc(text: str, unit: str = "") -> Any:
-    """A declared field: its meaning and unit (for the generated output reference)."""
-    return field(metadata={"doc": text, "unit": unit})
+def doc(text: str, unit: str = "", **default: Any) -> Any:
+    """A declared field: its meaning and unit (for the generated output reference); default=... if it has one."""
+    return field(metadata={"doc": text, "unit": unit}, **default)
 
 
 @dataclass(frozen=True)
@@ -132,6 +132,23 @@ class TimingSummary:
 
 
 @dataclass(frozen=True)
+class FaultResult:
+    """One `[[faults]]` entry of the scenario, as the launcher did it (swarm engine). Wall-clock times count from
+    the start of the first step as the launcher sees it (lockstep: its go; real time: its go and the plant's lead
+    of 50 ms; the plant server's clock starts a few ms later, which real-time lateness includes)."""
+
+    target: str = doc("the process: agent-<id>, topology or plant")
+    action: str = doc("kill (SIGKILL) or pause (SIGSTOP)")
+    t_s: float = doc("when it was planned, simulated time", "s")
+    until_s: float | None = doc("when the process was planned back (restarted or resumed), simulated; null: never", "s")
+    done_s: float | None = doc("when the launcher signalled the process, wall clock (real time: t_s plus the plant "
+                               "server's request on its way); null: the run ended before", "s")
+    back_s: float | None = doc("when the launcher restarted or resumed the process, wall clock; null: not done", "s")
+    up_s: float | None = doc("a restart: from the launcher starting the new process until its liveliness token was "
+                             "up (interpreter, imports, session, configuration); null otherwise", "s")
+
+
+@dataclass(frozen=True)
 class Summary:
     """summary.json."""
 
@@ -155,6 +172,8 @@ class Summary:
     comm: CommSummary = doc("packet counts (below)")
     timing: TimingSummary | None = doc("swarm: deadlines, latencies and CPU (below); null for the in-process engine")
     warnings: tuple[str, ...] = doc("problems of the configuration that did not stop the run (e.g. ρ(0) above the cap)")
+    faults: tuple[FaultResult, ...] = doc("swarm: each scripted process fault, as it was done (below); empty without "
+                                          "faults", default=())
 
     @property
     def passed(self) -> bool:

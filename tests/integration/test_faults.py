@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from voltswarm.engines.swarm.injector import RESUME_GRACE_S
+from voltswarm.engines.swarm.injector import LATE_S, RESUME_GRACE_S
 from voltswarm.plan import load_plan
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -43,6 +43,19 @@ def test_engines_that_cannot_run_faults_refuse_them_with_exit_2(tmp_path: Path):
     assert not (tmp_path / "trace.csv").exists()
 
 
+def _check_fault_results(summary: dict, realtime: bool) -> None:
+    """summary.json `faults`: each fault of the scenario as the launcher did it, in the scenario's order; in real time
+    each signal within the launcher's fallback (LATE_S) of its time on the wall clock; a restarted process up."""
+    got = [(f["target"], f["action"], f["t_s"], f["until_s"]) for f in summary["faults"]]
+    assert got == [("topology", "kill", 2.0, 2.5), ("agent-3", "kill", 3.0, 4.5), ("agent-4", "pause", 6.0, 8.0)]
+    walls = [t for f in summary["faults"] for t in (f["done_s"], f["back_s"])]
+    assert all(t is not None for t in walls) and walls == sorted(walls)
+    for f in summary["faults"]:
+        assert (f["up_s"] is not None and 0 < f["up_s"] < 60) == (f["action"] == "kill"), f
+        if realtime:  # the plant asks at the step's start; the launcher does it LATE_S after at the latest
+            assert 0 <= f["done_s"] - f["t_s"] <= LATE_S + 0.5 and 0 <= f["back_s"] - f["until_s"] <= LATE_S + 0.5, f
+
+
 @pytest.mark.slow
 def test_the_fault_scenario_passes_in_lockstep_with_the_same_bytes_every_run(tmp_path: Path):
     traces = []
@@ -53,6 +66,7 @@ def test_the_fault_scenario_passes_in_lockstep_with_the_same_bytes_every_run(tmp
     assert traces[0] == traces[1]
     summary = json.loads((tmp_path / "a/summary.json").read_text())
     assert summary["completed"] and all(e["passed"] for e in summary["expect"])
+    _check_fault_results(summary, realtime=False)
     rows = _rows(tmp_path / "a/trace.csv")
     # agent 3's process is dead over [3, 4.5) s: no controller, so no state; its IIDG is still measured
     dead = _between(rows, 3.0, 4.5)
@@ -75,6 +89,7 @@ def test_the_fault_scenario_passes_in_real_time(tmp_path: Path):
     assert out.returncode == 0, out.stdout + out.stderr
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["clock"] == "realtime" and all(e["passed"] for e in summary["expect"])
+    _check_fault_results(summary, realtime=True)
     t = summary["timing"]
     # every agent's set point of every step was timed on arrival, a miss, or not awaited because a fault had its
     # process dead (agent 3: 1.5 s, and its restart) or paused (agent 4: 2 s, until it answered the plant again)

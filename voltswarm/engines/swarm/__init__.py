@@ -82,6 +82,7 @@ def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock
     logs = Path(tempfile.mkdtemp(prefix=f"voltswarm-{run_id}-")) if spawn else None  # the components' logs
     children = Children(run_id, logs or Path(tempfile.gettempdir()))
     coord: Coordinator | None = None
+    faults: injector.Injector | None = None
     stop, error = "end", None
     started = 0.0
     failure: BaseException | None = None
@@ -96,9 +97,10 @@ def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock
                 raise _Interrupted
 
         coord.wait_ready(startup_timeout_s, check)
+        faults = injector.Injector(plan, coord, children, clock, startup_timeout_s)
         coord.go()
         started = time.perf_counter() - wall0
-        stop = _record(plan, coord, children, control, clock, startup_timeout_s)
+        stop = _record(plan, coord, faults, children, control)
     except (KeyboardInterrupt, _Interrupted):
         stop = "interrupted"
     except (RunError, BusError) as exc:
@@ -109,7 +111,8 @@ def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock
     finally:
         children.stop_all(wait=coord.pump if coord is not None else time.sleep)  # what the processes still send is kept
     recorder = coord.recorder if coord is not None else Recorder(plan, [])
-    summary = replace(recorder.summary(start, stop, error, time.perf_counter() - wall0), startup_s=started)
+    summary = replace(recorder.summary(start, stop, error, time.perf_counter() - wall0), startup_s=started,
+                      faults=faults.results() if faults is not None else ())
     if coord is not None:
         coord.close()
     for s in sinks:
@@ -148,11 +151,10 @@ def _check_gone(coord: Coordinator) -> None:
             raise RunError(name, "left the run before it ended (its liveliness token went away)")
 
 
-def _record(plan: RunPlan, coord: Coordinator, children: Children, control: RunControl, clock: str,
-            startup_timeout_s: float) -> str:
+def _record(plan: RunPlan, coord: Coordinator, faults: injector.Injector, children: Children, control: RunControl
+            ) -> str:
     """Record until the plant's stop (asking it to halt when the caller wants to stop), doing the faults the plant
     asks for; the stop reason."""
-    faults = injector.Injector(plan, coord, children, clock, startup_timeout_s)
     halted, halted_at = False, 0.0
     last_t, last_progress = time.monotonic(), time.monotonic()
     seen = 0

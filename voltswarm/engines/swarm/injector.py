@@ -16,11 +16,12 @@ from collections.abc import Callable
 
 from voltswarm import faults as flt
 from voltswarm import wire
-from voltswarm.clock import LOCKSTEP
+from voltswarm.clock import LOCKSTEP, START_LEAD_S
 from voltswarm.engines.swarm.coordinator import Coordinator
 from voltswarm.engines.swarm.launcher import Children
 from voltswarm.errors import RunError
 from voltswarm.plan import RunPlan
+from voltswarm.summary import FaultResult
 
 WAIT_S = 10.0  # at most, for a killed process's token to go, or for rows before a kill (lockstep)
 RESUME_GRACE_S = 10.0  # how long a resumed process has for its liveliness token to come back
@@ -50,6 +51,8 @@ class Injector:
         self.starting: list[tuple[wire.FaultRequest, float]] = []  # restarts not up yet, with their deadlines
         self.done: set[tuple[int, str, str]] = set()  # operations performed (a request may come twice)
         self.planned = list(flt.operations(plan.faults))  # real time: done on the wall clock if no request came
+        self.when: dict[tuple[int, str, str], float] = {}  # each operation done: when (monotonic s)
+        self.up: dict[tuple[int, str], float] = {}  # each restart: when its new process's token was up (monotonic s)
 
     def poll(self) -> None:
         """Take the plant's requests; answer the restarts whose process is up (RunError for one that is not in time)."""
@@ -66,6 +69,7 @@ class Injector:
                     self.perform(wire.FaultRequest(op.k, op.target, op.op))
         for m, deadline in list(self.starting):
             if m.target in coord.alive:
+                self.up[(m.k, m.target)] = time.monotonic()
                 self.starting.remove((m, deadline))
                 coord.faulted.discard(m.target)
                 coord.answer_fault(m)
@@ -82,6 +86,7 @@ class Injector:
                 coord.answer_fault(m)
             return
         self.done.add((m.k, name, op))
+        self.when[(m.k, name, op)] = time.monotonic()
         agent = flt.agent_of(name)
         if op == flt.KILL:
             if name == flt.PLANT:
@@ -108,3 +113,24 @@ class Injector:
             coord.faulted.discard(name)
             coord.returning[name] = time.monotonic() + RESUME_GRACE_S
         coord.answer_fault(m)
+
+    def results(self) -> tuple[FaultResult, ...]:
+        """Each fault of the plan as it was done (summary.json `faults`)."""
+        go, dt = self.coord.go_at, self.plan.dt
+        if go is not None and self.clock != LOCKSTEP:
+            go += START_LEAD_S
+
+        def wall(t: float | None) -> float | None:
+            return t - go if t is not None and go is not None else None
+
+        out = []
+        for f in self.plan.faults:
+            back = flt.RESTART if f.action == flt.KILL else flt.RESUME
+            done = self.when.get((f.k, f.target, f.action))
+            back_t = self.when.get((f.k_back, f.target, back)) if f.k_back is not None else None
+            up = self.up.get((f.k_back, f.target)) if f.k_back is not None and f.action == flt.KILL else None
+            out.append(FaultResult(
+                target=f.target, action=f.action, t_s=f.k * dt, until_s=f.k_back * dt if f.k_back is not None else None,
+                done_s=wall(done), back_s=wall(back_t),
+                up_s=up - back_t if up is not None and back_t is not None else None))
+        return tuple(out)
