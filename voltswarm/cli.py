@@ -121,6 +121,13 @@ def build_parser() -> argparse.ArgumentParser:
         _bus_arguments(cp)
         cp.set_defaults(func=lambda a, m=module: importlib.import_module(m).main(a))
 
+    from voltswarm import margin
+
+    p = sub.add_parser("margin", help="the largest link delay a scenario's controller still holds, by search",
+                       description=margin.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    margin.build_parser(p)
+    p.set_defaults(func=margin.main)
+
     p = sub.add_parser("cases", help="list the built-in cases", description="List the built-in cases.")
     p.add_argument("-v", "--verbose", action="store_true", help="also print each case's description and notes")
     p.set_defaults(func=_cases)
