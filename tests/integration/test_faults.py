@@ -6,6 +6,8 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
+import signal
 import subprocess
 import sys
 import time
@@ -146,3 +148,17 @@ def test_killing_the_plant_server_ends_the_run_with_exit_3_naming_it_within_5_s(
         assert t is not None
         vn = float(rows[-1][f"vn_{a.id}_pu"])
         assert math.isfinite(vn) and t.vn_limits[0] / t.v_nom <= vn <= t.vn_limits[1] / t.v_nom
+
+
+def test_a_run_interrupted_before_its_faults_lists_them_as_not_done(tmp_path: Path):
+    """Ctrl-C while the swarm starts: summary.json still lists every planned fault, none done."""
+    proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "run", str(FAULTS), "--out", str(tmp_path), "-q"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    time.sleep(1.0)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 3, err
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["stop"] == "interrupted"
+    assert [(f["target"], f["done_s"], f["back_s"]) for f in summary["faults"]] == [
+        ("topology", None, None), ("agent-3", None, None), ("agent-4", None, None)]

@@ -88,6 +88,7 @@ def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock
     failure: BaseException | None = None
     try:
         coord = Coordinator(plan, sinks, run_id, BusConfig(listen=listen), clock)
+        faults = injector.Injector(plan, coord, children, clock, startup_timeout_s)
         for name, argv in commands(plan, run_id, listen[0]) if spawn else ():
             children.start(name, argv)
 
@@ -97,7 +98,6 @@ def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock
                 raise _Interrupted
 
         coord.wait_ready(startup_timeout_s, check)
-        faults = injector.Injector(plan, coord, children, clock, startup_timeout_s)
         coord.go()
         started = time.perf_counter() - wall0
         stop = _record(plan, coord, faults, children, control)
