@@ -175,8 +175,10 @@ def main(args: argparse.Namespace) -> int:
     combos = combinations(args.vary)
     base = tuple(args.overrides)
     crit = Criteria(args.duration, args.tail, args.band, args.spread)
+    grid = True
     for c in combos:  # bad input is reported before any search starts
         plan = load_plan(args.scenario, [*base, *c])
+        grid = plan.grid is not None
         load_plan(args.scenario, [*base, *c, *criteria_overrides(0.0, crit, plan.grid is not None)])
         if plan.faults:
             raise ScenarioError(str(args.scenario), "margin runs on the in-process engine, which does not run "
@@ -192,9 +194,10 @@ def main(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps([asdict(r) for r in results], indent=2))
         return 0
-    print(f"delay margin of {args.scenario}: every link delayed by τ, {crit.duration_s:g} s runs, held = pilot within "
-          f"±{crit.band_pct:g} % over the last {crit.tail_s:g} s and spread ≤ {crit.spread_pct:g} % "
-          f"(search to {args.resolution * 1e3:g} ms, up to {args.max_delay:g} s)")
+    held = (f"pilot within ±{crit.band_pct:g} % over the last {crit.tail_s:g} s" if grid else
+            f"final error within {crit.band_pct:g} %")
+    print(f"delay margin of {args.scenario}: every link delayed by τ, {crit.duration_s:g} s runs, held = {held} and "
+          f"spread ≤ {crit.spread_pct:g} % (search to {args.resolution * 1e3:g} ms, up to {args.max_delay:g} s)")
     for r in results:
         what = " ".join(r.overrides[len(base):]) or "(as the scenario is)"
         if r.margin_s is None:
