@@ -63,21 +63,22 @@ def criteria_overrides(delay_s: float, crit: Criteria, grid: bool) -> list[str]:
             '{name="no divergence",kind="diverged",expected=false}]']
 
 
-def holds(path: Path, overrides: tuple[str, ...], delay_s: float, crit: Criteria) -> tuple[bool, float | None]:
-    """Whether the scenario holds at delay_s (see the module docstring), and its settling time."""
+def holds(path: Path, overrides: tuple[str, ...], delay_s: float, crit: Criteria, grid: bool
+          ) -> tuple[bool, float | None]:
+    """Whether the scenario (a grid one or not) holds at delay_s (see the module docstring), and its settling time."""
     from voltswarm.engines import ENGINES, RunControl
     from voltswarm.plan import load_plan
 
-    grid = load_plan(path, list(overrides)).grid is not None
     plan = load_plan(path, [*overrides, *criteria_overrides(delay_s, crit, grid)])
     s = ENGINES["inprocess"].run(plan, [], RunControl(), "lockstep")
     return s.completed and all(e.passed for e in s.expect), s.metrics.settling_s
 
 
-def search(path: Path, overrides: tuple[str, ...], crit: Criteria, max_delay_s: float, resolution_s: float) -> Margin:
+def search(path: Path, overrides: tuple[str, ...], crit: Criteria, grid: bool, max_delay_s: float,
+           resolution_s: float) -> Margin:
     """The delay margin of one combination (see the module docstring)."""
     runs = 1
-    ok, settling = holds(path, overrides, 0.0, crit)
+    ok, settling = holds(path, overrides, 0.0, crit, grid)
     if not ok:
         return Margin(overrides, None, 0.0, settling, runs)
     good, bad = 0.0, None
@@ -85,7 +86,7 @@ def search(path: Path, overrides: tuple[str, ...], crit: Criteria, max_delay_s: 
     while bad is None and good < max_delay_s:
         tau = min(tau, max_delay_s)
         runs += 1
-        if holds(path, overrides, tau, crit)[0]:
+        if holds(path, overrides, tau, crit, grid)[0]:
             good, tau = tau, tau * 2
         else:
             bad = tau
@@ -94,7 +95,7 @@ def search(path: Path, overrides: tuple[str, ...], crit: Criteria, max_delay_s: 
         if not good < mid < bad:
             break
         runs += 1
-        if holds(path, overrides, mid, crit)[0]:
+        if holds(path, overrides, mid, crit, grid)[0]:
             good = mid
         else:
             bad = mid
@@ -175,15 +176,15 @@ def main(args: argparse.Namespace) -> int:
     combos = combinations(args.vary)
     base = tuple(args.overrides)
     crit = Criteria(args.duration, args.tail, args.band, args.spread)
-    grid = True
+    jobs = []
     for c in combos:  # bad input is reported before any search starts
         plan = load_plan(args.scenario, [*base, *c])
-        grid = plan.grid is not None
-        load_plan(args.scenario, [*base, *c, *criteria_overrides(0.0, crit, plan.grid is not None)])
         if plan.faults:
             raise ScenarioError(str(args.scenario), "margin runs on the in-process engine, which does not run "
                                 "[[faults]]; remove them (--set faults=[])")
-    jobs = [(args.scenario, base + c, crit, args.max_delay, args.resolution) for c in combos]
+        grid = plan.grid is not None
+        load_plan(args.scenario, [*base, *c, *criteria_overrides(0.0, crit, grid)])
+        jobs.append((args.scenario, base + c, crit, grid, args.max_delay, args.resolution))
     pool = multiprocessing.Pool(min(len(jobs), os.cpu_count() or 1), initializer=_worker)
     signal.signal(signal.SIGTERM, _interrupt)  # like Ctrl-C: the workers are terminated
     try:

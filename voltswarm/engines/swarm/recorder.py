@@ -79,7 +79,7 @@ class Recorder:
         self.out: dict[str, list[int | None]] = {}
         self.gone_for_good: set[str] = set()  # components killed and not restarted: no final reports from them
         self.seen: dict[str, int] = {}  # each agent's latest trace step in
-        self.lost: dict[str, int] = {}  # each agent's trace rows lost on the way (see _agent_row)
+        self.lost: dict[str, int] = {}  # each agent's trace rows lost on the way (see _lost_before)
 
     # -- process faults ------------------------------------------------------------------------------
 
