@@ -158,7 +158,7 @@ def test_missing_file_and_bad_option(tmp_path: Path):
 
 def _stopped_run(tmp_path: Path, sig: int, after_s: float, scenario: str = "paper-s2.toml",
                  duration: str = "100", engine: str = "swarm",
-                 kids: Callable[[int], dict[int, str]] | None = None,
+                 kids: Callable[[int], dict[int, str]] | None = None, until: Callable[[], bool] | None = None,
                  ) -> tuple[subprocess.CompletedProcess[str], set[str]]:
     """Start a long run as a user would from a shell (SIGINT delivered as by Ctrl-C) and signal it; the
     result, and the run ids of its swarm processes just before the signal (if `kids` is given). engine:
@@ -171,6 +171,9 @@ def _stopped_run(tmp_path: Path, sig: int, after_s: float, scenario: str = "pape
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         time.sleep(after_s)
+        deadline = time.monotonic() + 60
+        while until is not None and not until() and time.monotonic() < deadline:  # a slow machine: wait for it
+            time.sleep(0.2)
         ids = set(kids(proc.pid).values()) if kids is not None else set()  # the run ids of its processes
         proc.send_signal(sig)
         out, err = proc.communicate(timeout=60)
@@ -213,7 +216,13 @@ def test_a_stopped_run_keeps_what_it_recorded(engine: str, sig: int, after_s: fl
 def test_a_run_killed_outright_still_leaves_a_readable_summary_and_trace(tmp_path: Path, run_ids, children_of):
     """SIGKILL gives no chance to finish: what was flushed (every simulated second) stays readable, and the
     swarm's processes, told by the kernel that their parent died, are all gone within 5 s."""
-    res, ours = _stopped_run(tmp_path, signal.SIGKILL, 6.0, "di-ring.toml", "3600", kids=children_of)
+    def flushed() -> bool:  # the first simulated second is on disk
+        try:
+            return json.loads((tmp_path / "summary.json").read_text())["sim_s"] >= 1.0
+        except (OSError, ValueError):
+            return False
+
+    res, ours = _stopped_run(tmp_path, signal.SIGKILL, 6.0, "di-ring.toml", "3600", kids=children_of, until=flushed)
     assert res.returncode == -signal.SIGKILL
     assert len(ours) == 1  # the swarm was running when the launcher was killed
     deadline = time.monotonic() + 5
