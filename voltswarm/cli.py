@@ -34,9 +34,11 @@ def _validate(args: argparse.Namespace) -> int:
 def _cases(args: argparse.Namespace) -> int:
     from voltswarm.plant.case import CASES_DIR, builtin_cases, load_case
 
-    for name in builtin_cases():
+    names = builtin_cases()
+    width = max(map(len, names))
+    for name in names:
         case = load_case(name)
-        print(f"{name:<12} {len(case.buses):>3} buses {len(case.iidgs):>3} IIDGs  {CASES_DIR / (name + '.toml')}")
+        print(f"{name:<{width}} {len(case.buses):>3} buses {len(case.iidgs):>3} IIDGs  {CASES_DIR / (name + '.toml')}")
         if args.verbose:
             print(f"  {case.description}")
             for note in case.notes:
@@ -88,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Run the plant of CASE to its steady state and compare every bus voltage "
                        "(magnitude and angle) with pandapower's Newton-Raphson power flow of the same network "
                        "with the IIDGs' injections. Exit 1 beyond 0.1 % / 0.1 degrees.")
-    p.add_argument("case", metavar="CASE", help="built-in case (cigre-mv, pogaku-4dg) or a case .toml file")
+    p.add_argument("case", metavar="CASE", help="built-in case (`voltswarm cases` lists them) or a case .toml file")
     p.add_argument("--json", action="store_true", help="print max_vm_error_pct, max_va_error_deg and per-bus rows")
     p.add_argument("--settle", type=float, default=1.0, metavar="S",
                    help="seconds to run the plant after its start before comparing (default 1)")
@@ -127,6 +129,18 @@ def build_parser() -> argparse.ArgumentParser:
                        description=margin.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     margin.build_parser(p)
     p.set_defaults(func=margin.main)
+
+    from voltswarm import compare, loop
+
+    p = sub.add_parser("compare", help="run scenarios with each combination of controller variants, one table",
+                       description=compare.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    compare.build_parser(p)
+    p.set_defaults(func=compare.main)
+
+    p = sub.add_parser("loop", help="the leader's loop linearized: phase and delay margins of its PI, by identification",
+                       description=loop.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    loop.build_parser(p)
+    p.set_defaults(func=loop.main)
 
     p = sub.add_parser("cases", help="list the built-in cases", description="List the built-in cases.")
     p.add_argument("-v", "--verbose", action="store_true", help="also print each case's description and notes")

@@ -11,6 +11,7 @@ Anything else that escapes is a bug in voltswarm: the CLI prints its traceback a
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 
 class VoltswarmError(Exception):
@@ -31,6 +32,9 @@ class InputError(VoltswarmError):
         self.source = source
         self.problems = [problems] if isinstance(problems, str) else list(problems)
         super().__init__(self.render())
+
+    def __reduce__(self) -> tuple[type, tuple[str, list[Any]]]:  # picklable: it crosses process pools
+        return type(self), (self.source, self.problems)
 
     def render(self) -> str:
         head = f"{self.kind} {self.source}" if self.source else self.kind
@@ -62,3 +66,6 @@ class RunError(VoltswarmError):
         self.component = component
         self.message = message
         super().__init__(f"{component}: {message}")
+
+    def __reduce__(self) -> tuple[type, tuple[str, str]]:  # picklable: it crosses process pools
+        return type(self), (self.component, self.message)

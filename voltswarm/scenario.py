@@ -103,15 +103,17 @@ CONTROLLER_FIELDS = (
 )
 LEADER_FIELDS = (
     Field("v_ref_pu", float, "pu", "pilot voltage reference V_ref", default=1.0, **_pos()),
-    Field("kp", float, "pu/pu", "PI proportional gain: x1_ref per pu of V_ref − V_pilot (see docs/controllers.md "
-          "on tuning it to the island's V–Q sensitivity)", default=0.2, lo=0),
-    Field("ki", float, "1/s", "PI integral gain", default=0.5, lo=0),
+    Field("kp", float, "pu/pu", "PI proportional gain: x1_ref per pu of V_ref − V_pilot (docs/controllers.md: why it "
+          "is proportional-dominant, and `voltswarm loop` to check it on your island)", default=3.0, lo=0),
+    Field("ki", float, "1/s", "PI integral gain (kp/ki = 3 s: slower than the group's delayed response)",
+          default=1.0, lo=0),
     Field("out_min", float, "pu", "lower limit of x1_ref (anti-windup clamp)", default=-1.0),
     Field("out_max", float, "pu", "upper limit of x1_ref", default=1.0),
 )
 TRACKER_FIELDS = (
     Field("kp", float, "", "PI gain on the Q error (var per var)", default=0.2, lo=0),
-    Field("ki", float, "1/s", "PI integral gain", default=5.0, lo=0),
+    Field("ki", float, "1/s", "PI integral gain (docs/controllers.md: 2 s⁻¹ keeps the trackers of 16 IIDGs on a "
+          "well-connected graph stable)", default=2.0, lo=0),
     Field("vn_limit_pct", float, "%", "V_n limits ± this much around the IIDG's nominal voltage", default=10.0,
           **_pos()),
 )

@@ -95,7 +95,7 @@ def check(p: Parsed, base_dir: Path | None) -> tuple[list[Problem], Case | None]
 
 def _grid_plant(p: Parsed, add: Add) -> None:
     if p.plant.get("case") == "":
-        add("plant.case", "the grid plant needs a case: a built-in name (cigre-mv, pogaku-4dg) or a file")
+        add("plant.case", "the grid plant needs a case: a built-in name (`voltswarm cases` lists them) or a file")
     if p.plant.get("n_agents") or p.plant.get("leaders"):
         add("plant.n_agents", "n_agents and leaders are for the double-integrator plant; "
             "on the grid give [[agents]] with iidg and leader")

@@ -10,14 +10,14 @@ from pathlib import Path
 import pytest
 
 VOLTSWARM = [sys.executable, "-m", "voltswarm.cli"]
-CIGRE_8 = str(Path(__file__).parents[1] / "data" / "cigre-mv-8iidg.toml")
+CIGRE_8 = "cigre-mv-8iidg"
 
 
 def run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
     return subprocess.run([*VOLTSWARM, *args], capture_output=True, text=True, timeout=timeout)
 
 
-@pytest.mark.parametrize("case", ["cigre-mv", "pogaku-4dg", CIGRE_8])
+@pytest.mark.parametrize("case", ["cigre-mv", "pogaku-4dg", CIGRE_8, "cigre-mv-16iidg"])
 def test_validate_against_pandapower(case: str):
     """Acceptance 1: |ΔV| ≤ 0.1 % and |Δθ| ≤ 0.1° at every bus against pandapower's Newton-Raphson."""
     out = run("validate", case, "--json")

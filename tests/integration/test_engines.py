@@ -16,11 +16,14 @@ SCENARIOS = [p for p in sorted((ROOT / "scenarios").glob("*.toml")) if not load_
 
 
 def _duration(path: Path) -> float:
-    """Grid scenarios in full; double-integrator ones long enough to pass their events (the per-agent path
-    passes every message one by one and is slower)."""
+    """Grid scenarios of four IIDGs in full, larger ones for 11 s (past their last network event at 10 s);
+    double-integrator ones long enough to pass their events (the per-agent path passes every message one by
+    one and is slower)."""
     sc = load_scenario(path)
     full = float(sc.meta["duration_s"])
-    return full if sc.grid else min(full, 2.0 if len(sc.agents) <= 20 else 1.0)
+    if sc.grid:
+        return full if len(sc.agents) <= 4 else min(full, 11.0)
+    return min(full, 2.0 if len(sc.agents) <= 20 else 1.0)
 
 
 @pytest.mark.slow

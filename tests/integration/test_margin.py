@@ -29,18 +29,21 @@ def test_values_split_at_top_level_commas_only():
 @pytest.mark.slow
 def test_the_margin_is_where_a_run_with_that_delay_stops_holding(tmp_path: Path):
     crit = Criteria(duration_s=8.0, tail_s=2.0, band_pct=0.2, spread_pct=2.0)
-    out = _cli("margin", str(S2), "--vary", "controller.leader.kp=0.2,1", "--max-delay", "0.2", "--resolution", "0.02",
-               "--duration", "8", "--json")
+    # the design before the delay work (leader kp 0.2, ki 0.5, tracker ki 5), whose margin lies within 0.2 s
+    out = _cli("margin", str(S2), "--set", "controller.tracker.ki=5", "--set", "controller.leader.ki=0.5",
+               "--vary", "controller.leader.kp=0.2,1",
+               "--max-delay", "0.2", "--resolution", "0.02", "--duration", "8", "--json")
     assert out.returncode == 0, out.stderr
     low, high = json.loads(out.stdout)
-    assert low["overrides"] == ["controller.leader.kp=0.2"] and high["overrides"] == ["controller.leader.kp=1"]
+    old = ["controller.tracker.ki=5", "controller.leader.ki=0.5"]
+    assert low["overrides"] == [*old, "controller.leader.kp=0.2"] and high["overrides"] == [*old, "controller.leader.kp=1"]
     assert low["margin_s"] is not None and low["first_fail_s"] is not None
     assert low["first_fail_s"] - low["margin_s"] <= 0.02 + 1e-9
     # the documented finding: the proportional gain buys delay margin (and speed)
     assert high["margin_s"] > low["margin_s"] and high["settling_s"] < low["settling_s"]
     # an independent check through `voltswarm run`: the same criteria hold at the margin and fail just beyond it
     for delay, code in ((low["margin_s"], 0), (low["first_fail_s"], 1)):
-        sets = [s for o in ("controller.leader.kp=0.2", *criteria_overrides(delay, crit, True)) for s in ("--set", o)]
+        sets = [s for o in (*old, "controller.leader.kp=0.2", *criteria_overrides(delay, crit, True)) for s in ("--set", o)]
         run = _cli("run", str(S2), "--engine", "inprocess", "--out", str(tmp_path / f"{delay:g}"), "-q", *sets)
         assert run.returncode == code, (delay, run.stdout, run.stderr)
 

@@ -73,11 +73,11 @@ def test_same_seed_same_trace(tmp_path: Path):
     scen = ROOT / "scenarios/paper-s3.toml"
     a, b = tmp_path / "a", tmp_path / "b"
     for d in (a, b):
-        res = run(str(scen), "--out", str(d), "--seed", "7", "--set", "scenario.duration_s=2.8", "-q")
+        res = run(str(scen), "--out", str(d), "--seed", "7", "-q")
         assert res.returncode == 0, res.stderr
     assert (a / "trace.csv").read_bytes() == (b / "trace.csv").read_bytes()
     c = tmp_path / "c"
-    run(str(scen), "--out", str(c), "--seed", "8", "--set", "scenario.duration_s=2.8", "-q")
+    run(str(scen), "--out", str(c), "--seed", "8", "-q")
     assert (c / "trace.csv").read_bytes() != (a / "trace.csv").read_bytes()  # the seed matters (noise)
 
 

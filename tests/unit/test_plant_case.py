@@ -24,9 +24,9 @@ def test_builtin_cases_load(cigre, pogaku):
     assert len(cigre.notes) >= 8 and any("12.47" in n for n in cigre.notes)
 
 
-def test_the_eight_iidg_test_case_is_cigre_mv_with_four_more_iidgs(cigre):
-    case = load_case(Path(__file__).parents[1] / "data" / "cigre-mv-8iidg.toml")
-    assert case.name == "cigre-mv-8iidg" and case.name not in builtin_cases()
+def test_the_eight_and_sixteen_iidg_cases_are_cigre_mv_with_more_iidgs(cigre):
+    case = load_case("cigre-mv-8iidg")
+    assert {"cigre-mv-8iidg", "cigre-mv-16iidg"} <= set(builtin_cases())
     assert case.buses == cigre.buses and case.lines == cigre.lines and case.loads == cigre.loads
     assert case.iidgs[:4] == cigre.iidgs and case.pilot_bus == cigre.pilot_bus
     assert [g.bus for g in case.iidgs[4:]] == ["Bus 3", "Bus 6", "Bus 9", "Bus 10"]
@@ -34,6 +34,14 @@ def test_the_eight_iidg_test_case_is_cigre_mv_with_four_more_iidgs(cigre):
         assert dataclasses.replace(g, name="IIDG1", bus="Bus 2") == cigre.iidgs[0]
     assert case.notes[: len(cigre.notes)] == cigre.notes
     assert sum("Deviation from cigre-mv" in n for n in case.notes) == 3
+    big = load_case("cigre-mv-16iidg")
+    assert big.buses == cigre.buses and big.lines == cigre.lines and big.loads == cigre.loads
+    assert big.iidgs[:8] == case.iidgs and len(big.iidgs) == 16 and big.pilot_bus == cigre.pilot_bus
+    assert {g.bus for g in big.iidgs} == {b.name for b in cigre.buses}  # every bus of the feeder has one
+    for g in big.iidgs[8:]:
+        assert dataclasses.replace(g, name="IIDG1", bus="Bus 2") == cigre.iidgs[0]
+    assert big.notes[: len(cigre.notes)] == cigre.notes
+    assert sum("Deviation from cigre-mv" in n for n in big.notes) == 3
 
 
 def test_save_and_load_round_trip(tmp_path: Path, cigre):
@@ -45,7 +53,7 @@ def test_save_and_load_round_trip(tmp_path: Path, cigre):
 
 
 def test_unknown_case_name_lists_builtins():
-    with pytest.raises(CaseError, match="cigre-mv, pogaku-4dg"):
+    with pytest.raises(CaseError, match="cigre-mv, cigre-mv-16iidg, cigre-mv-8iidg, pogaku-4dg"):
         load_case("no-such-case")
 
 

@@ -4,7 +4,6 @@ agreement with an independent reference solution, events, and the paper's scenar
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,7 +16,7 @@ from voltswarm.plant.simulator import Plant
 from voltswarm.plant.steady import polish
 
 DT = 1e-3
-CIGRE_8 = Path(__file__).parents[1] / "data" / "cigre-mv-8iidg.toml"
+CIGRE_8 = "cigre-mv-8iidg"
 
 
 @pytest.fixture(scope="module")

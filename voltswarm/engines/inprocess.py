@@ -94,10 +94,10 @@ class _PerAgent:
         return total
 
 
-class _Sim:
+class Simulation:
     """The plant, the link schedule and the agents (one of the two paths), advanced step by step."""
 
-    def __init__(self, plan: RunPlan, per_agent: bool) -> None:
+    def __init__(self, plan: RunPlan, per_agent: bool = False) -> None:
         self.plan = plan
         self.k = 0  # steps done
         self.cursor = plan.schedule.cursor()
@@ -131,6 +131,16 @@ class _Sim:
             self.m = self.plant.advance(self.plan.dt, v_n=v)
         self.k = k + 1
 
+    @property
+    def v_pilot_pu(self) -> float:
+        """The pilot voltage (pu) measured at the end of the last step (grid)."""
+        return float(self.m.v_pilot_pu)
+
+    def group(self) -> ControllerGroup:
+        """The agents' controllers on the vectorized path."""
+        assert isinstance(self.agents, _Vectorized), "the per-agent path has no ControllerGroup"
+        return self.agents.group
+
     def sample(self, k: int) -> Sample:
         x, rho, vn, x1_ref = self.agents.arrays()
         if self.plant is None:
@@ -161,11 +171,11 @@ def run(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str = 
         for s in sinks:
             s.on_sample(sample)
 
-    sim: _Sim | None = None
+    sim: Simulation | None = None
     stop, error, failure = "end", None, None
     startup = 0.0
     try:
-        sim = _Sim(plan, per_agent)
+        sim = Simulation(plan, per_agent)
         startup = time.perf_counter() - wall0
         emit(sim.sample(0))
         stop = _loop(plan, sim, control, emit, wall0)
@@ -183,7 +193,7 @@ def run(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str = 
     return summary
 
 
-def _loop(plan: RunPlan, sim: _Sim, control: RunControl, emit: Callable[[Sample], None], wall0: float) -> str:
+def _loop(plan: RunPlan, sim: Simulation, control: RunControl, emit: Callable[[Sample], None], wall0: float) -> str:
     """Step until the end, a divergence or a stop request; the reason it stopped."""
     every, shown = plan.trace_every, wall0
     while sim.k < plan.n_steps:
@@ -200,7 +210,7 @@ def _loop(plan: RunPlan, sim: _Sim, control: RunControl, emit: Callable[[Sample]
     return "end"
 
 
-def _finish(plan: RunPlan, start: Summary, sim: _Sim | None, acc: MetricsAccumulator, last: Sample | None,
+def _finish(plan: RunPlan, start: Summary, sim: Simulation | None, acc: MetricsAccumulator, last: Sample | None,
             stop: str, error: str | None, wall_s: float) -> Summary:
     n = len(plan.ids)
     if sim is None:

@@ -1,0 +1,23 @@
+"""voltswarm's errors cross process pools intact (`voltswarm margin` and `loop` run their work in pools: an error
+that could not be unpickled there would hang the parent instead of reaching the user)."""
+
+from __future__ import annotations
+
+import multiprocessing
+
+import pytest
+
+from voltswarm.errors import CaseError, RunError, ScenarioError
+
+
+def _raise(exc: Exception) -> None:
+    raise exc
+
+
+@pytest.mark.parametrize("exc", [ScenarioError("s.toml", "network.delay_s: must be ≥ 0"),
+                                 CaseError("c.toml", ["bus[0].vn_kv: must be > 0", "line[2]: unknown bus"]),
+                                 RunError("plant", "no steady operating point found")])
+def test_an_error_raised_in_a_pool_worker_reaches_the_parent_as_it_was(exc: Exception):
+    with multiprocessing.get_context("spawn").Pool(1) as pool, pytest.raises(type(exc)) as got:
+        pool.apply(_raise, (exc,))
+    assert str(got.value) == str(exc)
