@@ -31,7 +31,10 @@ def _duration(path: Path) -> float:
 def test_per_agent_path_gives_the_same_trace_as_the_vectorized_path(scenario: Path, tmp_path: Path):
     """One AgentController and one channel Receiver per agent, messages passed one at a time (as the swarm's
     agent processes do), against one ControllerGroup and one NetworkChannel for all: the same bytes."""
-    plan = load_plan(scenario, [f"scenario.duration_s={_duration(scenario)}"])
+    sc, cut = load_scenario(scenario), _duration(scenario)
+    # a grid run cut short drops its expectations (they may judge a later time); the traces must still agree
+    short = sc.grid and cut < float(sc.meta["duration_s"])
+    plan = load_plan(scenario, [f"scenario.duration_s={cut}", *(["expect=[]"] if short else [])])
     out = {}
     for per_agent in (False, True):
         d = tmp_path / str(per_agent)
