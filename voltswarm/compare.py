@@ -13,12 +13,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing
-import os
-import signal
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from voltswarm import workers
 from voltswarm.errors import ScenarioError
 from voltswarm.margin import combinations
 
@@ -62,15 +60,6 @@ def run_one(path: Path, overrides: tuple[str, ...]) -> Cell:
                 failed.unit if failed else "", s.stop)
 
 
-def _worker() -> None:
-    from voltswarm.shell import die_with_parent
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    die_with_parent()
-
-
-def _interrupt(_sig: int, _frame: object) -> None:
-    raise KeyboardInterrupt
 
 
 def build_parser(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -96,13 +85,7 @@ def main(args: argparse.Namespace) -> int:
                 raise ScenarioError(str(path), "compare runs on the in-process engine, which does not run "
                                     "[[faults]]; remove them (--set faults=[]) or leave the scenario out")
             jobs.append((path, base + c))
-    pool = multiprocessing.Pool(min(len(jobs), os.cpu_count() or 1), initializer=_worker)
-    signal.signal(signal.SIGTERM, _interrupt)
-    try:
-        cells = pool.starmap(run_one, jobs)
-    finally:
-        pool.terminate()
-        pool.join()
+    cells = workers.starmap(run_one, jobs)
     if args.json:
         print(json.dumps([asdict(c) for c in cells], indent=2))
         return 0

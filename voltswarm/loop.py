@@ -29,9 +29,6 @@ import argparse
 import copy
 import json
 import math
-import multiprocessing
-import os
-import signal
 import sys
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -39,6 +36,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from voltswarm import workers
 from voltswarm.errors import ScenarioError
 
 F64 = NDArray[np.float64]
@@ -200,15 +198,6 @@ def _floats(text: str, what: str) -> list[float]:
     return vals
 
 
-def _worker() -> None:
-    from voltswarm.shell import die_with_parent
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    die_with_parent()
-
-
-def _interrupt(_sig: int, _frame: object) -> None:
-    raise KeyboardInterrupt
 
 
 def build_parser(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -237,18 +226,13 @@ def main(args: argparse.Namespace) -> int:
     if plan.grid is None or not plan.leaders:
         raise ScenarioError(str(args.scenario), "loop analyses the leader's PI on the pilot voltage: it needs a grid "
                             "scenario with at least one leader (agents.N.leader = true)")
-    leader = plan.agents[plan.leaders[0]].controller.leader if plan.leaders else None
-    kps = _floats(args.kp, "--kp") if args.kp is not None else [leader.kp if leader else 0.0]
-    kis = _floats(args.ki, "--ki") if args.ki is not None else [leader.ki if leader else 0.0]
+    leader = plan.agents[plan.leaders[0]].controller.leader
+    assert leader is not None  # a grid leader runs a PI
+    kps = _floats(args.kp, "--kp") if args.kp is not None else [leader.kp]
+    kis = _floats(args.ki, "--ki") if args.ki is not None else [leader.ki]
     gains = [(kp, ki) for kp in kps for ki in kis]
     jobs = [(args.scenario, base, d, args.settle, args.window, gains) for d in delays]
-    pool = multiprocessing.Pool(min(len(jobs), os.cpu_count() or 1), initializer=_worker)
-    signal.signal(signal.SIGTERM, _interrupt)
-    try:
-        results = [r for rs in pool.starmap(_analyse, jobs) for r in rs]
-    finally:
-        pool.terminate()
-        pool.join()
+    results = [r for rs in workers.starmap(_analyse, jobs) for r in rs]
     if args.json:
         print(json.dumps([asdict(r) for r in results], indent=2))
         return 0

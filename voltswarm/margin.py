@@ -20,15 +20,12 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import multiprocessing
-import os
-import signal
 import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from voltswarm import workers
 from voltswarm.errors import ScenarioError
-from voltswarm.shell import die_with_parent
 
 
 @dataclass(frozen=True)
@@ -134,14 +131,6 @@ def combinations(vary: list[str]) -> list[tuple[str, ...]]:
     return [tuple(c) for c in itertools.product(*axes)] if axes else [()]
 
 
-def _interrupt(_sig: int, _frame: object) -> None:
-    raise KeyboardInterrupt
-
-
-def _worker() -> None:
-    """A search process: Ctrl-C is its parent's to handle (which terminates it), and it dies with its parent."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    die_with_parent()
 
 
 def build_parser(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -185,13 +174,7 @@ def main(args: argparse.Namespace) -> int:
         grid = plan.grid is not None
         load_plan(args.scenario, [*base, *c, *criteria_overrides(0.0, crit, grid)])
         jobs.append((args.scenario, base + c, crit, grid, args.max_delay, args.resolution))
-    pool = multiprocessing.Pool(min(len(jobs), os.cpu_count() or 1), initializer=_worker)
-    signal.signal(signal.SIGTERM, _interrupt)  # like Ctrl-C: the workers are terminated
-    try:
-        results = pool.starmap(search, jobs)
-    finally:
-        pool.terminate()
-        pool.join()
+    results = workers.starmap(search, jobs)
     if args.json:
         print(json.dumps([asdict(r) for r in results], indent=2))
         return 0

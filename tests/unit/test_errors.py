@@ -3,10 +3,9 @@ that could not be unpickled there would hang the parent instead of reaching the 
 
 from __future__ import annotations
 
-import multiprocessing
-
 import pytest
 
+from voltswarm import workers
 from voltswarm.errors import CaseError, RunError, ScenarioError
 
 
@@ -18,6 +17,6 @@ def _raise(exc: Exception) -> None:
                                  CaseError("c.toml", ["bus[0].vn_kv: must be > 0", "line[2]: unknown bus"]),
                                  RunError("plant", "no steady operating point found")])
 def test_an_error_raised_in_a_pool_worker_reaches_the_parent_as_it_was(exc: Exception):
-    with multiprocessing.get_context("spawn").Pool(1) as pool, pytest.raises(type(exc)) as got:
-        pool.apply(_raise, (exc,))
+    with pytest.raises(type(exc)) as got:
+        workers.starmap(_raise, [(exc,)])
     assert str(got.value) == str(exc)
