@@ -42,7 +42,7 @@ from .realization import TrackerConfig, TrackerOutput, TrackerState, apply_limit
 class ControllerConfig:
     """One agent's controller: the law and when it starts, its pinning, and (grid) its tracker.
 
-    pinned: ι_i = 1, the agent sees the reference; on the grid a pinned agent is a leader and runs
+    pinned: ι_i = pin_weight (1 in the paper), the agent sees the reference; on the grid a pinned agent is a leader and runs
     `leader` (a PI on the pilot voltage towards v_ref_pu); on the double integrator it follows
     `reference`. tracker: the realization x1 → V_n (grid only; None on the double integrator).
     """
@@ -51,6 +51,7 @@ class ControllerConfig:
     dt: float  # s
     k_activation: int
     pinned: bool = False
+    pin_weight: float = 1.0
     leader: LeaderPI | None = None
     v_ref_pu: float = 1.0
     reference: ReferenceProfile | None = None
@@ -66,7 +67,7 @@ class ControllerConfig:
 
     @property
     def iota(self) -> float:
-        return 1.0 if self.pinned else 0.0
+        return self.pin_weight if self.pinned else 0.0
 
     def active(self, k: int) -> bool:
         """Whether the secondary control acts at step k."""

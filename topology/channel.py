@@ -14,11 +14,14 @@ Per directed link l (sender j → receiver i, see `links.LinkIndex`), at control
   keyed on (seed, sender, receiver, send step): the same packet has the same fate in every engine.
 - Sample and hold: the receiver keeps the last delivered sample of each neighbour and its send step.
   A packet older than the held one (possible only in real time) is counted but does not replace it.
-- Weight: a_ij(k) = 1 + ε_ij(k) if link l is up at k and something was ever delivered on it, else 0
-  (the paper's time-varying graph). ε is uniform in [−x, x) (x = `noise`, a fraction: 0.1 = ±10 %),
+- Weight: a_ij(k) = 1 + ε_ij(k) if link l is up at k and its held sample is fresh, else 0 (the paper's
+  time-varying graph). Fresh: delivered at most `hold_steps` steps ago (the receiver's own clock: the
+  step it arrived, not the sender's stamp), or ever delivered if hold_steps is None. A link that comes
+  back after an outage thus counts only from its first new packet on, not with the sample it held from
+  before (which, after a graph redraw, can be seconds old). ε is uniform in [−x, x) (x = `noise`, a fraction: 0.1 = ±10 %),
   redrawn every control step and keyed on (seed, undirected pair, k), so a_ij(k) = a_ji(k) whenever
-  both directions are up, and a_ij ≥ 0 because x ≤ 1. The held sample survives an outage: when the link
-  comes back, the old sample is used (with its send step) until a new one arrives.
+  both directions are up, and a_ij ≥ 0 because x ≤ 1. With hold_steps None the held sample survives an
+  outage: when the link comes back, the old sample is used (with its send step) until a new one arrives.
 - Counters per directed link: sent (packets that reached their arrival step), delivered, dropped_loss,
   dropped_down, rejected (malformed messages, per-agent path only), late (arrived after their arrival
   step: real-time only). sent = delivered + dropped_loss + dropped_down.
@@ -77,7 +80,8 @@ class ChannelConfig:
     delay_s: uniform delay of every link (s, ≥ 0); random_delay_s: (min, max) s, a delay drawn per
     directed link (overrides delay_s); link_delays: per-link delays (override both);
     loss_probability: p in [0, 1]; comm_period_s: publishing period (s, a whole multiple of dt;
-    None = every control step); noise: x in [0, 1], a_ij = 1 + U[−x, x) (0.1 = ±10 %).
+    None = every control step); noise: x in [0, 1], a_ij = 1 + U[−x, x) (0.1 = ±10 %); hold_s: how long
+    (s) a delivered sample counts (None = until the next one, however long that takes).
     """
 
     delay_s: float = 0.0
@@ -86,11 +90,13 @@ class ChannelConfig:
     loss_probability: float = 0.0
     comm_period_s: float | None = None
     noise: float = 0.0
+    hold_s: float | None = None
 
     @property
     def is_pass_through(self) -> bool:
         return (self.delay_s == 0.0 and self.random_delay_s is None and not self.link_delays
-                and self.loss_probability == 0.0 and self.comm_period_s is None and self.noise == 0.0)
+                and self.loss_probability == 0.0 and self.comm_period_s is None and self.noise == 0.0
+                and self.hold_s is None)
 
 
 @dataclass(frozen=True)
@@ -144,6 +150,7 @@ class ChannelPlan:
     comm_period: int  # c: senders publish at steps k with k % c == 0
     loss_probability: float
     noise: float
+    hold_steps: int | None = None  # a delivered sample counts for this many steps after it arrived (None: forever)
     max_delay: int = field(init=False)
     uniform_delay: int | None = field(init=False)  # the common delay if all links share one
 
@@ -193,9 +200,19 @@ class ChannelPlan:
                                 "comm_period_s")
             except ValueError as exc:
                 problems.append(str(exc))
+        hold = None
+        if config.hold_s is not None:
+            h = _num(config.hold_s, "hold_s", 0.0, math.inf, problems)
+            hold = int(steps_at(h, dt)) if math.isfinite(h) else None
         if problems:
             raise ChannelError(problems)
-        return cls(links, dt, key, _delay_steps(delay, dt), c, p, x)
+        return cls(links, dt, key, _delay_steps(delay, dt), c, p, x, hold)
+
+    def fresh(self, k: int, arrived: IntArray) -> BoolArray:
+        """Whether held samples that arrived at steps `arrived` (−1: none yet) still count at step k."""
+        if self.hold_steps is None:
+            return arrived >= 0
+        return (arrived >= 0) & (k - arrived <= self.hold_steps)
 
     def publishes(self, k: int) -> bool:
         """Whether senders publish their state at step k."""
@@ -237,7 +254,7 @@ class ReceiverView:
     """What agent `agent` sees at step k, one row per incoming link (in increasing sender index).
 
     samples (m, dim): the last delivered x_j (zeros if none); sent_step (m,): its send step (−1 if
-    none); weights (m,): a_ij(k), 0 if the link is down at k or nothing was ever delivered;
+    none); weights (m,): a_ij(k), 0 if the link is down at k or its held sample is not fresh;
     up (m,): the link state at k.
     """
 
@@ -311,7 +328,7 @@ class NetworkChannel:
         self._ring = np.zeros((dim, self._depth * n))  # published x_j(s) at [:, (s mod depth)·N + j]
         self._xt = np.zeros((dim, n_l))  # held samples, component-major (fast gathers)
         self._sent_step = np.full(n_l, -1, dtype=np.int64)
-        self._ever = np.zeros(n_l, dtype=bool)
+        self._arrived = np.full(n_l, -1, dtype=np.int64)  # step the held sample arrived (−1: none yet)
         self._w = np.zeros(n_l)
         self._up = np.ones(n_l, dtype=bool)
         self._count = {f: np.zeros(n_l, dtype=np.int64) for f in ("sent", "delivered", "dropped_loss", "dropped_down")}
@@ -361,8 +378,8 @@ class NetworkChannel:
             for comp in range(self.dim):
                 self._xt[comp, ok] = self._ring[comp][flat]
             self._sent_step[ok] = s_ok
-            self._ever[ok] = True
-        act = ua & self._ever
+            self._arrived[ok] = k
+        act = ua & plan.fresh(k, self._arrived)
         if plan.noise > 0.0:
             idx = np.flatnonzero(act)
             self._w[:] = 0.0
@@ -427,7 +444,7 @@ class Receiver:
         self._n_pending = 0
         self._x = np.zeros((m, dim))
         self._sent_step = np.full(m, -1, dtype=np.int64)
-        self._ever = np.zeros(m, dtype=bool)
+        self._arrived = np.full(m, -1, dtype=np.int64)  # step the held sample arrived (−1: none, or forgotten)
         self._fresh = np.zeros(m, dtype=np.int64)  # a sample counts only if sent at or after this step (see forget)
         self._count = {f: np.zeros(m, dtype=np.int64) for f in ("sent", "delivered", "dropped_loss", "dropped_down")}
         self.rejected = 0
@@ -474,7 +491,7 @@ class Receiver:
         """A neighbour left (its process died or hangs): its held sample no longer counts (a_ij = 0) until one it
         sent at step ≥ fresh_from is delivered (FOREVER: not before another call sets a step)."""
         pos = self._pos[sender]
-        self._ever[pos] = False
+        self._arrived[pos] = -1
         self._fresh[pos] = fresh_from
         self._w, self._lists = None, None
 
@@ -529,16 +546,17 @@ class Receiver:
                 self._deliver(k, due, ua.tolist())
                 self._w = None
         self._k = k
+        act = ua & self.plan.fresh(k, self._arrived)
         if self.plan.noise > 0.0:  # one draw per live link, in Python (numpy costs more on so few)
             w = np.zeros(m)
             weight, me = self.plan.weight_one, self._me
-            for p in np.flatnonzero(ua & self._ever).tolist():
+            for p in np.flatnonzero(act).tolist():
                 w[p] = weight(self._snd_l[p], me, k)
             self._w, self._lists = w, None
             return ua, w
-        up_key = ua.tobytes()
-        if self._w is None or up_key != self._up_key:  # the weights change with a delivery or a link state only
-            self._w, self._up_key, self._lists = (ua & self._ever).astype(np.float64), up_key, None
+        up_key = act.tobytes()
+        if self._w is None or up_key != self._up_key:  # the weights change with a delivery, a link state or an expiry
+            self._w, self._up_key, self._lists = act.astype(np.float64), up_key, None
         return ua, self._w
 
     def _deliver(self, k: int, due: list[tuple[int, int]], up: list[bool]) -> None:
@@ -564,7 +582,7 @@ class Receiver:
                 if s > self._sent_step[pos]:
                     self._x[pos] = xs
                     self._sent_step[pos] = s
-                    self._ever[pos] = s >= self._fresh[pos]
+                    self._arrived[pos] = k if s >= self._fresh[pos] else -1
 
     def link_counters(self) -> dict[str, IntArray]:
         """Per incoming link counts (m,) of sent, delivered, dropped_loss, dropped_down (copies)."""

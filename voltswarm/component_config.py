@@ -121,11 +121,11 @@ def _event(ev: Any) -> Data:
 def channel_data(plan: ChannelPlan) -> Data:
     return {"ids": list(plan.links.ids), "edges": plan.links.edges.tolist(), "dt": plan.dt, "key": plan.key,
             "delay_steps": plan.delay_steps.tolist(), "comm_period": plan.comm_period,
-            "loss_probability": plan.loss_probability, "noise": plan.noise}
+            "loss_probability": plan.loss_probability, "noise": plan.noise, "hold_steps": plan.hold_steps}
 
 
 def controller_data(c: ControllerConfig) -> Data:
-    return {"law": _law(c.law), "dt": c.dt, "k_activation": c.k_activation, "pinned": c.pinned,
+    return {"law": _law(c.law), "dt": c.dt, "k_activation": c.k_activation, "pinned": c.pinned, "pin_weight": c.pin_weight,
             "leader": _plain(c.leader) if c.leader else None, "v_ref_pu": c.v_ref_pu,
             "reference": _plain(c.reference) if c.reference else None,
             "tracker": _plain(c.tracker) if c.tracker else None, "hold_isolated": c.hold_isolated}
@@ -184,13 +184,15 @@ def law_from_data(d: Data) -> Law:
 def channel_from_data(d: Data) -> ChannelPlan:
     links = LinkIndex(tuple(d["ids"]), np.array(d["edges"], dtype=np.int64).reshape(-1, 2))
     return ChannelPlan(links, float(d["dt"]), int(d["key"]), np.array(d["delay_steps"], dtype=np.int64),
-                       int(d["comm_period"]), float(d["loss_probability"]), float(d["noise"]))
+                       int(d["comm_period"]), float(d["loss_probability"]), float(d["noise"]),
+                       int(d["hold_steps"]) if d["hold_steps"] is not None else None)
 
 
 def controller_from_data(d: Data) -> ControllerConfig:
     return ControllerConfig(
         law=law_from_data(d["law"]), dt=float(d["dt"]), k_activation=int(d["k_activation"]), pinned=bool(d["pinned"]),
-        leader=LeaderPI(**d["leader"]) if d["leader"] else None, v_ref_pu=float(d["v_ref_pu"]),
+        pin_weight=float(d["pin_weight"]), leader=LeaderPI(**d["leader"]) if d["leader"] else None,
+        v_ref_pu=float(d["v_ref_pu"]),
         reference=ReferenceProfile(**_args(d["reference"])) if d["reference"] else None,
         tracker=TrackerConfig(**d["tracker"]) if d["tracker"] else None, hold_isolated=bool(d["hold_isolated"]))
 

@@ -76,7 +76,9 @@ def link_event(ev: Section) -> LinkEvent:
         return AgentOutage(ev["agent"], ev["t_s"], _never(ev["up_s"]))
     dwell = (ev["dwell_min_s"], ev["dwell_max_s"])
     if kind == "random_links":
-        return RandomLinkSwitching(dwell, start_s=ev["t_s"], stop_s=_never(ev["up_s"]))
+        lo, hi = ev["down_min_s"], ev["down_max_s"]
+        down = None if lo is None and hi is None else (dwell[0] if lo is None else lo, dwell[1] if hi is None else hi)
+        return RandomLinkSwitching(dwell, down_dwell_s=down, start_s=ev["t_s"], stop_s=_never(ev["up_s"]))
     if kind == "random_graph":
         return RandomGraphSwitching(dwell, ev["mean_degree"], start_s=ev["t_s"], stop_s=_never(ev["up_s"]))
     raise ValueError(f"unknown link event kind {kind!r}")
@@ -89,17 +91,25 @@ def transition_estimate(ev: Section, n_links: int, duration_s: float) -> float:
     if ev["kind"] == "toggle":
         return span / ev["period_s"] + 2 if ev["period_s"] > 0 else math.inf
     if ev["kind"].startswith("random"):
-        return (span / ev["dwell_min_s"] + 2) * n_links if ev["dwell_min_s"] > 0 else math.inf
+        shortest = min(ev["dwell_min_s"], ev.get("down_min_s") or math.inf)
+        return (span / shortest + 2) * n_links if shortest > 0 else math.inf
     return 2.0 * n_links
 
 
-def channel_config(network: Section, link_delays: Sequence[Section], comm_period_s: float) -> ChannelConfig:
-    """The channel model of the `[network]` section and its per-link delays."""
+STALE_PERIODS = 3  # a sample counts for this many communication periods after it arrived, unless the scenario says
+
+
+def channel_config(network: Section, link_delays: Sequence[Section], comm_period_s: float,
+                   stale_after_s: float | None = None) -> ChannelConfig:
+    """The channel model of the `[network]` section and its per-link delays; samples count stale_after_s (s)
+    after they arrived (None: STALE_PERIODS communication periods; 0: until the next one)."""
     rnd = (network["delay_s"], network["delay_max_s"]) if network["delay_max_s"] > network["delay_s"] else None
+    hold = STALE_PERIODS * comm_period_s if stale_after_s is None else (stale_after_s or None)
     return ChannelConfig(
         delay_s=network["delay_s"], random_delay_s=rnd,
         link_delays=tuple(LinkDelay(d["link"][0], d["link"][1], d["delay_s"]) for d in link_delays),
-        loss_probability=network["loss"], comm_period_s=comm_period_s, noise=network["weight_noise_pct"] / 100.0)
+        loss_probability=network["loss"], comm_period_s=comm_period_s, noise=network["weight_noise_pct"] / 100.0,
+        hold_s=hold)
 
 
 def max_delay_s(network: Section, link_delays: Sequence[Section]) -> float:

@@ -195,7 +195,8 @@ def build_plan(sc: Scenario) -> RunPlan:
     pi = _core(src, "controller.leader", lambda: LeaderPI(lead["kp"], lead["ki"], lead["out_min"], lead["out_max"]))
     agents = tuple(
         AgentPlan(a.id, i, a.iidg or None, columns[i] if grid else None, ControllerConfig(
-            law=law, dt=dt, k_activation=k_act, pinned=a.leader, leader=pi if a.leader and grid else None,
+            law=law, dt=dt, k_activation=k_act, pinned=a.leader, pin_weight=ctrl["pin_weight"],
+            leader=pi if a.leader and grid else None,
             v_ref_pu=lead["v_ref_pu"], reference=sc.reference if a.leader else None,
             tracker=trackers[i] if grid else None, hold_isolated=ctrl["isolated"] == "hold"))
         for i, a in enumerate(sc.agents))
@@ -203,7 +204,7 @@ def build_plan(sc: Scenario) -> RunPlan:
     events = [netp.link_event(ev) for ev in sc.link_events]
     schedule = _core(src, "network.events", lambda: compile_schedule(graph, events, dt=dt, n_steps=n_steps + 1,
                                                                          seed=seed))
-    config = netp.channel_config(sc.network, sc.link_delays, ctrl["comm_period_s"])
+    config = netp.channel_config(sc.network, sc.link_delays, ctrl["comm_period_s"], ctrl["stale_after_s"])
     channel = _core(src, "network", lambda: ChannelPlan.build(schedule.links, config, dt=dt, seed=seed))
     disturbance = _disturbance_s(sc, law)
     k_dist = step_at(disturbance, dt)

@@ -96,6 +96,10 @@ CONTROLLER_FIELDS = (
           "scenario takes effect at the first step k with k·dt ≥ t", default=0.001, lo=MIN_CONTROL_PERIOD_S),
     Field("comm_period_s", float, "s", "period of neighbour messages (a multiple of dt; the receiver holds the "
           "last sample)", default=0.01, **_pos()),
+    Field("stale_after_s", float, "s", "a neighbour's sample counts this long after it arrived (then a_ij = 0 until "
+          "the next one); if absent, 3 communication periods; 0: until the next one, however old", default=None, lo=0),
+    Field("pin_weight", float, "", "ι_i of a pinned agent: the weight of the reference in its ζ̄ (eq. 26), against "
+          "a_ij ≈ 1 per neighbour", default=1.0, **_pos()),
     Field("activation_s", float, "s", "time the secondary control starts (droop only before)", default=0.0, lo=0),
     Field("isolated", str, "", "grid: an agent with no live link and no pinning holds its last V_n (hold, "
           "the paper's scenario 4) or keeps tracking its virtual state (track)", default="hold",
@@ -158,6 +162,10 @@ LINK_EVENT_FIELDS = (
     Field("period_s", float, "s", "toggle: the link changes state every period_s", default=0.0, lo=0),
     Field("dwell_min_s", float, "s", "random_*: shortest dwell between changes", default=0.0, lo=0),
     Field("dwell_max_s", float, "s", "random_*: longest dwell", default=0.0, lo=0),
+    Field("down_min_s", float, "s", "random_links: shortest time a link stays down; if absent, dwell_min_s",
+          default=None, lo=0),
+    Field("down_max_s", float, "s", "random_links: longest time a link stays down; if absent, dwell_max_s",
+          default=None, lo=0),
     Field("mean_degree", float, "", "random_graph: mean degree of each drawn random connected graph",
           default=4.0, lo=1),
 )

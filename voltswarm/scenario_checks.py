@@ -339,16 +339,27 @@ def _toggle(path: str, ev: Row, dt: float | None, add: Add) -> None:
 def _random(path: str, ev: Row, dt: float | None, n: int, add: Add) -> None:
     lo, hi = ev.get("dwell_min_s"), ev.get("dwell_max_s")
     if lo is not None and hi is not None:
-        if not 0 < lo <= hi:
-            add(f"{path}.dwell_min_s", "random switching needs 0 < dwell_min_s ≤ dwell_max_s")
-        elif dt is not None and max(1, steps_ceil(lo, dt)) > steps_floor(hi, dt):
-            add(f"{path}.dwell_max_s", f"[{lo:g}, {hi:g}] s holds no whole number of control periods of {dt:g} s; "
-                "widen the dwell range")
+        _dwell_range(path, "dwell", lo, hi, dt, add)
+        dlo, dhi = ev.get("down_min_s"), ev.get("down_max_s")
+        if dlo is not None or dhi is not None:
+            if ev.get("kind") != "random_links":
+                add(f"{path}.down_min_s", "down_min_s / down_max_s apply to random_links only; remove them")
+            else:
+                _dwell_range(path, "down", lo if dlo is None else dlo, hi if dhi is None else dhi, dt, add)
     if ev.get("kind") == "random_graph" and "mean_degree" in ev and n > 1:
         target = round(ev["mean_degree"] * n / 2)
         if not n - 1 <= target <= n * (n - 1) // 2:
             add(f"{path}.mean_degree", f"{ev['mean_degree']:g} cannot be drawn for a connected graph of {n} agents: "
                 f"it must lie in [{2 * (n - 1) / n:g}, {n - 1}]")
+
+
+def _dwell_range(path: str, name: str, lo: float, hi: float, dt: float | None, add: Add) -> None:
+    key = "dwell" if name == "dwell" else "down"
+    if not 0 < lo <= hi:
+        add(f"{path}.{key}_min_s", f"random switching needs 0 < {key}_min_s ≤ {key}_max_s")
+    elif dt is not None and max(1, steps_ceil(lo, dt)) > steps_floor(hi, dt):
+        add(f"{path}.{key}_max_s", f"[{lo:g}, {hi:g}] s holds no whole number of control periods of {dt:g} s; "
+            "widen the range")
 
 
 # -- expectations ---------------------------------------------------------------------------------

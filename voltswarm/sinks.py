@@ -14,7 +14,6 @@ identical files; a column the plant does not have (the double integrator has no 
 from __future__ import annotations
 
 import json
-import math
 import os
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -63,10 +62,6 @@ class Sink(Protocol):
     def on_end(self, summary: Summary) -> None: ...
 
 
-def _fmt(v: float) -> str:
-    return "" if math.isnan(v) else f"{v:.12g}"
-
-
 def write_json(path: Path, obj: object) -> None:
     """Write JSON atomically: a reader sees the old file or the new one, never half of one."""
     tmp = path.with_name(path.name + ".tmp")
@@ -86,6 +81,7 @@ class RunRecorder:
         self._head: Summary | None = None
         self._flushed_t = 0.0
         self._t = 0.0
+        self._row_fmt: tuple[int, str] | None = None
 
     def on_start(self, layout: TraceLayout, head: Summary) -> None:
         self._fh = self.trace_path.open("w", encoding="utf-8", newline="\n")
@@ -99,8 +95,16 @@ class RunRecorder:
         block[:3] = (s.t, s.v_pilot_pu, s.dq_ref)
         for c, arr in enumerate((s.x1, s.x2, s.rho, s.dq_mvar, s.vn_pu)):
             block[3 + c::5] = arr
-        links = ",".join("1" if u else "0" for u in s.links_up.tolist())
-        self._rows.append(",".join([_fmt(v) for v in block.tolist()]) + ("," + links if links else "") + "\n")
+        if self._row_fmt is None or self._row_fmt[0] != block.size:
+            self._row_fmt = (block.size, ",".join(["%.12g"] * block.size))
+        # one C-level format for the row, %.12g per value, NaN as an empty field (no number's text contains "nan")
+        row = (self._row_fmt[1] % tuple(block.tolist())).replace("nan", "")
+        m = s.links_up.size
+        if m:
+            chars = np.full(2 * m, ord(","), dtype=np.uint8)
+            chars[1::2] = s.links_up.astype(np.uint8) + ord("0")
+            row += chars.tobytes().decode("ascii")
+        self._rows.append(row + "\n")
         self._t = s.t
         if s.t - self._flushed_t >= FLUSH_EVERY_S:
             self._flush()

@@ -46,6 +46,27 @@ def test_per_agent_path_gives_the_same_trace_as_the_vectorized_path(scenario: Pa
     assert [r.passed for r in a.expect] == [r.passed for r in b.expect]
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("law", ["safeguarded", "paper", "fixed", "dapi", "droop"])
+def test_the_compiled_path_gives_the_per_agent_trace_with_every_law_and_channel_effect(law: str, tmp_path: Path):
+    """The double integrator runs on the compiled path; here under random-graph switching with per-link
+    delays of 2-30 ms, a 3 ms communication period, 20 % loss, ±10 % weight noise and samples expiring
+    after 6 ms, against the per-agent path: the same trace, metrics and packet counts."""
+    plan = load_plan(ROOT / "scenarios/scale/random-16.toml", [
+        "scenario.duration_s=1.5", f"controller.law={law}", "network.delay_s=0.002", "network.delay_max_s=0.03",
+        "controller.comm_period_s=0.003", "network.loss=0.2", "network.weight_noise_pct=10",
+        "controller.stale_after_s=0.006", "controller.activation_s=0.05"])
+    out = {}
+    for per_agent in (False, True):
+        d = tmp_path / str(per_agent)
+        d.mkdir()
+        out[per_agent] = inprocess.run(plan, [RunRecorder(d)], RunControl(), per_agent=per_agent)
+    assert (tmp_path / "False/trace.csv").read_bytes() == (tmp_path / "True/trace.csv").read_bytes()
+    a, b = out[False], out[True]
+    assert a.metrics == b.metrics and a.comm == b.comm and a.agents == b.agents
+    assert a.comm.dropped > 0 and a.comm.delivered > 0
+
+
 class _Boom(RunRecorder):
     """A sink that fails on its 50th sample (a full disk, say)."""
 

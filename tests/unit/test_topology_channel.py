@@ -227,7 +227,8 @@ def test_receiver_late_message_does_not_replace_a_newer_sample() -> None:
         r.advance(6, up)
 
 
-def test_per_agent_path_equals_vectorized_path_bit_for_bit() -> None:
+@pytest.mark.parametrize("hold_s", [None, 0.004])
+def test_per_agent_path_equals_vectorized_path_bit_for_bit(hold_s: float | None) -> None:
     n, n_steps = 12, 400
     g = G.random_connected(n, seed=21, mean_degree=3.5)
     a, b = g.edge_ids()[0]
@@ -239,7 +240,7 @@ def test_per_agent_path_equals_vectorized_path_bit_for_bit() -> None:
     sch = S.compile_schedule(g, events, dt=DT, n_steps=n_steps, seed=77)
     cfg = C.ChannelConfig(
         random_delay_s=(0.0, 0.008), link_delays=(C.LinkDelay(a, b, 0.015),),
-        loss_probability=0.2, noise=0.1, comm_period_s=0.002,
+        loss_probability=0.2, noise=0.1, comm_period_s=0.002, hold_s=hold_s,
     )
     plan = C.ChannelPlan.build(sch.links, cfg, dt=DT, seed=77)
     net = C.NetworkChannel(plan)
@@ -284,3 +285,33 @@ def test_per_agent_path_equals_vectorized_path_bit_for_bit() -> None:
             assert np.array_equal(vals, lc[f][r.links])
     assert total.dropped_loss > 0 and total.dropped_down > 0 and total.late == 0 and total.rejected == 0
     assert net.counters_by_agent()[g.ids[0]] == recv[0].counters
+
+
+def test_a_held_sample_counts_for_hold_s_after_it_arrived_and_not_after_an_outage() -> None:
+    """Link 1 → 2 of a line, comm period 4 steps, 2-step delay: packets arrive at k = 2, 6, 10, ... With
+    hold_s = 5 steps every sample is replaced in time. The link is down over 12 ≤ k < 31 (the packets due
+    then are lost); back up, it has weight 0 until the packet sent at 32 arrives at 34, although the receiver
+    still holds the one sent at 8 (with hold_s None that one is used again at once)."""
+    g = G.line(2)
+    down = np.ones((40, 2), dtype=bool)
+    down[12:31] = False
+    w = {}
+    for hold in (0.005, None):
+        plan = _plan(g, delay_s=0.002, comm_period_s=0.004, hold_s=hold)
+        views = _run_network(plan, 40, down)
+        w[hold] = np.array([v.for_agent("2").weights[0] for v in views])
+        assert views[33].for_agent("2").sent_step[0] == 8  # held through the outage
+    assert np.array_equal(np.flatnonzero(w[0.005] == 0.0), [0, 1, *range(12, 34)])
+    assert np.array_equal(np.flatnonzero(w[None] == 0.0), [0, 1, *range(12, 31)])
+
+
+def test_a_sample_expires_when_no_newer_one_comes() -> None:
+    """One agent's link layer in real time: the packet sent at step 0 arrives at 2 and, the next ones never
+    coming, counts up to step 2 + 5 with hold_s = 5 steps, then no more (until another arrives)."""
+    plan = _plan(G.line(2), delay_s=0.002, comm_period_s=0.004, hold_s=0.005)
+    r = C.Receiver(plan, "2")
+    assert r.receive("1", 0, [1.0, 2.0])
+    weights = [r.advance(k, np.ones(1, dtype=bool)).weights[0] for k in range(10)]
+    assert weights == [0.0, 0.0, *[1.0] * 6, 0.0, 0.0]
+    assert r.receive("1", 8, [1.0, 2.0])
+    assert r.advance(10, np.ones(1, dtype=bool)).weights[0] == 1.0

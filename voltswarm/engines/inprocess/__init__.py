@@ -29,6 +29,7 @@ from voltswarm import outcome
 from voltswarm.agents.consensus import diverged
 from voltswarm.agents.controller import AgentController, ControllerGroup, ControllerState, Measurement
 from voltswarm.engines import RunControl
+from voltswarm.engines.inprocess.compiled import Compiled
 from voltswarm.metrics import MetricsAccumulator, Sample
 from voltswarm.outcome import GridRefs
 from voltswarm.plan import RunPlan
@@ -110,7 +111,13 @@ class Simulation:
             self.m = self.plant.measure()
             self.refs = GridRefs.of(plan, self.m.q_var)
             meas = self._meas()
-        self.agents = _PerAgent(plan, meas) if per_agent else _Vectorized(plan, meas)
+        self.agents: _PerAgent | _Vectorized | Compiled
+        if per_agent:
+            self.agents = _PerAgent(plan, meas)
+        elif self.plant is None:
+            self.agents = Compiled(plan)
+        else:
+            self.agents = _Vectorized(plan, meas)
 
     def _meas(self) -> list[Measurement] | None:
         if self.plant is None or self.refs is None:
@@ -120,8 +127,20 @@ class Simulation:
         vp = m.v_pilot_pu
         return [Measurement(q[i], vt[i], vn[i], vp) for i in range(len(q))]
 
+    def advance(self, m: int) -> None:
+        """Up to m control steps; stops after a step whose states diverged."""
+        if isinstance(self.agents, Compiled):
+            self.agents.advance(m)
+            self.k = self.agents.k
+            return
+        for _ in range(m):
+            self.step()
+            if diverged(self.agents.arrays()[0]):
+                return
+
     def step(self) -> None:
         """Control step k = self.k (see the module docstring)."""
+        assert not isinstance(self.agents, Compiled), "the compiled path steps with advance()"
         k = self.k
         self.up = self.cursor.advance(k)
         self.agents.step(k, self.up, self._meas())
@@ -141,10 +160,15 @@ class Simulation:
         assert isinstance(self.agents, _Vectorized), "the per-agent path has no ControllerGroup"
         return self.agents.group
 
+    @property
+    def links_up(self) -> NDArray[np.bool_]:
+        """The state of every directed link (2E,) at the last step done."""
+        return self.agents.up if isinstance(self.agents, Compiled) else self.up
+
     def sample(self, k: int) -> Sample:
         x, rho, vn, x1_ref = self.agents.arrays()
         if self.plant is None:
-            return outcome.sample(self.plan, k, x, rho, vn, x1_ref, self.up)
+            return outcome.sample(self.plan, k, x, rho, vn, x1_ref, self.links_up)
         return outcome.sample(self.plan, k, x, rho, vn, x1_ref, self.up, self.refs, self.m.q_var, self.m.v_pilot_pu)
 
     def alive(self) -> NDArray[np.bool_]:
@@ -199,7 +223,7 @@ def _loop(plan: RunPlan, sim: Simulation, control: RunControl, emit: Callable[[S
     while sim.k < plan.n_steps:
         if control.stop is not None:
             return "interrupted"
-        sim.step()
+        sim.advance(min(every - sim.k % every, plan.n_steps - sim.k))  # up to the next trace row
         if sim.k % every == 0:
             emit(sim.sample(sim.k))
         if diverged(sim.agents.arrays()[0]):
@@ -218,6 +242,6 @@ def _finish(plan: RunPlan, start: Summary, sim: Simulation | None, acc: MetricsA
                               np.ones(n, dtype=bool), CommSummary(0, 0, 0, 0, {}))
     x, rho, _, _ = sim.agents.arrays()
     c = sim.agents.counters()
-    in_cons = outcome.in_consensus(plan, sim.cursor.advance(max(sim.k, sim.cursor.step)))
+    in_cons = outcome.in_consensus(plan, plan.schedule.up_at(sim.k))
     return outcome.finish(plan, start, acc, last, stop, error, sim.k, wall_s, (x, rho), in_cons, sim.alive(),
                           CommSummary(c.sent, c.delivered, c.dropped, c.rejected, {}))
