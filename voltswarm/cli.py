@@ -51,6 +51,7 @@ BENCHES = {
     "bus": ("voltswarm.bench.bus", "round trip through the bus vs raw zenoh-python"),
     "swarm": ("voltswarm.bench.swarm", "lockstep swarm speed vs the in-process engine and a bare exchange"),
     "realtime": ("voltswarm.bench.realtime", "real-time deadline misses and latencies vs a bare exchange"),
+    "scale": ("voltswarm.bench.scale", "in-process speed against N on the agent model vs the per-agent path"),
 }
 
 

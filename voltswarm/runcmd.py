@@ -119,6 +119,28 @@ def record_main(args: argparse.Namespace) -> int:
 
 
 Engine = Callable[["RunPlan", "list[Sink]", RunControl], Summary]
+AGENT_PROCESS_MIB = 180  # peak resident memory of one agent process (README, Measured)
+
+
+def _check_fits(plan: RunPlan) -> None:
+    """A swarm whose agent processes would not fit in this machine's memory is refused before anything starts."""
+    need, have = len(plan.ids) * AGENT_PROCESS_MIB, _available_mib()
+    if have is not None and need > have:
+        raise InputError("--engine", f"swarm: {len(plan.ids)} agent processes need about {need / 1024:.0f} GiB "
+                         f"({AGENT_PROCESS_MIB} MiB each, measured), and this machine has {have / 1024:.0f} GiB "
+                         "available; run the same plan in one process with --engine inprocess")
+
+
+def _available_mib() -> float | None:
+    """Memory available to new processes (MiB), from /proc/meminfo; None where it cannot be read."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
 
 
 def _engine_of(args: argparse.Namespace) -> Engine:
@@ -167,6 +189,8 @@ def _run(args: argparse.Namespace, control: RunControl, engine: Engine, no_fault
     plan = load_plan(args.scenario, overrides)
     if plan.faults and no_faults is not None:
         raise InputError(f"{args.scenario}: [[faults]]", f"{len(plan.faults)} process fault(s) {no_faults}")
+    if getattr(args, "engine", None) == "swarm":
+        _check_fits(plan)
     out = args.out if args.out is not None else Path("runs") / plan.scenario
     try:
         out.mkdir(parents=True, exist_ok=True)

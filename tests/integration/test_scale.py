@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -40,3 +43,35 @@ def test_1000_agents_on_switching_random_graphs_settle_within_20_s():
     s = inprocess.run(load_plan(ROOT / "scenarios/scale/random-1000.toml"), [], RunControl())
     assert s.metrics.settling_s is not None and s.metrics.settling_s < 20.0
     assert s.metrics.final_error_pct is not None and s.metrics.final_error_pct < 0.5
+
+
+def _bench(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "voltswarm.cli", "bench", "scale", *args], capture_output=True,
+                          text=True, timeout=300, cwd="/")
+
+
+def test_bench_scale_reports_the_compiled_path_next_to_the_per_agent_path():
+    out = _bench("--agents", "16", "--runs", "1", "--seconds", "0.5", "--reference-seconds", "0.05", "--json")
+    assert out.returncode == 0, out.stderr
+    row = json.loads(out.stdout)["sizes"][0]
+    assert row["n"] == 16 and row["rtf"] > 0 and row["reference_rtf"] > 0
+    assert row["ratio"] == pytest.approx(row["rtf"] / row["reference_rtf"])
+
+
+@pytest.mark.parametrize("args", [["--agents", "17"], ["--agents", "x"], ["--runs", "0"], ["--seconds", "-1"]])
+def test_bench_scale_bad_options_exit_2_saying_what_to_give(args: list[str]):
+    out = _bench(*args)
+    assert out.returncode == 2 and "error:" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_a_swarm_too_large_for_the_memory_is_refused_before_anything_starts(monkeypatch, tmp_path: Path, capsys):
+    """16 agent processes at 180 MiB each do not fit in 1 GiB: exit 2 saying to use --engine inprocess, no
+    process started and no run directory made."""
+    from voltswarm import cli, runcmd
+
+    monkeypatch.setattr(runcmd, "_available_mib", lambda: 1024.0)
+    out = tmp_path / "run"
+    code = cli.main(["run", str(ROOT / "scenarios/scale/ring-16.toml"), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and "16 agent processes" in err and "--engine inprocess" in err
+    assert not out.exists()

@@ -8,8 +8,9 @@ against the per-agent path (one `AgentController` and `Receiver` per agent, the 
 double-integrator scenario and every law. What makes it fast:
 
 - one call advances up to a trace row, so Python runs once per row, not once per step;
-- a step touches only the links up now (a sorted list rebuilt when the schedule changes them), not every
-  link a random-graph family could use (for 1000 agents: about 4000 of 36 000);
+- a step touches only the links up now, not every link a random-graph family could use (for 1000 agents:
+  about 4000 of 36 000), and their data lie side by side (gathered, in increasing link order, whenever
+  the schedule changes them), so that a step streams through memory instead of missing the cache;
 - counter-based draws (`topology.draws`: splitmix64) are recomputed in the kernel, bit for bit;
 - packets on links that are down are only counted, and in closed form (sent − delivered − lost).
 
@@ -33,7 +34,7 @@ from voltswarm.topology.channel import CommCounters
 
 F64 = NDArray[np.float64]
 FuncT = TypeVar("FuncT", bound=Callable[..., Any])
-njit = cast(Callable[[FuncT], FuncT], numba.njit(cache=True, fastmath=False, nogil=True))
+njit = cast(Callable[[FuncT], FuncT], numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy"))
 
 PAPER, SAFEGUARDED, FIXED, DAPI = 0, 1, 2, 3
 _U30, _U27, _U31, _U11, _U32 = (np.uint64(v) for v in (30, 27, 31, 11, 32))
@@ -71,7 +72,7 @@ def _mix(z: np.uint64) -> np.uint64:
 
 
 @njit
-def _uniform2(head: np.uint64, c1: np.int64, c2: np.int64) -> float:
+def _uniform2(head: np.uint64, c1: int, c2: int) -> float:
     """draws.uniform(key, stream, c1, c2) from head = _mix(key ^ stream·golden)."""
     h = _mix((head + _G) ^ np.uint64(c1))
     h = _mix((h + _G) ^ np.uint64(c2))
@@ -143,46 +144,52 @@ def _apply_changes(k: int, c: int, change_steps: NDArray[np.int64], change_start
 
 
 @njit
-def _up_list(up: NDArray[np.bool_], uplist: NDArray[np.int64]) -> int:
-    """The links up now, in increasing order, into uplist; how many."""
+def _rebuild(up: NDArray[np.bool_], m_old: int, links: Any, xt: F64, arrived: NDArray[np.int64], cur: Any) -> int:
+    """The links up now, in increasing order, gathered into the compact arrays `cur` (their held samples and
+    arrival steps written back to the full arrays first, for the links of the old list); how many."""
+    sender, receiver, delay, phase = links
+    c_link, c_send, c_recv, c_delay, c_phase, c_xt, c_arr = cur
+    for q in range(m_old):
+        lk = c_link[q]
+        xt[lk, 0], xt[lk, 1], arrived[lk] = c_xt[q, 0], c_xt[q, 1], c_arr[q]
     m = 0
     for lk in range(up.size):
         if up[lk]:
-            uplist[m] = lk
+            c_link[m], c_send[m], c_recv[m], c_delay[m], c_phase[m] = lk, sender[lk], receiver[lk], delay[lk], phase[lk]
+            c_xt[m, 0], c_xt[m, 1], c_arr[m] = xt[lk, 0], xt[lk, 1], arrived[lk]
             m += 1
     return m
 
 
 @njit
-def _receive(k: int, x: F64, links: Any, comm: int, loss: float, noise: float, hold: int, heads: NDArray[np.uint64],
-             ring: F64, xt: F64, arrived: NDArray[np.int64], counts: NDArray[np.int64], uplist: NDArray[np.int64],
-             m: int, z: F64) -> None:
-    """NetworkChannel.advance and the neighbour sums on the m links up: z[i] = (ζ_i,1, ζ_i,2, Σ_j a_ij)."""
-    sender, receiver, delay, phase = links
+def _receive(k: int, x: F64, comm: int, loss: float, noise: float, hold: int, heads: NDArray[np.uint64], ring: F64,
+             counts: NDArray[np.int64], cur: Any, m: int, z: F64) -> None:
+    """NetworkChannel.advance and the neighbour sums on the m links up (the compact arrays `cur`, in increasing
+    link order): z[i] = (ζ_i,1, ζ_i,2, Σ_j a_ij)."""
+    _, c_send, c_recv, c_delay, c_phase, c_xt, c_arr = cur
     depth = ring.shape[0]
     z[:, :] = 0.0
     kc = k % comm
     for q in range(m):
-        lk = uplist[q]
-        s = k - delay[lk]
-        if phase[lk] == kc and s >= 0:  # s is a publishing step: s ≡ 0 (mod comm)
-            if loss > 0.0 and _uniform2(heads[0], (sender[lk] << 32) | receiver[lk], s) < loss:
+        s = k - c_delay[q]
+        if c_phase[q] == kc and s >= 0:  # s is a publishing step: s ≡ 0 (mod comm)
+            if loss > 0.0 and _uniform2(heads[0], (c_send[q] << 32) | c_recv[q], s) < loss:
                 counts[1] += 1
             else:
                 counts[0] += 1
                 slot = s & (depth - 1)
-                xt[lk, 0] = ring[slot, sender[lk], 0]
-                xt[lk, 1] = ring[slot, sender[lk], 1]
-                arrived[lk] = k
-        if arrived[lk] >= 0 and (hold < 0 or k - arrived[lk] <= hold):
+                c_xt[q, 0] = ring[slot, c_send[q], 0]
+                c_xt[q, 1] = ring[slot, c_send[q], 1]
+                c_arr[q] = k
+        if c_arr[q] >= 0 and (hold < 0 or k - c_arr[q] <= hold):
             w = 1.0
             if noise > 0.0:
-                a, b = sender[lk], receiver[lk]
+                a, b = c_send[q], c_recv[q]
                 lo, hi = (a, b) if a < b else (b, a)
                 w = 1.0 + noise * (2.0 * _uniform2(heads[1], (lo << 32) | hi, k) - 1.0)
-            i = receiver[lk]
-            z[i, 0] += w * (x[i, 0] - xt[lk, 0])
-            z[i, 1] += w * (x[i, 1] - xt[lk, 1])
+            i = c_recv[q]
+            z[i, 0] += w * (x[i, 0] - c_xt[q, 0])
+            z[i, 1] += w * (x[i, 1] - c_xt[q, 1])
             z[i, 2] += w
 
 
@@ -199,19 +206,20 @@ def _diverged(x: F64) -> bool:
 def _steps(k0: int, k1: int, ints: NDArray[np.int64], x: F64, rho: F64, x1_ref: F64, refs: F64,
            agents: Any, law: int, lp: F64, dt: float, k_act: int, active_law: bool, links: Any, comm: int,
            loss: float, noise: float, hold: int, heads: NDArray[np.uint64], ring: F64, xt: F64,
-           arrived: NDArray[np.int64], counts: NDArray[np.int64], up: NDArray[np.bool_], uplist: NDArray[np.int64],
+           arrived: NDArray[np.int64], counts: NDArray[np.int64], up: NDArray[np.bool_], cur: Any,
            sched: Any, z: F64) -> int:
     """Steps k0 ≤ k < k1; the number done (fewer if the states diverged: |x| > 1e6 or not finite)."""
     has_ref, iota = agents
+    change_steps, change_starts, targets, deltas, edge_of, cnt_edge, cnt_link = sched
     n, depth = x.shape[0], ring.shape[0]
     for k in range(k0, k1):
         c = ints[0]
-        ints[0] = _apply_changes(k, c, *sched, up)
+        ints[0] = _apply_changes(k, c, change_steps, change_starts, targets, deltas, edge_of, cnt_edge, cnt_link, up)
         if ints[0] != c or ints[1] < 0:
-            ints[1] = _up_list(up, uplist)
+            ints[1] = _rebuild(up, max(ints[1], 0), links, xt, arrived, cur)
         if k % comm == 0:
             ring[k & (depth - 1)] = x
-        _receive(k, x, links, comm, loss, noise, hold, heads, ring, xt, arrived, counts, uplist, ints[1], z)
+        _receive(k, x, comm, loss, noise, hold, heads, ring, counts, cur, ints[1], z)
         if active_law and k >= k_act:
             for i in range(n):
                 if has_ref[i]:
@@ -257,14 +265,15 @@ class Compiled:
         self.arrived = np.full(nl, -1, dtype=np.int64)
         self.counts = np.zeros(2, dtype=np.int64)  # delivered, lost
         self.up = np.ones(nl, dtype=bool)
-        self.uplist = np.zeros(nl, dtype=np.int64)
+        i64 = [np.zeros(nl, dtype=np.int64) for _ in range(5)]
+        self.cur = (*i64, np.zeros((nl, 2)), np.full(nl, -1, dtype=np.int64))  # the links up, compact (see _rebuild)
         self.ints = np.array([0, -1], dtype=np.int64)  # next schedule change, length of the up list (−1: build it)
         self.sched = (sch.change_steps.astype(np.int64), sch.change_starts.astype(np.int64),
                       np.ascontiguousarray(sch.targets), np.ascontiguousarray(sch.deltas),
                       links.edge_of.astype(np.int64), np.zeros(links.n_edges, dtype=np.int32),
                       np.zeros(nl, dtype=np.int32))
         self.z = np.zeros((n, 3))
-        self.ints[0] = _apply_changes(0, 0, *self.sched[:7], self.up)  # the links at step 0, as the first row shows
+        self.ints[0] = _apply_changes(0, 0, *self.sched, self.up)  # the links at step 0, as the first row shows
         self.k = 0
 
     def advance(self, m: int) -> int:
@@ -276,7 +285,7 @@ class Compiled:
         done = _steps(k0, k1, self.ints, self.x, self.rho, self.x1_ref, refs, (self.has_ref, self.iota), self.law,
                       self.lp, self.dt, self.k_act, self.active_law, (self.sender, self.receiver, self.delay, self.phase),
                       ch.comm_period, ch.loss_probability, ch.noise, -1 if ch.hold_steps is None else ch.hold_steps,
-                      self.heads, self.ring, self.xt, self.arrived, self.counts, self.up, self.uplist, self.sched, self.z)
+                      self.heads, self.ring, self.xt, self.arrived, self.counts, self.up, self.cur, self.sched, self.z)
         self.k += done
         return done
 
