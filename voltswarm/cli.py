@@ -124,6 +124,13 @@ def build_parser() -> argparse.ArgumentParser:
         _bus_arguments(cp)
         cp.set_defaults(func=lambda a, m=module: importlib.import_module(m).main(a))
 
+    from voltswarm import viewcmd
+
+    p = sub.add_parser("view", help="reopen a run's saved dashboard (RUN_DIR/recording.rrd)",
+                       description=viewcmd.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    viewcmd.build_parser(p)
+    p.set_defaults(func=viewcmd.main)
+
     from voltswarm import margin
 
     p = sub.add_parser("margin", help="the largest link delay a scenario's controller still holds, by search",

@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import argparse
 import os
+import secrets
 import signal
 import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from voltswarm.engines import CLOCKS, ENGINES, RunControl
 from voltswarm.errors import InputError, RunError
@@ -28,6 +30,8 @@ EXAMPLE = "--set controller.law=fixed --set network.loss=0.1"
 STARTUP_TIMEOUT_S = 60.0  # the swarm's processes on this host
 RECORD_TIMEOUT_S = 600.0  # components started by hand, in other shells or on other hosts
 RECORD_LISTEN = "tcp/127.0.0.1:7447"
+VIZ = ("none", "save", "serve", "spawn")
+RECORDING = "recording.rrd"  # the dashboard's recording of a run, next to summary.json (voltswarm.viz.dashboard)
 PROCESSES_PER_CORE = 4  # more agent processes per core than this: the run says how slow that is
 LABELS = {"v_pilot_error_pct": "pilot voltage error", "settling_s": "settling time", "sharing_spread_pct":
           "ΔQ/α spread", "rho_max": "largest ρ", "overshoot_pct": "overshoot", "final_error_pct": "final error"}
@@ -52,7 +56,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     _scenario_arguments(p)
     p.add_argument("--engine", choices=sorted(ENGINES), default="swarm",
                    help="; ".join(f"{e.name}: {e.help}" for e in ENGINES.values()))
-    p.add_argument("--viz", choices=["none"], default="none", help="none: no dashboard (the only choice so far)")
+    p.add_argument("--viz", choices=VIZ, default="none",
+                   help="the Rerun dashboard: serve: the web viewer on 127.0.0.1 (its URL is printed), live, and "
+                   "kept open after the run until Ctrl-C; spawn: the native viewer (needs a display); save: no "
+                   "viewer; every one of them also saves the whole run as recording.rrd next to summary.json "
+                   "(voltswarm view DIR reopens it); none (default): no dashboard")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help=f"swarm: how long the processes may take to come up (default {STARTUP_TIMEOUT_S:g} s)")
 
@@ -201,9 +209,49 @@ def _run(args: argparse.Namespace, control: RunControl, engine: Engine, no_fault
         return 130
     tty = sys.stderr.isatty() and not args.quiet
     control.progress = _progress if tty else None
-    recorder = RunRecorder(out)
+    sinks: list[Sink] = [RunRecorder(out)]
+    viz = getattr(args, "viz", "none")
+    viewer = None
+    if viz == "none":
+        (out / RECORDING).unlink(missing_ok=True)  # a recording of an earlier run here would not match this trace
+    else:
+        from voltswarm.viz import dashboard
+        from voltswarm.viz import viewer as vw
+
+        if viz in ("serve", "spawn"):
+            try:
+                viewer = vw.start(web=viz == "serve")
+            except vw.ViewerError as exc:
+                raise InputError("--viz", f"{viz}: {exc}") from None
+            print(f"dashboard: {viewer.web_url or 'the native viewer'} (live; saved to {out / dashboard.RECORDING})",
+                  file=sys.stderr)
+        sinks.append(dashboard.make(plan, out, f"{plan.scenario}-{secrets.token_hex(4)}",
+                                    viewer.grpc_url if viewer is not None else None, wall=args.clock == "realtime"))
     try:
-        summary = engine(plan, [recorder], control)
+        return _run_and_report(args, control, engine, plan, sinks, out, tty)
+    finally:
+        if viewer is not None:
+            _keep_open(viewer, control)
+
+
+def _keep_open(viewer: Any, control: RunControl) -> None:
+    """After the run: the viewer stays until the user closes it or presses Ctrl-C (or SIGTERM), then it is stopped."""
+    try:
+        if viewer.alive() and control.stop is None:
+            what = viewer.web_url or "the viewer window"
+            print(f"the dashboard stays open at {what}: press Ctrl-C to close it", file=sys.stderr)
+            while viewer.alive() and control.stop is None:
+                time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        viewer.stop()
+
+
+def _run_and_report(args: argparse.Namespace, control: RunControl, engine: Engine, plan: RunPlan, sinks: list[Sink],
+                    out: Path, tty: bool) -> int:
+    try:
+        summary = engine(plan, sinks, control)
     except RunError as exc:
         print(f"\nerror: the run could not complete: {exc}; what was recorded is in {out}", file=sys.stderr)
         return 3
@@ -219,6 +267,8 @@ def _run(args: argparse.Namespace, control: RunControl, engine: Engine, no_fault
 def report(s: Summary, out: Path, verbose: bool = True) -> str:
     """What a person reads after a run: metrics, expectations and the verdict, with units."""
     files = f"{out / 'summary.json'} and {out / 'trace.csv'}"
+    if (out / RECORDING).exists():
+        files = f"{out / 'summary.json'}, {out / 'trace.csv'} and {out / RECORDING}"
     lines = []
     if verbose:
         lines.append(f"{s.scenario}: {s.sim_s:.3f} s simulated in {s.wall_s:.2f} s ({s.engine}, {s.clock}, seed "

@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import ctypes
 import faulthandler
 import resource
 import signal
@@ -31,6 +30,7 @@ from typing import Any, Protocol
 from voltswarm import wire
 from voltswarm.bus import Bus, BusClosed, BusConfig, BusError, Mailbox, opened
 from voltswarm.latency import Histogram
+from voltswarm.lifetime import die_with_parent
 
 QUIT = "quit"
 LINGER_S = 10.0
@@ -73,15 +73,6 @@ class Stopper:
         for box in self.boxes:
             with contextlib.suppress(BusClosed):  # closing already: the loop ends with BusClosed
                 box.wake(QUIT, why.encode())
-
-
-def die_with_parent() -> None:
-    """Linux: this process gets SIGTERM when its parent dies, so no component outlives its launcher."""
-    try:
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
 
 
 def fetch_config(bus: Bus, keys: wire.Keys, component: str, timeout_s: float) -> wire.Config:

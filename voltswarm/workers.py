@@ -16,7 +16,7 @@ T = TypeVar("T")
 
 
 def _init() -> None:
-    from voltswarm.shell import die_with_parent
+    from voltswarm.lifetime import die_with_parent
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     die_with_parent()

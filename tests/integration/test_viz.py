@@ -1,0 +1,136 @@
+"""The Rerun dashboard: a saved recording of a run holds every panel's data, equal to trace.csv."""
+
+from __future__ import annotations
+
+import csv
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from voltswarm.viz import dashboard
+
+ROOT = Path(__file__).resolve().parents[2]
+NO_ANALYTICS = {**os.environ, "CI": "1"}  # the rerun CLI sends no usage data on CI
+
+
+def _trace(path: Path) -> dict[str, np.ndarray]:
+    with path.open() as fh:
+        rows = list(csv.reader(fh))
+    head, body = rows[0], rows[1:]
+    return {h: np.array([float(r[i]) if r[i] else np.nan for r in body]) for i, h in enumerate(head)}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("engine", ["inprocess", "swarm"])
+def test_a_saved_recording_holds_every_panel_equal_to_the_trace(engine: str, tmp_path: Path):
+    """paper-s2 with --viz save: `rerun rrd verify` accepts recording.rrd; every entity of the dashboard is
+    there with one row per trace row and the trace's values (to 1e-9); the graph's edges change exactly
+    where the trace's link 2–3 does (down from 0.55 s, every 0.1 s), and the event log has the load step,
+    the activation, the toggling link and each expectation's result."""
+    out = tmp_path / "run"
+    run = subprocess.run([sys.executable, "-m", "voltswarm.cli", "run", str(ROOT / "scenarios/paper-s2.toml"),
+                          "--engine", engine, "--viz", "save", "--out", str(out), "-q"],
+                         capture_output=True, text=True, timeout=240)
+    assert run.returncode == 0, run.stderr
+    rrd = out / dashboard.RECORDING
+    rerun = shutil.which("rerun", path=str(Path(sys.executable).parent)) or "rerun"
+    verify = subprocess.run([rerun, "rrd", "verify", str(rrd)], capture_output=True, text=True, env=NO_ANALYTICS,
+                            timeout=120)
+    assert verify.returncode == 0, verify.stderr
+    rec, tr = dashboard.read(rrd), _trace(out / "trace.csv")
+    n = tr["t"].size
+    ids = ["1", "2", "3", "4"]
+    assert set(dashboard.entities(grid=True)) <= set(rec)
+    for ent, cols in {"/x1/agents": [f"x1_{a}" for a in ids], "/rho/agents": [f"rho_{a}" for a in ids],
+                      "/dq/agents": [f"dq_{a}_mvar" for a in ids], "/vn/agents": [f"vn_{a}_pu" for a in ids],
+                      "/x1/ref": ["dq_ref"], "/pilot/v": ["v_pilot_pu"]}.items():
+        got = rec[ent]
+        assert len(got["t"]) == n, ent
+        np.testing.assert_allclose(got["t"], tr["t"], atol=2e-6)  # Rerun stores durations in ns, read back in µs
+        vals = np.array([v for v in got["Scalars:scalars"]], dtype=float).reshape(n, -1)
+        np.testing.assert_allclose(vals, np.column_stack([tr[c] for c in cols]), rtol=1e-9, atol=1e-12, err_msg=ent)
+        assert len(got.get("static:SeriesLines:colors", [])) == 1
+    band = np.array(rec["/pilot/band"]["Scalars:scalars"], dtype=float)
+    assert np.allclose(band, [[0.995, 1.005]] * n)
+    # the graph: edges logged at the rows where link 2-3 changes, and at the start
+    g = rec["/graph"]
+    edge_t = [t for t, e in zip(g["t"], g["GraphEdges:edges"], strict=True) if e is not None]
+    link = tr["link_2_3"]
+    changes = [float(tr["t"][i]) for i in range(1, n) if link[i] != link[i - 1]]
+    np.testing.assert_allclose(edge_t, [0.0, *changes], atol=2e-6)
+    assert changes[0] == pytest.approx(0.56) and len(changes) >= 30
+    down = [e for e in g["GraphEdges:edges"] if e is not None][1]
+    assert {(d["first"], d["second"]) for d in down} == {("1", "2"), ("1", "4"), ("3", "4")}
+    text = " | ".join(x for row in rec["/events"]["TextLog:text"] for x in row)
+    for needed in ("load 5 MVA", "secondary control on", "link 2–3 starts toggling", "run passed", "[passed]"):
+        assert needed in text
+
+
+def _session_pids(sid: int) -> set[int]:
+    out = subprocess.run(["pgrep", "-s", str(sid)], capture_output=True, text=True).stdout
+    return {int(p) for p in out.split()}
+
+
+def _listening(pids: set[int]) -> list[str]:
+    """Local addresses on which these processes listen (TCP), from `ss -ltnpH`."""
+    lines = subprocess.run(["ss", "-ltnpH"], capture_output=True, text=True).stdout.splitlines()
+    return [ln.split()[3] for ln in lines if any(f"pid={p}," in ln for p in pids)]
+
+
+def _start(args: list[str]) -> tuple[subprocess.Popen[str], str]:
+    """A voltswarm command in a session of its own; its stderr up to the line saying the viewer is open."""
+    p = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", *args], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, start_new_session=True, env=NO_ANALYTICS)
+    err = ""
+    assert p.stderr is not None
+    while True:
+        line = p.stderr.readline()
+        if not line:
+            break
+        err += line
+        if "press Ctrl-C to close it" in line:
+            break
+    return p, err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("how", ["run", "view"])
+def test_the_web_viewer_listens_on_loopback_only_and_leaves_no_process(how: str, tmp_path: Path):
+    """`run --viz serve` streams live to the web viewer and keeps it open after the run; `view DIR --web` reopens
+    the recording. Each prints the viewer's URL on 127.0.0.1, every socket of the command's processes listens
+    on 127.0.0.1 only, and Ctrl-C (SIGINT) or SIGTERM ends it with status 0 and no process left."""
+    out = tmp_path / "run"
+    if how == "run":
+        p, err = _start(["run", str(ROOT / "scenarios/paper-s2.toml"), "--engine", "inprocess", "--viz", "serve",
+                         "--out", str(out)])
+    else:
+        prep = subprocess.run([sys.executable, "-m", "voltswarm.cli", "run", str(ROOT / "scenarios/paper-s1.toml"),
+                               "--engine", "inprocess", "--viz", "save", "--out", str(out), "-q"], capture_output=True,
+                              text=True, timeout=120)
+        assert prep.returncode == 0, prep.stderr
+        p, err = _start(["view", str(out), "--web"])
+    try:
+        assert "http://127.0.0.1:" in err, err
+        port = int(err.split("http://127.0.0.1:")[1].split("/")[0])
+        addresses = _listening(_session_pids(p.pid))
+        assert f"127.0.0.1:{port}" in addresses
+        assert addresses and all(a.startswith("127.0.0.1:") for a in addresses), addresses
+        os.killpg(p.pid, signal.SIGINT if how == "run" else signal.SIGTERM)
+        assert p.wait(timeout=30) == 0
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+    for _ in range(50):
+        if not _session_pids(p.pid):
+            break
+        time.sleep(0.1)
+    assert not _session_pids(p.pid)
+    assert (out / dashboard.RECORDING).stat().st_size > 0
