@@ -112,7 +112,9 @@ def blueprint(grid: bool) -> rrb.Blueprint:
         right.append(rrb.TimeSeriesView(origin="/vn", name="set point V_n (pu)"))
     right.append(rrb.GraphView(origin="/graph", name="communication graph (links up now)"))
     right.append(rrb.TextLogView(origin="/events", name="events"))
-    return rrb.Blueprint(rrb.Horizontal(rrb.Vertical(*left), rrb.Vertical(*right)), collapse_panels=True)
+    return rrb.Blueprint(rrb.Horizontal(rrb.Vertical(*left), rrb.Vertical(*right)),
+                         rrb.TimePanel(timeline=TIMELINE, play_state="following", state="collapsed"),
+                         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"))
 
 
 class Dashboard:

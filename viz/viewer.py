@@ -137,3 +137,18 @@ def start(web: bool, files: tuple[Path, ...] = ()) -> Viewer:
         time.sleep(0.05)
     viewer.stop()
     raise ViewerError(f"the rerun viewer did not listen on 127.0.0.1:{grpc} within {START_TIMEOUT_S:g} s")
+
+
+def screenshot(rrd: Path, png: Path, size: str = "1400x900", timeout_s: float = 120.0) -> None:
+    """A picture of the dashboard of a saved recording, from the headless native viewer (software Vulkan
+    where there is no GPU: Debian's mesa-vulkan-drivers). The recording goes in on stdin, so that the
+    viewer has all of it before it draws. Raises ViewerError."""
+    with tempfile.TemporaryDirectory(prefix="voltswarm-shot-") as home:
+        env = {**_private_env(Path(home)), "WGPU_BACKEND": os.environ.get("WGPU_BACKEND", "vulkan")}
+        with rrd.open("rb") as fh:
+            done = subprocess.run([rerun_cli(), "-", "--headless", "--window-size", size, "--screenshot-to", str(png)],
+                                  stdin=fh, env=env, capture_output=True, timeout=timeout_s, preexec_fn=die_with_parent)
+    if done.returncode != 0 or not png.is_file():
+        tail = (done.stdout + done.stderr).decode(errors="replace").strip()[-600:]
+        raise ViewerError(f"the headless viewer made no picture (status {done.returncode}): {tail}; it needs a "
+                          "Vulkan driver (on Debian: apt-get install mesa-vulkan-drivers)")

@@ -134,3 +134,32 @@ def test_the_web_viewer_listens_on_loopback_only_and_leaves_no_process(how: str,
         time.sleep(0.1)
     assert not _session_pids(p.pid)
     assert (out / dashboard.RECORDING).stat().st_size > 0
+
+
+VULKAN_ICDS = list(Path("/usr/share/vulkan/icd.d").glob("*.json")) if Path("/usr/share/vulkan/icd.d").is_dir() else []
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not VULKAN_ICDS, reason="no Vulkan driver for the headless viewer (.ci/run installs Debian's "
+                    "mesa-vulkan-drivers; apt-get install mesa-vulkan-drivers)")
+def test_the_headless_viewer_draws_every_panel(tmp_path: Path):
+    """paper-s2's recording rendered by the headless native viewer: each agent's colour is drawn in the time
+    series (left column) and in the communication graph (right column, third panel)."""
+    from PIL import Image
+
+    from voltswarm.viz import viewer
+
+    out = tmp_path / "run"
+    run = subprocess.run([sys.executable, "-m", "voltswarm.cli", "run", str(ROOT / "scenarios/paper-s2.toml"),
+                          "--engine", "inprocess", "--viz", "save", "--out", str(out), "-q"], capture_output=True,
+                         text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    png = tmp_path / "dashboard.png"
+    viewer.screenshot(out / dashboard.RECORDING, png)
+    im = np.asarray(Image.open(png).convert("RGB")).astype(int)
+    h, w, _ = im.shape
+    regions = {"time series": im[:, : w // 2], "graph": im[int(0.52 * h):int(0.73 * h), w // 2:]}
+    for name, region in regions.items():
+        for agent, colour in enumerate(dashboard.colours(4), start=1):
+            count = int((np.abs(region - colour).max(axis=2) <= 16).sum())
+            assert count >= (200 if name == "time series" else 20), f"agent {agent}'s colour in the {name}: {count} px"
