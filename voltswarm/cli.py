@@ -124,6 +124,13 @@ def build_parser() -> argparse.ArgumentParser:
         _bus_arguments(cp)
         cp.set_defaults(func=lambda a, m=module: importlib.import_module(m).main(a))
 
+    from voltswarm import demo
+
+    p = sub.add_parser("demo", help="the main job: a live story on the swarm in real time, with the dashboard",
+                       description=demo.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    demo.build_parser(p)
+    p.set_defaults(func=demo.main)
+
     from voltswarm import viewcmd
 
     p = sub.add_parser("view", help="reopen a run's saved dashboard (RUN_DIR/recording.rrd)",

@@ -1,0 +1,85 @@
+"""`voltswarm demo`, the main job: the live story on the swarm in real time, with its recording."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+from voltswarm.viz import dashboard
+
+OVERLOADED_PCT = 50.0  # as in test_realtime: a run that missed more than this was not real time
+ATTEMPTS = 3
+
+
+def _tagged(tag: str) -> set[int]:
+    """Processes whose environment carries this test's tag (the demo's launcher passes its environment on to
+    every component it starts, whatever session or process group they are in)."""
+    out = set()
+    needle = f"VOLTSWARM_TEST_TAG={tag}".encode()
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if needle in (d / "environ").read_bytes().split(b"\0"):
+                    out.add(int(d.name))
+            except OSError:
+                pass
+    return out
+
+
+def _listening(pids: set[int]) -> list[str]:
+    lines = subprocess.run(["ss", "-ltnpH"], capture_output=True, text=True).stdout.splitlines()
+    return [ln.split()[3] for ln in lines if any(f"pid={p}," in ln for p in pids)]
+
+
+def _demo(out: Path, cwd: Path) -> tuple[int, str, list[str]]:
+    """One demo (CI set: no viewer, the recording saved), started elsewhere than the clone; its exit status,
+    its stderr, and the addresses its processes listened on while the swarm ran."""
+    tag = uuid.uuid4().hex
+    p = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "demo", "--out", str(out)], cwd=cwd,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                         env={**os.environ, "CI": "true", "VOLTSWARM_TEST_TAG": tag})
+    seen: set[str] = set()
+    deadline = time.monotonic() + 240
+    while p.poll() is None and time.monotonic() < deadline:
+        seen.update(_listening(_tagged(tag)))
+        time.sleep(0.5)
+    out_text, err = p.communicate(timeout=60)
+    for _ in range(50):
+        if not _tagged(tag):
+            break
+        time.sleep(0.1)
+    assert not _tagged(tag), "a process of the demo outlived it"
+    return p.returncode, out_text + err, sorted(seen)
+
+
+@pytest.mark.slow
+def test_the_demo_runs_its_story_saves_it_listens_on_loopback_and_leaves_nothing(tmp_path: Path):
+    overloaded = []
+    for attempt in range(ATTEMPTS):
+        out = tmp_path / f"demo{attempt}"
+        code, text, addresses = _demo(out, tmp_path)
+        s = json.loads((out / "summary.json").read_text())
+        if code == 0 or s["timing"]["deadline_miss_pct"] <= OVERLOADED_PCT:
+            break
+        overloaded.append(s["timing"]["deadline_miss_pct"])
+    else:
+        pytest.skip(f"the machine missed {', '.join(f'{p:.0f} %' for p in overloaded)} of the deadlines in "
+                    f"{ATTEMPTS} demos: not real time, the expectations were not judged")
+    assert code == 0, (text[-3000:], [e for e in s["expect"] if not e["passed"]])
+    for needed in ("load 5 MVA", "link 2–3 down", "kill agent-3", "restarted", str(out / dashboard.RECORDING)):
+        assert needed in text, needed
+    assert s["clock"] == "realtime" and s["engine"] == "swarm" and len(s["faults"]) == 1
+    assert addresses and all(a.startswith("127.0.0.1:") for a in addresses), addresses
+    rec = dashboard.read(out / dashboard.RECORDING)
+    assert set(dashboard.entities(grid=True)) <= set(rec)
+    # agent 3's node turned grey while its process was dead, and its colour came back after the restart
+    grey = [tuple(dashboard.GREY) == tuple(int(c >> s & 255) for s in (24, 16, 8)) for c in
+            (row[2] for row in rec["/graph"]["GraphNodes:colors"] if row is not None)]
+    assert True in grey and grey[-1] is False

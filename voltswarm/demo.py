@@ -1,0 +1,82 @@
+"""`voltswarm demo`: the paper's scenario 2 set-up as one live story, on the swarm in real time, with the dashboard.
+
+    voltswarm demo [--viz spawn|serve|save] [--clock realtime|lockstep] [--out DIR]
+
+A 5 MVA load connects on the islanded CIGRE MV feeder and the pilot voltage drops; the secondary control
+restores it; a link fails and comes back; an inverter's controller process is killed, the others keep the
+voltage and share among themselves, and the restarted controller rejoins the consensus (scenarios/demo.toml).
+It prints what happens when and in which panel to look, then runs the swarm (a plant server, a topology
+controller and one process per agent) with the dashboard: the native viewer where a display exists, else
+the web viewer on 127.0.0.1 (its URL is printed), or with CI set, none (--viz save). Either way the whole
+run is saved as DIR/recording.rrd (`voltswarm view DIR` reopens it). At the end it prints the metrics and
+the expectations, and a live viewer stays open until Ctrl-C. Exit status as for `voltswarm run`: 0 when
+every expectation held.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from voltswarm import runcmd
+from voltswarm.engines import CLOCKS
+
+SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "demo.toml"
+PANELS = {  # where to look, by the event's first words
+    "load": "the pilot-bus voltage drops (panel 'pilot-bus voltage'); the IIDGs' ΔQ jump under droop",
+    "secondary": "x1 follows the leader's reference and the pilot voltage returns to V_ref",
+    "link": "its edge leaves the communication graph; the rest of the ring keeps the consensus",
+    "fault": "its node turns grey in the graph and its series stop; the others share among themselves",
+    "agent": "",
+}
+
+
+def default_viz() -> str:
+    from voltswarm.viz import viewer
+
+    if os.environ.get("CI"):
+        return "save"
+    return "spawn" if viewer.has_display() else "serve"
+
+
+def build_parser(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--viz", choices=("spawn", "serve", "save"), default=None,
+                   help="spawn: the native viewer; serve: the web viewer on 127.0.0.1; save: no viewer (default: "
+                   "spawn with a display, serve without, save when CI is set); the recording is saved in every case")
+    p.add_argument("--clock", choices=CLOCKS, default="realtime",
+                   help="realtime (default): paced to the wall clock; lockstep: as fast as the machine allows")
+    p.add_argument("--out", type=Path, default=Path("runs") / "demo", metavar="DIR",
+                   help="where summary.json, trace.csv and recording.rrd go (default runs/demo)")
+
+
+def story(path: Path) -> list[str]:
+    """What the demo shows, line by line, from the scenario's own events."""
+    from voltswarm.plan import load_plan
+    from voltswarm.viz.dashboard import timeline
+
+    lines = []
+    for ev in timeline(load_plan(path)):
+        hint = next((h for k, h in PANELS.items() if ev.text.startswith(k) and h), "")
+        if ev.text.startswith("fault") and "restarted" in ev.text:
+            hint = "a new process comes up (1–2 s), starts from its IIDG's measurement and rejoins the consensus"
+        lines.append(f"  t = {ev.t_s:5.2f} s  {ev.text}" + (f": {hint}" if hint else ""))
+    return lines
+
+
+def main(args: argparse.Namespace) -> int:
+    if not SCENARIO.is_file():
+        print(f"error: the demo's scenario {SCENARIO} is missing; run voltswarm from a clone of the repository "
+              "(pip install -e .)", file=sys.stderr)
+        return 2
+    viz = args.viz or default_viz()
+    print("voltswarm demo: secondary voltage control of the islanded CIGRE MV feeder by four inverter controllers, "
+          "each its own process, talking over Zenoh", file=sys.stderr)
+    print("\n".join(story(SCENARIO)), file=sys.stderr)
+    run = argparse.Namespace(scenario=SCENARIO, seed=None, out=args.out, overrides=[], quiet=False, clock=args.clock,
+                             engine="swarm", viz=viz, timeout=None)
+    code = runcmd.main(run)
+    print(f"the whole run is in {args.out / runcmd.RECORDING}: voltswarm view {args.out} shows it again",
+          file=sys.stderr)
+    return code
