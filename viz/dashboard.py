@@ -39,6 +39,7 @@ APP_ID = "voltswarm"
 TIMELINE = "sim_time"
 WALL = "wall_time"
 GREY = (128, 128, 128)
+WHITE = (235, 235, 235)
 # one colour per agent (cycled): the same in every panel and in the graph
 PALETTE = np.array([(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
                     (227, 119, 194), (188, 189, 34), (23, 190, 207), (127, 127, 127)], dtype=np.uint8)
@@ -98,12 +99,14 @@ def timeline(plan: RunPlan) -> list[Event]:
     return sorted(out, key=lambda e: e.t_s)
 
 
-def blueprint(grid: bool) -> rrb.Blueprint:
-    """One panel per quantity, named with its unit."""
+def blueprint(grid: bool, v_ref_pu: float = 1.0) -> rrb.Blueprint:
+    """One panel per quantity, named with its unit; the pilot panel spans V_ref −5 % … +3 % (a sample of the
+    load step's first millisecond can lie far below)."""
     left: list[rrb.View] = []
     right: list[rrb.View] = []
     if grid:
-        left.append(rrb.TimeSeriesView(origin="/pilot", name="pilot-bus voltage (pu), V_ref and band"))
+        left.append(rrb.TimeSeriesView(origin="/pilot", name="pilot-bus voltage (pu), V_ref and band",
+                                       axis_y=rrb.ScalarAxis(range=(0.95 * v_ref_pu, 1.03 * v_ref_pu))))
     left.append(rrb.TimeSeriesView(origin="/x1", name="x1 = ΔQ/α (pu) and the reference"))
     if grid:
         left.append(rrb.TimeSeriesView(origin="/dq", name="ΔQ per IIDG (Mvar)"))
@@ -140,13 +143,13 @@ class Dashboard:
         idx = {a: i for i, a in enumerate(layout.ids)}
         self._pairs = np.array([(idx[a], idx[b]) for a, b in layout.links], dtype=np.int64).reshape(-1, 2)
         rec, ids, col = self.rec, list(layout.ids), colours(len(layout.ids))
-        rec.send_blueprint(blueprint(layout.grid))
+        rec.send_blueprint(blueprint(layout.grid, self.plan.metrics.v_ref_pu or 1.0))
         agents = rr.SeriesLines(colors=col, names=ids)
         for path in ("/x1/agents", "/rho/agents", *(("/dq/agents", "/vn/agents") if layout.grid else ())):
             rec.log(path, agents, static=True)
-        rec.log("/x1/ref", rr.SeriesLines(colors=[(0, 0, 0)], names=["reference"], widths=[2.0]), static=True)
+        rec.log("/x1/ref", rr.SeriesLines(colors=[WHITE], names=["reference"], widths=[2.0]), static=True)
         if layout.grid:
-            rec.log("/pilot/v", rr.SeriesLines(colors=[(0, 0, 0)], names=["V_pilot"], widths=[2.0]), static=True)
+            rec.log("/pilot/v", rr.SeriesLines(colors=[WHITE], names=["V_pilot"], widths=[2.0]), static=True)
             rec.log("/pilot/ref", rr.SeriesLines(colors=[(44, 160, 44)], names=["V_ref"]), static=True)
             rec.log("/pilot/band", rr.SeriesLines(colors=[GREY, GREY], names=["band −", "band +"]), static=True)
         rec.set_time(TIMELINE, duration=0.0)
