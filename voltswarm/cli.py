@@ -60,6 +60,13 @@ def _bench(args: argparse.Namespace) -> int:
     return code
 
 
+TOOLS = {
+    "demo": ("voltswarm.demo", "the main job: a live story on the swarm in real time, with the dashboard"),
+    "view": ("voltswarm.viewcmd", "reopen a run's saved dashboard (RUN_DIR/recording.rrd)"),
+    "margin": ("voltswarm.margin", "the largest link delay a scenario's controller still holds, by search"),
+    "compare": ("voltswarm.compare", "run scenarios with each combination of controller variants, one table"),
+    "loop": ("voltswarm.loop", "the leader's loop linearized: phase and delay margins of its PI, by identification"),
+}
 COMPONENTS = {
     "plant": ("voltswarm.plant.server", "the plant server of a swarm run (the grid model and the lockstep clock)"),
     "agent": ("voltswarm.agents.node", "one agent of a swarm run (one IIDG's controller)"),
@@ -86,6 +93,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"voltswarm {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    for name, (module, text) in TOOLS.items():  # commands whose module has build_parser, main and a docstring
+        mod = importlib.import_module(module)
+        p = sub.add_parser(name, help=text, description=mod.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+        mod.build_parser(p)
+        p.set_defaults(func=mod.main)
 
     p = sub.add_parser("validate", help="run a case to steady state and compare every bus with pandapower",
                        description="Run the plant of CASE to its steady state and compare every bus voltage "
@@ -123,39 +136,6 @@ def build_parser() -> argparse.ArgumentParser:
             cp.add_argument("--id", required=True, dest="agent", help="the agent's id in the scenario")
         _bus_arguments(cp)
         cp.set_defaults(func=lambda a, m=module: importlib.import_module(m).main(a))
-
-    from voltswarm import demo
-
-    p = sub.add_parser("demo", help="the main job: a live story on the swarm in real time, with the dashboard",
-                       description=demo.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    demo.build_parser(p)
-    p.set_defaults(func=demo.main)
-
-    from voltswarm import viewcmd
-
-    p = sub.add_parser("view", help="reopen a run's saved dashboard (RUN_DIR/recording.rrd)",
-                       description=viewcmd.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    viewcmd.build_parser(p)
-    p.set_defaults(func=viewcmd.main)
-
-    from voltswarm import margin
-
-    p = sub.add_parser("margin", help="the largest link delay a scenario's controller still holds, by search",
-                       description=margin.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    margin.build_parser(p)
-    p.set_defaults(func=margin.main)
-
-    from voltswarm import compare, loop
-
-    p = sub.add_parser("compare", help="run scenarios with each combination of controller variants, one table",
-                       description=compare.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    compare.build_parser(p)
-    p.set_defaults(func=compare.main)
-
-    p = sub.add_parser("loop", help="the leader's loop linearized: phase and delay margins of its PI, by identification",
-                       description=loop.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    loop.build_parser(p)
-    p.set_defaults(func=loop.main)
 
     p = sub.add_parser("cases", help="list the built-in cases", description="List the built-in cases.")
     p.add_argument("-v", "--verbose", action="store_true", help="also print each case's description and notes")

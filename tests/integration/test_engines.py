@@ -34,7 +34,13 @@ def test_per_agent_path_gives_the_same_trace_as_the_vectorized_path(scenario: Pa
     sc, cut = load_scenario(scenario), _duration(scenario)
     # a grid run cut short drops its expectations (they may judge a later time); the traces must still agree
     short = sc.grid and cut < float(sc.meta["duration_s"])
-    plan = load_plan(scenario, [f"scenario.duration_s={cut}", *(["expect=[]"] if short else [])])
+    a, b = _both_paths(load_plan(scenario, [f"scenario.duration_s={cut}", *(["expect=[]"] if short else [])]), tmp_path)
+    assert [r.passed for r in a.expect] == [r.passed for r in b.expect]
+
+
+def _both_paths(plan, tmp_path: Path):  # type: ignore[no-untyped-def]
+    """The plan on the engine's default path and on the per-agent path: the same trace bytes, metrics, packet
+    counts and final agents; (default summary, per-agent summary)."""
     out = {}
     for per_agent in (False, True):
         d = tmp_path / str(per_agent)
@@ -43,7 +49,7 @@ def test_per_agent_path_gives_the_same_trace_as_the_vectorized_path(scenario: Pa
     assert (tmp_path / "False/trace.csv").read_bytes() == (tmp_path / "True/trace.csv").read_bytes()
     a, b = out[False], out[True]
     assert a.metrics == b.metrics and a.comm == b.comm and a.agents == b.agents
-    assert [r.passed for r in a.expect] == [r.passed for r in b.expect]
+    return a, b
 
 
 @pytest.mark.slow
@@ -56,14 +62,7 @@ def test_the_compiled_path_gives_the_per_agent_trace_with_every_law_and_channel_
         "scenario.duration_s=1.5", f"controller.law={law}", "network.delay_s=0.002", "network.delay_max_s=0.03",
         "controller.comm_period_s=0.003", "network.loss=0.2", "network.weight_noise_pct=10",
         "controller.stale_after_s=0.006", "controller.activation_s=0.05"])
-    out = {}
-    for per_agent in (False, True):
-        d = tmp_path / str(per_agent)
-        d.mkdir()
-        out[per_agent] = inprocess.run(plan, [RunRecorder(d)], RunControl(), per_agent=per_agent)
-    assert (tmp_path / "False/trace.csv").read_bytes() == (tmp_path / "True/trace.csv").read_bytes()
-    a, b = out[False], out[True]
-    assert a.metrics == b.metrics and a.comm == b.comm and a.agents == b.agents
+    a, _ = _both_paths(plan, tmp_path)
     assert a.comm.dropped > 0 and a.comm.delivered > 0
 
 
