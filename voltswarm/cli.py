@@ -52,6 +52,7 @@ BENCHES = {
     "swarm": ("voltswarm.bench.swarm", "lockstep swarm speed vs the in-process engine and a bare exchange"),
     "realtime": ("voltswarm.bench.realtime", "real-time deadline misses and latencies vs a bare exchange"),
     "scale": ("voltswarm.bench.scale", "in-process speed against N on the agent model vs the per-agent path"),
+    "viz": ("voltswarm.bench.viz", "CPU of the real-time swarm with the dashboard streaming vs without"),
 }
 
 

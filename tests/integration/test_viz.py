@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 import shutil
 import signal
@@ -163,3 +164,14 @@ def test_the_headless_viewer_draws_every_panel(tmp_path: Path):
         for agent, colour in enumerate(dashboard.colours(4), start=1):
             count = int((np.abs(region - colour).max(axis=2) <= 16).sum())
             assert count >= (200 if name == "time series" else 20), f"agent {agent}'s colour in the {name}: {count} px"
+
+
+@pytest.mark.slow
+def test_bench_viz_reports_the_swarm_cpu_with_and_without_the_dashboard():
+    out = subprocess.run([sys.executable, "-m", "voltswarm.cli", "bench", "viz", "--runs", "1", "--seconds", "1",
+                          "--json"], capture_output=True, text=True, timeout=300, cwd="/")
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout)
+    assert res["cpu_per_sim_s_with"] > 0 and res["cpu_per_sim_s_without"] > 0
+    assert res["extra_pct"] == pytest.approx(100 * (res["cpu_per_sim_s_with"] / res["cpu_per_sim_s_without"] - 1))
+    assert res["with"][0]["sim_s"] == pytest.approx(1.0)
