@@ -85,7 +85,7 @@ def timeline(plan: RunPlan) -> list[Event]:
     for ev in plan.grid.events if plan.grid is not None else ():
         if isinstance(ev, LoadStep):
             what = "connected" if ev.on else "disconnected"
-            out.append(Event(ev.t, f"load {ev.s_mva:g} MVA (pf {ev.pf:g}) {what} at bus {ev.bus}", "WARN"))
+            out.append(Event(ev.t, f"load {ev.s_mva:g} MVA (pf {ev.pf:g}) {what} at {ev.bus}", "WARN"))
         elif isinstance(ev, LineSwitch):
             out.append(Event(ev.t, f"line {ev.line} {'reclosed' if ev.in_service else 'tripped'}", "WARN"))
         elif isinstance(ev, IidgTrip):

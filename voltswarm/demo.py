@@ -59,6 +59,8 @@ def story(path: Path) -> list[str]:
     lines = []
     for ev in timeline(load_plan(path)):
         hint = next((h for k, h in PANELS.items() if ev.text.startswith(k) and h), "")
+        if ev.text.startswith("link") and ev.text.endswith(" up"):
+            hint = "its edge is back in the graph"
         if ev.text.startswith("fault") and "restarted" in ev.text:
             hint = "a new process comes up (1–2 s), starts from its IIDG's measurement and rejoins the consensus"
         lines.append(f"  t = {ev.t_s:5.2f} s  {ev.text}" + (f": {hint}" if hint else ""))
@@ -77,6 +79,6 @@ def main(args: argparse.Namespace) -> int:
     run = argparse.Namespace(scenario=SCENARIO, seed=None, out=args.out, overrides=[], quiet=False, clock=args.clock,
                              engine="swarm", viz=viz, timeout=None)
     code = runcmd.main(run)
-    print(f"the whole run is in {args.out / runcmd.RECORDING}: voltswarm view {args.out} shows it again",
-          file=sys.stderr)
+    what = "the whole run" if code in (0, 1) else "what was recorded"
+    print(f"{what} is in {args.out / runcmd.RECORDING}: voltswarm view {args.out} shows it again", file=sys.stderr)
     return code
