@@ -31,7 +31,7 @@ import rerun.blueprint as rrb
 from voltswarm.metrics import Sample
 from voltswarm.plan import RunPlan
 from voltswarm.plant.events import IidgTrip, LineSwitch, LoadStep
-from voltswarm.sinks import TraceLayout
+from voltswarm.sinks import RECORDING, TraceLayout
 from voltswarm.summary import Summary
 from voltswarm.topology import schedule as sch
 
@@ -43,7 +43,6 @@ WHITE = (235, 235, 235)
 # one colour per agent (cycled): the same in every panel and in the graph
 PALETTE = np.array([(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
                     (227, 119, 194), (188, 189, 34), (23, 190, 207), (127, 127, 127)], dtype=np.uint8)
-RECORDING = "recording.rrd"  # = voltswarm.runcmd.RECORDING
 
 
 def colours(n: int) -> np.ndarray:

@@ -22,6 +22,7 @@ from pathlib import Path
 
 from voltswarm import runcmd
 from voltswarm.engines import CLOCKS
+from voltswarm.sinks import RECORDING
 
 SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "demo.toml"
 PANELS = {  # where to look, by the event's first words
@@ -80,5 +81,5 @@ def main(args: argparse.Namespace) -> int:
                              engine="swarm", viz=viz, timeout=None)
     code = runcmd.main(run)
     what = "the whole run" if code in (0, 1) else "what was recorded"
-    print(f"{what} is in {args.out / runcmd.RECORDING}: voltswarm view {args.out} shows it again", file=sys.stderr)
+    print(f"{what} is in {args.out / RECORDING}: voltswarm view {args.out} shows it again", file=sys.stderr)
     return code

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 from voltswarm.engines import CLOCKS, ENGINES, RunControl
 from voltswarm.errors import InputError, RunError
+from voltswarm.sinks import RECORDING
 from voltswarm.summary import Metrics, Summary, number
 
 if TYPE_CHECKING:
@@ -31,7 +32,6 @@ STARTUP_TIMEOUT_S = 60.0  # the swarm's processes on this host
 RECORD_TIMEOUT_S = 600.0  # components started by hand, in other shells or on other hosts
 RECORD_LISTEN = "tcp/127.0.0.1:7447"
 VIZ = ("none", "save", "serve", "spawn")
-RECORDING = "recording.rrd"  # the dashboard's recording of a run, next to summary.json (voltswarm.viz.dashboard)
 PROCESSES_PER_CORE = 4  # more agent processes per core than this: the run says how slow that is
 LABELS = {"v_pilot_error_pct": "pilot voltage error", "settling_s": "settling time", "sharing_spread_pct":
           "ΔQ/α spread", "rho_max": "largest ρ", "overshoot_pct": "overshoot", "final_error_pct": "final error"}
@@ -223,7 +223,7 @@ def _run(args: argparse.Namespace, control: RunControl, engine: Engine, no_fault
                 viewer = vw.start(web=viz == "serve")
             except vw.ViewerError as exc:
                 raise InputError("--viz", f"{viz}: {exc}") from None
-            print(f"dashboard: {viewer.web_url or 'the native viewer'} (live; saved to {out / dashboard.RECORDING})",
+            print(f"dashboard: {viewer.web_url or 'the native viewer'} (live; saved to {out / RECORDING})",
                   file=sys.stderr)
         sinks.append(dashboard.make(plan, out, f"{plan.scenario}-{secrets.token_hex(4)}",
                                     viewer.grpc_url if viewer is not None else None, wall=args.clock == "realtime"))

@@ -36,6 +36,7 @@ TRACE_COLUMNS = (
     ("vn_<i>_pu", "pu", "agent i's voltage set point V_n over the IIDG's nominal voltage (grid)"),
     ("link_<i>_<j>", "", "1 if the link between agents i and j is up in both directions at the sample, else 0"),
 )
+RECORDING = "recording.rrd"  # the dashboard's Rerun recording of a run, next to summary.json (voltswarm.viz)
 FLUSH_EVERY_S = 1.0  # simulated seconds between flushes of trace.csv and rewrites of summary.json
 
 

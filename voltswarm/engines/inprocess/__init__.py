@@ -10,10 +10,11 @@ reproduce in lockstep. Control step k (t = k·dt), in this order:
    law, the realization x1 → V_n;
 3. grid: the plant holds every V_n for dt and returns the next measurements.
 
-Two paths through the same arithmetic: the vectorized one (one `ControllerGroup` and one
-`NetworkChannel` for all agents, the default) and the per-agent one (an `AgentController` and a
-`channel.Receiver` per agent, messages passed one by one, as the swarm's agent processes do). A test
-checks that both give the same trace on every shipped scenario.
+Three paths through the same arithmetic: on the grid the vectorized one (one `ControllerGroup` and one
+`NetworkChannel` for all agents), on the double integrator the compiled one (`compiled`: one numba
+kernel for the schedule, the channel and the law), and on request the per-agent one (an
+`AgentController` and a `channel.Receiver` per agent, messages passed one by one, as the swarm's agent
+processes do). Tests check that the default paths give the per-agent trace on every shipped scenario.
 """
 
 from __future__ import annotations

@@ -37,7 +37,7 @@ FuncT = TypeVar("FuncT", bound=Callable[..., Any])
 njit = cast(Callable[[FuncT], FuncT], numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy"))
 
 PAPER, SAFEGUARDED, FIXED, DAPI = 0, 1, 2, 3
-_U30, _U27, _U31, _U11, _U32 = (np.uint64(v) for v in (30, 27, 31, 11, 32))
+_U30, _U27, _U31, _U11 = (np.uint64(v) for v in (30, 27, 31, 11))
 _M1, _M2, _G = np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB), np.uint64(0x9E3779B97F4A7C15)
 _SCALE = 1.0 / 9007199254740992.0
 
@@ -64,6 +64,7 @@ def law_params(law: Law) -> tuple[int, F64]:
 
 @njit
 def _mix(z: np.uint64) -> np.uint64:
+    """draws._mix on one 64-bit integer, compiled (draws works on numpy arrays, which a kernel cannot call)."""
     z = z ^ (z >> _U30)
     z = z * _M1
     z = z ^ (z >> _U27)
