@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -30,10 +29,9 @@ import rerun.blueprint as rrb
 
 from voltswarm.metrics import Sample
 from voltswarm.plan import RunPlan
-from voltswarm.plant.events import IidgTrip, LineSwitch, LoadStep
 from voltswarm.sinks import RECORDING, TraceLayout
 from voltswarm.summary import Summary
-from voltswarm.topology import schedule as sch
+from voltswarm.timeline import timeline
 
 APP_ID = "voltswarm"
 TIMELINE = "sim_time"
@@ -48,54 +46,6 @@ PALETTE = np.array([(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40)
 def colours(n: int) -> np.ndarray:
     """(n, 3) RGB, agent i's colour."""
     return PALETTE[np.arange(n) % len(PALETTE)]
-
-
-@dataclass(frozen=True)
-class Event:
-    t_s: float
-    text: str
-    level: str = "INFO"
-
-
-def _link(ev: object) -> list[Event]:
-    """What a link event says, and when."""
-    if isinstance(ev, sch.PeriodicToggle):
-        out = [Event(ev.start_s, f"link {ev.link[0]}–{ev.link[1]} starts toggling every {ev.period_s:g} s")]
-        return out + ([Event(ev.stop_s, f"link {ev.link[0]}–{ev.link[1]} stops toggling")] if ev.stop_s else [])
-    if isinstance(ev, sch.LinkOutage):
-        out = [Event(ev.down_s, f"link {ev.link[0]}–{ev.link[1]} down", "WARN")]
-        return out + ([Event(ev.up_s, f"link {ev.link[0]}–{ev.link[1]} up")] if ev.up_s is not None else [])
-    if isinstance(ev, sch.AgentOutage):
-        out = [Event(ev.down_s, f"agent {ev.agent}: every link down ({ev.direction})", "WARN")]
-        return out + ([Event(ev.up_s, f"agent {ev.agent}: links up")] if ev.up_s is not None else [])
-    if isinstance(ev, sch.RandomLinkSwitching | sch.RandomGraphSwitching):
-        kind = "links switch at random" if isinstance(ev, sch.RandomLinkSwitching) else "random graph redraws"
-        lo, hi = ev.dwell_s
-        out = [Event(ev.start_s, f"{kind} start (dwell {lo:g}–{hi:g} s)")]
-        return out + ([Event(ev.stop_s, f"{kind} stop")] if ev.stop_s else [])
-    return []
-
-
-def timeline(plan: RunPlan) -> list[Event]:
-    """The scenario's events in time order (s of simulated time)."""
-    out: list[Event] = []
-    k_act = plan.agents[0].controller.k_activation if plan.agents else 0
-    out.append(Event(k_act * plan.dt, f"secondary control on ({plan.law.name})"))
-    for ev in plan.grid.events if plan.grid is not None else ():
-        if isinstance(ev, LoadStep):
-            what = "connected" if ev.on else "disconnected"
-            out.append(Event(ev.t, f"load {ev.s_mva:g} MVA (pf {ev.pf:g}) {what} at {ev.bus}", "WARN"))
-        elif isinstance(ev, LineSwitch):
-            out.append(Event(ev.t, f"line {ev.line} {'reclosed' if ev.in_service else 'tripped'}", "WARN"))
-        elif isinstance(ev, IidgTrip):
-            out.append(Event(ev.t, f"IIDG {ev.iidg} tripped", "WARN"))
-    for lev in plan.link_events:
-        out += _link(lev)
-    for f in plan.faults:
-        out.append(Event(f.k * plan.dt, f"fault: {f.action} {f.target}", "WARN"))
-        if f.k_back is not None:
-            out.append(Event(f.k_back * plan.dt, f"fault: {f.target} {'restarted' if f.action == 'kill' else 'resumed'}"))
-    return sorted(out, key=lambda e: e.t_s)
 
 
 def blueprint(grid: bool, v_ref_pu: float = 1.0) -> rrb.Blueprint:

@@ -64,6 +64,7 @@ def _bench(args: argparse.Namespace) -> int:
 TOOLS = {
     "demo": ("voltswarm.demo", "the main job: a live story on the swarm in real time, with the dashboard"),
     "view": ("voltswarm.viewcmd", "reopen a run's saved dashboard (RUN_DIR/recording.rrd)"),
+    "report": ("voltswarm.viz.report", "a run's figures (PNG, like the paper's) and a Markdown summary"),
     "margin": ("voltswarm.margin", "the largest link delay a scenario's controller still holds, by search"),
     "compare": ("voltswarm.compare", "run scenarios with each combination of controller variants, one table"),
     "loop": ("voltswarm.loop", "the leader's loop linearized: phase and delay margins of its PI, by identification"),

@@ -55,7 +55,7 @@ def build_parser(p: argparse.ArgumentParser) -> None:
 def story(path: Path) -> list[str]:
     """What the demo shows, line by line, from the scenario's own events."""
     from voltswarm.plan import load_plan
-    from voltswarm.viz.dashboard import timeline
+    from voltswarm.timeline import timeline
 
     lines = []
     for ev in timeline(load_plan(path)):

@@ -134,7 +134,8 @@ def output_reference() -> str:
     parts = [head + "\n".join(rows) + "\n", "## summary.json\n"]
     for cls, title in ((sm.Summary, "top level"), (sm.Metrics, "`metrics`"), (sm.AgentSummary, "`agents.<id>`"),
                        (sm.ExpectResult, "`expect[]`"), (sm.CommSummary, "`comm`"), (sm.TimingSummary, "`timing`"),
-                       (sm.LatencySummary, "`timing.latency_us.<topic>`"), (sm.FaultResult, "`faults[]`")):
+                       (sm.LatencySummary, "`timing.latency_us.<topic>`"), (sm.FaultResult, "`faults[]`"),
+                       (sm.EventRecord, "`events[]`")):
         lines = [f"### {title}", "", "| field | unit | meaning |", "|---|---|---|"]
         for f in dataclasses.fields(cls):
             lines.append(f"| `{f.name}` | {f.metadata.get('unit') or '–'} | {_cell(f.metadata.get('doc', ''))} |")

@@ -24,6 +24,7 @@ from voltswarm.summary import ExpectResult, Metrics, number
 
 F64 = NDArray[np.float64]
 TAIL_S = 0.2
+DI_BAND_PCT = 2.0  # double integrator: settled within 2 % of the step
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,11 @@ class MetricSpec:
     k_disturbance: int
     step: float = 0.0
     tail_steps: int = 200
+
+    @property
+    def settle_band_pct(self) -> float:
+        """The settling band, %: band_pct of V_ref on the grid; 2 % of the step on the double integrator."""
+        return self.band_pct if self.grid else DI_BAND_PCT
 
 
 @dataclass(frozen=True)
@@ -125,6 +131,8 @@ class MetricsAccumulator:
         self.rho_max: float | None = None
         self.settle = _Settle(n if not spec.grid else 1)
         self.excess = np.full(n, -np.inf)
+        self.side = 0.0  # grid: the sign of the pilot's first departure from the band after the disturbance
+        self.pilot_excess = 0.0  # pu, beyond V_ref on the other side since
         self.band_max = [-math.inf] * len(self.expect)
         self.windows: dict[int, list[F64]] = {j: [] for j, ex in enumerate(self.expect) if ex.kind == "spread" and ex.k_at}
         self.rejoins = {j: _Rejoin() for j, ex in enumerate(self.expect) if ex.kind == "rejoin"}
@@ -147,15 +155,20 @@ class MetricsAccumulator:
         after = s.k >= sp.k_disturbance
         if sp.grid and sp.v_ref_pu is not None:
             if after:
-                inside = abs(s.v_pilot_pu - sp.v_ref_pu) <= sp.band_pct / 100.0 * sp.v_ref_pu
+                d = s.v_pilot_pu - sp.v_ref_pu
+                inside = abs(d) <= sp.band_pct / 100.0 * sp.v_ref_pu
                 self.settle.add(s.t, np.array([inside]))
+                if self.side:
+                    self.pilot_excess = max(self.pilot_excess, -self.side * d)
+                elif not inside and math.isfinite(d):
+                    self.side = math.copysign(1.0, d)
             dev = abs(s.v_pilot_pu - sp.v_ref_pu) / sp.v_ref_pu * 100.0
             for j, ex in enumerate(self.expect):
                 if ex.kind == "band" and s.k >= ex.k_after:
                     self.band_max[j] = max(self.band_max[j], dev)
         elif not sp.grid and sp.step != 0 and after:
             err = s.share - s.dq_ref
-            self.settle.add(s.t, np.abs(err) <= 0.02 * abs(sp.step))
+            self.settle.add(s.t, np.abs(err) <= DI_BAND_PCT / 100.0 * abs(sp.step))
             self.excess = np.fmax(self.excess, np.sign(sp.step) * err)
 
     def _rejoin(self, r: _Rejoin, ex: Expectation, s: Sample) -> None:
@@ -183,7 +196,7 @@ class MetricsAccumulator:
         """The metrics, with `cons` the agents in the consensus and alive at the end."""
         sp = self.spec
         finite = self.finite and not diverged
-        empty = Metrics(sp.v_ref_pu, None, None, None, None, self.rho_max, None, None, not finite)
+        empty = Metrics(sp.v_ref_pu, None, None, None, None, self.rho_max, None, None, not finite, sp.settle_band_pct)
         if self.last is None:
             return empty
         spread = _spread(self._tail_mean("share")[cons]) if cons.sum() >= 1 and finite else None
@@ -194,6 +207,7 @@ class MetricsAccumulator:
             out["v_pilot_final_pu"] = float(self.last.v_pilot_pu)
             out["v_pilot_error_pct"] = float(abs(np.mean(vp) - sp.v_ref_pu) / sp.v_ref_pu * 100.0)
             out["settling_s"] = self.settle.time(np.array([True]), sp.disturbance_s)
+            out["overshoot_pct"] = self.pilot_excess / sp.v_ref_pu * 100.0
         elif not sp.grid and finite and sp.step != 0:
             sel = cons if cons.any() else np.ones_like(cons)
             out["settling_s"] = self.settle.time(sel, sp.disturbance_s)

@@ -18,6 +18,7 @@ from voltswarm.metrics import MetricsAccumulator, Sample
 from voltswarm.plan import RunPlan
 from voltswarm.summary import AgentSummary, CommSummary, Metrics, Summary
 from voltswarm.timebase import VAR_PER_MVAR
+from voltswarm.timeline import timeline
 from voltswarm.topology.graphs import Graph
 
 F64 = NDArray[np.float64]
@@ -44,13 +45,13 @@ class GridRefs:
 
 def head(plan: RunPlan, engine: str, clock: str) -> Summary:
     """The summary before the first step: what is planned, nothing measured yet."""
-    empty = Metrics(plan.metrics.v_ref_pu, None, None, None, None, None, None, None, False)
+    empty = Metrics(plan.metrics.v_ref_pu, None, None, None, None, None, None, None, False,
+                    plan.metrics.settle_band_pct)
     return Summary(scenario=plan.scenario, source=plan.source, engine=engine, clock=clock, seed=plan.seed,
                    law=plan.law.name, sim_s=0.0, planned_s=plan.planned_s, wall_s=0.0, startup_s=0.0, completed=False,
                    stop="running",
                    error=None, metrics=empty, agents={}, expect=(), comm=CommSummary(0, 0, 0, 0, {}), timing=None,
-                   warnings=plan.warnings)
-
+                   warnings=plan.warnings, events=tuple(timeline(plan)))
 
 def sample(plan: RunPlan, k: int, x: F64, rho: F64, vn: F64, x1_ref: F64, up: NDArray[np.bool_],
            grid: GridRefs | None = None, q_var: F64 | None = None, v_pilot_pu: float = float("nan")) -> Sample:
@@ -81,8 +82,9 @@ def in_consensus(plan: RunPlan, up: NDArray[np.bool_]) -> NDArray[np.bool_]:
 
 def finish(plan: RunPlan, start: Summary, acc: MetricsAccumulator, last: Sample | None, stop: str, error: str | None,
            k_done: int, wall_s: float, final: tuple[F64, F64] | None, in_cons: NDArray[np.bool_],
-           alive: NDArray[np.bool_], comm: CommSummary) -> Summary:
-    """The summary of a run that reached step k_done; `final` = (x (N, 2), ρ (N,)) at the end, if known."""
+           alive: NDArray[np.bool_], comm: CommSummary, grid: GridRefs | None = None) -> Summary:
+    """The summary of a run that reached step k_done; `final` = (x (N, 2), ρ (N,)) at the end, if known; `grid`
+    gives each IIDG's Q(0)."""
     completed = stop in ("end", "diverged")
     metrics = acc.metrics(in_cons & alive, stop == "diverged")
     agents = {}
@@ -90,6 +92,7 @@ def finish(plan: RunPlan, start: Summary, acc: MetricsAccumulator, last: Sample 
         x, rho = final
         agents = {a: AgentSummary(float(rho[i]), float(x[i, 0]),
                                   float(last.dq_mvar[i]) if plan.grid is not None else None, bool(alive[i]),
-                                  bool(in_cons[i])) for i, a in enumerate(plan.ids)}
+                                  bool(in_cons[i]), float(grid.q0[i]) / VAR_PER_MVAR if grid is not None else None)
+                  for i, a in enumerate(plan.ids)}
     return replace(start, sim_s=k_done * plan.dt, wall_s=wall_s, completed=completed, stop=stop, error=error,
                    metrics=metrics, agents=agents, expect=acc.judge(metrics, in_cons, alive, completed), comm=comm)

@@ -42,10 +42,13 @@ class Metrics:
         "consensus at the end (grid: the measured ΔQ/α)", "%")
     rho_max: float | None = doc("largest adaptive gain ρ of any agent at any sample (inf if one was not finite)")
     overshoot_pct: float | None = doc(
-        "double integrator: largest excursion of an agent's x1 beyond the reference after its last change, in % "
-        "of the step", "%")
+        "grid: after the last disturbance, the largest excursion of v_pilot beyond V_ref on the side opposite to "
+        "its first departure from the band, in % of V_ref (0 if it never left the band); double integrator: the "
+        "largest excursion of an agent's x1 beyond the reference after its last change, in % of the step", "%")
     final_error_pct: float | None = doc("double integrator: largest |x1 − x_ref| at the last sample, % of the step", "%")
     diverged: bool = doc("whether a state diverged or stopped being finite")
+    band_pct: float | None = doc("the settling band: ± this around V_ref (grid, % of V_ref) or around the "
+                                 "reference (double integrator, % of the step)", "%", default=None)
 
     @staticmethod
     def unit(name: str) -> str:
@@ -62,6 +65,8 @@ class AgentSummary:
     dq_final_mvar: float | None = doc("its IIDG's ΔQ = Q − Q(0) at the last sample (grid)", "Mvar")
     alive: bool = doc("its IIDG is in service (grid) / the agent runs")
     in_consensus: bool = doc("connected to a leader through links up in both directions at the end")
+    q0_mvar: float | None = doc("its IIDG's reactive power Q(0) at the start, the dispatch ΔQ counts from (grid)",
+                                "Mvar", default=None)
 
 
 @dataclass(frozen=True)
@@ -76,6 +81,16 @@ class ExpectResult:
     limit: Any = doc("the bound it was held to: a number (≤), [min, max] (null = open), or a statement", "unit")
     unit: str = doc("the unit of value and limit")
     text: str = doc("the same, as a sentence")
+
+
+@dataclass(frozen=True)
+class EventRecord:
+    """One planned event of the scenario, in time order."""
+
+    t_s: float = doc("when, simulated time", "s")
+    text: str = doc("what happens: controller activation, a grid event, a link event or a process fault")
+    level: str = doc("INFO, or WARN for a disturbance or a failure (a load step, a link or agent down, a fault)",
+                     default="INFO")
 
 
 @dataclass(frozen=True)
@@ -174,6 +189,7 @@ class Summary:
     warnings: tuple[str, ...] = doc("problems of the configuration that did not stop the run (e.g. ρ(0) above the cap)")
     faults: tuple[FaultResult, ...] = doc("swarm: each scripted process fault, as it was done (below); empty without "
                                           "faults", default=())
+    events: tuple[EventRecord, ...] = doc("the scenario's planned events in time order (below)", default=())
 
     @property
     def passed(self) -> bool:

@@ -2,6 +2,8 @@
 
 Ctrl-C and SIGTERM are the parent's to handle: the workers ignore SIGINT and die with their parent, SIGTERM
 in the parent is raised as KeyboardInterrupt while the call lasts, and the pool is terminated whatever ends it.
+The workers come from a fork server, never by forking the caller: a caller with threads (Zenoh's, a test
+runner's) can hold a lock at the fork that the child would then wait on forever.
 """
 
 from __future__ import annotations
@@ -28,7 +30,8 @@ def _interrupt(_sig: int, _frame: object) -> None:
 
 def starmap(func: Callable[..., T], jobs: Sequence[tuple[Any, ...]]) -> list[T]:
     """func(*job) for every job, in parallel, results in the jobs' order; an error in a job is raised here."""
-    pool = multiprocessing.Pool(max(1, min(len(jobs), os.cpu_count() or 1)), initializer=_init)
+    ctx = multiprocessing.get_context("forkserver")
+    pool = ctx.Pool(max(1, min(len(jobs), os.cpu_count() or 1)), initializer=_init)
     before = signal.signal(signal.SIGTERM, _interrupt)
     try:
         return pool.starmap(func, jobs)

@@ -47,6 +47,18 @@ def test_grid_metrics_by_hand():
     assert m.rho_max == 1.0 and not m.diverged
 
 
+def test_grid_overshoot_is_the_excursion_past_v_ref_after_the_first_departure_from_the_band():
+    t = _t(3.0)
+    vp = np.where(t < 0.5, 1.0, 0.97)  # the load step takes the pilot below the band
+    vp = np.where(t >= 1.0, 1.0 + 0.006 * np.exp(-(t - 1.0)), vp)  # the control takes it 0.6 % past V_ref
+    ones = np.ones((t.size, 2))
+    m = _metrics(_feed(t, vp, ones))
+    assert m.overshoot_pct == pytest.approx(0.6, rel=1e-9) and m.band_pct == 0.5
+    assert _metrics(_feed(t, 2.0 - vp, ones)).overshoot_pct == pytest.approx(0.6, rel=1e-9)  # a rise, then a dip
+    assert _metrics(_feed(t, np.where(t < 1, 0.97, 0.999), ones)).overshoot_pct == 0.0  # back without crossing
+    assert _metrics(_feed(t, np.full_like(t, 1.004), ones)).overshoot_pct == 0.0  # never left the band
+
+
 def test_never_settles_is_none():
     t = _t(2.0)
     m = _metrics(_feed(t, np.full_like(t, 0.98), np.ones((t.size, 2))))

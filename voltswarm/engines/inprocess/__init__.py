@@ -245,4 +245,4 @@ def _finish(plan: RunPlan, start: Summary, sim: Simulation | None, acc: MetricsA
     c = sim.agents.counters()
     in_cons = outcome.in_consensus(plan, plan.schedule.up_at(sim.k))
     return outcome.finish(plan, start, acc, last, stop, error, sim.k, wall_s, (x, rho), in_cons, sim.alive(),
-                          CommSummary(c.sent, c.delivered, c.dropped, c.rejected, {}))
+                          CommSummary(c.sent, c.delivered, c.dropped, c.rejected, {}), sim.refs)

@@ -386,7 +386,7 @@ class Recorder:
             final = (np.array([[t.x1, t.x2] for t in tel]), np.array([t.rho for t in tel]))
         in_cons = outcome.in_consensus(plan, self.cursor.advance(max(k_done, self.cursor.step)))
         out = outcome.finish(plan, start, self.acc, self.last, stop, error, k_done, wall_s, final, in_cons,
-                             self.alive(), self.comm())
+                             self.alive(), self.comm(), self.refs)
         return replace(out, timing=self.timing())
 
 
