@@ -177,7 +177,7 @@ def _pilot(plt: Any, tr: Trace, s: dict[str, Any], out: Path, events: list[dict[
         _per_agent(ax, tr.t, vt, tr.ids, "IIDG {} terminal", width=0.7)
     ax.plot(tr.t, tr.columns["v_pilot_pu"], color="k", linewidth=1.4, label="pilot bus")
     if v_ref is not None:  # the load step's first instants can lie far out: keep the regulation in view
-        ax.set_ylim(0.95 * v_ref, 1.03 * v_ref)
+        ax.set_ylim(0.95 * v_ref, 1.05 * v_ref)
     path = out / "pilot.png"
     _finish(fig, ax, path, f"{s['scenario']}: pilot-bus voltage", "voltage (pu)", events, t_end)
     plt.close(fig)

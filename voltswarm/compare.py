@@ -1,7 +1,7 @@
 """Compare controllers across scenarios: every scenario under every variant and seed, one table and two figures.
 
     voltswarm compare SCENARIO... [--laws paper,safeguarded,fixed,dapi,droop] [--vary KEY=V1,V2 ...]
-                      [--seeds N] [--set KEY=VALUE ...] [--out DIR] [--markdown] [--json]
+                      [--seeds N] [--set KEY=VALUE ...] [--out DIR] [--wide] [--markdown] [--json]
 
 A variant is one combination of the --laws and --vary values (their cartesian product, as in `voltswarm
 margin`); without either, each scenario as it is. Every scenario runs under every variant on the in-process
@@ -13,7 +13,8 @@ seed) and DIR/compare-traces.png (the pilot voltage, or the agents' mean x1 on t
 seed 0 under each variant). The table gives, per scenario and variant: the expectations' verdict (with
 seeds, in how many runs they all held), settling, the error at the end (grid: the pilot's; double
 integrator: the largest agent's), the sharing spread, the overshoot and the largest ρ, each as the mean ±
-the standard deviation over the seeds (the metrics' definitions: docs/output-reference.md). Exit 0 when
+the standard deviation over the seeds (the metrics' definitions: docs/output-reference.md); --wide prints
+it as one row per scenario and a column per variant. Exit 0 when
 every run completed (whatever its verdict), 2 on bad input, 3 when a run could not complete.
 """
 
@@ -30,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from voltswarm import workers
-from voltswarm.errors import RunError, ScenarioError
+from voltswarm.errors import InputError, RunError, ScenarioError
 from voltswarm.margin import combinations
 from voltswarm.scenario import LAWS
 
@@ -107,8 +108,10 @@ class Stat:
         xs = np.array([v for v in values if v is not None], dtype=np.float64)
         if xs.size == 0:
             return Stat(0, len(values), None, None, None, None)
+        if xs.min() == xs.max():  # equal runs (a deterministic scenario): exactly that value, no rounding
+            return Stat(int(xs.size), len(values), float(xs[0]), 0.0, float(xs[0]), float(xs[0]))
         with np.errstate(invalid="ignore", over="ignore"):
-            sd = float(np.std(xs, ddof=1)) if xs.size > 1 else 0.0
+            sd = float(np.std(xs, ddof=1))
         return Stat(int(xs.size), len(values), float(np.mean(xs)), sd, float(xs.min()), float(xs.max()))
 
     def text(self, never: str = "") -> str:
@@ -178,9 +181,34 @@ def markdown(rows: list[Row], command: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def text_table(rows: list[Row]) -> str:
+def wide(rows: list[Row]) -> tuple[list[str], list[list[str]]]:
+    """One row per scenario, one column per variant; a cell is the settling time when every run of it passed,
+    else its verdict."""
+    variants = list(dict.fromkeys(r.variant for r in rows))
+    by = {(r.scenario, r.variant): r for r in rows}
+    out = []
+    for sc in dict.fromkeys(r.scenario for r in rows):
+        cells = [sc]
+        for v in variants:
+            r = by.get((sc, v))
+            ok = r is not None and all(x.passed for x in r.runs)
+            cells.append("–" if r is None else f"{r.stats['settling_s'].text('never')} s" if ok else r.verdict())
+        out.append(cells)
+    return ["scenario", *map(variant_label, variants)], out
+
+
+def markdown_wide(rows: list[Row]) -> str:
+    head, body = wide(rows)
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    return "\n".join(lines + ["| " + " | ".join(c.replace("|", "\\|") for c in r) + " |" for r in body]) + "\n"
+
+
+def text_table(rows: list[Row], by_variant: bool = False) -> str:
     head = ["scenario", "variant", "verdict", *(h for _, h in COLUMNS)]
     table = [head, *([c.replace("**", "") for c in r.cells()] for r in rows)]
+    if by_variant:
+        head, body = wide(rows)
+        table = [head, *([c.replace("**", "") for c in r] for r in body)]
     widths = [max(len(r[j]) for r in table) for j in range(len(head))]
     return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in table) + "\n"
 
@@ -212,7 +240,7 @@ def metrics_figure(rows: list[Row], path: Path) -> None:
             hi = np.array([s.max - s.mean if s and s.mean is not None and s.max is not None else 0 for s in st])
             at = x + (j - (len(variants) - 1) / 2) * width
             ax.bar(at, np.nan_to_num(mean, posinf=0), width,
-                   yerr=np.vstack([lo, hi]) if any(s and s.runs > 1 for s in st) else None, capsize=2,
+                   yerr=np.maximum(np.vstack([lo, hi]), 0.0) if any(s and s.runs > 1 for s in st) else None, capsize=2,
                    color=cmap(j % 10), label=variant_label(v) if ax is axes[0, 0] else None)
             for xi, stat in zip(at, st, strict=True):
                 if m == "settling_s" and stat is not None and stat.n < stat.runs:
@@ -269,7 +297,7 @@ def traces_figure(rows: list[Row], path: Path) -> None:
                 ax.plot(tr.t, tr.columns["dq_ref"], color="k", linestyle="--", linewidth=0.8, label="reference")
         if grid and v_ref is not None:
             ax.axhline(v_ref, color="k", linestyle="--", linewidth=0.8)
-            ax.set_ylim(0.95 * v_ref, 1.03 * v_ref)
+            ax.set_ylim(0.95 * v_ref, 1.05 * v_ref)
         ax.set_title(sc, fontsize=9)
         ax.set_ylabel("pilot voltage (pu)" if grid else "mean x1 (pu)", fontsize=8)
         ax.set_xlabel("time (s)", fontsize=8)
@@ -296,6 +324,8 @@ def build_parser(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="override a scenario key in every run (repeatable)")
     p.add_argument("--out", type=Path, default=Path("runs") / "compare", metavar="DIR",
                    help="where the runs, compare.md, compare.json and the figures go (default runs/compare)")
+    p.add_argument("--wide", action="store_true", help="print one row per scenario and one column per variant (a "
+                   "cell: the settling time when every run passed, else the verdict)")
     p.add_argument("--markdown", action="store_true", help="print the table in Markdown")
     p.add_argument("--json", action="store_true", help="print compare.json")
     return p
@@ -307,15 +337,15 @@ def _variants(args: argparse.Namespace) -> list[tuple[str, ...]]:
         laws = [x.strip() for x in args.laws.split(",") if x.strip()]
         bad = [x for x in laws if x not in LAWS]
         if not laws or bad:
-            raise ScenarioError("--laws", f"{', '.join(bad) or repr(args.laws)}: not a law; give some of "
+            raise InputError("--laws", f"{', '.join(bad) or repr(args.laws)}: not a law; give some of "
                                 f"{', '.join(LAWS)}, separated by commas")
         if any(v.partition("=")[0].strip() == "controller.law" for v in vary):
-            raise ScenarioError("--laws", "--vary controller.law=... says the same: give the laws once")
+            raise InputError("--laws", "--vary controller.law=... says the same: give the laws once")
         vary.insert(0, "controller.law=" + ",".join(laws))
     if args.seeds is not None and not 1 <= args.seeds <= 1000:
-        raise ScenarioError("--seeds", f"{args.seeds}: give a number of seeds from 1 to 1000")
+        raise InputError("--seeds", f"{args.seeds}: give a number of seeds from 1 to 1000")
     if any(o.partition("=")[0].strip() == "scenario.seed" for o in args.overrides) and args.seeds is not None:
-        raise ScenarioError("--seeds", "--set scenario.seed=... and --seeds both choose the seed: give one of them")
+        raise InputError("--seeds", "--set scenario.seed=... and --seeds both choose the seed: give one of them")
     return combinations(vary)
 
 
@@ -340,12 +370,12 @@ def main(args: argparse.Namespace) -> int:
     try:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise ScenarioError("--out", f"{args.out}: cannot create it ({exc.strerror}); choose another directory") \
+        raise InputError("--out", f"{args.out}: cannot create it ({exc.strerror}); choose another directory") \
             from None
     runs: list[Run] = workers.starmap(run_one, jobs)
     rows = rows_of(runs)
     command = "voltswarm compare " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["compare"] else "voltswarm compare"
-    (args.out / "compare.md").write_text(markdown(rows, command), encoding="utf-8")
+    (args.out / "compare.md").write_text(markdown(rows, command) + "\n" + markdown_wide(rows), encoding="utf-8")
     doc = {"command": command, "columns": dict(COLUMNS),
            "rows": [{"scenario": r.scenario, "variant": list(r.variant), "verdict": r.verdict().replace("**", ""),
                      "stats": {m: asdict(s) for m, s in r.stats.items()}, "runs": [asdict(x) for x in r.runs]}
@@ -356,7 +386,10 @@ def main(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(doc, indent=2))
     else:
-        print(markdown(rows, command) if args.markdown else text_table(rows), end="")
+        if args.markdown:
+            print(markdown_wide(rows) if args.wide else markdown(rows, command), end="")
+        else:
+            print(text_table(rows, args.wide), end="")
         sys.stdout.flush()
         print(f"wrote {args.out / 'compare.md'}, compare.json, compare.png and compare-traces.png, and each run in "
               f"{args.out}/<scenario>/<variant>/", file=sys.stderr)

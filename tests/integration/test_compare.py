@@ -40,6 +40,7 @@ def test_the_table_and_figures_hold_the_runs_numbers(tmp_path: Path):
         ("paper-s3", ["controller.law=safeguarded"]), ("paper-s3", ["controller.law=paper"]),
         ("di-ring", ["controller.law=safeguarded"]), ("di-ring", ["controller.law=paper"])]
     md = (out / "compare.md").read_text()
+    assert "| scenario | safeguarded | paper |" in md  # and the wide form
     spreads = []
     for row in doc["rows"]:
         sums = [json.loads((Path(run["out"]) / "summary.json").read_text()) for run in row["runs"]]
