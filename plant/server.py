@@ -6,13 +6,15 @@ A thin shell around `plant.simulator.Plant`. Once the coordinator says go, step 
 agent's local measurement of step k (its IIDG's filtered Q, terminal voltage and held V_n, and the
 pilot voltage, in one message to every agent; without a plant, a `Tick`), take every agent's set point
 of step k, hold them for one control period (zero-order hold) and integrate, and report the plant to
-the recorder at the trace period. Grid events are part of the plant model and happen at their times.
+the recorder at the trace period (each IIDG's filtered Q, terminal voltage and state, the pilot
+voltage). Grid events are part of the plant model and happen at their times.
 
 The clock (`voltswarm.clock`) decides when a step begins and how long set points are awaited: in
 lockstep, step k begins when every set point of step k − 1 is in; in real time, at t0 + k·dt, and the
 set points are taken until the step's deadline. An agent whose set point is not in by then misses the
 deadline (counted per agent): its IIDG keeps the V_n it had; a set point that comes later is late
-(counted, not used).
+(counted, not used). Every telemetry batch also carries the misses and the set-point latencies (median,
+largest) of the steps since the previous one, for the dashboard.
 The run ends after the last step, when an agent reports a diverged state (after that step), or at the
 next step after the coordinator's `Halt`: then every agent and the recorder get `Stop`.
 
@@ -88,7 +90,11 @@ class Server:
         self.halt: str | None = None
         self.k = 0
         self.vn: dict[str, float] = {}
-        self.rows: list[tuple[int, list[float], float, list[bool]]] = []  # trace rows not sent yet
+        self.rows: list[tuple[int, list[float], list[float], float, list[bool]]] = []  # trace rows not sent yet
+        self.batch_rows = 0  # trace steps since the previous telemetry batch
+        self.batch_from = 0  # the first step of the next telemetry batch's timing figures
+        self.batch_misses = 0  # deadline misses since then
+        self.batch_latency: list[int] = []  # latencies of the set points timed since then (ns)
         self.flagged = False
         self.latency = Histogram()  # of the set points
         self.meter = shell.Meter()
@@ -201,7 +207,9 @@ class Server:
             self.vn[agent] = sp.vn_v
             self.flagged = self.flagged or sp.diverged
             if sp.t_ns:
-                self.latency.add(time.time_ns() - sp.t_ns)
+                ns = time.time_ns() - sp.t_ns
+                self.latency.add(ns)
+                self.batch_latency.append(ns)
 
     def _publish_meas(self, k: int, m: Measurements | None) -> None:
         if m is None or self.plant is None:
@@ -215,26 +223,35 @@ class Server:
         self.last_meas = data
 
     def _telemetry(self, k: int, m: Measurements | None, final: bool) -> None:
-        """Add trace row k (none without a plant) and send the rows when a batch is full or at the end."""
+        """Add trace row k (none without a plant) and send the rows when a batch is full or at the end (without a
+        plant, the timing figures alone, as often)."""
         if m is not None:
-            self.rows.append((k, m.q_var.tolist(), m.v_pilot_pu, m.alive.tolist()))
-        if final or len(self.rows) >= self.cfg.trace_batch:
+            self.rows.append((k, m.q_var.tolist(), m.v_term.tolist(), m.v_pilot_pu, m.alive.tolist()))
+        self.batch_rows += 1
+        if final or self.batch_rows >= self.cfg.trace_batch:
             self._flush(final)
 
     def _flush(self, final: bool) -> None:
+        """Send the rows not sent yet, with the timing of the steps done since the previous batch: the deadline
+        misses, and the median and largest set-point latency (clamped to the wire's [0, 10 s])."""
         rows, self.rows = self.rows, []
-        if rows or final:
+        if rows or final or self.k > self.batch_from:
+            lat = sorted(self.batch_latency)
+            n = len(lat)
+            med = (lat[n // 2] if n % 2 else (lat[n // 2 - 1] + lat[n // 2]) / 2) if n else 0
+            figures = [min(max(0.0, v * 1e-3), wire.LATENCY_MAX_US) for v in (med, lat[-1])] if n else []
             self.tel.put(wire.encode(wire.PlantTelemetry(
-                [r[0] for r in rows], [q for r in rows for q in r[1]], [r[2] for r in rows],
-                [a for r in rows for a in r[3]], final, dict(self.rejected) if final else {})))
+                [r[0] for r in rows], [q for r in rows for q in r[1]], [v for r in rows for v in r[2]],
+                [r[3] for r in rows], [a for r in rows for a in r[4]], self.batch_from, self.k, self.batch_misses,
+                figures, final, dict(self.rejected) if final else {})))
+            self.batch_from, self.batch_misses, self.batch_latency, self.batch_rows = self.k, 0, [], 0
 
     def run(self) -> int:
         try:
             while not self.go and self.halt is None:
                 self._take()
             m = self.plant.measure() if self.plant is not None else None
-            if m is not None:
-                self._telemetry(0, m, final=False)
+            self._telemetry(0, m, final=False)
             self._loop(m)
             shell.linger(self.box)
         except _Quit as why:
@@ -277,6 +294,7 @@ class Server:
                 self.absent_steps[a] += 1
             else:
                 self.misses[a] += 1
+                self.batch_misses += 1
 
     def _loop(self, m: Measurements | None) -> str:
         self.meter.start()
@@ -348,7 +366,7 @@ class Server:
                 self.pacer.wait_start(k)
             self._faults_at(k)
             self._publish_meas(k, m)  # the agents wait for this: everything else comes after it
-            if m is not None and k % cfg.trace_every == 0 and k > 0:
+            if k % cfg.trace_every == 0 and k > 0:
                 self._telemetry(k, m, final=False)
             if k % cfg.clock_every == 0:
                 self.clock.put(wire.encode(wire.Clock(k)))

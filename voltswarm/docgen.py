@@ -125,7 +125,7 @@ def output_reference() -> str:
         "third, `recording.rrd`, holds the dashboard's Rerun recording of the run (docs/dashboard.md); a run without\n"
         "one removes a recording an earlier run left in the directory.\n\n"
         "## trace.csv\n\n"
-        "One row per sample, header first. Per agent i (in the scenario's order) five columns, then one per\n"
+        "One row per sample, header first. Per agent i (in the scenario's order) six columns, then one per\n"
         "undirected link of the communication graph. Numbers have 12 significant digits; an empty cell is a\n"
         "quantity the plant does not have (the double integrator has no voltages).\n\n"
         "| column | unit | meaning |\n|---|---|---|\n"

@@ -67,7 +67,8 @@ class MetricSpec:
 @dataclass(frozen=True)
 class Sample:
     """One trace sample at step k (t = k·dt s). Per-agent arrays (N,); share is what the metrics call x1:
-    the measured ΔQ/α on the grid, the state x1 on the double integrator."""
+    the measured ΔQ/α on the grid, the state x1 on the double integrator. vt_pu: each agent's IIDG terminal
+    voltage over its nominal voltage (grid; NaN on the double integrator)."""
 
     k: int
     t: float
@@ -78,6 +79,7 @@ class Sample:
     rho: F64
     dq_mvar: F64
     vn_pu: F64
+    vt_pu: F64
     share: F64
     links_up: NDArray[np.bool_]
 

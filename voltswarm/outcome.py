@@ -1,7 +1,7 @@
 """A run's trace samples and summary from what an engine observed: one way for every engine.
 
 An engine knows, at a trace step k, every agent's state (x, ρ), the V_n it commands and the x1_ref it
-used, the plant's filtered Q and pilot voltage (grid), and the link states; at the end, the step it
+used, the plant's filtered Q, terminal voltages and pilot voltage (grid), and the link states; at the end, the step it
 reached, why it stopped and the link layers' counters. `sample` and `finish` turn these into the
 `Sample`s the sinks get and the `Summary`, with the same arithmetic whichever engine calls them, so
 the in-process engine and the swarm write the same bytes.
@@ -53,21 +53,24 @@ def head(plan: RunPlan, engine: str, clock: str) -> Summary:
 
 
 def sample(plan: RunPlan, k: int, x: F64, rho: F64, vn: F64, x1_ref: F64, up: NDArray[np.bool_],
-           grid: GridRefs | None = None, q_var: F64 | None = None, v_pilot_pu: float = float("nan")) -> Sample:
+           grid: GridRefs | None = None, q_var: F64 | None = None, v_pilot_pu: float = float("nan"),
+           v_term_v: F64 | None = None) -> Sample:
     """Trace row k: agent arrays (N, 2) and (N,), the directed link states `up` (2E,) shown for the row,
-    and on the grid the IIDGs' filtered Q (var, every IIDG of the case) and the pilot voltage (pu)."""
+    and on the grid the IIDGs' filtered Q (var) and terminal voltages (V), every IIDG of the case, and the
+    pilot voltage (pu)."""
     n, e = x.shape[0], plan.links.n_edges
     lead = plan.leaders[0] if plan.leaders else None
     dq_ref = float(x1_ref[lead]) if lead is not None else 0.0
     links_up = up[:e] & up[e:]
     if grid is None:
         nan = np.full(n, np.nan)
-        return Sample(k, k * plan.dt, np.nan, dq_ref, x[:, 0].copy(), x[:, 1].copy(), rho.copy(), nan, nan,
+        return Sample(k, k * plan.dt, np.nan, dq_ref, x[:, 0].copy(), x[:, 1].copy(), rho.copy(), nan, nan, nan,
                       x[:, 0].copy(), links_up)
-    assert q_var is not None
+    assert q_var is not None and v_term_v is not None
     dq = np.asarray(q_var, dtype=np.float64)[grid.cols] - grid.q0
+    vt = np.asarray(v_term_v, dtype=np.float64)[grid.cols] / grid.vn_nom
     return Sample(k, k * plan.dt, v_pilot_pu, dq_ref, x[:, 0].copy(), x[:, 1].copy(), rho.copy(), dq / VAR_PER_MVAR,
-                  vn / grid.vn_nom, dq / grid.alpha, links_up)
+                  vn / grid.vn_nom, vt, dq / grid.alpha, links_up)
 
 
 def in_consensus(plan: RunPlan, up: NDArray[np.bool_]) -> NDArray[np.bool_]:

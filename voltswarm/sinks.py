@@ -1,7 +1,8 @@
 """Where a run's samples go: the `Sink` protocol, and the recorder that writes trace.csv and summary.json.
 
 An engine calls `on_start` once (the trace's layout and the summary as it stands before the first
-step), `on_sample` for every trace sample, and `on_end` once with the final summary, also when the run
+step), `on_sample` for every trace sample, the swarm `on_timing` for every batch of the plant server's
+deadline and latency figures, and `on_end` once with the final summary, also when the run
 is interrupted or fails. The recorder streams: trace.csv grows as the run goes and is flushed at least
 every second of simulated time, with summary.json rewritten then too (atomically, `stop = "running"`),
 so memory does not grow with the duration and a run that is killed outright still leaves a readable
@@ -34,6 +35,8 @@ TRACE_COLUMNS = (
     ("rho_<i>", "", "agent i's adaptive gain ρ (fixed law: its k; dapi and droop: 0)"),
     ("dq_<i>_mvar", "Mvar", "agent i's IIDG: measured ΔQ = Q − Q(0), Q(0) the dispatch at the start (grid)"),
     ("vn_<i>_pu", "pu", "agent i's voltage set point V_n over the IIDG's nominal voltage (grid)"),
+    ("vt_<i>_pu", "pu", "agent i's IIDG terminal voltage magnitude over its nominal voltage, as the plant measured it "
+     "at the sample (grid)"),
     ("link_<i>_<j>", "", "1 if the link between agents i and j is up in both directions at the sample, else 0"),
 )
 RECORDING = "recording.rrd"  # the dashboard's Rerun recording of a run, next to summary.json (voltswarm.viz)
@@ -51,15 +54,37 @@ class TraceLayout:
     def header(self) -> list[str]:
         cols = ["t", "v_pilot_pu", "dq_ref"]
         for a in self.ids:
-            cols += [f"x1_{a}", f"x2_{a}", f"rho_{a}", f"dq_{a}_mvar", f"vn_{a}_pu"]
+            cols += [f"x1_{a}", f"x2_{a}", f"rho_{a}", f"dq_{a}_mvar", f"vn_{a}_pu", f"vt_{a}_pu"]
         return cols + [f"link_{a}_{b}" for a, b in self.links]
 
 
+@dataclass(frozen=True)
+class TimingBatch:
+    """What the swarm's plant server measured of the control steps k_from ≤ k < k_to (real time: about 0.1 s
+    of them, one telemetry batch): the agent-steps whose set point missed its deadline (`slots` = steps ×
+    agents), and the median and largest latency agent → plant of the set points timed in them (µs; None when
+    none was). Only the swarm has it; the in-process engine never calls `on_timing`."""
+
+    k_from: int
+    k_to: int
+    t_s: float  # k_to · dt: when these steps were over, simulated time
+    slots: int
+    misses: int
+    sp_median_us: float | None
+    sp_max_us: float | None
+
+    @property
+    def miss_pct(self) -> float:
+        return 100.0 * self.misses / self.slots if self.slots else 0.0
+
+
 class Sink(Protocol):
-    """Receives a run as it happens (see the module docstring)."""
+    """Receives a run as it happens (see the module docstring); `on_timing` a swarm's timing per telemetry batch,
+    in step order, between on_start and on_end."""
 
     def on_start(self, layout: TraceLayout, head: Summary) -> None: ...
     def on_sample(self, sample: Sample) -> None: ...
+    def on_timing(self, batch: TimingBatch) -> None: ...
     def on_end(self, summary: Summary) -> None: ...
 
 
@@ -92,10 +117,10 @@ class RunRecorder:
 
     def on_sample(self, s: Sample) -> None:
         n = s.x1.size
-        block = np.empty(3 + 5 * n)
+        block = np.empty(3 + 6 * n)
         block[:3] = (s.t, s.v_pilot_pu, s.dq_ref)
-        for c, arr in enumerate((s.x1, s.x2, s.rho, s.dq_mvar, s.vn_pu)):
-            block[3 + c::5] = arr
+        for c, arr in enumerate((s.x1, s.x2, s.rho, s.dq_mvar, s.vn_pu, s.vt_pu)):
+            block[3 + c::6] = arr
         if self._row_fmt is None or self._row_fmt[0] != block.size:
             self._row_fmt = (block.size, ",".join(["%.12g"] * block.size))
         # one C-level format for the row, %.12g per value, NaN as an empty field (no number's text contains "nan")
@@ -109,6 +134,9 @@ class RunRecorder:
         self._t = s.t
         if s.t - self._flushed_t >= FLUSH_EVERY_S:
             self._flush()
+
+    def on_timing(self, batch: TimingBatch) -> None:
+        """summary.json has the run's timing at the end (the components' own totals); trace.csv has none."""
 
     def _flush(self) -> None:
         assert self._fh is not None and self._head is not None

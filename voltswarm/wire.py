@@ -20,7 +20,8 @@ names the sender where there is one, and the message must agree. Who publishes w
     to/agent-<i>/state/<j>        agent j → agent i     State x(k) at the communication period
     to/agent-<i>/links            topology → agent      LinkPlan (once), LinkChanges (windows of link states)
     to/recorder/agent/<agent>     agent → recorder      AgentTelemetry at the trace period and at the end, AgentReport
-    to/recorder/plant             plant → recorder      PlantTelemetry at the trace period and at the end
+    to/recorder/plant             plant → recorder      PlantTelemetry at the trace period and at the end, with the
+                                                        deadline misses and set-point latencies of its steps
     to/recorder/topology          topology → recorder   TopologyReport at the end
     to/recorder/process/<name>    every component       ProcessReport at the end (CPU, latencies, deadline misses)
     to/recorder/end, to/topology/end   plant            Stop
@@ -39,7 +40,7 @@ from typing import Any, NamedTuple, TypeVar
 
 import msgpack
 
-VERSION = 3
+VERSION = 4
 
 # rejection reasons (stable strings: they are the keys of summary.json comm.rejected_by)
 MALFORMED = "malformed"
@@ -88,6 +89,7 @@ Q_VAR = real(-1e12, 1e12)  # var
 VOLT = real(0.0, 1e7)  # V, line to line RMS
 PU = real(0.0, 10.0)  # pu
 STATE = real(-1e12, 1e12)  # x1 (pu), x2 (pu/s); an agent whose |x| passes 1e6 has diverged and stops the run
+LATENCY_MAX_US = 1e7  # 10 s, the last bin of voltswarm.latency: a larger latency figure is out of range
 LOOSE = real(-math.inf, math.inf, finite=False)  # a diverged agent's last report may hold inf or nan
 LOOSES = reals(-math.inf, math.inf, finite=False)
 
@@ -172,14 +174,23 @@ class AgentReport(NamedTuple):
 
 class PlantTelemetry(NamedTuple):
     """The plant at the start of the steps ks (a batch of trace rows, like `AgentTelemetry`): every IIDG's
-    filtered Q (var) and in-service flag, row after row (len(ks) × IIDGs entries), and the pilot voltage
-    (pu) of each row; empty lists without a grid. final: the last row is its last report, and rejected
-    holds its rejections {reason: count}."""
+    filtered Q (var), terminal voltage magnitude (V, line to line RMS) and in-service flag, row after row
+    (len(ks) × IIDGs entries), and the pilot voltage (pu) of each row; empty lists without a grid. With every
+    batch, what the plant server saw of the control steps k_from ≤ k < k_to since the previous batch:
+    `misses`, the agent-steps whose set point was not in by the deadline (at most (k_to − k_from) × agents),
+    and `sp_latency_us`, [median, largest] of the latencies agent → plant of the set points it timed in them
+    (µs; empty if none was). final: the last row is its last report, and rejected holds its rejections
+    {reason: count}."""
 
     ks: list[int]
     q_var: list[float]
+    v_term_v: list[float]
     v_pilot_pu: list[float]
     alive: list[bool]
+    k_from: int
+    k_to: int
+    misses: int
+    sp_latency_us: list[float]
     final: bool
     rejected: dict[str, int]
 
@@ -303,7 +314,8 @@ SCHEMA: dict[type[Any], tuple[str, tuple[tuple[Any, ...], ...]]] = {
     State: ("st", (ID, STEP, STATE, STATE, NS)),
     AgentTelemetry: ("at", (ID, STEPS, LOOSES, LOOSES, LOOSES, LOOSES, reals(0.0, 1e7), reals(-1e12, 1e12), FLAG)),
     AgentReport: ("ar", (ID, COUNT, COUNT, COUNT, COUNT, COUNT, ANY)),
-    PlantTelemetry: ("pt", (STEPS, reals(-1e12, 1e12), reals(0.0, 10.0), flags(), FLAG, ANY)),
+    PlantTelemetry: ("pt", (STEPS, reals(-1e12, 1e12), reals(0.0, 1e7), reals(0.0, 10.0), flags(), STEP, STEP, COUNT,
+                            reals(0.0, LATENCY_MAX_US), FLAG, ANY)),
     ProcessReport: ("pr", (TEXT, real(0.0, 1e9), real(0.0, 1e9), real(0.0, 1e9), ANY, ANY, ANY, ANY)),
     TopologyReport: ("tr", (ANY,)),
     LinkChanges: ("lk", (STEP, ANY)),

@@ -21,7 +21,7 @@ def _feed(t, vp, share, *, grid=True, dq=None, ref=None, rho=None, disturbance=0
         acc.on_sample(Sample(round(tr / DT), float(tr), float(vp[r]) if vp is not None else np.nan,
                              float(ref[r]) if ref is not None else 0.0, share[r], nan,
                              np.ones(n) if rho is None else rho[r], share[r] * 90 if dq is None else dq[r], nan,
-                             share[r], np.ones(0, bool)))
+                             nan, share[r], np.ones(0, bool)))
     return acc
 
 

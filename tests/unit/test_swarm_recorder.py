@@ -12,6 +12,7 @@ from voltswarm import latency, wire
 from voltswarm.engines.swarm.recorder import Recorder
 from voltswarm.metrics import Sample
 from voltswarm.plan import load_plan
+from voltswarm.sinks import TimingBatch
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -22,12 +23,16 @@ class Rows:
     def __init__(self) -> None:
         self.ks: list[int] = []
         self.rho: list[list[float]] = []
+        self.timing: list[TimingBatch] = []
 
     def on_start(self, *_: object) -> None: ...
 
     def on_sample(self, s: Sample) -> None:
         self.ks.append(s.k)
         self.rho.append(s.rho.tolist())
+
+    def on_timing(self, b: TimingBatch) -> None:
+        self.timing.append(b)
 
     def on_end(self, *_: object) -> None: ...
 
@@ -62,7 +67,7 @@ def test_an_interrupted_run_keeps_its_last_row_whatever_order_the_reports_come_i
         "stop": lambda: rec.stop(wire.encode(wire.Stop(k_stop, "interrupted"))),
         "final-rows": lambda: [rec.agent(a, _tel(a, [k_stop], True)) for a in plan.ids],
         "reports": lambda: ([rec.agent(a, _report(a)) for a in plan.ids],
-                            rec.plant_report(wire.encode(wire.PlantTelemetry([], [], [], [], True, {}))),
+                            rec.plant_report(wire.encode(wire.PlantTelemetry([], [], [], [], [], 0, 0, 0, [], True, {}))),
                             rec.topology_report(wire.encode(wire.TopologyReport({}))),
                             [rec.process_report(c, _proc(c)) for c in rec.components]),
     }
@@ -143,3 +148,46 @@ def test_rows_an_agent_sent_but_that_never_came_are_written_empty_and_counted_no
     assert all(v == 1.0 for r in rows.rho for j, v in enumerate(r) if j != i)
     assert rec.lost == {hit: 3} and rec.rejected == {}
     assert rec.timing().lost_rows == {hit: 3}
+
+
+def _plant(k_from: int, k_to: int, misses: int, lat: list[float], ks: list[int] | None = None, c: int = 4,
+           vt: list[float] | None = None) -> bytes:
+    ks = ks or []
+    n = len(ks)
+    return wire.encode(wire.PlantTelemetry(ks, [1e5] * n * c, vt if vt is not None else [20e3] * n * c, [1.0] * n,
+                                           [True] * n * c, k_from, k_to, misses, lat, False, {}))
+
+
+def test_the_plants_timing_batches_go_to_the_sinks_in_order_and_bad_ones_are_counted():
+    """Each batch's misses and latencies reach on_timing with its agent-steps and its end in simulated time; a batch
+    overlapping the previous one (stale), past the run (future), with more misses than agent-steps or a median
+    above its largest latency (out of range), or latency figures that are not [median, largest] (malformed) is
+    counted and not passed on; a batch of no steps is not passed on either."""
+    plan = load_plan(ROOT / "scenarios/di-ring.toml")
+    n, rows = len(plan.ids), Rows()
+    rec = Recorder(plan, [rows])
+    rec.plant_report(_plant(0, 0, 0, []))  # no step yet
+    rec.plant_report(_plant(0, 100, 7, [200.0, 900.0]))
+    rec.plant_report(_plant(100, 200, 0, []))  # no set point timed
+    rec.plant_report(_plant(150, 250, 0, [1.0, 2.0]))  # overlaps
+    rec.plant_report(_plant(200, plan.n_steps + 1, 0, [1.0, 2.0]))
+    rec.plant_report(_plant(200, 300, 100 * n + 1, [1.0, 2.0]))
+    rec.plant_report(_plant(200, 300, 0, [3.0, 2.0]))
+    rec.plant_report(_plant(200, 300, 0, [3.0]))
+    rec.plant_report(_plant(250, 300, 5, [300.0, 300.0]))  # after a gap: taken
+    assert rec.rejected == {wire.STALE: 1, wire.FUTURE: 1, wire.OUT_OF_RANGE: 2, wire.MALFORMED: 1}
+    assert rows.timing == [TimingBatch(0, 100, 100 * plan.dt, 100 * n, 7, 200.0, 900.0),
+                           TimingBatch(100, 200, 200 * plan.dt, 100 * n, 0, None, None),
+                           TimingBatch(250, 300, 300 * plan.dt, 50 * n, 5, 300.0, 300.0)]
+    assert rows.timing[0].miss_pct == pytest.approx(100 * 7 / (100 * n))
+
+
+def test_the_plants_terminal_voltages_must_have_a_row_of_every_iidg():
+    plan = load_plan(ROOT / "scenarios/paper-s2.toml")
+    assert plan.grid is not None
+    c = len(plan.grid.case.iidgs)
+    rec = Recorder(plan, [Rows()])
+    rec.plant_report(_plant(0, 0, 0, [], ks=[0], c=c, vt=[20e3] * (c - 1)))
+    assert rec.rejected == {wire.MALFORMED: 1} and rec.plant == {}
+    rec.plant_report(_plant(0, 0, 0, [], ks=[0], c=c))
+    assert rec.rejected == {wire.MALFORMED: 1} and rec.plant[0].v_term_v == [20e3] * c

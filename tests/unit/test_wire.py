@@ -250,10 +250,47 @@ def test_values_outside_their_physical_range_are_rejected():
     assert state(0.0, k=wire.MAX_STEP + 1) == (None, wire.OUT_OF_RANGE)
     assert state(0.0, k=wire.MAX_STEP)[1] is None
     assert wire.decode(wire.encode(wire.SetPoint("1", 0, -1.0, False)), wire.SetPoint) == (None, wire.OUT_OF_RANGE)
-    assert wire.decode(wire.encode(wire.PlantTelemetry([-1], [], [], [], False, {})),
+    assert wire.decode(wire.encode(wire.PlantTelemetry([-1], [], [], [], [], 0, 0, 0, [], False, {})),
                        wire.PlantTelemetry) == (None, wire.OUT_OF_RANGE)
     msg, reason = wire.decode(wire.encode(wire.AgentReport("1", -1, 0, 0, 0, 0, {})), wire.AgentReport)
     assert msg is None and reason in (wire.OUT_OF_RANGE, wire.MALFORMED)  # a negative count
+
+
+def _plant_tel(**change: Any) -> wire.PlantTelemetry:
+    """A plant batch of two rows of two IIDGs, steps 0..20 with 3 misses and two latency figures."""
+    base = wire.PlantTelemetry([0, 10], [1e5, 2e5, 1.1e5, 2.1e5], [400.0, 401.0, 399.5, 400.5], [1.0, 0.99],
+                               [True, True, True, False], 0, 20, 3, [210.0, 840.0], False, {})
+    return base._replace(**change)
+
+
+def test_plant_telemetry_round_trips_its_terminal_voltages_and_timing():
+    msg = _plant_tel()
+    assert wire.decode(wire.encode(msg), wire.PlantTelemetry) == (msg, None)
+    assert wire.decode(wire.encode(_plant_tel(sp_latency_us=[])), wire.PlantTelemetry)[1] is None
+
+
+@pytest.mark.parametrize(("change", "reason"), [
+    ({"v_term_v": [400.0, NAN, 399.5, 400.5]}, wire.NOT_FINITE),
+    ({"v_term_v": [400.0, INF, 399.5, 400.5]}, wire.NOT_FINITE),
+    ({"v_term_v": [400.0, -1.0, 399.5, 400.5]}, wire.OUT_OF_RANGE),  # a magnitude is ≥ 0
+    ({"v_term_v": [400.0, 2e7, 399.5, 400.5]}, wire.OUT_OF_RANGE),  # V, line to line: ≤ 1e7
+    ({"v_term_v": [400.0, "400", 399.5, 400.5]}, wire.MALFORMED),
+    ({"v_term_v": 400.0}, wire.MALFORMED),
+    ({"sp_latency_us": [-5.0, 840.0]}, wire.OUT_OF_RANGE),
+    ({"sp_latency_us": [210.0, 1.1e7]}, wire.OUT_OF_RANGE),  # beyond 10 s
+    ({"sp_latency_us": [NAN, 840.0]}, wire.NOT_FINITE),
+    ({"misses": -1}, wire.MALFORMED),  # a count
+    ({"k_to": -1}, wire.OUT_OF_RANGE),
+])
+def test_bad_terminal_voltages_or_timing_figures_are_rejected(change: dict[str, Any], reason: str):
+    assert wire.decode(wire.encode(_plant_tel(**change)), wire.PlantTelemetry) == (None, reason)
+
+
+def test_the_schema_version_is_4_and_a_version_3_plant_report_is_rejected():
+    """Version 4: PlantTelemetry carries terminal voltages and timing figures; a version-3 one (6 fields) says so."""
+    assert wire.VERSION == 4
+    old = msgpack.packb([3, "pt", [0], [1e5], [1.0], [True], False, {}])
+    assert wire.decode(old, wire.PlantTelemetry) == (None, wire.WRONG_VERSION)
 
 
 def test_a_bool_is_not_an_int_but_an_int_is_a_float():

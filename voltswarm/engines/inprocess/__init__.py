@@ -170,7 +170,8 @@ class Simulation:
         x, rho, vn, x1_ref = self.agents.arrays()
         if self.plant is None:
             return outcome.sample(self.plan, k, x, rho, vn, x1_ref, self.links_up)
-        return outcome.sample(self.plan, k, x, rho, vn, x1_ref, self.up, self.refs, self.m.q_var, self.m.v_pilot_pu)
+        return outcome.sample(self.plan, k, x, rho, vn, x1_ref, self.up, self.refs, self.m.q_var, self.m.v_pilot_pu,
+                              self.m.v_term)
 
     def alive(self) -> NDArray[np.bool_]:
         if self.plant is None or self.refs is None:

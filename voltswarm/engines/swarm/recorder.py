@@ -8,8 +8,9 @@ columns and the consensus at the end come from the run plan's link schedule, whi
 controller plays. The run is over when the plant's `Stop` has come, every row up to it is out, and
 every agent's `AgentReport`, the plant's final report and the topology controller's are in, and every
 component's `ProcessReport` (its CPU time, the latencies it saw, the plant's deadline misses: the
-summary's `timing`). Everything is validated; what is not a report this recorder expects is dropped
-and counted by reason.
+summary's `timing`). The plant's telemetry also carries, batch by batch, the deadline misses and set-point
+latencies of its steps; they go to the sinks' `on_timing` as they come. Everything is validated; what is
+not a report this recorder expects is dropped and counted by reason.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from voltswarm import faults, latency, outcome, wire
 from voltswarm.metrics import MetricsAccumulator, Sample
 from voltswarm.outcome import GridRefs
 from voltswarm.plan import RunPlan
-from voltswarm.sinks import Sink
+from voltswarm.sinks import Sink, TimingBatch
 from voltswarm.summary import CommSummary, LatencySummary, Summary, TimingSummary
 
 
@@ -43,9 +44,11 @@ NOT_RUNNING = Row(*[float("nan")] * 5)  # the row of an agent whose process was 
 
 
 class PlantRow(NamedTuple):
-    """The plant's trace row: each IIDG's filtered Q (var), the pilot voltage (pu), each IIDG in service."""
+    """The plant's trace row: each IIDG's filtered Q (var) and terminal voltage (V), the pilot voltage (pu),
+    each IIDG in service."""
 
     q_var: list[float]
+    v_term_v: list[float]
     v_pilot_pu: float
     alive: list[bool]
 
@@ -80,6 +83,7 @@ class Recorder:
         self.gone_for_good: set[str] = set()  # components killed and not restarted: no final reports from them
         self.seen: dict[str, int] = {}  # each agent's latest trace step in
         self.lost: dict[str, int] = {}  # each agent's trace rows lost on the way (see _lost_before)
+        self.timing_to = 0  # the end of the steps of the plant's timing batches so far
 
     # -- process faults ------------------------------------------------------------------------------
 
@@ -186,7 +190,8 @@ class Recorder:
             self._reject(why or wire.MALFORMED)
             return
         n, c = len(m.ks), self.n_iidg
-        if self.grid and (len(m.v_pilot_pu) != n or len(m.q_var) != n * c or len(m.alive) != n * c):
+        rows_bad = len(m.v_pilot_pu) != n or any(len(v) != n * c for v in (m.q_var, m.v_term_v, m.alive))
+        if (self.grid and rows_bad) or len(m.sp_latency_us) not in (0, 2):
             self._reject(wire.MALFORMED)
             return
         if m.final:
@@ -194,18 +199,40 @@ class Recorder:
                 self._reject(wire.DUPLICATE if self.plant_final is not None else wire.MALFORMED)
                 return
             self.plant_final = m
+        self._timing(m)
         for i, k in enumerate(m.ks if self.grid else ()):
             final = m.final and i == n - 1
             if not final and (why := self._row_step(k, False)) is not None:
                 self._reject(why)
                 continue
             if k not in self.plant or final:
-                self.plant[k] = PlantRow(m.q_var[i * c:(i + 1) * c], m.v_pilot_pu[i], m.alive[i * c:(i + 1) * c])
+                self.plant[k] = PlantRow(m.q_var[i * c:(i + 1) * c], m.v_term_v[i * c:(i + 1) * c], m.v_pilot_pu[i],
+                                         m.alive[i * c:(i + 1) * c])
                 if final:
                     self.plant_last = self.plant[k]
             if self.refs is None and k == 0:
                 self.refs = GridRefs.of(self.plan, np.array(self.plant[k].q_var))
         self._emit_ready()
+
+    def _timing(self, m: wire.PlantTelemetry) -> None:
+        """A batch's deadline misses and set-point latencies to the sinks, if it follows the previous batch (its
+        steps after the previous one's) and adds up (misses ≤ its agent-steps, median ≤ largest latency)."""
+        if m.k_to <= m.k_from:
+            return  # no step in it (the first rows, a run stopped before its first step)
+        slots = (m.k_to - m.k_from) * len(self.plan.ids)
+        if m.k_from < self.timing_to:
+            self._reject(wire.STALE)
+        elif m.k_to > self.plan.n_steps:
+            self._reject(wire.FUTURE)
+        elif m.misses > slots or (m.sp_latency_us and m.sp_latency_us[0] > m.sp_latency_us[1]):
+            self._reject(wire.OUT_OF_RANGE)
+        else:
+            self.timing_to = m.k_to
+            lat = m.sp_latency_us
+            batch = TimingBatch(m.k_from, m.k_to, m.k_to * self.plan.dt, slots, m.misses, lat[0] if lat else None,
+                                lat[1] if lat else None)
+            for sink in self.sinks:
+                sink.on_timing(batch)
 
     def topology_report(self, raw: bytes) -> None:
         m, why = wire.decode(raw, wire.TopologyReport)
@@ -282,7 +309,8 @@ class Recorder:
         up = self.cursor.advance(max(0, k - 1))
         if self.grid:
             p = self.plant.pop(k)
-            s = outcome.sample(self.plan, k, x, rho, vn, x1_ref, up, self.refs, np.array(p.q_var), p.v_pilot_pu)
+            s = outcome.sample(self.plan, k, x, rho, vn, x1_ref, up, self.refs, np.array(p.q_var), p.v_pilot_pu,
+                               np.array(p.v_term_v))
         else:
             s = outcome.sample(self.plan, k, x, rho, vn, x1_ref, up)
         self.last = s
