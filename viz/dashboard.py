@@ -4,6 +4,7 @@ Fed by either engine with the trace's samples (the swarm's recorder feeds it fro
 one per quantity so that one blueprint panel covers each (the same colour for an agent everywhere):
 
 - `/pilot/v`, `/pilot/ref`, `/pilot/band` (grid): the pilot-bus voltage, V_ref and its settling band, pu;
+- `/pilot/vt` (grid): each IIDG's terminal voltage, pu of its nominal voltage (in the pilot panel);
 - `/x1/agents` (one series per agent) and `/x1/ref`: x1 = ΔQ/α and the pinned agents' reference, pu;
 - `/dq/agents` (grid): each IIDG's ΔQ = Q − Q(0), Mvar;
 - `/rho/agents`: the adaptive gains ρ;
@@ -11,7 +12,12 @@ one per quantity so that one blueprint panel covers each (the same colour for an
 - `/graph`: the communication graph, nodes = agents (grey: no link up, or its controller not running),
   edges = links up in both directions now, logged whenever they change;
 - `/events`: the scenario's events as the run passes them (activation, grid events, link events,
-  process faults), and at the end the verdict and each expectation's result.
+  process faults), and at the end the verdict and each expectation's result;
+- real-time runs only (`on_timing`, from the swarm's plant server, per telemetry batch of about 0.1 s):
+  `/deadline/miss_pct`, the agent-steps of the batch whose set point missed its deadline, %, and
+  `/deadline/misses`, their count (in no panel: for reports and tests); `/latency/sp`, the median and
+  the largest latency agent → plant of the batch's set points, µs. In lockstep nothing can miss and
+  the in-process engine has no messages: no panels.
 
 Samples are buffered and sent as columns (`rr.send_columns`) every `batch_s` of simulated time, so a
 stream costs little per sample. In real-time runs every batch also carries the wall-clock timeline.
@@ -31,7 +37,7 @@ import rerun.blueprint as rrb
 from voltswarm.metrics import Sample
 from voltswarm.plan import RunPlan
 from voltswarm.plant.events import IidgTrip, LineSwitch, LoadStep
-from voltswarm.sinks import RECORDING, TraceLayout
+from voltswarm.sinks import RECORDING, TimingBatch, TraceLayout
 from voltswarm.summary import Summary
 from voltswarm.topology import schedule as sch
 
@@ -98,17 +104,22 @@ def timeline(plan: RunPlan) -> list[Event]:
     return sorted(out, key=lambda e: e.t_s)
 
 
-def blueprint(grid: bool, v_ref_pu: float = 1.0) -> rrb.Blueprint:
+def blueprint(grid: bool, v_ref_pu: float = 1.0, realtime: bool = False) -> rrb.Blueprint:
     """One panel per quantity, named with its unit; the pilot panel spans V_ref −5 % … +3 % (a sample of the
-    load step's first millisecond can lie far below)."""
+    load step's first millisecond can lie far below). Real-time runs also get the deadline and latency
+    panels."""
     left: list[rrb.View] = []
     right: list[rrb.View] = []
     if grid:
-        left.append(rrb.TimeSeriesView(origin="/pilot", name="pilot-bus voltage (pu), V_ref and band",
+        left.append(rrb.TimeSeriesView(origin="/pilot", name="pilot-bus and IIDG terminal voltages (pu), V_ref and band",
                                        axis_y=rrb.ScalarAxis(range=(0.95 * v_ref_pu, 1.03 * v_ref_pu))))
     left.append(rrb.TimeSeriesView(origin="/x1", name="x1 = ΔQ/α (pu) and the reference"))
     if grid:
         left.append(rrb.TimeSeriesView(origin="/dq", name="ΔQ per IIDG (Mvar)"))
+    if realtime:
+        left.append(rrb.TimeSeriesView(origin="/deadline", contents=["/deadline/miss_pct"],
+                                       name="deadline misses (% of agent-steps, per 0.1 s batch)"))
+        left.append(rrb.TimeSeriesView(origin="/latency", name="set-point latency agent → plant (µs), per batch"))
     right.append(rrb.TimeSeriesView(origin="/rho", name="adaptive gain ρ"))
     if grid:
         right.append(rrb.TimeSeriesView(origin="/vn", name="set point V_n (pu)"))
@@ -134,6 +145,8 @@ class Dashboard:
         self._nodes: bytes | None = None
         self._layout: TraceLayout | None = None
         self._pairs: np.ndarray = np.zeros((0, 2), dtype=np.int64)
+        self._timing = False  # a real-time run: deadline and latency panels
+        self._ended = False
 
     # -- the Sink protocol ------------------------------------------------------------------------
 
@@ -142,7 +155,8 @@ class Dashboard:
         idx = {a: i for i, a in enumerate(layout.ids)}
         self._pairs = np.array([(idx[a], idx[b]) for a, b in layout.links], dtype=np.int64).reshape(-1, 2)
         rec, ids, col = self.rec, list(layout.ids), colours(len(layout.ids))
-        rec.send_blueprint(blueprint(layout.grid, self.plan.metrics.v_ref_pu or 1.0))
+        self._timing = head.clock == "realtime"
+        rec.send_blueprint(blueprint(layout.grid, self.plan.metrics.v_ref_pu or 1.0, self._timing))
         agents = rr.SeriesLines(colors=col, names=ids)
         for path in ("/x1/agents", "/rho/agents", *(("/dq/agents", "/vn/agents") if layout.grid else ())):
             rec.log(path, agents, static=True)
@@ -151,6 +165,13 @@ class Dashboard:
             rec.log("/pilot/v", rr.SeriesLines(colors=[WHITE], names=["V_pilot"], widths=[2.0]), static=True)
             rec.log("/pilot/ref", rr.SeriesLines(colors=[(44, 160, 44)], names=["V_ref"]), static=True)
             rec.log("/pilot/band", rr.SeriesLines(colors=[GREY, GREY], names=["band −", "band +"]), static=True)
+            rec.log("/pilot/vt", rr.SeriesLines(colors=col, names=[f"V_t {a}" for a in ids]), static=True)
+        if self._timing:
+            rec.log("/deadline/miss_pct", rr.SeriesLines(colors=[(214, 39, 40)], names=["missed"]), static=True)
+            rec.log("/deadline/misses", rr.SeriesLines(colors=[(214, 39, 40)], names=["missed agent-steps"]),
+                    static=True)
+            rec.log("/latency/sp", rr.SeriesLines(colors=[WHITE, (255, 127, 14)], names=["median", "max"]),
+                    static=True)
         rec.set_time(TIMELINE, duration=0.0)
         rec.log("/events", rr.TextLog(f"{head.scenario}: {head.engine} engine, {head.clock}, seed {head.seed}, "
                                       f"law {head.law}, {head.planned_s:g} s planned"))
@@ -161,7 +182,21 @@ class Dashboard:
         if len(self._rows) >= self.every:
             self._flush()
 
+    def on_timing(self, b: TimingBatch) -> None:
+        """One batch of the plant server's deadline misses and set-point latencies, at the end of its steps (real
+        time; ignored otherwise: in lockstep nothing can miss)."""
+        if not self._timing or self._ended:
+            return
+        idx = [rr.TimeColumn(TIMELINE, duration=[b.t_s]), rr.TimeColumn(WALL, timestamp=[time.time()])]
+        rec = self.rec
+        rec.send_columns("/deadline/miss_pct", indexes=idx, columns=rr.Scalars.columns(scalars=[b.miss_pct]))
+        rec.send_columns("/deadline/misses", indexes=idx, columns=rr.Scalars.columns(scalars=[float(b.misses)]))
+        if b.sp_median_us is not None and b.sp_max_us is not None:
+            rec.send_columns("/latency/sp", indexes=idx,
+                             columns=rr.Scalars.columns(scalars=np.array([[b.sp_median_us, b.sp_max_us]])))
+
     def on_end(self, summary: Summary) -> None:
+        self._ended = True
         try:
             self._flush()
             rec = self.rec
@@ -205,6 +240,7 @@ class Dashboard:
             send("/pilot/band", np.tile([vref - band, vref + band], (len(rows), 1)))
             send("/dq/agents", np.stack([r.dq_mvar for r in rows]))
             send("/vn/agents", np.stack([r.vn_pu for r in rows]))
+            send("/pilot/vt", np.stack([r.vt_pu for r in rows]))
         for r in rows:
             self._graph(r)
         self._log_events(rows[-1].t)
@@ -254,10 +290,11 @@ def make(plan: RunPlan, out: Path, recording_id: str, grpc_url: str | None = Non
     return Dashboard(plan, rec, wall=wall)
 
 
-def entities(grid: bool) -> Sequence[str]:
+def entities(grid: bool, realtime: bool = False) -> Sequence[str]:
     """The entity paths a recording of a run has (a test checks each)."""
     base = ["/x1/agents", "/x1/ref", "/rho/agents", "/graph", "/events"]
-    return base + (["/pilot/v", "/pilot/ref", "/pilot/band", "/dq/agents", "/vn/agents"] if grid else [])
+    base += ["/pilot/v", "/pilot/ref", "/pilot/band", "/pilot/vt", "/dq/agents", "/vn/agents"] if grid else []
+    return base + (["/deadline/miss_pct", "/deadline/misses", "/latency/sp"] if realtime else [])
 
 
 def read(path: Path) -> dict[str, dict[str, list[object]]]:

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from voltswarm import latency
 from voltswarm.viz import dashboard
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -32,7 +33,8 @@ def _trace(path: Path) -> dict[str, np.ndarray]:
 @pytest.mark.parametrize("engine", ["inprocess", "swarm"])
 def test_a_saved_recording_holds_every_panel_equal_to_the_trace(engine: str, tmp_path: Path):
     """paper-s2 with --viz save: `rerun rrd verify` accepts recording.rrd; every entity of the dashboard is
-    there with one row per trace row and the trace's values (to 1e-9); the graph's edges change exactly
+    there with one row per trace row and the trace's values (to 1e-9), the IIDG terminal voltages among them
+    (each IIDG's own series); no deadline or latency entity (lockstep: nothing can miss); the graph's edges change exactly
     where the trace's link 2–3 does (down from 0.55 s, every 0.1 s), and the event log has the load step,
     the activation, the toggling link and each expectation's result."""
     out = tmp_path / "run"
@@ -51,13 +53,17 @@ def test_a_saved_recording_holds_every_panel_equal_to_the_trace(engine: str, tmp
     assert set(dashboard.entities(grid=True)) <= set(rec)
     for ent, cols in {"/x1/agents": [f"x1_{a}" for a in ids], "/rho/agents": [f"rho_{a}" for a in ids],
                       "/dq/agents": [f"dq_{a}_mvar" for a in ids], "/vn/agents": [f"vn_{a}_pu" for a in ids],
-                      "/x1/ref": ["dq_ref"], "/pilot/v": ["v_pilot_pu"]}.items():
+                      "/pilot/vt": [f"vt_{a}_pu" for a in ids], "/x1/ref": ["dq_ref"],
+                      "/pilot/v": ["v_pilot_pu"]}.items():
         got = rec[ent]
         assert len(got["t"]) == n, ent
         np.testing.assert_allclose(got["t"], tr["t"], atol=2e-6)  # Rerun stores durations in ns, read back in µs
         vals = np.array([v for v in got["Scalars:scalars"]], dtype=float).reshape(n, -1)
         np.testing.assert_allclose(vals, np.column_stack([tr[c] for c in cols]), rtol=1e-9, atol=1e-12, err_msg=ent)
         assert len(got.get("static:SeriesLines:colors", [])) == 1
+    assert not set(rec) & {"/deadline/miss_pct", "/deadline/misses", "/latency/sp"}
+    vt = np.column_stack([tr[f"vt_{a}_pu"] for a in ids])
+    assert np.all((vt > 0.9) & (vt < 1.1)) and np.ptp(vt, axis=0).min() > 1e-3  # live voltages, not a constant
     band = np.array(rec["/pilot/band"]["Scalars:scalars"], dtype=float)
     assert np.allclose(band, [[0.995, 1.005]] * n)
     # the graph: edges logged at the rows where link 2-3 changes, and at the start
@@ -72,6 +78,46 @@ def test_a_saved_recording_holds_every_panel_equal_to_the_trace(engine: str, tmp
     text = " | ".join(x for row in rec["/events"]["TextLog:text"] for x in row)
     for needed in ("load 5 MVA", "secondary control on", "link 2–3 starts toggling", "run passed", "[passed]"):
         assert needed in text
+
+
+BIN = 10 ** (1 / (2 * latency.PER_DECADE))  # summary.json's latencies are histogram bin centres: exact to ×/÷ this
+
+
+@pytest.mark.slow
+def test_a_real_time_recording_has_the_deadline_misses_and_latencies_of_the_summary(tmp_path: Path):
+    """paper-s2 on the swarm in real time for 1.5 s with --viz save: the deadline and latency entities have one
+    row per telemetry batch (about 0.1 s), the last at the end of the run; the batches' misses add up to
+    summary.json's timing.deadline_misses exactly, each batch's percentage is its count over its agent-steps (at
+    most 100 steps × 4 agents); every batch's median ≤ its largest set-point latency, the largest of them is
+    the summary's max_us and the summary's median lies between the batches' medians, both to the summary's
+    histogram bin (±6 %)."""
+    out = tmp_path / "run"
+    run = subprocess.run([sys.executable, "-m", "voltswarm.cli", "run", str(ROOT / "scenarios/paper-s2.toml"),
+                          "--clock", "realtime", "--viz", "save", "--out", str(out), "-q",
+                          "--set", "scenario.duration_s=1.5", "--set", "expect=[]"],
+                         capture_output=True, text=True, timeout=240)
+    assert run.returncode == 0, run.stderr
+    rec, summary = dashboard.read(out / dashboard.RECORDING), json.loads((out / "summary.json").read_text())
+    timing = summary["timing"]
+    assert set(dashboard.entities(grid=True, realtime=True)) <= set(rec)
+    t = rec["/deadline/misses"]["t"]
+    assert 14 <= len(t) <= 17 and t == sorted(t) and t[-1] == pytest.approx(summary["sim_s"], abs=2e-6)
+    misses = np.array(rec["/deadline/misses"]["Scalars:scalars"], dtype=float).ravel()
+    pct = np.array(rec["/deadline/miss_pct"]["Scalars:scalars"], dtype=float).ravel()
+    assert rec["/deadline/miss_pct"]["t"] == t
+    assert int(misses.sum()) == timing["deadline_misses"]
+    assert np.all((pct >= 0) & (pct <= 100))
+    hit = pct > 0
+    np.testing.assert_allclose(misses[~hit], 0)
+    slots = misses[hit] * 100 / pct[hit]
+    np.testing.assert_allclose(slots, np.round(slots), atol=1e-6)  # a whole number of agent-steps
+    assert np.all((np.round(slots) % 4 == 0) & (slots <= 400 + 1e-6))
+    lat = np.array(rec["/latency/sp"]["Scalars:scalars"], dtype=float).reshape(-1, 2)
+    assert 1 <= len(lat) <= len(t)  # a batch in which no set point was in time has no latency row
+    sp = timing["latency_us"]["sp"]
+    assert np.all((lat[:, 0] >= 0) & (lat[:, 0] <= lat[:, 1]))
+    assert sp["max_us"] / BIN <= lat[:, 1].max() <= sp["max_us"] * BIN
+    assert lat[:, 0].min() / BIN <= sp["median_us"] <= lat[:, 0].max() * BIN
 
 
 def _session_pids(sid: int) -> set[int]:
