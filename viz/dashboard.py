@@ -105,14 +105,15 @@ def timeline(plan: RunPlan) -> list[Event]:
 
 
 def blueprint(grid: bool, v_ref_pu: float = 1.0, realtime: bool = False) -> rrb.Blueprint:
-    """One panel per quantity, named with its unit; the pilot panel spans V_ref −5 % … +3 % (a sample of the
-    load step's first millisecond can lie far below). Real-time runs also get the deadline and latency
+    """One panel per quantity, named with its unit; the pilot panel spans V_ref −5 % … +5 % (a sample of the
+    load step's first millisecond can lie far below; the IIDGs' terminal voltages lie up to 3 % above V_ref in
+    the paper's scenarios). Real-time runs also get the deadline and latency
     panels."""
     left: list[rrb.View] = []
     right: list[rrb.View] = []
     if grid:
         left.append(rrb.TimeSeriesView(origin="/pilot", name="pilot-bus and IIDG terminal voltages (pu), V_ref and band",
-                                       axis_y=rrb.ScalarAxis(range=(0.95 * v_ref_pu, 1.03 * v_ref_pu))))
+                                       axis_y=rrb.ScalarAxis(range=(0.95 * v_ref_pu, 1.05 * v_ref_pu))))
     left.append(rrb.TimeSeriesView(origin="/x1", name="x1 = ΔQ/α (pu) and the reference"))
     if grid:
         left.append(rrb.TimeSeriesView(origin="/dq", name="ΔQ per IIDG (Mvar)"))
