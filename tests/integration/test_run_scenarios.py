@@ -50,9 +50,12 @@ def test_scenario_passes_its_expectations(scenario: Path, tmp_path: Path):
     head = rows[0]
     assert head[:3] == ["t", "v_pilot_pu", "dq_ref"]
     ids = list(summary["agents"])
-    assert head[3:8] == [f"x1_{ids[0]}", f"x2_{ids[0]}", f"rho_{ids[0]}", f"dq_{ids[0]}_mvar", f"vn_{ids[0]}_pu"]
-    assert all(h.startswith("link_") for h in head[3 + 5 * len(ids):])
+    assert head[3:9] == [f"x1_{ids[0]}", f"x2_{ids[0]}", f"rho_{ids[0]}", f"dq_{ids[0]}_mvar", f"vn_{ids[0]}_pu",
+                         f"vt_{ids[0]}_pu"]
+    assert all(h.startswith("link_") for h in head[3 + 6 * len(ids):])
     assert all(len(r) == len(head) for r in rows)
+    vt = [r[head.index(f"vt_{a}_pu")] for r in rows[1:] for a in ids]  # empty on the double integrator
+    assert all(0.5 < float(v) < 1.5 for v in vt) if summary["metrics"]["v_ref_pu"] is not None else not any(vt)
     assert float(rows[-1][0]) == pytest.approx(summary["sim_s"])
 
 
