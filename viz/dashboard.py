@@ -107,8 +107,7 @@ def timeline(plan: RunPlan) -> list[Event]:
 def blueprint(grid: bool, v_ref_pu: float = 1.0, realtime: bool = False) -> rrb.Blueprint:
     """One panel per quantity, named with its unit; the pilot panel spans V_ref −5 % … +5 % (a sample of the
     load step's first millisecond can lie far below; the IIDGs' terminal voltages lie up to 3 % above V_ref in
-    the paper's scenarios). Real-time runs also get the deadline and latency
-    panels."""
+    the paper's scenarios). Real-time runs also get the deadline and latency panels."""
     left: list[rrb.View] = []
     right: list[rrb.View] = []
     if grid:
