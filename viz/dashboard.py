@@ -66,16 +66,21 @@ def blueprint(grid: bool, v_ref_pu: float = 1.0, realtime: bool = False) -> rrb.
     left.append(rrb.TimeSeriesView(origin="/x1", name="x1 = ΔQ/α (pu) and the reference"))
     if grid:
         left.append(rrb.TimeSeriesView(origin="/dq", name="ΔQ per IIDG (Mvar)"))
+    timing: list[rrb.View] = []  # real time: a row of their own under the rest, the run's quantities stay large
     if realtime:
-        left.append(rrb.TimeSeriesView(origin="/deadline", contents=["/deadline/miss_pct"],
-                                       name="deadline misses (% of agent-steps, per 0.1 s batch)"))
-        left.append(rrb.TimeSeriesView(origin="/latency", name="set-point latency agent → plant (µs), per batch"))
+        timing.append(rrb.TimeSeriesView(origin="/deadline", contents=["/deadline/miss_pct"],
+                                         name="deadline misses (% of agent-steps, per 0.1 s batch)"))
+        timing.append(rrb.TimeSeriesView(origin="/latency", name="set-point latency agent → plant (µs), per batch"))
     right.append(rrb.TimeSeriesView(origin="/rho", name="adaptive gain ρ"))
     if grid:
         right.append(rrb.TimeSeriesView(origin="/vn", name="set point V_n (pu)"))
     right.append(rrb.GraphView(origin="/graph", name="communication graph (links up now)"))
     right.append(rrb.TextLogView(origin="/events", name="events"))
-    return rrb.Blueprint(rrb.Horizontal(rrb.Vertical(*left), rrb.Vertical(*right)),
+    shares = [3, 2, 2] if grid else None  # the pilot panel, the one to watch, the tallest
+    main: rrb.Container = rrb.Horizontal(rrb.Vertical(*left, row_shares=shares), rrb.Vertical(*right))
+    if timing:
+        main = rrb.Vertical(main, rrb.Horizontal(*timing), row_shares=[4, 1])
+    return rrb.Blueprint(main,
                          rrb.TimePanel(timeline=TIMELINE, play_state="following", state="collapsed"),
                          rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"))
 

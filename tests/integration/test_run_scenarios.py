@@ -274,10 +274,11 @@ def test_a_complete_graph_of_ten_thousand_agents_is_refused_by_its_link_count(tm
 
 @pytest.mark.slow
 def test_memory_does_not_grow_with_the_duration(tmp_path: Path):
-    """A 1-hour double-integrator run of 4 agents (a trace row every 50 ms step, 72 000 rows) stays under
-    300 MB resident, and within 20 MB of a 6-minute run of the same scenario."""
+    """A 30-minute double-integrator run of 4 agents on the swarm (a trace row every 50 ms step, 36 000 rows):
+    the launcher and recorder stay under 300 MB resident, and within 20 MB of a 3-minute run of the same
+    scenario (holding every sample, about 1 kB each, would add 35 MB)."""
     peak = {}
-    for hours in (0.1, 1.0):
+    for hours in (0.05, 0.5):
         code = (
             "import sys\n"
             "from voltswarm.cli import main\n"
@@ -294,8 +295,8 @@ def test_memory_does_not_grow_with_the_duration(tmp_path: Path):
         peak[hours] = int(res.stdout.split()[-1]) / 1024  # kB → MiB
         rows = sum(1 for _ in (tmp_path / str(hours) / "trace.csv").open())
         assert rows == round(hours * 3600 / 0.05) + 2
-    assert peak[1.0] < 300, peak
-    assert peak[1.0] - peak[0.1] < 20, peak
+    assert peak[0.5] < 300, peak
+    assert peak[0.5] - peak[0.05] < 20, peak
 
 
 def test_input_messages_read_as_a_person_would(tmp_path: Path):
