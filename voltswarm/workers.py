@@ -30,12 +30,14 @@ def _interrupt(_sig: int, _frame: object) -> None:
 
 def starmap(func: Callable[..., T], jobs: Sequence[tuple[Any, ...]]) -> list[T]:
     """func(*job) for every job, in parallel, results in the jobs' order; an error in a job is raised here."""
-    ctx = multiprocessing.get_context("forkserver")
-    pool = ctx.Pool(max(1, min(len(jobs), os.cpu_count() or 1)), initializer=_init)
-    before = signal.signal(signal.SIGTERM, _interrupt)
+    before = signal.signal(signal.SIGTERM, _interrupt)  # before the pool: its start takes a while too
+    pool = None
     try:
+        pool = multiprocessing.get_context("forkserver").Pool(max(1, min(len(jobs), os.cpu_count() or 1)),
+                                                              initializer=_init)
         return pool.starmap(func, jobs)
     finally:
         signal.signal(signal.SIGTERM, before)
-        pool.terminate()
-        pool.join()
+        if pool is not None:
+            pool.terminate()
+            pool.join()
