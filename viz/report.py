@@ -179,7 +179,8 @@ def _pilot(plt: Any, tr: Trace, s: dict[str, Any], out: Path, events: list[dict[
     if v_ref is not None:  # the load step's first instants can lie far out: keep the regulation in view
         ax.set_ylim(0.95 * v_ref, 1.05 * v_ref)
     path = out / "pilot.png"
-    _finish(fig, ax, path, f"{s['scenario']}: pilot-bus voltage", "voltage (pu)", events, t_end)
+    what = "pilot-bus and IIDG terminal voltages" if np.isfinite(vt).any() else "pilot-bus voltage"
+    _finish(fig, ax, path, f"{s['scenario']}: {what}", "voltage (pu)", events, t_end)
     plt.close(fig)
     return path
 
