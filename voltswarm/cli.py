@@ -67,7 +67,7 @@ TOOLS = {
     "view": ("voltswarm.viewcmd", "reopen a run's saved dashboard (RUN_DIR/recording.rrd)"),
     "report": ("voltswarm.viz.report", "a run's figures (PNG, like the paper's) and a Markdown summary"),
     "margin": ("voltswarm.margin", "the largest link delay a scenario's controller still holds, by search"),
-    "compare": ("voltswarm.compare", "run scenarios with each combination of controller variants, one table"),
+    "compare": ("voltswarm.compare", "every scenario under every law or variant and seed: one table, two figures"),
     "loop": ("voltswarm.loop", "the leader's loop linearized: phase and delay margins of its PI, by identification"),
 }
 COMPONENTS = {
