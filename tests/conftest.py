@@ -63,3 +63,24 @@ def _children_of(pid: int) -> dict[int, str]:
 def children_of() -> Callable[[int], dict[int, str]]:
     """A function giving {pid: run id} of a launcher's swarm processes."""
     return _children_of
+
+
+def _tagged(tag: str) -> set[int]:
+    """Processes whose environment carries VOLTSWARM_TEST_TAG=tag (a launcher passes its environment on to
+    every component it starts, whatever session or process group they are in)."""
+    out = set()
+    needle = f"VOLTSWARM_TEST_TAG={tag}".encode()
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if needle in (d / "environ").read_bytes().split(b"\0"):
+                    out.add(int(d.name))
+            except OSError:
+                pass
+    return out
+
+
+@pytest.fixture
+def tagged() -> Callable[[str], set[int]]:
+    """A function giving the pids of the processes started with VOLTSWARM_TEST_TAG=tag in their environment."""
+    return _tagged

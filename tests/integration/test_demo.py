@@ -8,6 +8,7 @@ import subprocess
 import sys
 import time
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -18,27 +19,12 @@ OVERLOADED_PCT = 50.0  # as in test_realtime: a run that missed more than this w
 ATTEMPTS = 3
 
 
-def _tagged(tag: str) -> set[int]:
-    """Processes whose environment carries this test's tag (the demo's launcher passes its environment on to
-    every component it starts, whatever session or process group they are in)."""
-    out = set()
-    needle = f"VOLTSWARM_TEST_TAG={tag}".encode()
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                if needle in (d / "environ").read_bytes().split(b"\0"):
-                    out.add(int(d.name))
-            except OSError:
-                pass
-    return out
-
-
 def _listening(pids: set[int]) -> list[str]:
     lines = subprocess.run(["ss", "-ltnpH"], capture_output=True, text=True).stdout.splitlines()
     return [ln.split()[3] for ln in lines if any(f"pid={p}," in ln for p in pids)]
 
 
-def _demo(out: Path, cwd: Path) -> tuple[int, str, list[str]]:
+def _demo(out: Path, cwd: Path, tagged: Callable[[str], set[int]]) -> tuple[int, str, list[str]]:
     """One demo (CI set: no viewer, the recording saved), started elsewhere than the clone; its exit status,
     its stderr, and the addresses its processes listened on while the swarm ran."""
     tag = uuid.uuid4().hex
@@ -48,23 +34,23 @@ def _demo(out: Path, cwd: Path) -> tuple[int, str, list[str]]:
     seen: set[str] = set()
     deadline = time.monotonic() + 240
     while p.poll() is None and time.monotonic() < deadline:
-        seen.update(_listening(_tagged(tag)))
+        seen.update(_listening(tagged(tag)))
         time.sleep(0.5)
     out_text, err = p.communicate(timeout=60)
     for _ in range(50):
-        if not _tagged(tag):
+        if not tagged(tag):
             break
         time.sleep(0.1)
-    assert not _tagged(tag), "a process of the demo outlived it"
+    assert not tagged(tag), "a process of the demo outlived it"
     return p.returncode, out_text + err, sorted(seen)
 
 
 @pytest.mark.slow
-def test_the_demo_runs_its_story_saves_it_listens_on_loopback_and_leaves_nothing(tmp_path: Path):
+def test_the_demo_runs_its_story_saves_it_listens_on_loopback_and_leaves_nothing(tmp_path: Path, tagged):
     overloaded = []
     for attempt in range(ATTEMPTS):
         out = tmp_path / f"demo{attempt}"
-        code, text, addresses = _demo(out, tmp_path)
+        code, text, addresses = _demo(out, tmp_path, tagged)
         s = json.loads((out / "summary.json").read_text())
         if code == 0 or s["timing"]["deadline_miss_pct"] <= OVERLOADED_PCT:
             break
