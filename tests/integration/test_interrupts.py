@@ -3,12 +3,14 @@
 Each round starts `voltswarm run` on the swarm (paper-s2, lockstep: launcher, plant server, topology
 controller, four agents) and, at a random moment between its start and the end of its run, does one of:
 SIGINT or SIGTERM to the launcher, or SIGKILL to one of its components chosen at random. The launcher must
-then exit within 20 s with a status that says what happened, and no process started with the round's tag
-may outlive it. The default suite runs 10 rounds; `pytest -m soak` runs 100.
+then exit within 20 s with a status that says what happened (or, signalled before the interpreter had
+loaded voltswarm, die of the signal with nothing started or written), and no process started with the
+round's tag may outlive it. The default suite runs 10 rounds; `pytest -m soak` runs 100.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -29,6 +31,38 @@ ACTIONS = ("SIGINT launcher", "SIGTERM launcher", "SIGKILL component")
 EXIT = {"SIGINT launcher": {0, 3, 130}, "SIGTERM launcher": {0, 3, 130}, "SIGKILL component": {0, 3}}
 
 
+def _interrupt(p: subprocess.Popen[str], action: str, rng: random.Random,
+               children_of: Callable[[int], dict[int, str]]) -> str:
+    """Do `action` to the run now; what was done."""
+    if action != "SIGKILL component":
+        p.send_signal(signal.SIGINT if action.startswith("SIGINT") else signal.SIGTERM)
+        return ""
+    t0 = time.monotonic()
+    kids = sorted(children_of(p.pid))
+    while not kids and p.poll() is None and time.monotonic() - t0 < 60:  # none started yet: wait for one
+        time.sleep(0.02)
+        kids = sorted(children_of(p.pid))
+    if not kids:
+        return " (the run ended first)"
+    victim = rng.choice(kids)
+    with contextlib.suppress(ProcessLookupError):
+        os.kill(victim, signal.SIGKILL)
+    return f" (pid {victim})"
+
+
+def _check_files(out: Path, what: str) -> None:
+    """summary.json and trace.csv, where written, parse, and the trace ends where the summary says."""
+    if not (out / "summary.json").exists():
+        return
+    s = json.loads((out / "summary.json").read_text())
+    assert s["stop"] in ("end", "interrupted", "error"), (what, s["stop"])
+    with (out / "trace.csv").open() as fh:
+        rows = list(csv.reader(fh))
+    assert rows and all(len(r) == len(rows[0]) for r in rows), what
+    if rows[1:]:
+        assert float(rows[-1][0]) == pytest.approx(s["sim_s"], abs=1e-9), what
+
+
 def _round(rng: random.Random, out: Path, tagged: Callable[[str], set[int]],
            children_of: Callable[[int], dict[int, str]]) -> str:
     action, delay = rng.choice(ACTIONS), rng.uniform(0.0, 6.0)
@@ -42,20 +76,7 @@ def _round(rng: random.Random, out: Path, tagged: Callable[[str], set[int]],
         while time.monotonic() - t0 < delay and p.poll() is None:
             time.sleep(0.02)
         if p.poll() is None:
-            if action == "SIGKILL component":
-                kids = sorted(children_of(p.pid))
-                while not kids and p.poll() is None and time.monotonic() - t0 < 60:  # none started yet: wait
-                    time.sleep(0.02)
-                    kids = sorted(children_of(p.pid))
-                if kids:
-                    victim = rng.choice(kids)
-                    what += f" (pid {victim})"
-                    try:
-                        os.kill(victim, signal.SIGKILL)
-                    except ProcessLookupError:
-                        pass
-            else:
-                p.send_signal(signal.SIGINT if action.startswith("SIGINT") else signal.SIGTERM)
+            what += _interrupt(p, action, rng, children_of)
         _, err = p.communicate(timeout=20)
     finally:
         if p.poll() is None:
@@ -66,20 +87,16 @@ def _round(rng: random.Random, out: Path, tagged: Callable[[str], set[int]],
             break
         time.sleep(0.1)
     assert not tagged(tag), f"{what}: a process outlived the launcher"
-    assert p.returncode in EXIT[action], (what, p.returncode, err[-2000:])
-    if (out / "summary.json").exists():  # written as the run goes: readable whenever it stopped
-        s = json.loads((out / "summary.json").read_text())
-        assert s["stop"] in ("end", "interrupted", "error"), (what, s["stop"])
-        with (out / "trace.csv").open() as fh:
-            rows = list(csv.reader(fh))
-        assert rows and all(len(r) == len(rows[0]) for r in rows), what
-        if rows[1:]:
-            assert float(rows[-1][0]) == pytest.approx(s["sim_s"], abs=1e-9), what
+    if p.returncode in (-signal.SIGINT, -signal.SIGTERM):  # the signal came before Python had voltswarm loaded:
+        assert not out.exists(), what  # the default action, with nothing started or written yet
+    else:
+        assert p.returncode in EXIT[action], (what, p.returncode, err[-2000:])
+    _check_files(out, what)
     return what
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("rounds", [10, pytest.param(100, marks=pytest.mark.soak)])
+@pytest.mark.parametrize("rounds", [10, pytest.param(100, marks=[pytest.mark.soak, pytest.mark.timeout(2400)])])
 def test_interrupted_runs_leave_no_process_behind(rounds: int, tmp_path: Path, tagged, children_of):
     rng = random.Random(rounds)
     done = [_round(rng, tmp_path / f"r{i}", tagged, children_of) for i in range(rounds)]
