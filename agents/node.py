@@ -50,7 +50,7 @@ from voltswarm.agents.consensus import DIVERGED
 from voltswarm.agents.controller import AgentController, ControllerState, Measurement
 from voltswarm.bus import LEASE_MS, Bus, BusError, Topic
 from voltswarm.clock import REALTIME
-from voltswarm.latency import Histogram
+from voltswarm.latency import Histogram, batch_figures_us
 from voltswarm.topology.channel import FOREVER, ChannelPlan, Receiver
 
 PAUSED_S = LEASE_MS / 1000  # real time: a loop that did not run for this long was paused; its peers dropped it
@@ -161,6 +161,7 @@ class Node:
         self.rows: list[tuple[int, float, float, float, float, float, float]] = []  # trace rows not sent yet
         self.k = cfg.start_k
         self.latency = {"meas": Histogram(), "state": Histogram()}
+        self.batch_latency: dict[str, list[int]] = {"meas": [], "state": []}  # since the last telemetry batch (ns)
         self.skipped = 0  # real time: steps this agent fell behind on
         self.meter = shell.Meter()
         # how far ahead of this agent a neighbour's state may be: one step in lockstep (x(k+1) is sent during
@@ -242,7 +243,9 @@ class Node:
             self._reject(wire.MALFORMED)
         else:
             if not isinstance(m, wire.Stop) and m.t_ns:
-                self.latency["meas"].add(time.time_ns() - m.t_ns)
+                ns = time.time_ns() - m.t_ns
+                self.latency["meas"].add(ns)
+                self.batch_latency["meas"].append(ns)
             return m
         return None
 
@@ -264,7 +267,9 @@ class Node:
 
     def _state(self, st: wire.State) -> None:
         if st.t_ns:
-            self.latency["state"].add(time.time_ns() - st.t_ns)
+            ns = time.time_ns() - st.t_ns
+            self.latency["state"].add(ns)
+            self.batch_latency["state"].append(ns)
         if st.k < self.k0 or (self.excuse and self._excused(st.agent, st.k)):
             return  # sent before this agent's restart, or in an outage (lockstep): never used, in every run
         if self.link is None:
@@ -484,11 +489,15 @@ class Node:
             self._flush(final)
 
     def _flush(self, final: bool) -> None:
-        """Send the trace rows gathered so far (one message)."""
+        """Send the trace rows gathered so far (one message), with the latencies of what came since the last batch."""
         if self.rows:
             ks, x1, x2, rho, u, vn, x1_ref = (list(c) for c in zip(*self.rows, strict=True))
             self.rows = []
-            self.tel.put(wire.encode(wire.AgentTelemetry(self.cfg.id, ks, x1, x2, rho, u, vn, x1_ref, final)))
+            lat = self.batch_latency
+            meas, state = (batch_figures_us(lat[t], wire.LATENCY_MAX_US) for t in ("meas", "state"))
+            lat["meas"], lat["state"] = [], []
+            self.tel.put(wire.encode(wire.AgentTelemetry(self.cfg.id, ks, x1, x2, rho, u, vn, x1_ref, final,
+                                                         meas, state)))
 
     def _report(self) -> None:
         self.proc.put(self.meter.report(self.name, self.latency, {self.cfg.id: self.skipped}, {}))

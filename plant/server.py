@@ -38,7 +38,7 @@ from voltswarm import faults as flt
 from voltswarm import shell, wire
 from voltswarm.bus import Bus, BusClosed, BusError, Topic
 from voltswarm.clock import REALTIME, DeadlineTimer, Pacer, Watchdog, precise_sleeps
-from voltswarm.latency import Histogram
+from voltswarm.latency import Histogram, batch_figures_us
 from voltswarm.plant import model as mdl
 from voltswarm.plant.simulator import Measurements, Plant
 
@@ -236,10 +236,7 @@ class Server:
         misses, and the median and largest set-point latency (clamped to the wire's [0, 10 s])."""
         rows, self.rows = self.rows, []
         if rows or final or self.k > self.batch_from:
-            lat = sorted(self.batch_latency)
-            n = len(lat)
-            med = (lat[n // 2] if n % 2 else (lat[n // 2 - 1] + lat[n // 2]) / 2) if n else 0
-            figures = [min(max(0.0, v * 1e-3), wire.LATENCY_MAX_US) for v in (med, lat[-1])] if n else []
+            figures = batch_figures_us(self.batch_latency, wire.LATENCY_MAX_US)
             self.tel.put(wire.encode(wire.PlantTelemetry(
                 [r[0] for r in rows], [q for r in rows for q in r[1]], [v for r in rows for v in r[2]],
                 [r[3] for r in rows], [a for r in rows for a in r[4]], self.batch_from, self.k, self.batch_misses,

@@ -16,8 +16,11 @@ one per quantity so that one blueprint panel covers each (the same colour for an
 - real-time runs only (`on_timing`, from the swarm's plant server, per telemetry batch of about 0.1 s):
   `/deadline/miss_pct`, the agent-steps of the batch whose set point missed its deadline, %, and
   `/deadline/misses`, their count (in no panel: for reports and tests); `/latency/sp`, the median and
-  the largest latency agent → plant of the batch's set points, µs. In lockstep nothing can miss and
-  the in-process engine has no messages: no panels.
+  the largest latency agent → plant of the batch's set points, µs; from the agents' telemetry batches
+  (`LatencyBatch`, pooled by the trace row they end at) `/latency/meas` (plant → agents) and
+  `/latency/state` (agent → agent): the median across agents of each agent's batch median, and the largest
+  latency any agent received in the batch, µs. In lockstep nothing can miss and the in-process engine has
+  no messages: no panels.
 
 Samples are buffered and sent as columns (`rr.send_columns`) every `batch_s` of simulated time, so a
 stream costs little per sample. In real-time runs every batch also carries the wall-clock timeline.
@@ -35,7 +38,7 @@ import rerun.blueprint as rrb
 
 from voltswarm.metrics import Sample
 from voltswarm.plan import RunPlan
-from voltswarm.sinks import RECORDING, TimingBatch, TraceLayout
+from voltswarm.sinks import RECORDING, LatencyBatch, Timing, TraceLayout
 from voltswarm.summary import Summary
 from voltswarm.timeline import timeline
 
@@ -70,7 +73,7 @@ def blueprint(grid: bool, v_ref_pu: float = 1.0, realtime: bool = False) -> rrb.
     if realtime:
         timing.append(rrb.TimeSeriesView(origin="/deadline", contents=["/deadline/miss_pct"],
                                          name="deadline misses (% of agent-steps, per 0.1 s batch)"))
-        timing.append(rrb.TimeSeriesView(origin="/latency", name="set-point latency agent → plant (µs), per batch"))
+        timing.append(rrb.TimeSeriesView(origin="/latency", name="message latencies (µs), per batch"))
     right.append(rrb.TimeSeriesView(origin="/rho", name="adaptive gain ρ"))
     if grid:
         right.append(rrb.TimeSeriesView(origin="/vn", name="set point V_n (pu)"))
@@ -125,8 +128,10 @@ class Dashboard:
             rec.log("/deadline/miss_pct", rr.SeriesLines(colors=[(214, 39, 40)], names=["missed"]), static=True)
             rec.log("/deadline/misses", rr.SeriesLines(colors=[(214, 39, 40)], names=["missed agent-steps"]),
                     static=True)
-            rec.log("/latency/sp", rr.SeriesLines(colors=[WHITE, (255, 127, 14)], names=["median", "max"]),
-                    static=True)
+            for path, what, cols in (("/latency/sp", "set point", [WHITE, (255, 127, 14)]),
+                                     ("/latency/meas", "meas", [(31, 119, 180), (23, 190, 207)]),
+                                     ("/latency/state", "state", [(44, 160, 44), (188, 189, 34)])):
+                rec.log(path, rr.SeriesLines(colors=cols, names=[f"{what} median", f"{what} max"]), static=True)
         rec.set_time(TIMELINE, duration=0.0)
         rec.log("/events", rr.TextLog(f"{head.scenario}: {head.engine} engine, {head.clock}, seed {head.seed}, "
                                       f"law {head.law}, {head.planned_s:g} s planned"))
@@ -137,13 +142,20 @@ class Dashboard:
         if len(self._rows) >= self.every:
             self._flush()
 
-    def on_timing(self, b: TimingBatch) -> None:
-        """One batch of the plant server's deadline misses and set-point latencies, at the end of its steps (real
-        time; ignored otherwise: in lockstep nothing can miss)."""
+    def on_timing(self, b: Timing) -> None:
+        """One batch of the plant server's deadline misses and set-point latencies, at the end of its steps, or of
+        the agents' latencies, at the row their batches end at (real time; ignored otherwise: in lockstep
+        nothing can miss)."""
         if not self._timing or self._ended:
             return
         idx = [rr.TimeColumn(TIMELINE, duration=[b.t_s]), rr.TimeColumn(WALL, timestamp=[time.time()])]
         rec = self.rec
+        if isinstance(b, LatencyBatch):
+            for path, med, top in (("/latency/meas", b.meas_median_us, b.meas_max_us),
+                                   ("/latency/state", b.state_median_us, b.state_max_us)):
+                if med is not None and top is not None:
+                    rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=np.array([[med, top]])))
+            return
         rec.send_columns("/deadline/miss_pct", indexes=idx, columns=rr.Scalars.columns(scalars=[b.miss_pct]))
         rec.send_columns("/deadline/misses", indexes=idx, columns=rr.Scalars.columns(scalars=[float(b.misses)]))
         if b.sp_median_us is not None and b.sp_max_us is not None:
@@ -249,7 +261,8 @@ def entities(grid: bool, realtime: bool = False) -> Sequence[str]:
     """The entity paths a recording of a run has (a test checks each)."""
     base = ["/x1/agents", "/x1/ref", "/rho/agents", "/graph", "/events"]
     base += ["/pilot/v", "/pilot/ref", "/pilot/band", "/pilot/vt", "/dq/agents", "/vn/agents"] if grid else []
-    return base + (["/deadline/miss_pct", "/deadline/misses", "/latency/sp"] if realtime else [])
+    return base + (["/deadline/miss_pct", "/deadline/misses", "/latency/sp", "/latency/meas", "/latency/state"]
+                   if realtime else [])
 
 
 def read(path: Path) -> dict[str, dict[str, list[object]]]:

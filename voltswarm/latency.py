@@ -83,3 +83,14 @@ def merged(hists: Iterable[Sequence[int]]) -> Histogram:
     for counts in hists:
         out.merge(Histogram(counts))
     return out
+
+
+def batch_figures_us(latencies_ns: Sequence[int], cap_us: float = HIGH_US) -> list[float]:
+    """[median, largest] of a batch of latencies (ns) in µs, each clamped to [0, cap_us] (a clock offset can
+    make one negative); empty if there is none. The exact figures of one telemetry batch (`wire`)."""
+    if not latencies_ns:
+        return []
+    lat = sorted(latencies_ns)
+    n = len(lat)
+    med = lat[n // 2] if n % 2 else (lat[n // 2 - 1] + lat[n // 2]) / 2
+    return [min(max(0.0, v * 1e-3), cap_us) for v in (med, lat[-1])]

@@ -2,8 +2,8 @@
 
 An engine calls `on_start` once (the trace's layout and the summary as it stands before the first
 step), `on_sample` for every trace sample, the swarm `on_timing` for every batch of the plant server's
-deadline and latency figures, and `on_end` once with the final summary, also when the run
-is interrupted or fails. The recorder streams: trace.csv grows as the run goes and is flushed at least
+deadline and latency figures and of the agents' latency figures, and `on_end` once with the final summary,
+also when the run is interrupted or fails. The recorder streams: trace.csv grows as the run goes and is flushed at least
 every second of simulated time, with summary.json rewritten then too (atomically, `stop = "running"`),
 so memory does not grow with the duration and a run that is killed outright still leaves a readable
 trace and summary. The Rerun dashboard and the swarm's recorder are further sinks.
@@ -78,13 +78,35 @@ class TimingBatch:
         return 100.0 * self.misses / self.slots if self.slots else 0.0
 
 
+@dataclass(frozen=True)
+class LatencyBatch:
+    """What the swarm's agents measured of the messages they received, pooled over the agents' telemetry batches
+    that end at the same trace row k (real time: about 0.1 s of steps each; every agent's batches end at the
+    same rows unless it was restarted): `agents`, how many batches were pooled, and per topic (meas: plant →
+    agents, state: agent → agent) the median across those agents of each one's batch median, and the largest
+    latency any of them received in its batch (µs, exact: send to receive on the wall clock); None when no
+    agent received one. Sent through `on_timing`, like `TimingBatch`; only the swarm has it."""
+
+    k: int
+    t_s: float  # k · dt, simulated time
+    agents: int
+    meas_median_us: float | None
+    meas_max_us: float | None
+    state_median_us: float | None
+    state_max_us: float | None
+
+
+Timing = TimingBatch | LatencyBatch  # what on_timing receives
+
+
 class Sink(Protocol):
     """Receives a run as it happens (see the module docstring); `on_timing` a swarm's timing per telemetry batch,
-    in step order, between on_start and on_end."""
+    between on_start and on_end: the plant server's `TimingBatch`es in step order, the agents' `LatencyBatch`es
+    in row order (the two kinds interleaved)."""
 
     def on_start(self, layout: TraceLayout, head: Summary) -> None: ...
     def on_sample(self, sample: Sample) -> None: ...
-    def on_timing(self, batch: TimingBatch) -> None: ...
+    def on_timing(self, batch: Timing) -> None: ...
     def on_end(self, summary: Summary) -> None: ...
 
 
@@ -135,7 +157,7 @@ class RunRecorder:
         if s.t - self._flushed_t >= FLUSH_EVERY_S:
             self._flush()
 
-    def on_timing(self, batch: TimingBatch) -> None:
+    def on_timing(self, batch: Timing) -> None:
         """summary.json has the run's timing at the end (the components' own totals); trace.csv has none."""
 
     def _flush(self) -> None:

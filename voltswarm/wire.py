@@ -19,7 +19,8 @@ names the sender where there is one, and the message must agree. Who publishes w
                                                         Ready, the answer to Hello
     to/agent-<i>/state/<j>        agent j → agent i     State x(k) at the communication period
     to/agent-<i>/links            topology → agent      LinkPlan (once), LinkChanges (windows of link states)
-    to/recorder/agent/<agent>     agent → recorder      AgentTelemetry at the trace period and at the end, AgentReport
+    to/recorder/agent/<agent>     agent → recorder      AgentTelemetry at the trace period and at the end, with the
+                                                        latencies of the measurements and states it got; AgentReport
     to/recorder/plant             plant → recorder      PlantTelemetry at the trace period and at the end, with the
                                                         deadline misses and set-point latencies of its steps
     to/recorder/topology          topology → recorder   TopologyReport at the end
@@ -40,7 +41,7 @@ from typing import Any, NamedTuple, TypeVar
 
 import msgpack
 
-VERSION = 4
+VERSION = 5
 
 # rejection reasons (stable strings: they are the keys of summary.json comm.rejected_by)
 MALFORMED = "malformed"
@@ -147,7 +148,9 @@ class AgentTelemetry(NamedTuple):
     """What an agent reports for a batch of trace rows at the steps ks (increasing): x1 (pu), x2 (pu/s), ρ,
     u (pu/s²), its V_n (V) and the x1_ref it used (pu), one entry per row; final: the last row is its last
     report. Rows go in batches of about 0.1 s of simulated time, so that the recorder's traffic costs the
-    lockstep little."""
+    lockstep little. With every batch, [median, largest] latency of the measurements (plant → this agent) and
+    of the neighbours' states it received since the previous batch (µs, as timed into its `ProcessReport`
+    histograms; empty if none came)."""
 
     agent: str
     ks: list[int]
@@ -158,6 +161,8 @@ class AgentTelemetry(NamedTuple):
     vn_v: list[float]
     x1_ref: list[float]
     final: bool
+    meas_latency_us: list[float]
+    state_latency_us: list[float]
 
 
 class AgentReport(NamedTuple):
@@ -312,7 +317,8 @@ SCHEMA: dict[type[Any], tuple[str, tuple[tuple[Any, ...], ...]]] = {
     Stop: ("stop", (STEP, TEXT)),
     SetPoint: ("sp", (ID, STEP, VOLT, FLAG, NS)),
     State: ("st", (ID, STEP, STATE, STATE, NS)),
-    AgentTelemetry: ("at", (ID, STEPS, LOOSES, LOOSES, LOOSES, LOOSES, reals(0.0, 1e7), reals(-1e12, 1e12), FLAG)),
+    AgentTelemetry: ("at", (ID, STEPS, LOOSES, LOOSES, LOOSES, LOOSES, reals(0.0, 1e7), reals(-1e12, 1e12), FLAG,
+                            reals(0.0, LATENCY_MAX_US), reals(0.0, LATENCY_MAX_US))),
     AgentReport: ("ar", (ID, COUNT, COUNT, COUNT, COUNT, COUNT, ANY)),
     PlantTelemetry: ("pt", (STEPS, reals(-1e12, 1e12), reals(0.0, 1e7), reals(0.0, 10.0), flags(), STEP, STEP, COUNT,
                             reals(0.0, LATENCY_MAX_US), FLAG, ANY)),

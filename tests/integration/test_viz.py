@@ -34,7 +34,8 @@ def _trace(path: Path) -> dict[str, np.ndarray]:
 def test_a_saved_recording_holds_every_panel_equal_to_the_trace(engine: str, tmp_path: Path):
     """paper-s2 with --viz save: `rerun rrd verify` accepts recording.rrd; every entity of the dashboard is
     there with one row per trace row and the trace's values (to 1e-9), the IIDG terminal voltages among them
-    (each IIDG's own series); no deadline or latency entity (lockstep: nothing can miss); the graph's edges change exactly
+    (each IIDG's own series); no deadline or latency entity, of the set points, measurements or states (lockstep:
+    nothing can miss); the graph's edges change exactly
     where the trace's link 2–3 does (down from 0.55 s, every 0.1 s), and the event log has the load step,
     the activation, the toggling link and each expectation's result."""
     out = tmp_path / "run"
@@ -61,7 +62,7 @@ def test_a_saved_recording_holds_every_panel_equal_to_the_trace(engine: str, tmp
         vals = np.array([v for v in got["Scalars:scalars"]], dtype=float).reshape(n, -1)
         np.testing.assert_allclose(vals, np.column_stack([tr[c] for c in cols]), rtol=1e-9, atol=1e-12, err_msg=ent)
         assert len(got.get("static:SeriesLines:colors", [])) == 1
-    assert not set(rec) & {"/deadline/miss_pct", "/deadline/misses", "/latency/sp"}
+    assert not set(rec) & {"/deadline/miss_pct", "/deadline/misses", "/latency/sp", "/latency/meas", "/latency/state"}
     vt = np.column_stack([tr[f"vt_{a}_pu"] for a in ids])
     assert np.all((vt > 0.9) & (vt < 1.1)) and np.ptp(vt, axis=0).min() > 1e-3  # live voltages, not a constant
     band = np.array(rec["/pilot/band"]["Scalars:scalars"], dtype=float)
@@ -90,7 +91,8 @@ def test_a_real_time_recording_has_the_deadline_misses_and_latencies_of_the_summ
     summary.json's timing.deadline_misses exactly, each batch's percentage is its count over its agent-steps (at
     most 100 steps × 4 agents); every batch's median ≤ its largest set-point latency, the largest of them is
     the summary's max_us and the summary's median lies between the batches' medians, both to the summary's
-    histogram bin (±6 %)."""
+    histogram bin (±6 %). The agents' latencies of the measurements and states, likewise per batch: every figure in
+    [0, the summary's max_us × 1.07], median ≤ largest, and the largest of them the summary's max_us to 7 %."""
     out = tmp_path / "run"
     run = subprocess.run([sys.executable, "-m", "voltswarm.cli", "run", str(ROOT / "scenarios/paper-s2.toml"),
                           "--clock", "realtime", "--viz", "save", "--out", str(out), "-q",
@@ -118,6 +120,13 @@ def test_a_real_time_recording_has_the_deadline_misses_and_latencies_of_the_summ
     assert np.all((lat[:, 0] >= 0) & (lat[:, 0] <= lat[:, 1]))
     assert sp["max_us"] / BIN <= lat[:, 1].max() <= sp["max_us"] * BIN
     assert lat[:, 0].min() / BIN <= sp["median_us"] <= lat[:, 0].max() * BIN
+    for topic in ("meas", "state"):
+        got = rec[f"/latency/{topic}"]
+        figs = np.array(got["Scalars:scalars"], dtype=float).reshape(-1, 2)
+        top = timing["latency_us"][topic]["max_us"]
+        assert 10 <= len(figs) <= 17 and got["t"] == sorted(got["t"]), topic  # a batch of about 0.1 s, 1.5 s
+        assert np.all((figs >= 0) & (figs <= top * 1.07)) and np.all(figs[:, 0] <= figs[:, 1]), topic
+        assert figs[:, 1].max() == pytest.approx(top, rel=0.07), topic
 
 
 def _session_pids(sid: int) -> set[int]:

@@ -12,7 +12,7 @@ from voltswarm import latency, wire
 from voltswarm.engines.swarm.recorder import Recorder
 from voltswarm.metrics import Sample
 from voltswarm.plan import load_plan
-from voltswarm.sinks import TimingBatch
+from voltswarm.sinks import LatencyBatch, Timing, TimingBatch
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -23,7 +23,7 @@ class Rows:
     def __init__(self) -> None:
         self.ks: list[int] = []
         self.rho: list[list[float]] = []
-        self.timing: list[TimingBatch] = []
+        self.timing: list[Timing] = []
 
     def on_start(self, *_: object) -> None: ...
 
@@ -31,16 +31,17 @@ class Rows:
         self.ks.append(s.k)
         self.rho.append(s.rho.tolist())
 
-    def on_timing(self, b: TimingBatch) -> None:
+    def on_timing(self, b: Timing) -> None:
         self.timing.append(b)
 
     def on_end(self, *_: object) -> None: ...
 
 
-def _tel(agent: str, ks: list[int], final: bool) -> bytes:
+def _tel(agent: str, ks: list[int], final: bool, meas: list[float] | None = None,
+         state: list[float] | None = None) -> bytes:
     n = len(ks)
     return wire.encode(wire.AgentTelemetry(agent, ks, [0.0] * n, [0.0] * n, [1.0] * n, [0.0] * n, [0.0] * n,
-                                           [0.0] * n, final))
+                                           [0.0] * n, final, meas or [], state or []))
 
 
 def _report(agent: str) -> bytes:
@@ -191,3 +192,36 @@ def test_the_plants_terminal_voltages_must_have_a_row_of_every_iidg():
     assert rec.rejected == {wire.MALFORMED: 1} and rec.plant == {}
     rec.plant_report(_plant(0, 0, 0, [], ks=[0], c=c))
     assert rec.rejected == {wire.MALFORMED: 1} and rec.plant[0].v_term_v == [20e3] * c
+
+
+def test_the_agents_latencies_go_to_the_sinks_pooled_by_the_row_their_batches_end_at():
+    """Every agent's batch ending at a row is pooled: the median of their medians and the largest of all, passed on
+    when that row goes out (not before: an agent's batch may still come); a topic no agent received is None; a
+    median above its largest latency (out of range, the rows still taken), figures that are not [median, largest]
+    (malformed, the whole batch dropped) or figures of a row already passed on (stale) are counted."""
+    plan = load_plan(ROOT / "scenarios/di-ring.toml")
+    e, rows = plan.trace_every, Rows()
+    rec = Recorder(plan, [rows])
+    ids = plan.ids
+    first = [0, e, 2 * e]
+    for j, a in enumerate(ids):
+        if j < len(ids) - 1:
+            rec.agent(a, _tel(a, first, False, [100.0 * (j + 1), 500.0 + j], [50.0, 60.0 + j]))
+    assert [b for b in rows.timing if isinstance(b, LatencyBatch)] == []  # the last agent's batch is not in yet
+    last = ids[-1]
+    rec.agent(last, _tel(last, first, False, [10.0, 20.0], []))
+    assert rows.ks == first
+    n = len(ids)
+    meas = sorted([100.0 * (j + 1) for j in range(n - 1)] + [10.0])
+    med = meas[n // 2] if n % 2 else (meas[n // 2 - 1] + meas[n // 2]) / 2
+    assert rows.timing == [LatencyBatch(2 * e, 2 * e * plan.dt, n, pytest.approx(med), 500.0 + n - 2, 50.0,
+                                        60.0 + n - 2)]
+    rec.agent(ids[0], _tel(ids[0], [3 * e], False, [5.0, 4.0], [1.0, 2.0]))  # median > max: rows kept, figures not
+    assert rec.rejected == {wire.OUT_OF_RANGE: 1} and ids[0] in rec.agents[3 * e]
+    rec.agent(ids[1], _tel(ids[1], [3 * e], False, [5.0], []))
+    assert rec.rejected == {wire.OUT_OF_RANGE: 1, wire.MALFORMED: 1} and ids[1] not in rec.agents[3 * e]
+    rec.agent(ids[1], _tel(ids[1], [2 * e], False, [5.0, 6.0], []))  # its row, and its row's figures, are out
+    assert rec.rejected == {wire.OUT_OF_RANGE: 1, wire.MALFORMED: 1, wire.STALE: 2}
+    for a in ids[1:]:
+        rec.agent(a, _tel(a, [3 * e], False, [], []))  # nothing received: no figures, no batch
+    assert rows.ks == [*first, 3 * e] and len(rows.timing) == 1

@@ -286,11 +286,42 @@ def test_bad_terminal_voltages_or_timing_figures_are_rejected(change: dict[str, 
     assert wire.decode(wire.encode(_plant_tel(**change)), wire.PlantTelemetry) == (None, reason)
 
 
-def test_the_schema_version_is_4_and_a_version_3_plant_report_is_rejected():
-    """Version 4: PlantTelemetry carries terminal voltages and timing figures; a version-3 one (6 fields) says so."""
-    assert wire.VERSION == 4
+def test_the_schema_version_is_5_and_older_reports_are_rejected():
+    """Version 5: AgentTelemetry carries the latencies of the measurements and states; a version-4 one (without
+    them) and a version-3 plant report say so."""
+    assert wire.VERSION == 5
+    old = msgpack.packb([4, "at", "1", [0], [0.0], [0.0], [1.0], [0.0], [400.0], [1.0], False])
+    assert wire.decode(old, wire.AgentTelemetry, sender="1") == (None, wire.WRONG_VERSION)
     old = msgpack.packb([3, "pt", [0], [1e5], [1.0], [True], False, {}])
     assert wire.decode(old, wire.PlantTelemetry) == (None, wire.WRONG_VERSION)
+
+
+def _agent_tel(**change: Any) -> wire.AgentTelemetry:
+    """An agent batch of two rows with both latency figures."""
+    base = wire.AgentTelemetry("1", [0, 10], [0.1, 0.2], [0.0, 0.0], [1.0, 1.0], [0.0, 0.0], [400.0, 401.0],
+                               [0.5, 0.5], False, [120.0, 950.0], [80.0, 300.0])
+    return base._replace(**change)
+
+
+def test_agent_telemetry_round_trips_its_latency_figures():
+    msg = _agent_tel()
+    assert wire.decode(wire.encode(msg), wire.AgentTelemetry, sender="1") == (msg, None)
+    none = _agent_tel(meas_latency_us=[], state_latency_us=[])
+    assert wire.decode(wire.encode(none), wire.AgentTelemetry, sender="1") == (none, None)
+
+
+@pytest.mark.parametrize("field", ["meas_latency_us", "state_latency_us"])
+@pytest.mark.parametrize(("value", "reason"), [
+    ([-5.0, 840.0], wire.OUT_OF_RANGE),
+    ([210.0, 1.1e7], wire.OUT_OF_RANGE),  # beyond 10 s
+    ([NAN, 840.0], wire.NOT_FINITE),
+    ([210.0, INF], wire.NOT_FINITE),
+    ([210.0, "840"], wire.MALFORMED),
+    (840.0, wire.MALFORMED),
+])
+def test_bad_agent_latency_figures_are_rejected(field: str, value: Any, reason: str):
+    """Finite, in [0, 1e7] µs, a list (its length, 0 or 2, and median ≤ largest are the recorder's checks)."""
+    assert wire.decode(wire.encode(_agent_tel(**{field: value})), wire.AgentTelemetry, sender="1") == (None, reason)
 
 
 def test_a_bool_is_not_an_int_but_an_int_is_a_float():
@@ -338,7 +369,7 @@ def test_text_longer_than_200_characters_is_malformed():
 def test_loose_fields_accept_nan_and_inf():
     """AgentTelemetry's x1, x2, rho, u may carry a diverged agent's inf or nan; its V_n and x1_ref may not."""
     loose = [NAN, INF, -INF, 1e300]
-    msg = wire.AgentTelemetry("1", [0, 1, 2, 3], loose, loose, loose, loose, [400.0] * 4, [1.0] * 4, True)
+    msg = wire.AgentTelemetry("1", [0, 1, 2, 3], loose, loose, loose, loose, [400.0] * 4, [1.0] * 4, True, [], [])
     back, reason = wire.decode(wire.encode(msg), wire.AgentTelemetry)
     assert reason is None and same(tuple(back), tuple(msg))
     bad = msg._replace(x1_ref=[1.0, NAN, 1.0, 1.0])

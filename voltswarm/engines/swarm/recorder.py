@@ -9,8 +9,11 @@ controller plays. The run is over when the plant's `Stop` has come, every row up
 every agent's `AgentReport`, the plant's final report and the topology controller's are in, and every
 component's `ProcessReport` (its CPU time, the latencies it saw, the plant's deadline misses: the
 summary's `timing`). The plant's telemetry also carries, batch by batch, the deadline misses and set-point
-latencies of its steps; they go to the sinks' `on_timing` as they come. Everything is validated; what is
-not a report this recorder expects is dropped and counted by reason.
+latencies of its steps; they go to the sinks' `on_timing` as they come. Each agent's telemetry carries the
+latencies of the measurements and states it received since its previous batch ([median, largest]); the
+batches that end at the same trace row are pooled (`LatencyBatch`: the median of the agents' medians and the
+largest of all) and go to `on_timing` when that row goes out: every agent's batch ending there is in by then.
+Everything is validated; what is not a report this recorder expects is dropped and counted by reason.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from voltswarm import faults, latency, outcome, wire
 from voltswarm.metrics import MetricsAccumulator, Sample
 from voltswarm.outcome import GridRefs
 from voltswarm.plan import RunPlan
-from voltswarm.sinks import Sink, TimingBatch
+from voltswarm.sinks import LatencyBatch, Sink, TimingBatch
 from voltswarm.summary import CommSummary, LatencySummary, Summary, TimingSummary
 
 
@@ -84,6 +87,9 @@ class Recorder:
         self.seen: dict[str, int] = {}  # each agent's latest trace step in
         self.lost: dict[str, int] = {}  # each agent's trace rows lost on the way (see _lost_before)
         self.timing_to = 0  # the end of the steps of the plant's timing batches so far
+        # the agents' latency figures by the last trace row of their batch: [[meas], [state]] per agent's batch
+        self.lat_pool: dict[int, list[tuple[list[float], list[float]]]] = {}
+        self.lat_to = -1  # the row of the last LatencyBatch out
 
     # -- process faults ------------------------------------------------------------------------------
 
@@ -151,11 +157,20 @@ class Recorder:
                 self.reports[agent] = m
         elif isinstance(m, wire.AgentTelemetry):
             n = len(m.ks)
-            if n == 0 or any(len(c) != n for c in (m.x1, m.x2, m.rho, m.u, m.vn_v, m.x1_ref)):
+            lats = (m.meas_latency_us, m.state_latency_us)
+            if (n == 0 or any(len(c) != n for c in (m.x1, m.x2, m.rho, m.u, m.vn_v, m.x1_ref))
+                    or any(len(v) not in (0, 2) for v in lats)):
                 self._reject(wire.MALFORMED)
-            for i in range(n) if n else ():
+                return
+            for i in range(n):
                 self._agent_row(agent, m.ks[i], Row(m.x1[i], m.x2[i], m.rho[i], m.vn_v[i], m.x1_ref[i]),
                                 m.final and i == n - 1)
+            if any(v and v[0] > v[1] for v in lats):
+                self._reject(wire.OUT_OF_RANGE)  # the rows are good; the figures do not add up
+            elif any(lats) and m.ks[-1] <= self.lat_to:
+                self._reject(wire.STALE)  # its row's figures went out already
+            elif any(lats):
+                self.lat_pool.setdefault(m.ks[-1], []).append(lats)
         self._emit_ready()
 
     def _agent_row(self, agent: str, k: int, row: Row, final: bool) -> None:
@@ -285,6 +300,27 @@ class Recorder:
         return not self.grid or (k in self.plant and self.refs is not None)
 
     def _emit_ready(self) -> None:
+        try:
+            self._emit_rows()
+        finally:
+            if self.lat_pool:
+                self._latencies()
+
+    def _latencies(self) -> None:
+        """The agents' latency figures of the batches that end at rows already out (so every agent's is in, or lost),
+        pooled by that row, to the sinks in row order."""
+        for k in sorted(j for j in self.lat_pool if j < self.next_row):
+            pool = self.lat_pool.pop(k)
+            figs: list[float | None] = []
+            for t in (0, 1):
+                got = [p[t] for p in pool if p[t]]
+                figs += [float(np.median([g[0] for g in got])), max(g[1] for g in got)] if got else [None, None]
+            self.lat_to = k
+            batch = LatencyBatch(k, k * self.plan.dt, len(pool), *figs)
+            for sink in self.sinks:
+                sink.on_timing(batch)
+
+    def _emit_rows(self) -> None:
         every = self.plan.trace_every
         while True:
             k = self.next_row
