@@ -125,3 +125,15 @@ def test_the_engine_registry_is_what_the_cli_offers(capsys):
     with pytest.raises(SystemExit):
         build_parser().parse_args(["run", "s.toml", "--engine", "warp"])
     assert "invalid choice: 'warp'" in capsys.readouterr().err
+
+
+def test_a_law_that_does_not_track_is_judged_against_the_scenarios_reference(tmp_path: Path):
+    """Droop on the double integrator has no secondary control: the agents stay at 0 while the scenario's
+    reference steps to 1 at 0.1 s. The trace's dq_ref is that reference, the run never settles and ends
+    100 % off (judged against its own x1_ref, which stays 0, it would 'pass')."""
+    s = ENGINES["inprocess"].run(load_plan(ROOT / "scenarios/di-ring.toml", ["controller.law=droop"]),
+                                 [RunRecorder(tmp_path)], RunControl(), "lockstep")
+    assert s.metrics.settling_s is None and s.metrics.final_error_pct == pytest.approx(100.0)
+    assert not s.passed
+    rows = [r.split(",") for r in (tmp_path / "trace.csv").read_text().splitlines()[1:]]
+    assert {float(r[2]) for r in rows if float(r[0]) >= 0.11} == {1.0}
