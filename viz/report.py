@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from voltswarm.errors import InputError
-from voltswarm.summary import Metrics, number
+from voltswarm.summary import Metrics, markdown_table, number
 
 F64 = NDArray[np.float64]
 FIG_SIZE = (8.0, 4.2)  # in
@@ -280,11 +280,7 @@ def _cell(v: Any, unit: str = "") -> str:
         return " … ".join(_cell(x, unit) for x in v)
     if isinstance(v, dict):
         return ", ".join(f"{k} {_cell(x, unit)}" for k, x in v.items())
-    return number(v, "" if unit == "–" else unit).replace("|", "\\|")
-
-
-def _table(head: list[str], rows: list[list[str]]) -> list[str]:
-    return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head), *("| " + " | ".join(r) + " |" for r in rows)]
+    return number(v, "" if unit == "–" else unit)
 
 
 def markdown(s: dict[str, Any], tr: Trace, figs: list[Path]) -> str:
@@ -302,21 +298,21 @@ def markdown(s: dict[str, Any], tr: Trace, figs: list[Path]) -> str:
         lines += [f"The trace ends at {_cell(float(tr.t[-1]), 's')}: the figures and the metrics show the part "
                   "that was recorded; the expectations it cannot decide are not judged.", ""]
     lines += ["## Metrics", ""]
-    lines += _table(["metric", "value"], [[k, _cell(v, Metrics.unit(k) if k in Metrics.__dataclass_fields__ else "")]
+    lines += markdown_table(["metric", "value"], [[k, _cell(v, Metrics.unit(k) if k in Metrics.__dataclass_fields__ else "")]
                                           for k, v in m.items()])
     lines += ["", "## Expectations", ""]
-    lines += _table(["", "expectation", "result"],
+    lines += markdown_table(["", "expectation", "result"],
                     [[{"passed": "pass", "failed": "**FAIL**"}.get(e.get("status"), e.get("status", "")),
                       e["name"], e.get("text", "")] for e in s["expect"]]) if s["expect"] else ["(none)"]
     if s.get("events"):
         lines += ["", "## Events", ""]
-        lines += _table(["t (s)", "event"], [[f"{e['t_s']:g}", e["text"]] for e in s["events"]])
+        lines += markdown_table(["t (s)", "event"], [[f"{e['t_s']:g}", e["text"]] for e in s["events"]])
     if s["agents"]:
         lines += ["", "## Agents at the end", ""]
         rows = [[a, _cell(v.get("rho_final")), _cell(v.get("x1_final")), _cell(v.get("q0_mvar")),
                  _cell(v.get("dq_final_mvar")), _cell(v.get("alive")), _cell(v.get("in_consensus"))]
                 for a, v in s["agents"].items()]
-        lines += _table(["agent", "ρ", "x1 (pu)", "Q(0) (Mvar)", "ΔQ (Mvar)", "alive", "in consensus"], rows)
+        lines += markdown_table(["agent", "ρ", "x1 (pu)", "Q(0) (Mvar)", "ΔQ (Mvar)", "alive", "in consensus"], rows)
     c = s.get("comm") or {}
     if c:
         lines += ["", "## Communication", "",

@@ -34,6 +34,7 @@ from voltswarm import workers
 from voltswarm.errors import InputError, RunError, ScenarioError
 from voltswarm.margin import combinations
 from voltswarm.scenario import LAWS
+from voltswarm.summary import markdown_table
 
 # (metric in summary.json, column heading); the error column takes v_pilot_error_pct on the grid
 COLUMNS = (("settling_s", "settling (s)"), ("error_pct", "error at the end (%)"),
@@ -172,13 +173,15 @@ def rows_of(runs: list[Run]) -> list[Row]:
             for (s, v), rs in groups.items()]
 
 
+def long(rows: list[Row]) -> tuple[list[str], list[list[str]]]:
+    """One row per scenario and variant, a column per metric."""
+    return ["scenario", "variant", "verdict", *(h for _, h in COLUMNS)], [r.cells() for r in rows]
+
+
 def markdown(rows: list[Row], command: str) -> str:
-    head = ["scenario", "variant", "verdict", *(h for _, h in COLUMNS)]
-    lines = [f"Made by `{command}`. Mean ± standard deviation over the seeds; error at the end: the pilot "
-             "voltage's (grid) or the largest agent's (double integrator); definitions in docs/output-reference.md.",
-             "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    lines += ["| " + " | ".join(c.replace("|", "\\|") for c in r.cells()) + " |" for r in rows]
-    return "\n".join(lines) + "\n"
+    note = (f"Made by `{command}`. Mean ± standard deviation over the seeds; error at the end: the pilot voltage's "
+            "(grid) or the largest agent's (double integrator); definitions in docs/output-reference.md.")
+    return "\n".join([note, "", *markdown_table(*long(rows))]) + "\n"
 
 
 def wide(rows: list[Row]) -> tuple[list[str], list[list[str]]]:
@@ -198,17 +201,12 @@ def wide(rows: list[Row]) -> tuple[list[str], list[list[str]]]:
 
 
 def markdown_wide(rows: list[Row]) -> str:
-    head, body = wide(rows)
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    return "\n".join(lines + ["| " + " | ".join(c.replace("|", "\\|") for c in r) + " |" for r in body]) + "\n"
+    return "\n".join(markdown_table(*wide(rows))) + "\n"
 
 
 def text_table(rows: list[Row], by_variant: bool = False) -> str:
-    head = ["scenario", "variant", "verdict", *(h for _, h in COLUMNS)]
-    table = [head, *([c.replace("**", "") for c in r.cells()] for r in rows)]
-    if by_variant:
-        head, body = wide(rows)
-        table = [head, *([c.replace("**", "") for c in r] for r in body)]
+    head, body = wide(rows) if by_variant else long(rows)
+    table = [head, *([c.replace("**", "") for c in r] for r in body)]
     widths = [max(len(r[j]) for r in table) for j in range(len(head))]
     return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in table) + "\n"
 

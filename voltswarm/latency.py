@@ -12,6 +12,7 @@ they go on the wire as they are (`ProcessReport.latency`) and add up bin by bin.
 from __future__ import annotations
 
 import math
+import statistics
 from collections.abc import Iterable, Sequence
 
 PER_DECADE = 20
@@ -90,7 +91,4 @@ def batch_figures_us(latencies_ns: Sequence[int], cap_us: float = HIGH_US) -> li
     make one negative); empty if there is none. The exact figures of one telemetry batch (`wire`)."""
     if not latencies_ns:
         return []
-    lat = sorted(latencies_ns)
-    n = len(lat)
-    med = lat[n // 2] if n % 2 else (lat[n // 2 - 1] + lat[n // 2]) / 2
-    return [min(max(0.0, v * 1e-3), cap_us) for v in (med, lat[-1])]
+    return [min(max(0.0, v * 1e-3), cap_us) for v in (statistics.median(latencies_ns), max(latencies_ns))]

@@ -53,6 +53,7 @@ def head(plan: RunPlan, engine: str, clock: str) -> Summary:
                    error=None, metrics=empty, agents={}, expect=(), comm=CommSummary(0, 0, 0, 0, {}), timing=None,
                    warnings=plan.warnings, events=tuple(timeline(plan)))
 
+
 def sample(plan: RunPlan, k: int, x: F64, rho: F64, vn: F64, x1_ref: F64, up: NDArray[np.bool_],
            grid: GridRefs | None = None, q_var: F64 | None = None, v_pilot_pu: float = float("nan"),
            v_term_v: F64 | None = None) -> Sample:
@@ -61,9 +62,10 @@ def sample(plan: RunPlan, k: int, x: F64, rho: F64, vn: F64, x1_ref: F64, up: ND
     pilot voltage (pu)."""
     n, e = x.shape[0], plan.links.n_edges
     lead = plan.leaders[0] if plan.leaders else None
-    dq_ref = float(x1_ref[lead]) if lead is not None else 0.0
     if grid is None and plan.reference is not None:  # the scenario's x_r, also under a law that does not track it
         dq_ref = plan.reference.at_step(max(k - 1, 0), plan.dt)  # what step k − 1 used, as x1_ref
+    else:
+        dq_ref = float(x1_ref[lead]) if lead is not None else 0.0
     links_up = up[:e] & up[e:]
     if grid is None:
         nan = np.full(n, np.nan)

@@ -214,6 +214,14 @@ def _clean(obj: Any) -> Any:
     return obj
 
 
+def markdown_table(head: list[str], rows: list[list[str]]) -> list[str]:
+    """A Markdown table's lines, a `|` inside a cell escaped."""
+    def line(cells: list[str]) -> str:
+        return "| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |"
+
+    return [line(head), "|" + "---|" * len(head), *map(line, rows)]
+
+
 def number(v: Any, unit: str = "") -> str:
     """A number as a person reads it: 4 significant digits and its unit."""
     if isinstance(v, bool) or not isinstance(v, int | float):

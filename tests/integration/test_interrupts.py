@@ -99,5 +99,5 @@ def _round(rng: random.Random, out: Path, tagged: Callable[[str], set[int]],
 @pytest.mark.parametrize("rounds", [10, pytest.param(100, marks=[pytest.mark.soak, pytest.mark.timeout(2400)])])
 def test_interrupted_runs_leave_no_process_behind(rounds: int, tmp_path: Path, tagged, children_of):
     rng = random.Random(rounds)
-    done = [_round(rng, tmp_path / f"r{i}", tagged, children_of) for i in range(rounds)]
-    assert len(done) == rounds
+    for i in range(rounds):  # every check is in the round
+        _round(rng, tmp_path / f"r{i}", tagged, children_of)
