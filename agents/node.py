@@ -50,6 +50,7 @@ from voltswarm.agents.consensus import DIVERGED
 from voltswarm.agents.controller import AgentController, ControllerState, Measurement
 from voltswarm.bus import LEASE_MS, Bus, BusError, Topic
 from voltswarm.clock import REALTIME
+from voltswarm.errors import InputError
 from voltswarm.latency import Histogram, batch_figures_us
 from voltswarm.topology.channel import FOREVER, ChannelPlan, Receiver
 
@@ -514,7 +515,7 @@ class Node:
 
 
 def main(args: argparse.Namespace) -> int:
-    sa = shell.shell_args(args)
     if not wire.NAME.match(args.agent):
-        raise SystemExit(f"error: --id {args.agent!r}: agent ids are 1–64 letters, digits, '_', '.' or '-'")
-    return shell.start(sa, wire.component_name("agent", args.agent), cc.agent_from_data, Node, f"agent {args.agent}")
+        raise InputError("--id", f"{args.agent!r}: agent ids are 1–64 letters, digits, '_', '.' or '-'")
+    name = wire.component_name("agent", args.agent)
+    return shell.start(shell.shell_args(args, name), name, cc.agent_from_data, Node, f"agent {args.agent}")

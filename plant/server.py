@@ -388,4 +388,4 @@ class Server:
 
 
 def main(args: argparse.Namespace) -> int:
-    return shell.start(shell.shell_args(args), "plant", cc.plant_from_data, Server)
+    return shell.start(shell.shell_args(args, "plant"), "plant", cc.plant_from_data, Server)

@@ -148,4 +148,4 @@ class Controller:
 
 
 def main(args: argparse.Namespace) -> int:
-    return shell.start(shell.shell_args(args), "topology", cc.topology_from_data, Controller)
+    return shell.start(shell.shell_args(args, "topology"), "topology", cc.topology_from_data, Controller)

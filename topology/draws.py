@@ -74,7 +74,8 @@ def hash64(key: int, stream: int, *counters: ArrayLike) -> NDArray[np.uint64]:
 
 def pair(a: ArrayLike, b: ArrayLike) -> NDArray[np.int64]:
     """One counter from two non-negative integers < 2**31 (e.g. sender and receiver indices)."""
-    return (np.asarray(a, dtype=np.int64) << 32) | np.asarray(b, dtype=np.int64)
+    out: NDArray[np.int64] = (np.asarray(a, dtype=np.int64) << 32) | np.asarray(b, dtype=np.int64)
+    return out
 
 
 def uniform(key: int, stream: int, *counters: ArrayLike) -> NDArray[np.float64]:

@@ -338,7 +338,8 @@ def laplacian(adjacency: ArrayLike) -> NDArray[np.float64]:
     if a.ndim != 2 or a.shape[0] != a.shape[1]:
         raise ValueError(f"the adjacency matrix must be square (n, n); got shape {a.shape}")
     a = a - np.diag(np.diag(a))
-    return np.diag(a.sum(axis=1)) - a
+    out: NDArray[np.float64] = np.diag(a.sum(axis=1)) - a
+    return out
 
 
 def pinned_laplacian(adjacency: ArrayLike, iota: ArrayLike) -> NDArray[np.float64]:

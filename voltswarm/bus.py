@@ -50,6 +50,8 @@ from typing import Any
 
 import zenoh
 
+from voltswarm.security import Identity, access_control, tls_config
+
 Inbox = queue.SimpleQueue[tuple[Any, bytes]]  # (tag, payload bytes)
 
 AUTOCONNECT = {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
@@ -75,9 +77,14 @@ class BusConfig:
 
     listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
     connect: tuple[str, ...] = ()
+    identity: Identity | None = None  # secure: mutual TLS with these files and the access control of run_id
+    run_id: str = ""
 
     def zenoh_config(self) -> zenoh.Config:
         c = zenoh.Config()
+        secure: tuple[tuple[str, Any], ...] = () if self.identity is None else (
+            *((f"transport/link/{k}", v) for k, v in tls_config(self.identity).items()),
+            ("access_control", access_control(self.run_id, self.identity.roster)))
         for key, value in (
             ("mode", "peer"),
             ("listen/endpoints", list(self.listen)),
@@ -87,6 +94,7 @@ class BusConfig:
             ("scouting/gossip/autoconnect_strategy", AUTOCONNECT),
             ("transport/link/tx/lease", LEASE_MS),
             ("transport/link/tx/queue/congestion_control/block/wait_before_close", BLOCK_CLOSE_US),
+            *secure,
         ):
             c.insert_json5(key, json.dumps(value))
         return c

@@ -12,6 +12,7 @@ import json
 import signal
 import sys
 import traceback
+from pathlib import Path
 
 from voltswarm import __version__
 from voltswarm.errors import VoltswarmError
@@ -44,6 +45,30 @@ def _cases(args: argparse.Namespace) -> int:
             print(f"  {case.description}")
             for note in case.notes:
                 print(f"  - {note}")
+    return EXIT_OK
+
+
+def _certs(args: argparse.Namespace) -> int:
+    from voltswarm import security, wire
+    from voltswarm.errors import InputError
+
+    if args.scenario is not None:
+        from voltswarm.plan import load_plan
+
+        ids = list(load_plan(args.scenario, []).ids)
+    else:
+        ids = [a.strip() for a in args.agents.split(",")]
+        bad = [a for a in ids if not wire.NAME.match(a)]
+        if bad or len(set(ids)) != len(ids):
+            raise InputError("--agents", f"{args.agents!r}: give the agents' ids, distinct, comma-separated (e.g. "
+                             "1,2,3,4), each 1–64 letters, digits, '_', '.' or '-'")
+    if not 1 <= args.days <= 3650:
+        raise InputError("--days", "must be 1 to 3650")
+    names = security.component_names(ids)
+    security.make_certs(args.dir, names, days=args.days)
+    print(f"{args.dir}: a run CA (ca.pem; its key ca.key) and a certificate and key for {', '.join(names)}, valid "
+          f"{args.days} days; keys are readable by their owner only. Give each host ca.pem, every <name>.pem and "
+          "the keys of the components it runs; keep ca.key elsewhere (docs/security.md)")
     return EXIT_OK
 
 
@@ -86,6 +111,10 @@ def _bus_arguments(p: argparse.ArgumentParser) -> None:
                    help="where to listen for peers (default tcp/127.0.0.1:0: loopback, a free port; repeatable)")
     p.add_argument("--timeout", type=float, default=STARTUP_TIMEOUT_S, metavar="S",
                    help=f"how long to wait for the coordinator and the peers at start (default {STARTUP_TIMEOUT_S:g} s)")
+    from voltswarm import runcmd
+
+    runcmd.secure_arguments(p, "the run's certificate directory: ca.pem, every component's <name>.pem and this "
+                            "component's <name>.key (`voltswarm certs`)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -139,6 +168,17 @@ def build_parser() -> argparse.ArgumentParser:
             cp.add_argument("--id", required=True, dest="agent", help="the agent's id in the scenario")
         _bus_arguments(cp)
         cp.set_defaults(func=lambda a, m=module: importlib.import_module(m).main(a))
+
+    p = sub.add_parser("certs", help="make a run CA and a certificate per component for --secure runs",
+                       description="Make a certificate authority and one certificate and private key per component "
+                       "(coordinator, plant, topology, agent-<id>) in DIR, for `voltswarm run --secure --certs DIR` and "
+                       "the component commands' --secure --certs DIR. Keys are written readable by their owner only.")
+    p.add_argument("dir", type=Path, metavar="DIR", help="a new or empty directory")
+    who = p.add_mutually_exclusive_group(required=True)
+    who.add_argument("--agents", metavar="ID,...", help="the run's agent ids, e.g. 1,2,3,4")
+    who.add_argument("--scenario", metavar="SCENARIO.toml", help="take the agent ids from this scenario")
+    p.add_argument("--days", type=int, default=30, metavar="N", help="validity of the certificates (default 30 days)")
+    p.set_defaults(func=_certs)
 
     p = sub.add_parser("cases", help="list the built-in cases", description="List the built-in cases.")
     p.add_argument("-v", "--verbose", action="store_true", help="also print each case's description and notes")

@@ -63,6 +63,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "(voltswarm view DIR reopens it); none (default): no dashboard")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help=f"swarm: how long the processes may take to come up (default {STARTUP_TIMEOUT_S:g} s)")
+    secure_arguments(p, "swarm with --secure: the run's certificates (`voltswarm certs DIR --agents ...`), with "
+                     "every component's key; default: a throwaway set made for this run and deleted after it")
+
+
+def secure_arguments(p: argparse.ArgumentParser, certs_help: str) -> None:
+    """--secure and --certs, for run, record and the component commands."""
+    p.add_argument("--secure", action="store_true", help="mutual TLS on every link (tls/ endpoints only) and access "
+                   "control: each component may put only on its own keys (docs/security.md)")
+    p.add_argument("--certs", type=Path, default=None, metavar="DIR", help=certs_help)
 
 
 def add_record_arguments(p: argparse.ArgumentParser) -> None:
@@ -74,6 +83,8 @@ def add_record_arguments(p: argparse.ArgumentParser) -> None:
                    "127.0.0.1 lets other hosts join)")
     p.add_argument("--timeout", type=float, default=RECORD_TIMEOUT_S, metavar="S",
                    help=f"how long to wait for every component to come up (default {RECORD_TIMEOUT_S:g} s)")
+    secure_arguments(p, "with --secure: the run's certificates: ca.pem, every component's <name>.pem and "
+                     "coordinator.key (`voltswarm certs DIR --agents ...`)")
 
 
 def _progress(t: float, total: float) -> None:
@@ -110,7 +121,15 @@ def record_main(args: argparse.Namespace) -> int:
         raise InputError("--run-id", f"{args.run_id!r}: use 1–64 letters, digits, '_', '.' or '-'")
     if not args.timeout > 0:
         raise InputError("--timeout", "must be > 0 s")
-    listen = list(args.listen) or [RECORD_LISTEN]
+    if args.secure and args.certs is None:
+        raise InputError("--secure", "needs --certs DIR: the components started elsewhere need certificates of the "
+                         "same CA (`voltswarm certs DIR --agents ...` makes a set)")
+    if args.certs is not None and not args.secure:
+        raise InputError("--certs", "is for a secure run: add --secure")
+    listen = list(args.listen) or [RECORD_LISTEN.replace("tcp/", "tls/") if args.secure else RECORD_LISTEN]
+    from voltswarm.shell import check_endpoints
+
+    check_endpoints(args.secure, listen)
 
     def engine(plan: RunPlan, sinks: list[Sink], control: RunControl) -> Summary:
         from voltswarm.engines import swarm
@@ -120,7 +139,7 @@ def record_main(args: argparse.Namespace) -> int:
                   f"the topology controller and agents {', '.join(plan.ids)} to connect to {', '.join(listen)}",
                   file=sys.stderr)
         return swarm.record(plan, sinks, control, run_id=args.run_id, listen=listen, startup_timeout_s=args.timeout,
-                            clock=args.clock)
+                            clock=args.clock, certs=args.certs)
 
     return _main(args, engine, "need the launcher, which starts the processes: run the scenario with voltswarm run "
                  "(voltswarm record only records processes started elsewhere)")
@@ -155,6 +174,11 @@ def _engine_of(args: argparse.Namespace) -> Engine:
     timeout = STARTUP_TIMEOUT_S if args.timeout is None else args.timeout
     if args.timeout is not None and (args.engine != "swarm" or not args.timeout > 0):
         raise InputError("--timeout", "is for the swarm engine (--engine swarm) and must be > 0 s")
+    if (args.secure or args.certs is not None) and args.engine != "swarm":
+        raise InputError("--secure" if args.secure else "--certs", "is for the swarm engine (--engine swarm): the "
+                         "in-process engine has no links to secure")
+    if args.certs is not None and not args.secure:
+        raise InputError("--certs", "is for a secure run: add --secure")
     if args.clock not in ENGINES[args.engine].clocks:
         raise InputError("--clock", f"{args.clock}: the {args.engine} engine has only "
                          f"{', '.join(ENGINES[args.engine].clocks)}; the swarm engine (--engine swarm) runs in real time")
@@ -168,7 +192,8 @@ def _engine_of(args: argparse.Namespace) -> Engine:
                 print(f"note: {len(plan.ids)} agent processes on {cores} cores run far slower than real time "
                       "(docs/swarm.md, Speed); --engine inprocess runs the same plan in one process, with the "
                       "same trace", file=sys.stderr)
-            return swarm.run(plan, sinks, control, args.clock, startup_timeout_s=timeout)
+            return swarm.run(plan, sinks, control, args.clock, startup_timeout_s=timeout, secure=args.secure,
+                             certs=args.certs)
         return ENGINES[args.engine].run(plan, sinks, control, args.clock)
 
     return engine
@@ -199,6 +224,10 @@ def _run(args: argparse.Namespace, control: RunControl, engine: Engine, no_fault
         raise InputError(f"{args.scenario}: [[faults]]", f"{len(plan.faults)} process fault(s) {no_faults}")
     if getattr(args, "engine", None) == "swarm":
         _check_fits(plan)
+    if args.certs is not None:  # before anything is written: every certificate there, and here every key
+        from voltswarm.engines import swarm
+
+        swarm.check_certs(plan, args.certs, local=hasattr(args, "engine"))
     out = args.out if args.out is not None else Path("runs") / plan.scenario
     try:
         out.mkdir(parents=True, exist_ok=True)

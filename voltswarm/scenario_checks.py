@@ -424,7 +424,7 @@ def _faults(p: Parsed, add: Add) -> None:
                     "time per process")
     plant_kill = min((t for t, _, _ in spans.get("plant", [])), default=None)
     for k, f in enumerate(p.faults if plant_kill is not None else ()):
-        if f.get("target") != "plant" and max(f.get("t_s", 0.0), f.get("until_s") or 0.0) >= plant_kill:
+        if f.get("target") != "plant" and max(f.get("t_s", 0.0), f.get("until_s") or 0.0) >= (plant_kill or 0.0):
             add(f"faults[{k}].t_s", f"comes after the plant server's kill at {plant_kill:g} s, which ends the run")
 
 

@@ -23,14 +23,17 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
-from voltswarm import wire
+from voltswarm import security, wire
 from voltswarm.bus import Bus, BusClosed, BusConfig, BusError, Mailbox, opened
+from voltswarm.errors import InputError
 from voltswarm.latency import Histogram
 from voltswarm.lifetime import die_with_parent
+from voltswarm.security import Identity
 
 QUIT = "quit"
 LINGER_S = 10.0
@@ -43,13 +46,39 @@ class ShellArgs:
     timeout_s: float
 
 
-def shell_args(args: argparse.Namespace) -> ShellArgs:
+def shell_args(args: argparse.Namespace, name: str) -> ShellArgs:
+    """The bus arguments of component `name` (`voltswarm.cli` declares them); InputError naming a bad one."""
     if not wire.NAME.match(args.run_id):
-        raise SystemExit(f"error: --run-id {args.run_id!r}: use 1–64 letters, digits, '_', '.' or '-'")
+        raise InputError("--run-id", f"{args.run_id!r}: use 1–64 letters, digits, '_', '.' or '-'")
     if not args.timeout > 0:
-        raise SystemExit("error: --timeout must be > 0 s")
-    listen = tuple(args.listen) or ("tcp/127.0.0.1:0",)
-    return ShellArgs(args.run_id, BusConfig(listen=listen, connect=tuple(args.connect)), args.timeout)
+        raise InputError("--timeout", "must be > 0 s")
+    identity = secure_identity(args.secure, args.certs, name, required=True)
+    listen = tuple(args.listen) or (f"{'tls' if identity else 'tcp'}/127.0.0.1:0",)
+    check_endpoints(identity is not None, listen, args.connect)
+    return ShellArgs(args.run_id, BusConfig(listen=listen, connect=tuple(args.connect), identity=identity,
+                                            run_id=args.run_id), args.timeout)
+
+
+def secure_identity(secure: bool, certs: Path | None, name: str, *, required: bool) -> Identity | None:
+    """--secure and --certs DIR: the identity of component `name` (None when not secure). `required`: --secure
+    needs --certs (a component; `run` makes a throwaway set instead)."""
+    if certs is not None and not secure:
+        raise InputError("--certs", "is for a secure run: add --secure")
+    if not secure or certs is None:
+        if secure and required:
+            raise InputError("--secure", "needs --certs DIR, the run's certificates (`voltswarm certs DIR --agents "
+                             "...` makes them)")
+        return None
+    return security.identity(certs, name)
+
+
+def check_endpoints(secure: bool, *endpoint_lists: Sequence[str]) -> None:
+    """A secure session has TLS endpoints only, any other none (InputError naming the first that is not)."""
+    for endpoints in endpoint_lists:
+        for e in endpoints:
+            if secure != e.startswith("tls/"):
+                raise InputError(e, "a secure run (--secure) has TLS endpoints only (tls/ADDRESS:PORT)" if secure
+                                 else "a tls/ endpoint needs --secure and --certs DIR")
 
 
 @dataclass

@@ -10,6 +10,7 @@ give the in-process engine's trace.csv byte for byte, however the processes are 
 
 from __future__ import annotations
 
+import contextlib
 import secrets
 import shutil
 import socket
@@ -19,15 +20,16 @@ from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
-from voltswarm import outcome, wire
+from voltswarm import outcome, security, wire
 from voltswarm.bus import BusConfig, BusError
 from voltswarm.engines import RunControl
 from voltswarm.engines.swarm import injector
 from voltswarm.engines.swarm.coordinator import Coordinator
 from voltswarm.engines.swarm.launcher import Children
 from voltswarm.engines.swarm.recorder import Recorder
-from voltswarm.errors import RunError
+from voltswarm.errors import InputError, RunError
 from voltswarm.plan import RunPlan
+from voltswarm.security import Identity
 from voltswarm.sinks import Sink, TraceLayout
 from voltswarm.summary import Summary
 
@@ -50,31 +52,61 @@ def new_run_id() -> str:
     return f"run-{secrets.token_hex(4)}"
 
 
-def commands(plan: RunPlan, run_id: str, connect: str) -> list[tuple[str, list[str]]]:
-    """(name, voltswarm command line) of every component of the run."""
-    common = ["--run-id", run_id, "--connect", connect]
+def commands(plan: RunPlan, run_id: str, connect: str, certs: Path | None = None) -> list[tuple[str, list[str]]]:
+    """(name, voltswarm command line) of every component of the run (secure with the certificates in `certs`)."""
+    common = ["--run-id", run_id, "--connect", connect, *(["--secure", "--certs", str(certs)] if certs else [])]
     out = [("plant", ["plant", *common]), ("topology", ["topology", *common])]
     out += [(wire.component_name("agent", a), ["agent", "--id", a, *common]) for a in plan.ids]
     return out
 
 
+def check_certs(plan: RunPlan, certs: Path, local: bool) -> Identity:
+    """The coordinator's identity in `certs`, after checking that every component of the plan has its certificate
+    there and, if `local` (the launcher starts them all here), its key (InputError naming the first file that is
+    missing or wrong)."""
+    names = security.component_names(plan.ids)
+    coordinator = security.identity(certs, security.COORDINATOR)
+    absent = security.missing(coordinator, names)
+    if absent:
+        raise InputError(str(certs), f"has no certificate for {', '.join(absent)}: `voltswarm certs DIR --agents "
+                         f"{','.join(plan.ids)}` makes a set for this run")
+    for name in names if local else ():
+        security.identity(certs, name)
+    return coordinator
+
+
 def run(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str = "lockstep", *,
-        startup_timeout_s: float = STARTUP_TIMEOUT_S) -> Summary:
-    """Run a plan on the swarm, all processes on this host (see the module docstring)."""
+        startup_timeout_s: float = STARTUP_TIMEOUT_S, secure: bool = False, certs: Path | None = None) -> Summary:
+    """Run a plan on the swarm, all processes on this host (see the module docstring). `secure`: mutual TLS and
+    access control (`voltswarm.security`) with the certificates in `certs`, or a throwaway set made for the run."""
     port = free_port()
-    return _coordinate(plan, sinks, control, clock, new_run_id(), (f"tcp/127.0.0.1:{port}",), startup_timeout_s,
-                       spawn=True)
+    run_id = new_run_id()
+    if not secure:
+        return _coordinate(plan, sinks, control, clock, run_id, (f"tcp/127.0.0.1:{port}",), startup_timeout_s,
+                           spawn=True)
+    with contextlib.ExitStack() as stack:
+        if certs is None:  # a throwaway set, gone with the run
+            certs = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix=f"voltswarm-{run_id}-certs-")))
+            security.make_certs(certs, security.component_names(plan.ids))
+        identity = check_certs(plan, certs, local=True)
+        return _coordinate(plan, sinks, control, clock, run_id, (f"tls/127.0.0.1:{port}",), startup_timeout_s,
+                           spawn=True, identity=identity)
+    raise AssertionError("unreachable")
 
 
 def record(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, *, run_id: str, listen: Sequence[str],
-           startup_timeout_s: float, clock: str = "lockstep") -> Summary:
+           startup_timeout_s: float, clock: str = "lockstep", certs: Path | None = None) -> Summary:
     """Coordinate and record a run whose components are started elsewhere (`voltswarm record`): they connect
-    to one of the `listen` endpoints with the same run id; the run starts when all have announced themselves."""
-    return _coordinate(plan, sinks, control, clock, run_id, tuple(listen), startup_timeout_s, spawn=False)
+    to one of the `listen` endpoints with the same run id; the run starts when all have announced themselves.
+    `certs`: a secure run with these certificates."""
+    identity = check_certs(plan, certs, local=False) if certs is not None else None
+    return _coordinate(plan, sinks, control, clock, run_id, tuple(listen), startup_timeout_s, spawn=False,
+                       identity=identity)
 
 
 def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str, run_id: str,
-                listen: tuple[str, ...], startup_timeout_s: float, *, spawn: bool) -> Summary:
+                listen: tuple[str, ...], startup_timeout_s: float, *, spawn: bool, identity: Identity | None = None
+                ) -> Summary:
     wall0 = time.perf_counter()
     start = outcome.head(plan, "swarm", clock)
     for s in sinks:
@@ -87,9 +119,10 @@ def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock
     started = 0.0
     failure: BaseException | None = None
     try:
-        coord = Coordinator(plan, sinks, run_id, BusConfig(listen=listen), clock)
+        coord = Coordinator(plan, sinks, run_id, BusConfig(listen=listen, identity=identity, run_id=run_id), clock)
         faults = injector.Injector(plan, coord, children, clock, startup_timeout_s)
-        for name, argv in commands(plan, run_id, listen[0]) if spawn else ():
+        certs = identity.ca.parent if identity is not None else None
+        for name, argv in commands(plan, run_id, listen[0], certs) if spawn else ():
             children.start(name, argv)
 
         def check() -> None:

@@ -1,0 +1,283 @@
+"""A secure swarm (`--secure`): certificates made right, bad ones named, peers without a certificate of the run's CA
+kept out, and a peer holding agent 2's certificate unable to put anything but agent 2's messages or to read
+another component's mailbox, while the run's trace stays the in-process engine's."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import stat
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+
+from voltswarm import security, wire
+from voltswarm.bus import BusConfig
+from voltswarm.engines import RunControl, inprocess
+from voltswarm.engines import swarm as swarm_engine
+from voltswarm.errors import InputError
+from voltswarm.plan import load_plan
+from voltswarm.sinks import RunRecorder
+
+ROOT = Path(__file__).resolve().parents[2]
+S2 = ROOT / "scenarios/paper-s2.toml"
+
+
+def _cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "voltswarm.cli", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def certs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("certs") / "run"
+    out = _cli("certs", str(d), "--agents", "1,2,3,4")
+    assert out.returncode == 0, out.stderr
+    return d
+
+
+# -- the certificates ---------------------------------------------------------------------------------------------
+
+
+def test_certs_makes_a_ca_and_one_certificate_per_component_that_openssl_verifies(certs: Path):
+    names = ["coordinator", "plant", "topology", "agent-1", "agent-2", "agent-3", "agent-4"]
+    assert sorted(p.name for p in certs.iterdir()) == sorted(["ca.pem", "ca.key", *(f"{n}{s}" for n in names
+                                                                                    for s in (".pem", ".key"))])
+    assert stat.S_IMODE(certs.stat().st_mode) == 0o700
+    for key in certs.glob("*.key"):  # never readable by the group or others, whatever the umask
+        assert stat.S_IMODE(key.stat().st_mode) == 0o600, key
+    for n in names:  # an independent check of the chain, the name and the purposes
+        out = subprocess.run(["openssl", "verify", "-CAfile", str(certs / "ca.pem"), "-purpose", "sslclient",
+                              str(certs / f"{n}.pem")], capture_output=True, text=True)
+        assert out.returncode == 0 and out.stdout.strip().endswith(": OK"), out.stdout + out.stderr
+        out = subprocess.run(["openssl", "verify", "-CAfile", str(certs / "ca.pem"), "-purpose", "sslserver",
+                              str(certs / f"{n}.pem")], capture_output=True, text=True)
+        assert out.returncode == 0, out.stdout + out.stderr
+        subject = subprocess.run(["openssl", "x509", "-noout", "-subject", "-in", str(certs / f"{n}.pem")],
+                                 capture_output=True, text=True).stdout
+        assert subject.strip().endswith(f"CN = {n}") or subject.strip().endswith(f"CN={n}"), subject
+    assert security.identity(certs, "agent-3").roster == tuple(sorted(names))
+
+
+def test_certs_refuses_a_directory_that_holds_a_set_and_bad_agent_ids(certs: Path, tmp_path: Path):
+    again = _cli("certs", str(certs), "--agents", "1,2")
+    assert again.returncode == 2 and "already holds" in again.stderr and "ca.pem" in again.stderr
+    bad = _cli("certs", str(tmp_path / "x"), "--agents", "1,,2")
+    assert bad.returncode == 2 and "--agents" in bad.stderr
+    dup = _cli("certs", str(tmp_path / "y"), "--agents", "1,1")
+    assert dup.returncode == 2 and "distinct" in dup.stderr
+
+
+def _copy(src: Path, dst: Path) -> Path:
+    dst.mkdir(mode=0o700)
+    for f in src.iterdir():
+        (dst / f.name).write_bytes(f.read_bytes())
+        os.chmod(dst / f.name, stat.S_IMODE(f.stat().st_mode))
+    return dst
+
+
+def test_each_wrong_certificate_directory_is_named_with_what_to_do(certs: Path, tmp_path: Path):
+    other = tmp_path / "other"
+    security.make_certs(other, ["agent-2"])
+
+    def problem(d: Path, name: str) -> str:
+        with pytest.raises(InputError) as err:
+            security.identity(d, name)
+        return str(err.value)
+
+    d = _copy(certs, tmp_path / "d1")
+    os.chmod(d / "agent-2.key", 0o644)
+    assert "chmod 600" in problem(d, "agent-2") and "agent-2.key" in problem(d, "agent-2")
+    d = _copy(certs, tmp_path / "d2")
+    (d / "agent-2.pem").write_bytes((other / "agent-2.pem").read_bytes())  # signed by another CA
+    assert "not signed by" in problem(d, "agent-1") and "agent-2.pem" in problem(d, "agent-1")
+    d = _copy(certs, tmp_path / "d3")
+    (d / "agent-2.key").unlink()
+    assert "agent-2.key" in problem(d, "agent-2") and "missing" in problem(d, "agent-2")
+    security.identity(d, "agent-1")  # another component's key is not needed here
+    d = _copy(certs, tmp_path / "d4")
+    (d / "agent-2.key").write_bytes((other / "agent-2.key").read_bytes())
+    assert "does not belong" in problem(d, "agent-2")
+    d = _copy(certs, tmp_path / "d5")
+    (d / "plant.pem").rename(d / "agent-9.pem")  # a certificate under another component's name
+    assert "common name is 'plant'" in problem(d, "agent-1")
+    assert "no such directory" in problem(tmp_path / "nowhere", "plant")
+
+
+@pytest.mark.parametrize("args,words", [
+    (["run", str(S2), "--secure", "--engine", "inprocess"], ["--secure", "swarm"]),
+    (["run", str(S2), "--certs", "x"], ["--certs", "add --secure"]),
+    (["record", str(S2), "--run-id", "r", "--secure"], ["--secure", "needs --certs"]),
+    (["plant", "--run-id", "r", "--secure"], ["--secure", "needs --certs"]),
+    (["agent", "--id", "1", "--run-id", "r", "--certs", "x"], ["--certs", "add --secure"]),
+    (["topology", "--run-id", "r", "--connect", "tls/127.0.0.1:1"], ["tls/127.0.0.1:1", "needs --secure"]),
+])
+def test_secure_options_in_the_wrong_place_exit_2_naming_them(args: list[str], words: list[str]):
+    out = _cli(*args, timeout=60)
+    assert out.returncode == 2, out.stderr
+    assert all(w in out.stderr for w in words), out.stderr
+
+
+def test_a_secure_run_refuses_endpoints_that_are_not_tls_and_certificates_it_lacks(certs: Path, tmp_path: Path):
+    out = _cli("plant", "--run-id", "r", "--secure", "--certs", str(certs), "--listen", "tcp/127.0.0.1:0", timeout=60)
+    assert out.returncode == 2 and "TLS endpoints only" in out.stderr, out.stderr
+    d = _copy(certs, tmp_path / "few")
+    (d / "agent-4.pem").unlink()
+    out = _cli("run", str(S2), "--secure", "--certs", str(d), "--out", str(tmp_path / "run"), timeout=60)
+    assert out.returncode == 2 and "agent-4" in out.stderr and "voltswarm certs" in out.stderr, out.stderr
+    assert not (tmp_path / "run" / "summary.json").exists()
+
+
+# -- the run -------------------------------------------------------------------------------------------------------
+
+
+def _peer_config(port: int, run_id: str, identity: security.Identity | None, ca: Path) -> zenoh.Config:
+    """A peer of our own making, with no access control of its own (an intruder need not apply any)."""
+    if identity is not None:
+        c = BusConfig(listen=("tls/127.0.0.1:0",), connect=(f"tls/127.0.0.1:{port}",), identity=identity,
+                      run_id=run_id).zenoh_config()
+        c.insert_json5("access_control", json.dumps({"enabled": False}))
+        return c
+    c = BusConfig(listen=(), connect=(f"tls/127.0.0.1:{port}",)).zenoh_config()  # TLS, no certificate of its own
+    c.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(ca)))
+    c.insert_json5("transport/link/tls/verify_name_on_connect", "false")
+    return c
+
+
+def _wait_listening(port: int) -> None:
+    deadline = time.monotonic() + 120
+    while True:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1).close()
+            return
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)
+
+
+class Intruders(threading.Thread):
+    """Once the run is well under way: a peer with agent 2's certificate puts agent 3's states, another agent's set
+    point and the plant's measurements, subscribes to agent 3's and the plant's mailboxes, and (the control) puts
+    one set point of its own, agent 2's, which the plant server must see; and peers without a certificate, with
+    one of another CA, or on plain TCP try to join."""
+
+    def __init__(self, port: int, run_id: str, certs: Path, stranger: Path) -> None:
+        super().__init__(daemon=True)
+        self.port, self.run_id, self.certs, self.stranger = port, run_id, certs, stranger
+        self.root = f"voltswarm/{run_id}/"
+        self.error: BaseException | None = None
+        self.meas_seen = 0  # by the holder of agent 2's certificate: what agent 2 may read
+        self.eavesdropped: list[str] = []  # what it must not read
+        self.outsiders: dict[str, int] = {}  # per outsider: the run's messages it received
+        self.outsider_peers: dict[str, int] = {}
+
+    def run(self) -> None:
+        try:
+            self._run()
+        except BaseException as exc:  # reported by the test
+            self.error = exc
+
+    def _run(self) -> None:
+        _wait_listening(self.port)
+        got: Counter[str] = Counter()
+        sessions = {"no certificate": _peer_config(self.port, self.run_id, None, self.certs / "ca.pem"),
+                    "another CA's agent-2": _peer_config(self.port, self.run_id,
+                                                         security.identity(self.stranger, "agent-2"),
+                                                         self.stranger / "ca.pem")}
+        plain = BusConfig(listen=(), connect=(f"tcp/127.0.0.1:{self.port}",)).zenoh_config()
+        sessions["plain TCP"] = plain
+        outsiders = {n: zenoh.open(c) for n, c in sessions.items()}
+        for n, s in outsiders.items():
+            s.declare_subscriber(self.root + "**", lambda _s, n=n: got.update([n]))
+        rogue = zenoh.open(_peer_config(self.port, self.run_id, security.identity(self.certs, "agent-2"),
+                                        self.certs / "ca.pem"))
+        try:
+            self._intrude(rogue)
+            for n, s in outsiders.items():
+                self.outsider_peers[n] = len(list(s.info.peers_zid()))
+            self.outsiders = {n: got[n] for n in outsiders}
+        finally:
+            for s in (rogue, *outsiders.values()):
+                s.close()  # type: ignore[no-untyped-call]
+
+    def _intrude(self, rogue: Any) -> None:
+        ks: list[int] = []
+        meas = rogue.declare_subscriber(self.root + "meas", zenoh.handlers.FifoChannel(1 << 16))
+        for mailbox in ("to/agent-3/**", "to/plant/**", "to/recorder/**"):
+            rogue.declare_subscriber(self.root + mailbox, lambda s: self.eavesdropped.append(str(s.key_expr)))
+        deadline = time.monotonic() + 120
+        while not ks or ks[-1] < 300:  # well into the run: every component is up and subscribed
+            if time.monotonic() > deadline:
+                raise TimeoutError("the holder of agent 2's certificate never saw step 300")
+            sample = meas.try_recv()
+            if sample is None:
+                time.sleep(0.001)
+                continue
+            m, _ = wire.decode(sample.payload.to_bytes(), (wire.Meas, wire.Hello))
+            if isinstance(m, wire.Meas):
+                ks.append(m.k)
+        k = ks[-1]
+        # each of these would be counted by its receiver (a future step) if it got through
+        forbidden = [("to/agent-4/state/3", wire.State("3", k + 500, 0.5, 0.0)),  # agent 3's state, to its neighbour
+                     ("to/agent-2/state/3", wire.State("3", k + 500, 0.5, 0.0)),
+                     ("to/plant/sp/1", wire.SetPoint("1", k + 1000, 20e3, True)),  # another agent's set point
+                     ("to/plant/sp/3", wire.SetPoint("3", k + 1000, 20e3, True)),
+                     ("meas", wire.Meas(k + 1000, [1.0] * 4, [2e4] * 4, [2e4] * 4, 1.0))]  # the plant's
+        for key, msg in [*forbidden, ("to/plant/sp/2", wire.SetPoint("2", k + 1000, 20e3, True))]:  # its own: let in
+            rogue.put(self.root + key, wire.encode(msg), allowed_destination=zenoh.Locality.REMOTE)
+        time.sleep(0.5)
+        while meas.try_recv() is not None:
+            ks.append(0)
+        self.meas_seen = len(ks)
+
+
+@pytest.mark.slow
+def test_a_secure_run_keeps_out_peers_without_a_certificate_and_holds_agent_2s_to_its_own_keys(
+        certs: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    ref = tmp_path / "inprocess"
+    ref.mkdir()
+    inprocess.run(load_plan(S2), [RunRecorder(ref)], RunControl())
+    run_id, port = f"secure-{os.getpid()}", swarm_engine.free_port()
+    monkeypatch.setattr(swarm_engine, "new_run_id", lambda: run_id)
+    monkeypatch.setattr(swarm_engine, "free_port", lambda: port)
+    stranger = tmp_path / "stranger"
+    security.make_certs(stranger, security.component_names(["1", "2", "3", "4"]))
+    intruders = Intruders(port, run_id, certs, stranger)
+    intruders.start()
+    out = tmp_path / "swarm"
+    out.mkdir()
+    summary = swarm_engine.run(load_plan(S2), [RunRecorder(out)], RunControl(), secure=True, certs=certs)
+    intruders.join(60)
+    assert intruders.error is None, intruders.error
+    assert summary.completed and summary.passed, summary.error
+    assert (out / "trace.csv").read_bytes() == (ref / "trace.csv").read_bytes()
+    # agent 2's own set point reached the plant server and was rejected there (its step is far ahead); of the
+    # forbidden ones, which each receiver would have counted the same way, none arrived
+    assert summary.comm.rejected_by == {wire.FUTURE: 1}
+    assert intruders.meas_seen >= 300  # it was in the run and read what agent 2 reads
+    assert intruders.eavesdropped == []  # and nothing of agent 3's, the plant server's or the recorder's mailbox
+    assert intruders.outsiders == {"no certificate": 0, "another CA's agent-2": 0, "plain TCP": 0}
+    assert intruders.outsider_peers == {"no certificate": 0, "another CA's agent-2": 0, "plain TCP": 0}
+
+
+@pytest.mark.slow
+def test_paper_s2_holds_in_real_time_with_secure_links(tmp_path: Path):
+    """A throwaway set of certificates, made for the run and deleted after it."""
+    before = set(Path(os.environ.get("TMPDIR", "/tmp")).glob("voltswarm-*-certs-*"))
+    out = _cli("run", str(S2), "--clock", "realtime", "--secure", "--out", str(tmp_path), "-q", timeout=180)
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["completed"], out.stderr[-2000:]
+    assert set(Path(os.environ.get("TMPDIR", "/tmp")).glob("voltswarm-*-certs-*")) == before
+    if out.returncode != 0 and s["timing"]["deadline_miss_pct"] > 50:
+        pytest.skip(f"the machine missed {s['timing']['deadline_miss_pct']:.0f} % of the deadlines: not real time")
+    assert out.returncode == 0, (out.stderr[-2000:], [e for e in s["expect"] if not e["passed"]], s["timing"])
+    assert s["comm"]["rejected"] == 0 and s["timing"]["latency_us"]["sp"]["n"] > 0

@@ -1,0 +1,258 @@
+"""A secure swarm (`--secure`): the run's certificates, and which component may put and subscribe where.
+
+Identities: a CA signs one certificate per component, whose common name is the component's name
+(`coordinator`, `plant`, `topology`, `agent-<id>`). A certificate directory holds `ca.pem`, every
+component's `<name>.pem` (its roster: the components the access control knows) and the private keys
+`<name>.key` of the components that run on this host. `make_certs` writes a new set (`voltswarm certs`);
+`identity` checks a directory for one component and names what is wrong with it.
+
+Every Zenoh link is TLS with mutual authentication (a peer without a certificate of the CA is refused).
+The server name is not checked against the address (peers find each other by address, through gossip):
+what a peer may do is decided by its certificate's common name alone, through `access_control`, which
+every component of a run applies to what it receives from each peer (ingress): agent i may put only its
+set point (to/plant/sp/i), its state to its neighbours (to/agent-*/state/i), its own reports and its
+join request, and subscribe only to the measurements and its own mailbox; the plant server only the
+measurements, the clock and its reports; the topology controller only link commands and its report; the
+coordinator only the run's control messages and the configurations. Everything else is denied and never
+reaches the component's code. A holder of agent i's key can still act as agent i: keep keys on their host.
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+import re
+import stat
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from voltswarm.errors import InputError
+
+CA_CERT, CA_KEY = "ca.pem", "ca.key"
+COORDINATOR = "coordinator"
+FIXED = ("coordinator", "plant", "topology")
+NAME = re.compile(r"^(coordinator|plant|topology|agent-[A-Za-z0-9_.-]{1,64})$")
+DAYS = 30  # validity of a certificate made by `make_certs`
+KEY_MODE = 0o600
+
+_EVERYTHING = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable", "liveliness_token",
+               "declare_liveliness_subscriber", "liveliness_query"]
+
+
+def component_names(agent_ids: Iterable[str]) -> list[str]:
+    """Every component of a run with these agents, as certificates name them."""
+    return [*FIXED, *(f"agent-{a}" for a in agent_ids)]
+
+
+# -- certificates ------------------------------------------------------------------------------------------------
+
+
+def _crypto() -> Any:
+    from cryptography import x509  # imported here: only secure runs pay for it
+
+    return x509
+
+
+def _write(path: Path, data: bytes, mode: int) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, mode)
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(data)
+    os.chmod(path, mode)  # whatever the umask
+
+
+def make_certs(directory: Path, names: Sequence[str], *, days: int = DAYS, ca_name: str = "voltswarm run CA") -> None:
+    """A new CA (ca.pem, ca.key) and one certificate and key per component name in `directory`, keys readable by
+    their owner only (0600), the directory created 0700. InputError if it already holds a CA or one of the files."""
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+    x509 = _crypto()
+    bad = [n for n in names if not NAME.match(n)]
+    if bad:
+        raise InputError("certs", f"component names {', '.join(map(repr, bad))}: expected coordinator, plant, topology "
+                         "or agent-<id>")
+    directory.mkdir(mode=0o700, parents=True, exist_ok=True)
+    taken = [f for f in (CA_CERT, CA_KEY, *(f"{n}{s}" for n in names for s in (".pem", ".key"))) if (directory / f).exists()]
+    if taken:
+        raise InputError(str(directory), f"already holds {', '.join(taken)}: make a new set in an empty directory "
+                         "(or delete the old one)")
+    now = datetime.datetime.now(datetime.UTC)
+    start, end = now - datetime.timedelta(minutes=5), now + datetime.timedelta(days=days)
+
+    def pem_key(k: Any) -> bytes:
+        return bytes(k.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                                     serialization.NoEncryption()))
+
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca_subject = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, ca_name)])
+    ca = (x509.CertificateBuilder().subject_name(ca_subject).issuer_name(ca_subject).public_key(ca_key.public_key())
+          .serial_number(x509.random_serial_number()).not_valid_before(start).not_valid_after(end)
+          .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+          .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True,
+                                       content_commitment=False, key_encipherment=False, data_encipherment=False,
+                                       key_agreement=False, encipher_only=False, decipher_only=False), critical=True)
+          .sign(ca_key, hashes.SHA256()))
+    _write(directory / CA_KEY, pem_key(ca_key), KEY_MODE)
+    _write(directory / CA_CERT, ca.public_bytes(serialization.Encoding.PEM), 0o644)
+    for name in names:
+        key = ec.generate_private_key(ec.SECP256R1())
+        cert = (x509.CertificateBuilder()
+                .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)])).issuer_name(ca_subject)
+                .public_key(key.public_key()).serial_number(x509.random_serial_number())
+                .not_valid_before(start).not_valid_after(end)
+                .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+                .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
+                               critical=False)
+                .add_extension(x509.SubjectAlternativeName([x509.DNSName(name)]), critical=False)
+                .sign(ca_key, hashes.SHA256()))
+        _write(directory / f"{name}.key", pem_key(key), KEY_MODE)
+        _write(directory / f"{name}.pem", cert.public_bytes(serialization.Encoding.PEM), 0o644)
+
+
+@dataclass(frozen=True)
+class Identity:
+    """One component's TLS files (paths) and the roster of its run (the component names with a certificate)."""
+
+    name: str
+    ca: Path
+    cert: Path
+    key: Path
+    roster: tuple[str, ...]
+
+
+def _load_cert(path: Path, what: str) -> Any:
+    x509 = _crypto()
+    try:
+        return x509.load_pem_x509_certificate(path.read_bytes())
+    except FileNotFoundError:
+        raise InputError(str(path), f"missing: the {what}; `voltswarm certs DIR --agents ...` makes a set") from None
+    except (OSError, ValueError) as exc:
+        raise InputError(str(path), f"not a PEM certificate ({exc}): the {what}") from None
+
+
+def _common_name(cert: Any) -> str:
+    from cryptography.x509.oid import NameOID
+
+    names = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
+    return str(names[0].value) if names else ""
+
+
+def _roster(directory: Path, ca: Any) -> list[str]:
+    """The components with a certificate in `directory`, each checked: named for its common name, signed by `ca`,
+    valid now."""
+    now = datetime.datetime.now(datetime.UTC)
+    roster = []
+    for path in sorted(directory.glob("*.pem")):
+        cn = path.stem
+        if path.name == CA_CERT or not NAME.match(cn):
+            continue
+        cert = _load_cert(path, f"certificate of {cn}")
+        if _common_name(cert) != cn:
+            raise InputError(str(path), f"its common name is {_common_name(cert)!r}, not {cn!r}: a component's "
+                             "certificate must be named <its common name>.pem")
+        try:
+            cert.verify_directly_issued_by(ca)
+        except Exception:  # the signature, the issuer or the algorithm
+            raise InputError(str(path), f"not signed by {directory / CA_CERT}: sign it with the run's CA") from None
+        if not cert.not_valid_before_utc <= now <= cert.not_valid_after_utc:
+            raise InputError(str(path), f"not valid now (valid {cert.not_valid_before_utc:%Y-%m-%d %H:%M} to "
+                             f"{cert.not_valid_after_utc:%Y-%m-%d %H:%M} UTC): make a new one")
+        roster.append(cn)
+    return roster
+
+
+def identity(directory: Path, name: str) -> Identity:
+    """Check `directory` for component `name`: ca.pem, its certificate (signed by that CA, its common name `name`,
+    valid now) and its private key (matching, readable by its owner only); every other <component>.pem there is
+    checked likewise and makes the roster. InputError naming the file and what to do."""
+    from cryptography.hazmat.primitives import serialization
+
+    if not directory.is_dir():
+        raise InputError(str(directory), "no such directory: give --certs the directory `voltswarm certs` wrote")
+    roster = _roster(directory, _load_cert(directory / CA_CERT, "run's CA certificate"))
+    if name not in roster:
+        raise InputError(str(directory / f"{name}.pem"), f"missing: {name}'s certificate; `voltswarm certs DIR --agents "
+                         "...` makes one for every component")
+    if COORDINATOR not in roster:
+        raise InputError(str(directory / f"{COORDINATOR}.pem"), "missing: every component needs the coordinator's "
+                         "certificate in its directory (the certificates are the roster of the run)")
+    key_path = directory / f"{name}.key"
+    try:
+        mode = key_path.stat().st_mode
+        key = serialization.load_pem_private_key(key_path.read_bytes(), password=None)
+    except FileNotFoundError:
+        raise InputError(str(key_path), f"missing: {name}'s private key (it stays on the host that runs {name})") from None
+    except (OSError, ValueError, TypeError) as exc:
+        raise InputError(str(key_path), f"not an unencrypted PEM private key ({exc})") from None
+    if mode & (stat.S_IRWXG | stat.S_IRWXO):
+        raise InputError(str(key_path), f"readable by others (mode {stat.S_IMODE(mode):o}): chmod 600 {key_path}")
+    cert = _load_cert(directory / f"{name}.pem", f"certificate of {name}")
+    if key.public_key() != cert.public_key():
+        raise InputError(str(key_path), f"does not belong to {directory / f'{name}.pem'}")
+    return Identity(name, directory / CA_CERT, directory / f"{name}.pem", key_path, tuple(roster))
+
+
+def missing(identity_: Identity, names: Iterable[str]) -> list[str]:
+    """The components of a run whose certificate is not in the roster (their messages would all be denied)."""
+    return [n for n in names if n not in identity_.roster]
+
+
+# -- access control ----------------------------------------------------------------------------------------------
+
+
+def _grants(root: str, name: str) -> dict[str, list[str]]:
+    """{Zenoh ACL message: key expressions} that component `name` may send (as seen by the one receiving it)."""
+    to, common = f"{root}/to", {"liveliness_token": [f"{root}/alive/{name}"],
+                                "declare_liveliness_subscriber": [f"{root}/alive/**"],
+                                "liveliness_query": [f"{root}/alive/**"]}
+    if name == COORDINATOR:
+        return {**common, "put": [f"{to}/plant/fault", f"{to}/*/ctl"],
+                "declare_subscriber": [f"{to}/recorder/**", f"{to}/launcher/**"],
+                "declare_queryable": [f"{root}/config/**"], "reply": [f"{root}/config/**", f"{root}/alive/**"]}
+    if name == "plant":
+        return {**common, "put": [f"{root}/meas", f"{root}/meas/stop", f"{to}/recorder/plant", f"{to}/recorder/end",
+                                  f"{to}/recorder/process/plant", f"{to}/topology/clock", f"{to}/topology/end",
+                                  f"{to}/topology/sync", f"{to}/launcher/fault"],
+                "declare_subscriber": [f"{to}/plant/**"], "query": [f"{root}/config/plant"],
+                "reply": [f"{root}/alive/**"]}
+    if name == "topology":
+        return {**common, "put": [f"{to}/*/links", f"{to}/recorder/topology", f"{to}/recorder/process/topology"],
+                "declare_subscriber": [f"{to}/topology/**"], "query": [f"{root}/config/topology"],
+                "reply": [f"{root}/alive/**"]}
+    agent = name.removeprefix("agent-")
+    return {**common, "put": [f"{to}/plant/sp/{agent}", f"{to}/*/state/{agent}", f"{to}/recorder/agent/{agent}",
+                              f"{to}/recorder/process/{name}", f"{to}/topology/join/{agent}"],
+            "declare_subscriber": [f"{root}/meas/**", f"{to}/{name}/**"], "query": [f"{root}/config/{name}"],
+            "reply": [f"{root}/alive/**"]}
+
+
+def access_control(run_id: str, roster: Sequence[str]) -> dict[str, Any]:
+    """Zenoh's `access_control` configuration of a run (the same for every component): default deny; what each
+    component of the roster may send, by its certificate's common name; and any of them may be sent anything of
+    the run (the receiver's own rules decide what it takes)."""
+    root = f"voltswarm/{run_id}"
+    rules: list[dict[str, Any]] = [{"id": "out", "messages": _EVERYTHING, "flows": ["egress"], "permission": "allow",
+                                    "key_exprs": [f"{root}/**"]}]
+    subjects: list[dict[str, Any]] = [{"id": "run", "cert_common_names": list(roster)}]
+    policies: list[dict[str, Any]] = [{"rules": ["out"], "subjects": ["run"]}]
+    for i, name in enumerate(roster):
+        ids = []
+        for message, keys in _grants(root, name).items():
+            ids.append(f"c{i}-{message}")
+            rules.append({"id": ids[-1], "messages": [message], "flows": ["ingress"], "permission": "allow",
+                          "key_exprs": keys})
+        subjects.append({"id": f"c{i}", "cert_common_names": [name]})
+        policies.append({"rules": ids, "subjects": [f"c{i}"]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+
+
+def tls_config(identity_: Identity) -> dict[str, Any]:
+    """Zenoh's transport/link settings for mutual TLS with this identity (TLS links only)."""
+    files = {"root_ca_certificate": identity_.ca, "listen_certificate": identity_.cert,
+             "listen_private_key": identity_.key, "connect_certificate": identity_.cert,
+             "connect_private_key": identity_.key}
+    return {"protocols": ["tls"], "tls": {**{k: str(v) for k, v in files.items()}, "enable_mtls": True,
+                                          "verify_name_on_connect": False}}
