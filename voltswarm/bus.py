@@ -79,6 +79,7 @@ class BusConfig:
     connect: tuple[str, ...] = ()
     identity: Identity | None = None  # secure: mutual TLS with these files and the access control of run_id
     run_id: str = ""
+    mode: str = "peer"  # or router: forwards between peers that cannot reach each other (`voltswarm router`)
 
     def zenoh_config(self) -> zenoh.Config:
         c = zenoh.Config()
@@ -86,7 +87,7 @@ class BusConfig:
             *((f"transport/link/{k}", v) for k, v in tls_config(self.identity).items()),
             ("access_control", access_control(self.run_id, self.identity.roster)))
         for key, value in (
-            ("mode", "peer"),
+            ("mode", self.mode),
             ("listen/endpoints", list(self.listen)),
             ("connect/endpoints", list(self.connect)),
             ("scouting/multicast/enabled", False),

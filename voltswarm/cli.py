@@ -64,7 +64,7 @@ def _certs(args: argparse.Namespace) -> int:
                              "1,2,3,4), each 1–64 letters, digits, '_', '.' or '-'")
     if not 1 <= args.days <= 3650:
         raise InputError("--days", "must be 1 to 3650")
-    names = security.component_names(ids)
+    names = security.component_names(ids) + ([security.ROUTER] if args.router else [])
     security.make_certs(args.dir, names, days=args.days)
     print(f"{args.dir}: a run CA (ca.pem; its key ca.key) and a certificate and key for {', '.join(names)}, valid "
           f"{args.days} days; keys are readable by their owner only. Give each host ca.pem, every <name>.pem and "
@@ -94,6 +94,7 @@ TOOLS = {
     "margin": ("voltswarm.margin", "the largest link delay a scenario's controller still holds, by search"),
     "compare": ("voltswarm.compare", "every scenario under every law or variant and seed: one table, two figures"),
     "loop": ("voltswarm.loop", "the leader's loop linearized: phase and delay margins of its PI, by identification"),
+    "router": ("voltswarm.router", "a Zenoh router for a swarm whose hosts cannot all reach each other"),
 }
 COMPONENTS = {
     "plant": ("voltswarm.plant.server", "the plant server of a swarm run (the grid model and the lockstep clock)"),
@@ -109,6 +110,8 @@ def _bus_arguments(p: argparse.ArgumentParser) -> None:
                    help="a peer of the run to connect to first, e.g. tcp/127.0.0.1:7447 (repeatable)")
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help="where to listen for peers (default tcp/127.0.0.1:0: loopback, a free port; repeatable)")
+    p.add_argument("--client", action="store_true", help="join through the router given by --connect (`voltswarm "
+                   "router`) as a Zenoh client: for a host the other peers cannot reach; it listens nowhere")
     p.add_argument("--timeout", type=float, default=STARTUP_TIMEOUT_S, metavar="S",
                    help=f"how long to wait for the coordinator and the peers at start (default {STARTUP_TIMEOUT_S:g} s)")
     from voltswarm import runcmd
@@ -178,6 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
     who.add_argument("--agents", metavar="ID,...", help="the run's agent ids, e.g. 1,2,3,4")
     who.add_argument("--scenario", metavar="SCENARIO.toml", help="take the agent ids from this scenario")
     p.add_argument("--days", type=int, default=30, metavar="N", help="validity of the certificates (default 30 days)")
+    p.add_argument("--router", action="store_true", help="also a certificate for a router (`voltswarm router`)")
     p.set_defaults(func=_certs)
 
     p = sub.add_parser("cases", help="list the built-in cases", description="List the built-in cases.")

@@ -14,7 +14,9 @@ set point (to/plant/sp/i), its state to its neighbours (to/agent-*/state/i), its
 join request, and subscribe only to the measurements and its own mailbox; the plant server only the
 measurements, the clock and its reports; the topology controller only link commands and its report; the
 coordinator only the run's control messages and the configurations. Everything else is denied and never
-reaches the component's code. A holder of agent i's key can still act as agent i: keep keys on their host.
+reaches the component's code. A router (`voltswarm router`, certificate `router`) may forward anything of the
+run: it applies the same rules to the peers connected to it. A holder of agent i's key can still act as agent
+i: keep keys on their host.
 """
 
 from __future__ import annotations
@@ -33,7 +35,8 @@ from voltswarm.errors import InputError
 CA_CERT, CA_KEY = "ca.pem", "ca.key"
 COORDINATOR = "coordinator"
 FIXED = ("coordinator", "plant", "topology")
-NAME = re.compile(r"^(coordinator|plant|topology|agent-[A-Za-z0-9_.-]{1,64})$")
+ROUTER = "router"  # optional: a router between peers that cannot reach each other
+NAME = re.compile(r"^(coordinator|plant|topology|router|agent-[A-Za-z0-9_.-]{1,64})$")
 DAYS = 30  # validity of a certificate made by `make_certs`
 KEY_MODE = 0o600
 
@@ -205,6 +208,8 @@ def missing(identity_: Identity, names: Iterable[str]) -> list[str]:
 
 def _grants(root: str, name: str) -> dict[str, list[str]]:
     """{Zenoh ACL message: key expressions} that component `name` may send (as seen by the one receiving it)."""
+    if name == ROUTER:  # it forwards every component's messages, having applied these same rules to their senders
+        return {m: [f"{root}/**"] for m in _EVERYTHING}
     to, common = f"{root}/to", {"liveliness_token": [f"{root}/alive/{name}"],
                                 "declare_liveliness_subscriber": [f"{root}/alive/**"],
                                 "liveliness_query": [f"{root}/alive/**"]}

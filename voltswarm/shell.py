@@ -53,10 +53,13 @@ def shell_args(args: argparse.Namespace, name: str) -> ShellArgs:
     if not args.timeout > 0:
         raise InputError("--timeout", "must be > 0 s")
     identity = secure_identity(args.secure, args.certs, name, required=True)
-    listen = tuple(args.listen) or (f"{'tls' if identity else 'tcp'}/127.0.0.1:0",)
+    if args.client and (args.listen or not args.connect):
+        raise InputError("--client", "joins through a router: give --connect the router's endpoint, and no --listen")
+    listen = () if args.client else tuple(args.listen) or (f"{'tls' if identity else 'tcp'}/127.0.0.1:0",)
     check_endpoints(identity is not None, listen, args.connect)
     return ShellArgs(args.run_id, BusConfig(listen=listen, connect=tuple(args.connect), identity=identity,
-                                            run_id=args.run_id), args.timeout)
+                                            run_id=args.run_id, mode="client" if args.client else "peer"),
+                     args.timeout)
 
 
 def secure_identity(secure: bool, certs: Path | None, name: str, *, required: bool) -> Identity | None:

@@ -119,6 +119,8 @@ def test_each_wrong_certificate_directory_is_named_with_what_to_do(certs: Path, 
     (["plant", "--run-id", "r", "--secure"], ["--secure", "needs --certs"]),
     (["agent", "--id", "1", "--run-id", "r", "--certs", "x"], ["--certs", "add --secure"]),
     (["topology", "--run-id", "r", "--connect", "tls/127.0.0.1:1"], ["tls/127.0.0.1:1", "needs --secure"]),
+    (["agent", "--id", "1", "--run-id", "r", "--client"], ["--client", "--connect"]),
+    (["router", "--secure", "--certs", "x"], ["x", "no such directory"]),
 ])
 def test_secure_options_in_the_wrong_place_exit_2_naming_them(args: list[str], words: list[str]):
     out = _cli(*args, timeout=60)
@@ -281,3 +283,17 @@ def test_paper_s2_holds_in_real_time_with_secure_links(tmp_path: Path):
         pytest.skip(f"the machine missed {s['timing']['deadline_miss_pct']:.0f} % of the deadlines: not real time")
     assert out.returncode == 0, (out.stderr[-2000:], [e for e in s["expect"] if not e["passed"]], s["timing"])
     assert s["comm"]["rejected"] == 0 and s["timing"]["latency_us"]["sp"]["n"] > 0
+
+
+@pytest.mark.slow
+def test_scripted_faults_run_the_same_with_secure_links(certs: Path, tmp_path: Path):
+    """A killed agent restarted (its join request), the topology controller restarted (the plant's sync), a paused
+    agent, the plant server asking the launcher for each: every message of these paths is allowed, and the
+    lockstep trace is the one of the same run without --secure."""
+    scenario = str(ROOT / "scenarios/faults.toml")
+    plain = _cli("run", scenario, "--out", str(tmp_path / "plain"), "-q")
+    secure = _cli("run", scenario, "--secure", "--certs", str(certs), "--out", str(tmp_path / "secure"), "-q")
+    assert plain.returncode == 0 and secure.returncode == 0, (plain.stderr[-2000:], secure.stderr[-2000:])
+    assert (tmp_path / "secure/trace.csv").read_bytes() == (tmp_path / "plain/trace.csv").read_bytes()
+    faults = json.loads((tmp_path / "secure/summary.json").read_text())["faults"]
+    assert len(faults) == 3 and all(f["done_s"] is not None and f["back_s"] is not None for f in faults), faults
