@@ -1,6 +1,6 @@
 """Real-time swarm: deadline misses and latencies next to raw zenoh-python processes doing the same exchange.
 
-    voltswarm bench realtime [--seconds 4] [--agents 16,32,64] [--runs 1] [--json]
+    voltswarm bench realtime [--seconds 4] [--agents 16,32,64] [--runs 1] [--secure] [--json]
 
 1. The grid: paper-s2 (the CIGRE MV feeder, four IIDG agents) at its 1 ms control period, on the swarm
    in real time (a plant server, a topology controller and one process per agent on this host).
@@ -14,7 +14,8 @@ next period begins (the swarm's deadline), the agents answering at once and send
 their two ring neighbours at the communication period, without waiting for them. No controller, no
 plant model, no validation, no telemetry. Reported: deadline misses (% of agent-steps), the set point
 latency agent → plant (median and p99, µs), and for the swarm the largest peak memory of one process
-and the processes' total CPU. Each line is the median of --runs rounds.
+and the processes' total CPU. Each line is the median of --runs rounds. --secure: paper-s2 also with
+`--secure` (mutual TLS and access control, a throwaway set of certificates), in the same rounds.
 """
 
 from __future__ import annotations
@@ -33,14 +34,14 @@ from voltswarm.bench.swarm import REPO_SCENARIOS, di_scenario, ring_sizes
 DI_DT = 10e-3
 
 
-def _swarm(path: Path, seconds: float) -> dict[str, Any]:
-    from voltswarm.engines import ENGINES, RunControl
+def _swarm(path: Path, seconds: float, secure: bool = False) -> dict[str, Any]:
+    from voltswarm.engines import RunControl, swarm
     from voltswarm.errors import RunError
     from voltswarm.plan import load_plan
 
     plan = load_plan(path, [f"scenario.duration_s={seconds}", "expect=[]"])
     try:
-        s = ENGINES["swarm"].run(plan, [], RunControl(), "realtime")
+        s = swarm.run(plan, [], RunControl(), "realtime", secure=secure)
     except RunError as exc:  # reported: how far a swarm this size gets is what is asked
         return {"failed": 1.0, "error": str(exc)}
     if s.timing is None:
@@ -62,7 +63,8 @@ def _bare(n: int, seconds: float, dt: float, comm_every: int) -> dict[str, float
     return r
 
 
-def run(seconds: float = 4.0, agents: tuple[int, ...] = (16, 32, 64), runs: int = 1) -> dict[str, Any]:
+def run(seconds: float = 4.0, agents: tuple[int, ...] = (16, 32, 64), runs: int = 1, secure: bool = False
+        ) -> dict[str, Any]:
     from voltswarm.plan import load_plan
 
     grid = REPO_SCENARIOS / "paper-s2.toml"
@@ -75,17 +77,23 @@ def run(seconds: float = 4.0, agents: tuple[int, ...] = (16, 32, 64), runs: int 
             cases[f"di-{a}"] = (di_scenario(a, seconds, Path(tmp), DI_DT, 1), a, DI_DT, 1)
         for _ in range(runs):
             for name, (path, n, dt, comm) in cases.items():
-                r = rows.setdefault(name, {"swarm": [], "bare": []})
+                r = rows.setdefault(name, {"swarm": [], "bare": [], **({"secure": []} if secure else {})})
                 r["swarm"].append(_swarm(path, seconds))
+                if secure and name == "grid":
+                    r["secure"].append(_swarm(path, seconds, secure=True))
                 r["bare"].append(_bare(n, seconds, dt, comm))
     res: dict[str, Any] = {"seconds": seconds, "runs": runs}
     for name, r in rows.items():
         path, n, dt, comm = cases[name]
-        ok = [x for x in r["swarm"] if not x["failed"]]
-        swarm = {k: statistics.median(x[k] for x in ok) for k in ok[0]} if ok else {"failed": 1.0}
-        res[name] = {"agents": n, "dt_s": dt, "comm_every": comm, "swarm": swarm,
-                     "bare": {k: statistics.median(x[k] for x in r["bare"]) for k in r["bare"][0]}, "rounds": r}
+        res[name] = {"agents": n, "dt_s": dt, "comm_every": comm, "swarm": _median(r["swarm"]),
+                     "bare": {k: statistics.median(x[k] for x in r["bare"]) for k in r["bare"][0]}, "rounds": r,
+                     **({"secure": _median(r["secure"])} if r.get("secure") else {})}
     return res
+
+
+def _median(rounds: list[dict[str, Any]]) -> dict[str, Any]:
+    ok = [x for x in rounds if not x["failed"]]
+    return {k: statistics.median(x[k] for x in ok) for k in ok[0]} if ok else {"failed": 1.0}
 
 
 def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
@@ -94,6 +102,7 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--seconds", type=float, default=4.0, help="wall-clock seconds per run (default 4)")
     p.add_argument("--agents", default="16,32,64", help="ring sizes of the double-integrator runs (default 16,32,64)")
     p.add_argument("--runs", type=int, default=1, help="rounds; the median is reported (default 1)")
+    p.add_argument("--secure", action="store_true", help="paper-s2 also with --secure, in the same rounds")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     return p
 
@@ -105,7 +114,7 @@ def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) 
     if not agents or min(agents) < 3 or args.runs < 1 or not args.seconds > 0:
         print("error: --agents takes ring sizes ≥ 3 like 16,32,64; --runs ≥ 1; --seconds > 0", file=sys.stderr)
         return 2
-    res = run(args.seconds, agents, args.runs)
+    res = run(args.seconds, agents, args.runs, args.secure)
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
@@ -114,15 +123,19 @@ def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) 
     for name in ("grid", *(f"di-{a}" for a in agents)):
         r = res[name]
         what = "paper-s2, 4 grid agents" if name == "grid" else f"double integrators, ring of {r['agents']}"
-        sw, b = r["swarm"], r["bare"]
+        b = r["bare"]
         print(f"{what}, dt {r['dt_s'] * 1e3:g} ms:")
-        if sw["failed"]:
-            errors = "; ".join(str(x.get("error")) for x in r["rounds"]["swarm"])
-            print(f"  swarm  did not complete: {errors[:300]}")
-        else:
-            print(f"  swarm  misses {sw['miss_pct']:6.2f} %   set point p50 {sw['sp_p50_us']:7.0f} µs  p99 "
-                  f"{sw['sp_p99_us']:7.0f} µs   CPU {sw['cpu_cores']:.2f} cores   largest process "
-                  f"{sw['rss_mib_max']:.0f} MiB   (start {sw['start_s']:.1f} s)")
+        for label, key in (("swarm ", "swarm"), ("secure", "secure")):
+            sw = r.get(key)
+            if sw is None:
+                continue
+            if sw["failed"]:
+                errors = "; ".join(str(x.get("error")) for x in r["rounds"][key])
+                print(f"  {label} did not complete: {errors[:300]}")
+            else:
+                print(f"  {label} misses {sw['miss_pct']:6.2f} %   set point p50 {sw['sp_p50_us']:7.0f} µs  p99 "
+                      f"{sw['sp_p99_us']:7.0f} µs   CPU {sw['cpu_cores']:.2f} cores   largest process "
+                      f"{sw['rss_mib_max']:.0f} MiB   (start {sw['start_s']:.1f} s)")
         print(f"  bare   misses {b['miss_pct']:6.2f} %   set point p50 {b['sp_p50_us']:7.0f} µs  p99 "
               f"{b['sp_p99_us']:7.0f} µs")
     return 0

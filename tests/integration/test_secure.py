@@ -297,3 +297,26 @@ def test_scripted_faults_run_the_same_with_secure_links(certs: Path, tmp_path: P
     assert (tmp_path / "secure/trace.csv").read_bytes() == (tmp_path / "plain/trace.csv").read_bytes()
     faults = json.loads((tmp_path / "secure/summary.json").read_text())["faults"]
     assert len(faults) == 3 and all(f["done_s"] is not None and f["back_s"] is not None for f in faults), faults
+
+
+def test_an_operators_own_ca_made_with_openssl_as_documented_runs_a_secure_swarm(tmp_path: Path):
+    """docs/security.md, "Your own CA": the CA and every component's certificate made by OpenSSL, not by us."""
+    d = tmp_path / "own"
+    d.mkdir(mode=0o700)
+
+    def sh(cmd: str) -> None:
+        r = subprocess.run(["bash", "-c", cmd], cwd=d, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stderr
+
+    sh("openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -subj '/CN=feeder CA' -days 2 "
+       "-keyout ca.key -out ca.pem -addext basicConstraints=critical,CA:TRUE -addext keyUsage=critical,keyCertSign")
+    for n in security.component_names(["1", "2", "3", "4"]):  # the commands of docs/security.md, for each name
+        sh(f"openssl req -new -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -subj '/CN={n}' -keyout {n}.key "
+           f"-out {n}.csr && openssl x509 -req -in {n}.csr -CA ca.pem -CAkey ca.key -days 30 -out {n}.pem -extfile "
+           f"<(printf 'basicConstraints=critical,CA:FALSE\\nextendedKeyUsage=serverAuth,clientAuth\\n"
+           f"subjectAltName=DNS:{n}') && chmod 600 {n}.key")
+    out = _cli("run", str(S2), "--secure", "--certs", str(d), "--set", "scenario.duration_s=1", "--set", "expect=[]",
+               "--out", str(tmp_path / "run"), "-q")
+    s = json.loads((tmp_path / "run/summary.json").read_text())
+    assert s["completed"] and s["stop"] == "end", out.stderr[-2000:]
+    assert s["sim_s"] == pytest.approx(1.0)
