@@ -79,6 +79,46 @@ def _host_certs(made: Path, host: Path, names: tuple[str, ...]) -> tuple[str, ..
     return ("--secure", "--certs", str(host))
 
 
+CLI = [sys.executable, "-m", "voltswarm.cli"]
+
+
+class Hosts:
+    """The processes started in the namespaces; every one still running is killed (its process group) at exit."""
+
+    def __init__(self) -> None:
+        self.procs: list[subprocess.Popen[str]] = []
+
+    def start(self, ns: str, *args: str) -> subprocess.Popen[str]:
+        p = subprocess.Popen(["ip", "netns", "exec", ns, *CLI, *args], cwd=ROOT, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, start_new_session=True)
+        self.procs.append(p)
+        return p
+
+    def __enter__(self) -> Hosts:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+
+
+def _certificates(tmp_path: Path, hosts: dict[str, tuple[str, ...]], *extra: str) -> dict[str, tuple[str, ...]]:
+    """One set made by `voltswarm certs`, handed out per host as an operator would: {host: its --secure options}."""
+    made = tmp_path / "certs"
+    assert subprocess.run([*CLI, "certs", str(made), "--agents", "1,2,3,4", *extra], capture_output=True).returncode == 0
+    return {h: _host_certs(made, tmp_path / h, names) for h, names in hosts.items()}
+
+
+def _assert_one_host_trace(out: Path, tmp_path: Path) -> None:
+    ref = tmp_path / "one-host"
+    one = subprocess.run([*CLI, "run", str(SCENARIO), "--engine", "inprocess", "--out", str(ref), "-q"],
+                         capture_output=True, text=True, timeout=300)
+    assert one.returncode == 0, one.stderr
+    assert (out / "trace.csv").read_bytes() == (ref / "trace.csv").read_bytes()
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("secure", [False, True], ids=["tcp", "secure"])
 def test_paper_s2_across_two_hosts_gives_the_one_host_trace(two_hosts: tuple[str, ...], tmp_path: Path,
@@ -89,44 +129,23 @@ def test_paper_s2_across_two_hosts_gives_the_one_host_trace(two_hosts: tuple[str
     trace.csv is the one-host (in-process) trace byte for byte, and the states crossed the veth. Secure: TLS
     links, each host holding the certificates and only its own components' keys."""
     a, b = two_hosts
-    cli = [sys.executable, "-m", "voltswarm.cli"]
-    scheme, sec_a, sec_b = "tcp", (), ()
-    if secure:
-        made = tmp_path / "certs"
-        assert subprocess.run([*cli, "certs", str(made), "--agents", "1,2,3,4"], capture_output=True).returncode == 0
-        scheme = "tls"
-        sec_a, sec_b = _host_certs(made, tmp_path / "a", HOST_A), _host_certs(made, tmp_path / "b", HOST_B)
+    scheme, sec = ("tls", _certificates(tmp_path, {"a": HOST_A, "b": HOST_B})) if secure else ("tcp", {"a": (), "b": ()})
     run_id, coord = f"mh-{os.getpid()}", f"{scheme}/{NET[0]}:7447"
-    procs: list[subprocess.Popen[str]] = []
-
-    def start(ns: str, *args: str) -> None:
-        procs.append(subprocess.Popen(["ip", "netns", "exec", ns, *cli, *args], cwd=ROOT, stdout=subprocess.PIPE,
-                                      stderr=subprocess.PIPE, text=True, start_new_session=True))
-
     out = tmp_path / "run"
     rx0 = _rx_bytes(b, f"{b}a")
-    try:
-        start(a, "record", str(SCENARIO), "--run-id", run_id, "--listen", coord, "--out", str(out), *sec_a)
+    with Hosts() as hosts:
+        hosts.start(a, "record", str(SCENARIO), "--run-id", run_id, "--listen", coord, "--out", str(out), *sec["a"])
         join = ("--run-id", run_id, "--connect", coord)
-        start(a, "plant", *join, "--listen", f"{scheme}/{NET[0]}:0", *sec_a)
+        hosts.start(a, "plant", *join, "--listen", f"{scheme}/{NET[0]}:0", *sec["a"])
         for i in ("1", "2"):
-            start(a, "agent", "--id", i, *join, "--listen", f"{scheme}/{NET[0]}:0", *sec_a)
+            hosts.start(a, "agent", "--id", i, *join, "--listen", f"{scheme}/{NET[0]}:0", *sec["a"])
         for i in ("3", "4"):
-            start(b, "agent", "--id", i, *join, "--listen", f"{scheme}/{NET[1]}:0", *sec_b)
-        start(b, "topology", *join, "--listen", f"{scheme}/{NET[1]}:0", *sec_b)
-        results = [p.communicate(timeout=300) for p in procs]
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
-    assert [p.returncode for p in procs] == [0] * len(procs), results
+            hosts.start(b, "agent", "--id", i, *join, "--listen", f"{scheme}/{NET[1]}:0", *sec["b"])
+        hosts.start(b, "topology", *join, "--listen", f"{scheme}/{NET[1]}:0", *sec["b"])
+        results = [p.communicate(timeout=300) for p in hosts.procs]
+    assert [p.returncode for p in hosts.procs] == [0] * len(hosts.procs), results
     assert "PASS" in results[0][0], results[0]
-    ref = tmp_path / "one-host"
-    one = subprocess.run([*cli, "run", str(SCENARIO), "--engine", "inprocess", "--out", str(ref), "-q"],
-                         capture_output=True, text=True, timeout=300)
-    assert one.returncode == 0, one.stderr
-    assert (out / "trace.csv").read_bytes() == (ref / "trace.csv").read_bytes()
+    _assert_one_host_trace(out, tmp_path)
     # 4 s of 1 ms steps: host B's agents received thousands of measurements and states over the veth
     assert _rx_bytes(b, f"{b}a") - rx0 > 1_000_000
 
@@ -152,57 +171,35 @@ def test_a_router_joins_hosts_that_cannot_reach_each_other(routed_hosts: tuple[s
     Secure: the router has a certificate of its own and applies the run's access control."""
     a, r, b = routed_hosts
     assert _ip("-n", b, "route", "get", ROUTED[0]).returncode != 0  # B has no way to A but through the router
-    cli = [sys.executable, "-m", "voltswarm.cli"]
-    scheme, sec = "tcp", {"a": (), "b": (), "r": ()}
     run_id = f"rt-{os.getpid()}"
+    scheme, sec = "tcp", {"a": (), "b": (), "r": ()}
     if secure:
-        made = tmp_path / "certs"
-        assert subprocess.run([*cli, "certs", str(made), "--agents", "1,2,3,4", "--router"],
-                              capture_output=True).returncode == 0
-        scheme = "tls"
-        sec = {"a": _host_certs(made, tmp_path / "a", HOST_A), "b": _host_certs(made, tmp_path / "b", HOST_B),
-               "r": (*_host_certs(made, tmp_path / "r", ("router",)), "--run-id", run_id)}
+        scheme, sec = "tls", _certificates(tmp_path, {"a": HOST_A, "b": HOST_B, "r": ("router",)}, "--router")
+        sec["r"] += ("--run-id", run_id)
     coord, router_a, router_b = (f"{scheme}/{ROUTED[0]}:7447", f"{scheme}/{ROUTED[1]}:7448",
                                  f"{scheme}/{ROUTED[3]}:7448")
-    procs: list[subprocess.Popen[str]] = []
-
-    def start(ns: str, *args: str) -> None:
-        procs.append(subprocess.Popen(["ip", "netns", "exec", ns, *cli, *args], cwd=ROOT, stdout=subprocess.PIPE,
-                                      stderr=subprocess.PIPE, text=True, start_new_session=True))
-
     out = tmp_path / "run"
     rx0 = _rx_bytes(b, f"{b}r")
-    router = None
-    try:
-        start(a, "record", str(SCENARIO), "--run-id", run_id, "--listen", coord, "--out", str(out), "--timeout", "60",
-              *sec["a"])
-        start(r, "router", "--listen", router_a, "--listen", router_b, "--connect", coord,
-              *sec["r"])
-        router = procs.pop()
+    with Hosts() as hosts:
+        hosts.start(a, "record", str(SCENARIO), "--run-id", run_id, "--listen", coord, "--out", str(out), "--timeout",
+                    "60", *sec["a"])
+        router = hosts.start(r, "router", "--listen", router_a, "--listen", router_b, "--connect", coord, *sec["r"])
         assert router.stderr is not None and "listening" in router.stderr.readline()  # clients need it up first
         on_a = ("--run-id", run_id, "--timeout", "60", "--connect", coord, "--connect", router_a,
                 "--listen", f"{scheme}/{ROUTED[0]}:0")
         on_b = ("--run-id", run_id, "--timeout", "60", "--connect", router_b, "--client")  # through the router only
-        start(a, "plant", *on_a, *sec["a"])
+        hosts.start(a, "plant", *on_a, *sec["a"])
         for i in ("1", "2"):
-            start(a, "agent", "--id", i, *on_a, *sec["a"])
+            hosts.start(a, "agent", "--id", i, *on_a, *sec["a"])
         for i in ("3", "4"):
-            start(b, "agent", "--id", i, *on_b, *sec["b"])
-        start(b, "topology", *on_b, *sec["b"])
-        results = [p.communicate(timeout=300) for p in procs]
+            hosts.start(b, "agent", "--id", i, *on_b, *sec["b"])
+        hosts.start(b, "topology", *on_b, *sec["b"])
+        run = [p for p in hosts.procs if p is not router]
+        results = [p.communicate(timeout=300) for p in run]
         os.killpg(router.pid, signal.SIGTERM)  # it ends cleanly on SIGTERM
         router_out = router.communicate(timeout=30)
-    finally:
-        for p in [*procs, *([router] if router else [])]:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
-    assert [p.returncode for p in procs] == [0] * len(procs), results
+    assert [p.returncode for p in run] == [0] * len(run), results
     assert router.returncode == 0, router_out
     assert "PASS" in results[0][0], results[0]
-    ref = tmp_path / "one-host"
-    one = subprocess.run([*cli, "run", str(SCENARIO), "--engine", "inprocess", "--out", str(ref), "-q"],
-                         capture_output=True, text=True, timeout=300)
-    assert one.returncode == 0, one.stderr
-    assert (out / "trace.csv").read_bytes() == (ref / "trace.csv").read_bytes()
+    _assert_one_host_trace(out, tmp_path)
     assert _rx_bytes(b, f"{b}r") - rx0 > 1_000_000  # B's only link is to the router
