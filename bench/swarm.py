@@ -1,6 +1,7 @@
 """Lockstep swarm speed next to the in-process engine and a bare exchange of the same shape, in the same call.
 
-    voltswarm bench swarm [--scenario scenarios/paper-s2.toml] [--seconds 4] [--agents 4,8,16] [--runs 3] [--json]
+    voltswarm bench swarm [--scenario scenarios/paper-s2.toml] [--seconds 4] [--agents 4,8,16] [--runs 3] [--secure]
+                          [--json]
 
 1. The grid scenario (default paper-s2: the CIGRE MV feeder with four IIDG agents at a 1 ms control
    period): the swarm engine in lockstep (a plant server, a topology controller and one process per
@@ -13,7 +14,8 @@ Speeds are real-time factors (simulated s / wall s) of the steps after the start
 (processes, sessions, handshake, the plant's settling) is reported separately. Each line is the median
 of --runs rounds, and within a round the variants run one after the other, so that the machine's
 drifts hit all alike. The ratio swarm / bare is what voltswarm's shells, controller, plant model,
-validation and telemetry cost on top of the messages.
+validation and telemetry cost on top of the messages. --secure: the grid scenario also on the swarm with
+`--secure` (mutual TLS, access control), in the same rounds; the ratio secure / swarm is what they cost.
 """
 
 from __future__ import annotations
@@ -60,13 +62,14 @@ graph = "ring"
     return path
 
 
-def _engine_rtf(path: Path, seconds: float, engine: str) -> tuple[float, float]:
-    """(rtf after the start, start in s) of one run."""
-    from voltswarm.engines import ENGINES, RunControl
+def _engine_rtf(path: Path, seconds: float, engine: str, secure: bool = False) -> tuple[float, float]:
+    """(rtf after the start, start in s) of one run (secure: the swarm with --secure)."""
+    from voltswarm.engines import ENGINES, RunControl, swarm
     from voltswarm.plan import load_plan
 
     plan = load_plan(path, [f"scenario.duration_s={seconds}", "expect=[]"])  # speed only: any duration will do
-    s = ENGINES[engine].run(plan, [], RunControl(), "lockstep")
+    s = (swarm.run(plan, [], RunControl(), "lockstep", secure=True) if secure
+         else ENGINES[engine].run(plan, [], RunControl(), "lockstep"))
     if s.stop != "end":
         raise RuntimeError(f"bench swarm: the {engine} run of {path.name} stopped early ({s.stop}: {s.error})")
     return s.sim_s / (s.wall_s - s.startup_s), s.startup_s
@@ -83,12 +86,13 @@ def _bare_rtf(n: int, steps: int, comm_every: int, dt: float) -> float:
 
 
 def run(scenario: Path, seconds: float = 4.0, agents: tuple[int, ...] = (4, 8, 16), runs: int = 3,
-        di_seconds: float = 2.0) -> dict[str, Any]:
+        di_seconds: float = 2.0, secure: bool = False) -> dict[str, Any]:
     from voltswarm.plan import load_plan
 
     plan = load_plan(scenario, [f"scenario.duration_s={seconds}", "expect=[]"])
     n, dt, comm = len(plan.ids), plan.dt, plan.channel.comm_period
-    rows: dict[str, dict[str, list[float]]] = {"grid": {"swarm": [], "start": [], "inprocess": [], "bare": []}}
+    rows: dict[str, dict[str, list[float]]] = {"grid": {"swarm": [], "start": [], "inprocess": [], "bare": [],
+                                                        **({"secure": [], "secure_start": []} if secure else {})}}
     for a in agents:
         rows[f"di-{a}"] = {"swarm": [], "start": [], "bare": []}
     with tempfile.TemporaryDirectory(prefix="voltswarm-bench-") as tmp:
@@ -99,6 +103,10 @@ def run(scenario: Path, seconds: float = 4.0, agents: tuple[int, ...] = (4, 8, 1
             g["swarm"].append(rtf)
             g["start"].append(start)
             g["inprocess"].append(_engine_rtf(scenario, seconds, "inprocess")[0])
+            if secure:
+                rtf, start = _engine_rtf(scenario, seconds, "swarm", secure=True)
+                g["secure"].append(rtf)
+                g["secure_start"].append(start)
             g["bare"].append(_bare_rtf(n, round(seconds / dt), comm, dt))
             for a, path in di.items():
                 r = rows[f"di-{a}"]
@@ -111,6 +119,8 @@ def run(scenario: Path, seconds: float = 4.0, agents: tuple[int, ...] = (4, 8, 1
     for name, r in rows.items():
         med = {k: statistics.median(v) for k, v in r.items()}
         med["swarm_over_bare"] = med["swarm"] / med["bare"]
+        if "secure" in med:
+            med["secure_over_swarm"] = med["secure"] / med["swarm"]
         res[name] = {**med, "runs": r}
     return res
 
@@ -124,6 +134,7 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--agents", default="4,8,16", help="ring sizes of the double-integrator runs (default 4,8,16)")
     p.add_argument("--di-seconds", type=float, default=2.0, help="simulated seconds per double-integrator run (default 2)")
     p.add_argument("--runs", type=int, default=3, help="rounds; the median is reported (default 3)")
+    p.add_argument("--secure", action="store_true", help="the grid scenario also with --secure, in the same rounds")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     return p
 
@@ -147,7 +158,7 @@ def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) 
     if not args.scenario.is_file():
         print(f"error: --scenario {args.scenario}: no such file (give a grid scenario file)", file=sys.stderr)
         return 2
-    res = run(args.scenario, args.seconds, agents, args.runs, args.di_seconds)
+    res = run(args.scenario, args.seconds, agents, args.runs, args.di_seconds, args.secure)
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
@@ -155,6 +166,9 @@ def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) 
     print(f"lockstep swarm on this host, medians of {res['runs']} rounds; rtf = simulated s / wall s after the start")
     print(f"{res['scenario']}: {res['agents']} agents, dt {res['dt_s'] * 1e3:g} ms, states every {res['comm_every']} steps")
     print(f"  swarm       rtf {g['swarm']:6.2f}   (start {g['start']:.1f} s)")
+    if "secure" in g:
+        print(f"  secure      rtf {g['secure']:6.2f}   (start {g['secure_start']:.1f} s)   secure / swarm "
+              f"{g['secure_over_swarm']:.2f}")
     print(f"  in-process  rtf {g['inprocess']:6.2f}")
     print(f"  bare        rtf {g['bare']:6.2f}   swarm / bare {g['swarm_over_bare']:.2f}")
     for a in agents:
