@@ -95,6 +95,8 @@ TOOLS = {
     "compare": ("voltswarm.compare", "every scenario under every law or variant and seed: one table, two figures"),
     "loop": ("voltswarm.loop", "the leader's loop linearized: phase and delay margins of its PI, by identification"),
     "router": ("voltswarm.router", "a Zenoh router for a swarm whose hosts cannot all reach each other"),
+    "soak": ("voltswarm.soak", "hours on the swarm in real time with random kills, restarts and link churn, judged "
+             "window by window, with every process's memory and CPU"),
 }
 COMPONENTS = {
     "plant": ("voltswarm.plant.server", "the plant server of a swarm run (the grid model and the lockstep clock)"),

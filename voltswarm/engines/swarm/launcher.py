@@ -61,6 +61,7 @@ class Children:
         c.killed = True
         _signal(c.proc.pid, signal.SIGKILL)
         c.proc.wait()
+        c.fh.close()  # its log is complete; a soak restarts processes by the thousand, each with its own log
 
     def restart(self, name: str) -> None:
         """Start a killed component again, with the same command line."""
@@ -71,7 +72,8 @@ class Children:
         _signal(self.current(name).proc.pid, signal.SIGSTOP if paused else signal.SIGCONT)
 
     def tail(self, child: Child) -> str:
-        child.fh.flush()
+        if not child.fh.closed:
+            child.fh.flush()
         lines = child.log.read_text(encoding="utf-8", errors="replace").splitlines()[-TAIL_LINES:]
         return "\n".join(f"    {ln}" for ln in lines) or "    (it printed nothing)"
 
