@@ -57,7 +57,7 @@ from voltswarm.topology.channel import FOREVER, ChannelPlan, Receiver
 PAUSED_S = LEASE_MS / 1000  # real time: a loop that did not run for this long was paused; its peers dropped it
 REJOIN_S = 5.0  # how long a process back from a pause waits for its peers
 REJOIN_DROP_S = 0.5  # how long it waits first to see them go (they closed their transports to it; see _rejoin)
-REJOIN_ASK_S = 0.5  # lockstep: a restarted or resumed agent that waits this long for its link states asks again
+REJOIN_ASK_S = 0.5  # a restarted or resumed agent that waits this long for its link states asks again
 
 
 class _Quit(Exception):
@@ -353,7 +353,13 @@ class Node:
             if self.cfg.start_k:  # restarted: ask the topology controller for the link states
                 self.join.put(wire.encode(wire.Ready(self.cfg.id)))
             while self.link is None:  # the topology controller sends the link layer's plan first
-                self._take()
+                if not self.cfg.start_k:
+                    self._take()
+                elif (got := self.box.poll(REJOIN_ASK_S)) is not None:
+                    self._file(*got)
+                else:  # restarted: the answer went nowhere (the controller did not know this process's subscription
+                    # yet, or its transport was closing): ask again; seen in a soak, a restarted agent waited for good
+                    self.join.put(wire.encode(wire.Ready(self.cfg.id)))
             return self._loop(self.link)
         except _Quit as why:
             with contextlib.suppress(BusError):  # the rows so far still reach the recorder if it is there

@@ -56,6 +56,8 @@ DEFAULTS: dict[str, Any] = {
     "window": 60.0, "kill_every": 60.0, "down": (1.0, 5.0), "pause_every": 0.0, "pause_for": (1.5, 3.0),
     "link_every": 30.0, "link_down": (1.0, 5.0), "grace": 2.0, "rss_tol": 10.0, "rejoin_within": 1.0,
     "rejoin_tol": 1.0, "sample_every": 5.0}
+RESTART_ROOM_S = 5.0  # the churn ends this long before the run (plus the grace time): a restarted process takes
+# 1–3 s to come up here, then it has its rejoin to do
 MAX_SAMPLES = 2000  # per process: --sample-every grows with the run beyond this
 OVERLOADED_PCT = 50.0  # a window that missed more deadlines than this was not run in real time by the machine
 
@@ -239,7 +241,8 @@ def setup(args: argparse.Namespace) -> tuple[Setup, dict[str, Any], Any]:
         raise InputError("--link-every", f"{base.scenario}'s communication graph has no link; give 0")
     if any(f.target == "plant" for f in base.faults):
         raise InputError(str(args.scenario), "kills the plant server, which ends the run: a soak cannot go on past it")
-    events = churn.plan_churn(streams, agents=churned, links=links, start_s=warmup, end_s=duration, grace_s=grace,
+    events = churn.plan_churn(streams, agents=churned, links=links, start_s=warmup, end_s=duration - RESTART_ROOM_S,
+                              grace_s=grace,
                               dt=base.dt, seed=base.seed)
     every = args.sample_every if args.sample_every is not None else max(DEFAULTS["sample_every"],
                                                                         duration / MAX_SAMPLES)
@@ -370,7 +373,10 @@ class Outcome:
             text += f" (largest {rs['rejoin_max_s']:.3g} s)"
         if late:
             text += "; " + "; ".join(f"agent {r.agent} at {r.restart_s:g} s: {r.why}" for r in late[:5])
-        out.append({"name": "rejoin", "passed": not late and all(r.ok is not None for r in rj), "text": text})
+        unjudged = [r for r in rj if r.ok is None]
+        if unjudged:
+            text += f"; {len(unjudged)} not judged ({unjudged[0].why or 'not decided'})"
+        out.append({"name": "rejoin", "passed": not late, "text": text})
         s = self.summary
         if s is not None:
             bad_ex = [e for e in s.expect if e.status == "failed"]

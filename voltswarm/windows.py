@@ -343,6 +343,9 @@ class WindowJudge:
                 ok = t - r.first_step_s <= self.j.rejoin_max_s + 1e-9
                 self._decide(r, ok, "" if ok else f"within {self.j.rejoin_tol_pct:g} % of the others only "
                              f"{t - r.first_step_s:.3g} s after its restarted controller's first step", self.cur)
+            elif t - r.first_step_s > self.j.rejoin_max_s + 1e-9 and r.ok is None and not members[i]:
+                r.why = "not judged: out of the consensus then (no link up to a leader's component)"
+                self.pending.remove(r)  # the scenario's network cut it off: there was nothing to rejoin
             elif t - r.first_step_s > self.j.rejoin_max_s + 1e-9 and r.ok is None:
                 self._decide(r, False, f"not within {self.j.rejoin_tol_pct:g} % of the others "
                              f"{self.j.rejoin_max_s:g} s after its restarted controller's first step", self.cur,
