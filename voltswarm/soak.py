@@ -4,7 +4,7 @@ failing at random, judged window by window, with every process's memory and CPU 
     voltswarm soak SCENARIO.toml --hours H [--window S] [--kill-every S] [--down MIN,MAX] [--pause-every S]
                    [--pause-for MIN,MAX] [--link-every S] [--link-down MIN,MAX] [--grace S] [--warmup S]
                    [--rss-tol PCT] [--rejoin-within S] [--rejoin-tol PCT] [--sample-every S] [--trace-period S]
-                   [--seed N] [--set KEY=VALUE ...] [--out DIR] [--timeout S] [-q]
+                   [--seed N] [--set KEY=VALUE ...] [--out DIR] [--timeout S] [--secure [--certs DIR]] [-q]
 
 The soak is the scenario made H hours long, run on the swarm with --clock realtime, its churn drawn from the
 seed and added to it as ordinary [[faults]] (SIGKILL and restart, SIGSTOP and SIGCONT of agents) and
@@ -59,7 +59,6 @@ DEFAULTS: dict[str, Any] = {
 RESTART_ROOM_S = 5.0  # the churn ends this long before the run (plus the grace time): a restarted process takes
 # 1–3 s to come up here, then it has its rejoin to do
 MAX_SAMPLES = 2000  # per process: --sample-every grows with the run beyond this
-OVERLOADED_PCT = 50.0  # a window that missed more deadlines than this was not run in real time by the machine
 
 
 def _pair(text: str) -> tuple[float, float]:
@@ -124,6 +123,10 @@ def build_parser(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="how long the processes may take to come up (default 60 s)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines, only the verdict")
+    from voltswarm.runcmd import secure_arguments
+
+    secure_arguments(p, "with --secure: the run's certificates (`voltswarm certs DIR --agents ...`); default: a "
+                     "throwaway set made for the soak and deleted after it")
     return p
 
 
@@ -169,6 +172,8 @@ def _positive(args: argparse.Namespace) -> None:
             raise InputError(opt, f"{lo:g},{hi:g}: give 0 < MIN ≤ MAX seconds")
     if args.seed is not None and args.seed < 0:
         raise InputError("--seed", "must be an integer ≥ 0")
+    if args.certs is not None and not args.secure:
+        raise InputError("--certs", "is for a secure soak: add --secure")
 
 
 def _overrides(args: argparse.Namespace) -> list[str]:
@@ -308,8 +313,12 @@ def memory_verdict(life: Life, warmup_s: float, tol_pct: float) -> dict[str, Any
     drift = (hi - lo) / lo * 100.0
     span = float(w[after][-1] - w[after][0])
     slope = float(np.polyfit(w[after], r[after], 1)[0]) * 3600.0 if span > 0 else 0.0
+    rise = np.diff(r[after])
+    j = int(np.argmax(rise)) if rise.size else 0
+    sim = np.frombuffer(life.sim_s, dtype=np.float64)[after]
     out.update(status="passed" if drift <= tol_pct else "failed", rss_min_mib=lo, rss_max_mib=hi, drift_pct=drift,
-               trend_mib_per_h=slope, judged_s=span)
+               trend_mib_per_h=slope, judged_s=span, rss_step_max_mib=float(rise[j]) if rise.size else 0.0,
+               rss_step_at_sim_s=float(sim[j + 1]) if rise.size else None)
     return out
 
 
@@ -471,7 +480,8 @@ def markdown(doc: dict[str, Any]) -> str:
         rows.append([str(w["index"]), f"{w['t0_s']:g}–{w['t1_s']:g}", w["status"] + (" (partial)" if w["partial"] else ""),
                      f"{w['judged']}/{w['samples']}", _f(w["pilot_dev_max_pct"]), _f(w["settle_err_max_pct"]),
                      _f(w["spread_max_pct"]), str(len(w["disturbances"])),
-                     _f(w["deadline_miss_pct"]), "; ".join(w["failures"])[:300]])
+                     _f(w["deadline_miss_pct"]) + (" (overloaded)" if w["overloaded"] else ""),
+                     "; ".join(w["failures"])[:300]])
     lines += markdown_table(["window", "t (s)", "status", "judged samples", "pilot dev max (%)", "settle err max (%)",
                              "spread max (%)", "disturbances", "deadline misses (%)", "why"], rows)
     lines += ["", "## Processes", "",
@@ -481,11 +491,14 @@ def markdown(doc: dict[str, Any]) -> str:
     rows = []
     for p in doc["processes"]:
         m = p["memory"]
+        step = (f"+{m['rss_step_max_mib']:.3g} at {m['rss_step_at_sim_s']:.0f} s"
+                if m.get("rss_step_at_sim_s") is not None and m["rss_step_max_mib"] > 0 else "–")
         rows.append([_label(p), str(p["pid"]), f"{m['lived_s']:.0f}", _f(m["rss_first_mib"], 4),
-                     _f(m.get("rss_min_mib"), 4), _f(m.get("rss_max_mib"), 4), _f(m.get("drift_pct"), 2),
+                     _f(m.get("rss_min_mib"), 4), _f(m.get("rss_max_mib"), 4), _f(m.get("drift_pct"), 2), step,
                      _f(m.get("trend_mib_per_h"), 2), _f(m["cpu_share"], 2), m["status"]])
     lines += markdown_table(["process", "pid", "lived (s)", "RSS first (MiB)", "min after warm-up", "max after warm-up",
-                             "drift (%)", "trend (MiB/h)", "CPU (cores)", "memory"], rows)
+                             "drift (%)", "largest rise between samples (MiB, at)", "trend (MiB/h)", "CPU (cores)",
+                             "memory"], rows)
     rj = doc["rejoin"]
     lines += ["", "## Restarted agents", "",
               f"{rj['back_in_time']} of {rj['kills']} back in time; first step of the restarted controller "
@@ -571,7 +584,7 @@ def _line(w: Window, n: int, judging: Judging, watch: ProcessWatch) -> str:
         parts.append(f"spread ≤ {w.spread_max_pct:.2g} % ({judging.spread_max_pct:g})")
     parts.append(f"{len(w.disturbances)} disturbances")
     if w.miss_pct is not None:
-        parts.append(f"misses {w.miss_pct:.0f} %")
+        parts.append(f"misses {w.miss_pct:.0f} %" + (" (overloaded: not real time)" if w.overloaded else ""))
     rss = watch.latest()
     if rss:
         parts.append("RSS " + " ".join(f"{k} {v:.0f}" for k, v in rss.items()) + " MiB")
@@ -644,14 +657,14 @@ def _main(args: argparse.Namespace, control: RunControl) -> int:
     from voltswarm.engines import swarm
     from voltswarm.runcmd import STARTUP_TIMEOUT_S
     from voltswarm.sinks import RunRecorder
-    from voltswarm.windows import WindowJudge
+    from voltswarm.windows import WindowJudge, n_windows
 
     su, plan, judging, out = _prepare(args)
     if control.stop is not None:
         print(f"interrupted ({control.stop}) before the soak started; nothing was run", file=sys.stderr)
         return 130
     command = "voltswarm soak " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["soak"] else "voltswarm soak"
-    n_win = max(1, math.ceil(su.duration_s / su.window_s - 1e-9))
+    n_win = n_windows(su.duration_s, su.window_s)
     if not args.quiet:
         _announce(su, out, n_win)
     watch = ProcessWatch(su.sample_every_s)
@@ -671,7 +684,8 @@ def _main(args: argparse.Namespace, control: RunControl) -> int:
     watch.start()
     try:
         summary = swarm.run(plan, [RunRecorder(out), judge], control, "realtime",
-                            startup_timeout_s=args.timeout if args.timeout is not None else STARTUP_TIMEOUT_S)
+                            startup_timeout_s=args.timeout if args.timeout is not None else STARTUP_TIMEOUT_S,
+                            secure=args.secure, certs=args.certs)
         outcome.summary, outcome.stop = summary, summary.stop
     except RunError as exc:  # the engine ended the sinks first: the judge has the summary of what was recorded
         outcome.stop, outcome.error, outcome.summary = "error", str(exc), judge.summary

@@ -42,6 +42,8 @@ from voltswarm.sinks import LatencyBatch, Timing, TimingBatch, TraceLayout
 from voltswarm.summary import Summary
 from voltswarm.topology import schedule as sch
 
+OVERLOADED_PCT = 50.0  # a window that missed more of its deadlines was not run in real time by the machine
+
 
 @dataclass(frozen=True)
 class Ratio:
@@ -211,8 +213,20 @@ class Window:
             return "fail"
         return "pass" if self.judged else "not judged"
 
+    @property
+    def overloaded(self) -> bool:
+        """More than half of its deadlines missed: the machine did not run this window in real time."""
+        return self.miss_pct is not None and self.miss_pct > OVERLOADED_PCT
+
     def to_json(self) -> dict[str, Any]:
-        return {**asdict(self), "status": self.status, "deadline_miss_pct": self.miss_pct}
+        return {**asdict(self), "status": self.status, "deadline_miss_pct": self.miss_pct,
+                "overloaded": self.overloaded}
+
+
+def n_windows(duration_s: float, window_s: float) -> int:
+    """How many windows a run of duration_s has: the last holds the remainder, unless that is under 1 % of a window
+    (then the window before holds it)."""
+    return max(1, math.ceil(duration_s / window_s - 0.01))
 
 
 def _max(cur: float | None, at: float | None, v: float, t: float) -> tuple[float, float | None]:
@@ -239,7 +253,7 @@ class WindowJudge:
         self.planned = list(judging.disturbances)
         self.last_disturbance = -math.inf
         self.windows: list[Window] = []
-        self.n_windows = max(1, math.ceil(plan.planned_s / judging.window_s - 1e-9))
+        self.n_windows = n_windows(plan.planned_s, judging.window_s)
         self.cur = self._window(0)
         self.sim_s = 0.0
         self.timing: dict[int, list[float]] = {}

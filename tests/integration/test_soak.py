@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from voltswarm.engines.swarm.injector import LATE_S
 from voltswarm.plan import load_plan
 from voltswarm.procwatch import component_of
 
@@ -169,9 +170,13 @@ def _check_churn_against_the_faults_and_the_trace(out: Path, soak: dict, summary
     for e in kills:
         f = faults[(e["target"], e["t_s"], e["until_s"])]
         assert f["action"] == "kill" and f["done_s"] is not None and f["back_s"] is not None and 0 < f["up_s"] < 60
+        # in real time the plant asks for it when the step begins, the launcher does it LATE_S later at the latest
+        assert 0 <= f["done_s"] - f["t_s"] <= LATE_S + 0.5 and 0 <= f["back_s"] - f["until_s"] <= LATE_S + 0.5, f
         agent = e["target"].removeprefix("agent-")
-        dead = [r for r in rows if e["t_s"] + 0.05 <= float(r["t"]) < e["until_s"]]
-        assert dead and all(r[f"x1_{agent}"] == "" for r in dead), e
+        out_rows = [r for r in rows if e["t_s"] <= float(r["t"]) < e["until_s"]]
+        first = next(j for j, r in enumerate(out_rows) if r[f"x1_{agent}"] == "")  # its controller's rows stop ...
+        assert float(out_rows[first]["t"]) <= e["t_s"] + LATE_S + 0.5, e
+        assert all(r[f"x1_{agent}"] == "" for r in out_rows[first:]), e  # ... until its restart, at least
         rj = next(r for r in soak["rejoins"] if r["agent"] == agent and r["restart_s"] == pytest.approx(e["until_s"]))
         first = next(float(r["t"]) for r in rows if float(r["t"]) >= e["until_s"] and r[f"x1_{agent}"] != "")
         assert rj["first_step_s"] == pytest.approx(first, abs=1e-9), (rj, first)

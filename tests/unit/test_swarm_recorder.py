@@ -225,3 +225,28 @@ def test_the_agents_latencies_go_to_the_sinks_pooled_by_the_row_their_batches_en
     for a in ids[1:]:
         rec.agent(a, _tel(a, [3 * e], False, [], []))  # nothing received: no figures, no batch
     assert rows.ks == [*first, 3 * e] and len(rows.timing) == 1
+
+
+def test_rows_a_killed_agent_sent_that_come_after_its_kill_are_stale_so_its_outage_is_one_run_of_empty_rows():
+    """Real time: the launcher kills an agent while some of its rows are still on their way. The recorder takes it out
+    from its first row not in; a row of the dead process that comes later is counted stale and not written (before,
+    one such row showed up alone in the middle of the outage, seen in a soak); the restarted process's rows count."""
+    plan = load_plan(ROOT / "scenarios/di-ring.toml")
+    every, rows = plan.trace_every, Rows()
+    rec = Recorder(plan, [rows])
+    hit, *others = plan.ids
+    for a in others:
+        rec.agent(a, _tel(a, [j * every for j in range(4)], False))
+    rec.agent(hit, _tel(hit, [0, every], False))
+    rec.killed(f"agent-{hit}")  # rows 2·every.. of the hit agent are out (empty) from now on
+    assert rows.ks == [j * every for j in range(4)]
+    rec.agent(hit, _tel(hit, [2 * every, 3 * every, 4 * every], False))  # on their way when the process was killed
+    assert rec.rejected == {wire.STALE: 3}
+    rec.restarted(f"agent-{hit}", 9 * every)
+    for a in others:
+        rec.agent(a, _tel(a, [j * every for j in range(4, 11)], False))
+    rec.agent(hit, _tel(hit, [9 * every, 10 * every], False))  # the restarted process
+    assert rows.ks == [j * every for j in range(11)]
+    i = plan.ids.index(hit)
+    assert [r[i] == 1.0 for r in rows.rho] == [True, True] + [False] * 7 + [True, True]
+    assert rec.rejected == {wire.STALE: 3} and rec.lost == {}

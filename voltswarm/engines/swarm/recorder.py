@@ -177,7 +177,11 @@ class Recorder:
         o = self.out.get(agent)
         if o is not None and o[1] is None and o[2] is not None and k >= o[2]:  # the first row of the restarted process
             o[1] = k
-        if (why := self._row_step(k, final)) is not None:
+        if o is not None and k >= (o[0] or 0) and (o[2] is None or k < o[2]):
+            # sent by the killed process before it died, come after the recorder took it out from row o[0] (real time:
+            # the rows in between may be written empty already): its outage stays one run of empty rows
+            self._reject(wire.STALE)
+        elif (why := self._row_step(k, final)) is not None:
             self._reject(why)
         elif agent in self.agents.get(k, {}) and not final:
             self._reject(wire.DUPLICATE)
