@@ -12,10 +12,10 @@ Rules, so that every disturbance's effect can be told apart and the pilot regula
 
 - the leaders (pinned agents: on the grid, the agents running the PI on the pilot voltage) are never killed or
   paused; the other agents are chosen uniformly;
-- one disturbance at a time: an event due while the previous one is not over, or within `grace_s` after it is
-  over, is postponed to the end of that grace time (so at most one agent is out at any time, and a link outage
-  never meets an agent outage);
-- no event starts before `start_s` (the scenario's own story is over) or ends less than `grace_s` before
+- one disturbance at a time: an event due while the previous one is not over (a kill is over `after_s` after the
+  restart: its new process has to come up), or within `grace_s` after it is over, is postponed to the end of that
+  grace time (so at most one agent is out at any time, and a link outage never meets an agent outage);
+- no event starts before `start_s` (the scenario's own story is over) or is over less than `grace_s` before
   `end_s` (the run ends quiet, and the summary's end-of-run expectations are decided on a settled swarm).
 
 Times are rounded to the control period, so that the rows say exactly the steps they take effect at.
@@ -36,12 +36,13 @@ KINDS = (KILL, PAUSE, LINK)
 @dataclass(frozen=True)
 class Stream:
     """One kind of churn: a mean interval `every_s` between events (0: none), each lasting a time drawn in
-    [down_min_s, down_max_s]."""
+    [down_min_s, down_max_s], and `after_s` more until it is over (a kill: the restarted process coming up)."""
 
     kind: str
     every_s: float
     down_min_s: float
     down_max_s: float
+    after_s: float = 0.0
 
     @property
     def active(self) -> bool:
@@ -70,8 +71,8 @@ class Event:
 
 def min_every_s(stream: Stream, grace_s: float) -> float:
     """The shortest mean interval a stream may have: its shortest interval (every/2) must leave room for its
-    longest outage and the grace time after it, else its events would pile up behind one another."""
-    return 2.0 * (stream.down_max_s + grace_s)
+    longest outage, what follows it (after_s) and the grace time, else its events would pile up behind one another."""
+    return 2.0 * (stream.down_max_s + stream.after_s + grace_s)
 
 
 def plan_churn(streams: Sequence[Stream], *, agents: Sequence[str], links: Sequence[tuple[str, str]], start_s: float,
@@ -102,12 +103,12 @@ def plan_churn(streams: Sequence[Stream], *, agents: Sequence[str], links: Seque
         t1 = q(t0 + down)
         if t1 <= t0:
             t1 = round(t0 + dt, 9)
-        if t1 + grace_s > end_s:
+        if t1 + s.after_s + grace_s > end_s:
             continue
         if s.kind == LINK:
             a, b = links[int(rng.integers(len(links)))]
             out.append(Event(LINK, f"{a}-{b}", t0, t1, (a, b)))
         else:
             out.append(Event(s.kind, f"agent-{agents[int(rng.integers(len(agents)))]}", t0, t1))
-        free_at = t1 + grace_s
+        free_at = t1 + s.after_s + grace_s
     return tuple(out)

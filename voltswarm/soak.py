@@ -56,8 +56,8 @@ DEFAULTS: dict[str, Any] = {
     "window": 60.0, "kill_every": 60.0, "down": (1.0, 5.0), "pause_every": 0.0, "pause_for": (1.5, 3.0),
     "link_every": 30.0, "link_down": (1.0, 5.0), "grace": 2.0, "rss_tol": 10.0, "rejoin_within": 1.0,
     "rejoin_tol": 1.0, "sample_every": 5.0}
-RESTART_ROOM_S = 5.0  # the churn ends this long before the run (plus the grace time): a restarted process takes
-# 1–3 s to come up here, then it has its rejoin to do
+RESTART_ROOM_S = 3.0  # a kill is over this long after its restart (its new process came up in 1.1–3.2 s here); the
+# churn also ends this long before the run, plus the grace time
 MAX_SAMPLES = 2000  # per process: --sample-every grows with the run beyond this
 
 
@@ -221,7 +221,7 @@ def setup(args: argparse.Namespace) -> tuple[Setup, dict[str, Any], Any]:
     if args.window > duration:
         raise InputError("--window", f"{args.window:g} s is longer than the soak ({duration:g} s)")
     grace = args.grace
-    streams = (churn.Stream(churn.KILL, args.kill_every, *args.down),
+    streams = (churn.Stream(churn.KILL, args.kill_every, *args.down, after_s=RESTART_ROOM_S),
                churn.Stream(churn.PAUSE, args.pause_every, *args.pause_for),
                churn.Stream(churn.LINK, args.link_every, *args.link_down))
     opts = {churn.KILL: ("--kill-every", "--down"), churn.PAUSE: ("--pause-every", "--pause-for"),
@@ -230,8 +230,10 @@ def setup(args: argparse.Namespace) -> tuple[Setup, dict[str, Any], Any]:
         lo_opt, range_opt = opts[s.kind]
         if s.active and s.every_s < churn.min_every_s(s, grace):
             raise InputError(lo_opt, f"{s.every_s:g} s is too short: the shortest interval (half the mean) must leave "
-                             f"room for the longest outage ({range_opt} {s.down_max_s:g} s) and the grace time after it "
-                             f"(--grace {grace:g} s); give at least {churn.min_every_s(s, grace):g} s, or 0 for none")
+                             f"room for the longest outage ({range_opt} {s.down_max_s:g} s"
+                             + (f", then {s.after_s:g} s for the restarted process to come up" if s.after_s else "")
+                             + f") and the grace time after it (--grace {grace:g} s); give at least "
+                             f"{churn.min_every_s(s, grace):g} s, or 0 for none")
         if s.active and s.down_min_s < 2 * base.dt:
             raise InputError(range_opt, f"{s.down_min_s:g} s is shorter than two control periods ({base.dt:g} s)")
     leaders = tuple(base.ids[i] for i in base.leaders)

@@ -27,10 +27,10 @@ from voltswarm.procwatch import component_of
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER_S2 = ROOT / "scenarios/paper-s2.toml"
-# a soak of 36 s: 10 s of warm-up (the scenario's story, 4 s, and its settling), then, with this seed, agent 4 killed
-# and restarted twice, two link outages, one disturbance at a time
-SHORT = ["--hours", "0.01", "--window", "10", "--kill-every", "8", "--down", "1,1.5", "--link-every", "8",
-         "--link-down", "1,1.5", "--grace", "1.5", "--sample-every", "1", "--seed", "2"]
+# a soak of 36 s: 10 s of warm-up (the scenario's story, 4 s, and its settling), then, with this seed, agent 2 killed
+# at 18.9 s and restarted at 20.3 s, and links 1–4 and 1–2 down for 1.2 and 1 s, one disturbance at a time
+SHORT = ["--hours", "0.01", "--window", "10", "--kill-every", "12", "--down", "1,1.5", "--link-every", "8",
+         "--link-down", "1,1.5", "--grace", "1.5", "--sample-every", "1", "--seed", "10"]
 OVERLOADED_PCT = 50.0  # a run that missed more of its deadlines was not run in real time by the machine
 
 
@@ -78,7 +78,7 @@ BAD = [
     (["--hours", "0"], "--hours", "must be > 0"),
     (["--hours", "-1"], "--hours", "must be > 0"),
     (["--hours", "0.001"], "--hours", "leaves nothing after the warm-up"),
-    (["--hours", "1", "--kill-every", "5"], "--kill-every", "give at least 14 s"),
+    (["--hours", "1", "--kill-every", "5"], "--kill-every", "give at least 20 s"),
     (["--hours", "1", "--link-every", "3", "--link-down", "1,2"], "--link-every", "give at least 8 s"),
     (["--hours", "1", "--down", "5,1"], "--down", "0 < MIN ≤ MAX"),
     (["--hours", "1", "--window", "0"], "--window", "must be > 0"),
@@ -164,11 +164,11 @@ def _check_churn_against_the_faults_and_the_trace(out: Path, soak: dict, summary
     """The planned kills are the run's faults, done; the killed agent's rows are empty while it is dead, and its
     restarted controller's first row is where soak.json says it came back."""
     kills = [e for e in soak["churn"]["events"] if e["kind"] == "kill"]
-    assert len(kills) >= 2
-    faults = {(f["target"], f["t_s"], f["until_s"]): f for f in summary["faults"]}
+    assert kills and len([e for e in soak["churn"]["events"] if e["kind"] == "link"]) >= 2
+    faults = {(f["target"], round(f["t_s"], 6), round(f["until_s"], 6)): f for f in summary["faults"]}
     rows = _rows(out / "trace.csv")
     for e in kills:
-        f = faults[(e["target"], e["t_s"], e["until_s"])]
+        f = faults[(e["target"], round(e["t_s"], 6), round(e["until_s"], 6))]
         assert f["action"] == "kill" and f["done_s"] is not None and f["back_s"] is not None and 0 < f["up_s"] < 60
         # in real time the plant asks for it when the step begins, the launcher does it LATE_S later at the latest
         assert 0 <= f["done_s"] - f["t_s"] <= LATE_S + 0.5 and 0 <= f["back_s"] - f["until_s"] <= LATE_S + 0.5, f
@@ -198,9 +198,9 @@ def _check_processes(soak: dict, launcher: int, seen: dict[int, str], rss_seen: 
     for name in {p["name"] for p in procs}:
         lives = sorted(p["life"] for p in procs if p["name"] == name)
         assert lives == list(range(1, 2 + sum(1 for e in kills if e["target"] == name))), (name, lives)
-    for pid, values in rss_seen.items():  # over its life, the test's own readings and the watch's agree (medians)
-        s = by[pid]["samples"]["rss_mib"]
-        assert float(np.median(values)) / 1024 == pytest.approx(float(np.median(s)), rel=0.1), (pid, values, s)
+    for pid, kib in rss_seen.items():  # the test read each process 5 times as often: the watch's values lie in its range
+        s, lo, hi = by[pid]["samples"]["rss_mib"], min(kib) / 1024, max(kib) / 1024
+        assert all(0.9 * lo <= v <= 1.1 * hi for v in s), (by[pid]["name"], lo, hi, s)
     for p in procs:
         s = p["samples"]
         assert s["cpu_s"] == sorted(s["cpu_s"]) and s["wall_s"] == sorted(s["wall_s"])
