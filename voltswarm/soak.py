@@ -189,10 +189,9 @@ def _overrides(args: argparse.Namespace) -> list[str]:
 
 
 def _read(path: Path, overrides: list[str]) -> dict[str, Any]:
-    """The scenario file as data, with the overrides applied (validated later, with the soak's additions)."""
-    from voltswarm.scenario import apply_overrides, load_scenario
+    """The scenario file as data, with the overrides applied (once it has been validated as it is, by load_plan)."""
+    from voltswarm.scenario import apply_overrides
 
-    load_scenario(path, overrides)  # every problem of the scenario itself, named in its own file
     data = tomllib.loads(path.read_text(encoding="utf-8"))
     apply_overrides(data, overrides)
     return data
@@ -204,7 +203,7 @@ def setup(args: argparse.Namespace) -> tuple[Setup, dict[str, Any], Any]:
 
     _positive(args)
     overrides = _overrides(args)
-    base = load_plan(args.scenario, overrides)  # the scenario as it is: ids, leaders, graph, limits
+    base = load_plan(args.scenario, overrides)  # the scenario as it is, every problem named in its own file
     data = _read(args.scenario, overrides)
     duration = args.hours * 3600.0
     story = base.planned_s
@@ -240,8 +239,8 @@ def setup(args: argparse.Namespace) -> tuple[Setup, dict[str, Any], Any]:
     churned = tuple(a for a in base.ids if a not in leaders)
     if not churned and (args.kill_every or args.pause_every):
         raise InputError("--kill-every" if args.kill_every else "--pause-every",
-                         f"every agent of {base.scenario} is a leader, and leaders are never killed or paused (they "
-                         "regulate the pilot voltage); give 0")
+                         f"every agent of {base.scenario} is a leader (pinned), and leaders are never killed or paused "
+                         "(on the grid they regulate the pilot voltage); give 0")
     ids = base.ids
     links = tuple((ids[i], ids[j]) for i, j in base.schedule.base.edge_array.tolist())
     if args.link_every and not links:
@@ -249,8 +248,7 @@ def setup(args: argparse.Namespace) -> tuple[Setup, dict[str, Any], Any]:
     if any(f.target == "plant" for f in base.faults):
         raise InputError(str(args.scenario), "kills the plant server, which ends the run: a soak cannot go on past it")
     events = churn.plan_churn(streams, agents=churned, links=links, start_s=warmup, end_s=duration - RESTART_ROOM_S,
-                              grace_s=grace,
-                              dt=base.dt, seed=base.seed)
+                              grace_s=grace, dt=base.dt, seed=base.seed)
     every = args.sample_every if args.sample_every is not None else max(DEFAULTS["sample_every"],
                                                                         duration / MAX_SAMPLES)
     su = Setup(args.scenario, base.scenario, duration, warmup, args.window, grace, args.rss_tol, every, base.seed,
