@@ -115,13 +115,13 @@ class ProcessWatch:
         self.sim_s = sim_s
         self.lives: list[Life] = []
         self._by_pid: dict[int, Life] = {}
-        self._t0 = time.monotonic()
+        self.t0 = time.monotonic()  # the samples' wall_s count from here (the system's monotonic clock, s)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="voltswarm-procwatch", daemon=True)
         self.errors = 0  # samples that failed (a process gone between listing and reading it)
 
     def start(self) -> None:
-        self._t0 = time.monotonic()
+        self.t0 = time.monotonic()
         self._thread.start()
 
     def stop(self) -> None:
@@ -139,8 +139,9 @@ class ProcessWatch:
         """One sample of every process now."""
         me = os.getpid()
         procs = {me: LAUNCHER, **children(me)}
-        wall, sim = time.monotonic() - self._t0, float(self.sim_s())
+        sim = float(self.sim_s())
         for pid, name in procs.items():
+            wall = time.monotonic() - self.t0  # this process's moment (listing them all takes a while under load)
             rss, cpu = read_rss_kib(pid), read_cpu_s(pid)
             if rss is None or cpu is None:
                 self.errors += 1

@@ -220,9 +220,9 @@ def setup(args: argparse.Namespace) -> tuple[Setup, dict[str, Any], Any]:
     if args.window > duration:
         raise InputError("--window", f"{args.window:g} s is longer than the soak ({duration:g} s)")
     grace = args.grace
-    streams = (churn.Stream(churn.KILL, args.kill_every, *args.down, after_s=RESTART_ROOM_S),
-               churn.Stream(churn.PAUSE, args.pause_every, *args.pause_for),
-               churn.Stream(churn.LINK, args.link_every, *args.link_down))
+    streams = (churn.Stream(churn.KILL, args.kill_every, args.down[0], args.down[1], after_s=RESTART_ROOM_S),
+               churn.Stream(churn.PAUSE, args.pause_every, args.pause_for[0], args.pause_for[1]),
+               churn.Stream(churn.LINK, args.link_every, args.link_down[0], args.link_down[1]))
     opts = {churn.KILL: ("--kill-every", "--down"), churn.PAUSE: ("--pause-every", "--pause-for"),
             churn.LINK: ("--link-every", "--link-down")}
     for s in streams:
@@ -427,7 +427,8 @@ class Outcome:
             "command": self.command, "scenario": su.name, "source": str(su.source), "seed": su.seed,
             "hours": su.duration_s / 3600.0, "duration_s": su.duration_s, "window_s": su.window_s,
             "judge_from_s": self.judging.judge_from_s, "grace_s": su.grace_s, "warmup_s": su.warmup_s,
-            "rss_tol_pct": su.rss_tol_pct, "sample_every_s": su.sample_every_s, "checks": self.judging.checks,
+            "rss_tol_pct": su.rss_tol_pct, "sample_every_s": su.sample_every_s,
+            "samples_t0_monotonic_s": self.watch.t0, "checks": self.judging.checks,
             "verdict": self.verdict(crit), "stop": self.stop, "error": self.error,
             "sim_s": self.judge.sim_s, "criteria": crit, "churn": churn_doc,
             "windows": [w.to_json() for w in self.judge.windows],

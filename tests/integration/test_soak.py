@@ -187,9 +187,10 @@ def _check_churn_against_the_faults_and_the_trace(out: Path, soak: dict, summary
         assert all(r[col] == "0" for r in rows if e["t_s"] <= float(r["t"]) < e["until_s"] - 1e-9), e
 
 
-def _check_processes(soak: dict, launcher: int, seen: dict[int, str], rss_seen: dict[int, list[int]]) -> None:
+def _check_processes(soak: dict, launcher: int, seen: dict[int, str],
+                     rss_seen: dict[int, list[tuple[float, int]]]) -> None:
     """The sampled pids are the launcher and the components the test saw as its children (a restarted agent a new
-    pid, a new life), with resident memory in the range the test itself read from /proc for the same pid."""
+    pid, a new life), with the resident memory the test itself read from /proc for the same pid at the same moment."""
     procs = soak["processes"]
     by = {p["pid"]: p for p in procs}
     assert by[launcher]["name"] == "launcher"
@@ -198,18 +199,25 @@ def _check_processes(soak: dict, launcher: int, seen: dict[int, str], rss_seen: 
     for name in {p["name"] for p in procs}:
         lives = sorted(p["life"] for p in procs if p["name"] == name)
         assert lives == list(range(1, 2 + sum(1 for e in kills if e["target"] == name))), (name, lives)
-    for pid, kib in rss_seen.items():  # the test read each process 5 times as often: the watch's values lie in its range
-        s, lo, hi = by[pid]["samples"]["rss_mib"], min(kib) / 1024, max(kib) / 1024
-        assert all(0.9 * lo <= v <= 1.1 * hi for v in s), (by[pid]["name"], lo, hi, s)
+    t0, matched, total = soak["samples_t0_monotonic_s"], 0, 0
+    for pid, readings in rss_seen.items():  # the watch's values are what the test read from /proc at the same moment
+        s = by[pid]["samples"]
+        for wall, mib in zip(s["wall_s"], s["rss_mib"], strict=True):
+            total += 1
+            near = [kib / 1024 for t, kib in readings if abs(t - (t0 + wall)) <= 0.25]  # one clock, system-wide
+            if len(near) >= 2 and max(near) <= 1.05 * min(near):  # where it was steady (not while starting)
+                matched += 1
+                assert 0.95 * min(near) <= mib <= 1.05 * max(near), (by[pid]["name"], wall, mib, near)
+    assert matched >= total / 3, (matched, total)  # the test reads every 0.2 s, the watch every 1 s
     for p in procs:
         s = p["samples"]
         assert s["cpu_s"] == sorted(s["cpu_s"]) and s["wall_s"] == sorted(s["wall_s"])
         assert all(5 < v < 4000 for v in s["rss_mib"]), p["name"]
 
 
-def _watcher(seen: dict[int, str], rss: dict[int, list[int]], pid: list[int]) -> Callable[[int], None]:
+def _watcher(seen: dict[int, str], rss: dict[int, list[tuple[float, int]]], pid: list[int]) -> Callable[[int], None]:
     """What the test itself reads from /proc while the soak runs: its launcher's pid, each child component's pid and
-    name, and their VmRSS (KiB)."""
+    name, and their VmRSS (KiB) with the time it was read (monotonic s)."""
 
     def watch(launcher: int) -> None:
         pid[:] = [launcher]
@@ -227,7 +235,7 @@ def _watcher(seen: dict[int, str], rss: dict[int, list[int]], pid: list[int]) ->
             kib = next((int(x.split()[1]) for x in status.splitlines() if x.startswith("VmRSS:")), None)
             if name is not None and kib is not None:
                 seen[int(d.name)] = name
-                rss.setdefault(int(d.name), []).append(kib)
+                rss.setdefault(int(d.name), []).append((time.monotonic(), kib))
     return watch
 
 
@@ -236,7 +244,7 @@ def test_a_short_soak_kills_restarts_judges_and_samples_what_happened(tmp_path: 
     for attempt in range(2):
         out = tmp_path / f"a{attempt}"
         seen: dict[int, str] = {}
-        rss: dict[int, list[int]] = {}
+        rss: dict[int, list[tuple[float, int]]] = {}
         launcher: list[int] = []
         code, text = _soak(out, SHORT, tagged, 150, _watcher(seen, rss, launcher))
         summary = json.loads((out / "summary.json").read_text())
@@ -314,7 +322,7 @@ def test_an_interrupted_soak_leaves_what_it_recorded_and_no_process(sig: signal.
 @pytest.mark.soak
 @pytest.mark.timeout(2400)
 def test_a_10_minute_soak_holds_flat_memory_every_window_and_every_rejoin(tmp_path: Path, tagged):
-    args = ["--hours", str(10 / 60), "--window", "60", "--kill-every", "30", "--link-every", "20"]
+    args = ["--hours", "0.1666667", "--window", "60", "--kill-every", "30", "--link-every", "20"]
     for attempt in range(2):
         out = tmp_path / f"a{attempt}"
         code, text = _soak(out, args, tagged, 1200)
