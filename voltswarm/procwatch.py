@@ -117,8 +117,10 @@ class ProcessWatch:
         self._by_pid: dict[int, Life] = {}
         self.t0 = time.monotonic()  # the samples' wall_s count from here (the system's monotonic clock, s)
         self._stop = threading.Event()
+        self._lock = threading.Lock()  # a sample is appended whole; readers copy under it (`snapshot`)
         self._thread = threading.Thread(target=self._loop, name="voltswarm-procwatch", daemon=True)
-        self.errors = 0  # samples that failed (a process gone between listing and reading it)
+        self.errors = 0  # processes gone between listing and reading them
+        self.failure: str | None = None  # what stopped a sample, if anything did (the watch goes on)
 
     def start(self) -> None:
         self.t0 = time.monotonic()
@@ -131,7 +133,10 @@ class ProcessWatch:
 
     def _loop(self) -> None:
         while True:
-            self.sample()
+            try:
+                self.sample()
+            except Exception as exc:  # the sampler must not die silently: the report says so
+                self.failure = f"{type(exc).__name__}: {exc}"
             if self._stop.wait(self.every_s):
                 return
 
@@ -146,20 +151,27 @@ class ProcessWatch:
             if rss is None or cpu is None:
                 self.errors += 1
                 continue
-            life = self._by_pid.get(pid)
-            if life is None:
-                life = Life(name, 1 + sum(1 for x in self.lives if x.name == name), pid)
-                self._by_pid[pid] = life
-                self.lives.append(life)
-            life.wall_s.append(wall)
-            life.sim_s.append(sim)
-            life.rss_kib.append(float(rss))
-            life.cpu_s.append(cpu)
+            with self._lock:
+                life = self._by_pid.get(pid)
+                if life is None:
+                    life = Life(name, 1 + sum(1 for x in self.lives if x.name == name), pid)
+                    self._by_pid[pid] = life
+                    self.lives.append(life)
+                life.wall_s.append(wall)
+                life.sim_s.append(sim)
+                life.rss_kib.append(float(rss))
+                life.cpu_s.append(cpu)
+
+    def snapshot(self) -> list[Life]:
+        """A copy of every life's samples so far, taken whole (the thread may be sampling meanwhile)."""
+        with self._lock:
+            return [Life(x.name, x.life, x.pid, array("d", x.wall_s), array("d", x.sim_s), array("d", x.rss_kib),
+                         array("d", x.cpu_s)) for x in self.lives]
 
     def latest(self) -> dict[str, float]:
         """The latest RSS (MiB) of each component's current process (for progress lines)."""
         out: dict[str, float] = {}
-        for life in list(self.lives):
+        for life in self.snapshot():
             if len(life.rss_kib):
                 out[life.name] = life.rss_kib[-1] / 1024.0
         return out

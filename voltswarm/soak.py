@@ -296,9 +296,9 @@ def write_scenario(data: dict[str, Any], path: Path, su: Setup) -> None:
 def memory_verdict(life: Life, warmup_s: float, tol_pct: float) -> dict[str, Any]:
     """One process life's RSS after its warm-up (the first warmup_s of its life): smallest, largest, their spread
     (max − min)/min in % and whether it is within tol_pct, the trend (least squares, MiB per hour), and its CPU."""
-    w = np.frombuffer(life.wall_s, dtype=np.float64) if len(life.wall_s) else np.zeros(0)
-    r = np.frombuffer(life.rss_kib, dtype=np.float64) / 1024.0 if len(life.rss_kib) else np.zeros(0)
-    c = np.frombuffer(life.cpu_s, dtype=np.float64) if len(life.cpu_s) else np.zeros(0)
+    w = np.array(life.wall_s, dtype=np.float64)  # copies: `life` is a snapshot, these arrays are its own
+    r = np.array(life.rss_kib, dtype=np.float64) / 1024.0
+    c = np.array(life.cpu_s, dtype=np.float64)
     out: dict[str, Any] = {"samples": int(w.size), "lived_s": float(w[-1] - w[0]) if w.size else 0.0,
                            "rss_first_mib": float(r[0]) if r.size else None,
                            "rss_peak_mib": float(r.max()) if r.size else None,
@@ -315,7 +315,7 @@ def memory_verdict(life: Life, warmup_s: float, tol_pct: float) -> dict[str, Any
     slope = float(np.polyfit(w[after], r[after], 1)[0]) * 3600.0 if span > 0 else 0.0
     rise = np.diff(r[after])
     j = int(np.argmax(rise)) if rise.size else 0
-    sim = np.frombuffer(life.sim_s, dtype=np.float64)[after]
+    sim = np.array(life.sim_s, dtype=np.float64)[after]
     out.update(status="passed" if drift <= tol_pct else "failed", rss_min_mib=lo, rss_max_mib=hi, drift_pct=drift,
                trend_mib_per_h=slope, judged_s=span, rss_step_max_mib=float(rise[j]) if rise.size else 0.0,
                rss_step_at_sim_s=float(sim[j + 1]) if rise.size else None)
@@ -346,7 +346,7 @@ class Outcome:
     def processes(self) -> list[dict[str, Any]]:
         return [{"name": x.name, "life": x.life, "pid": x.pid, "memory": memory_verdict(x, self.su.warmup_s,
                                                                                        self.su.rss_tol_pct),
-                 "samples": _samples(x)} for x in list(self.watch.lives)]
+                 "samples": _samples(x)} for x in self.watch.snapshot()]
 
     def rejoins(self) -> list[Rejoin]:
         t = self.judge.sim_s
@@ -372,7 +372,9 @@ class Outcome:
             text += f" (largest: {_label(worst)} {worst['memory']['drift_pct']:.2g} %)"
         if len(procs) > len(mem):
             text += f"; {len(procs) - len(mem)} too short to judge"
-        out.append({"name": "memory", "passed": bool(mem) and not bad, "text": text})
+        if self.watch.failure:
+            text += f"; the sampler failed: {self.watch.failure}"
+        out.append({"name": "memory", "passed": bool(mem) and not bad and not self.watch.failure, "text": text})
         rj = self.rejoins()
         late = [r for r in rj if r.ok is False]
         rs = rejoin_summary(rj)
@@ -428,7 +430,10 @@ class Outcome:
             "hours": su.duration_s / 3600.0, "duration_s": su.duration_s, "window_s": su.window_s,
             "judge_from_s": self.judging.judge_from_s, "grace_s": su.grace_s, "warmup_s": su.warmup_s,
             "rss_tol_pct": su.rss_tol_pct, "sample_every_s": su.sample_every_s,
-            "samples_t0_monotonic_s": self.watch.t0, "checks": self.judging.checks,
+            "samples_t0_monotonic_s": self.watch.t0, "sampler_failure": self.watch.failure,
+            "checks": self.judging.checks,
+            "limits": {"band_pct": self.judging.band_pct, "settle_pct": self.judging.settle_pct,
+                       "spread_max_pct": self.judging.spread_max_pct},
             "verdict": self.verdict(crit), "stop": self.stop, "error": self.error,
             "sim_s": self.judge.sim_s, "criteria": crit, "churn": churn_doc,
             "windows": [w.to_json() for w in self.judge.windows],
@@ -547,21 +552,36 @@ def figure(doc: dict[str, Any], path: Path) -> None:
     axes[0].set_ylabel("resident memory (MiB)")
     axes[0].legend(fontsize=7, ncol=4, loc="upper left")
     axes[1].set_ylabel("CPU (cores)")
+    for e in doc["churn"]["events"]:  # the churn as a rug at the top of the memory panel: kills red, links grey
+        axes[0].axvline(e["t_s"], ymin=0.97, ymax=1.0, color="red" if e["kind"] == churn.KILL else "grey",
+                        linewidth=0.8)
     ws = doc["windows"]
     mid = [(w["t0_s"] + w["t1_s"]) / 2 for w in ws]
     ax = axes[2]
-    ax.plot(mid, [w["pilot_dev_max_pct"] if w["pilot_dev_max_pct"] is not None else np.nan for w in ws], "o-",
-            markersize=3, label="pilot deviation max (%)")
-    ax.plot(mid, [w["spread_max_pct"] if w["spread_max_pct"] is not None else np.nan for w in ws], "s-", markersize=3,
-            label="ΔQ/α spread max (%)")
-    ax.plot(mid, [w["deadline_miss_pct"] / 100 if w["deadline_miss_pct"] is not None else np.nan for w in ws], ":",
-            label="deadline misses (fraction)")
+    floor = 1e-14  # a window's figure of exactly 0 is drawn at the floor of the log scale
+
+    def series(key: str) -> list[float]:
+        return [max(w[key], floor) if w[key] is not None else np.nan for w in ws]
+
+    ax.plot(mid, series("pilot_dev_max_pct"), "o-", markersize=3, color="C0", label="largest pilot deviation (%)")
+    ax.plot(mid, series("spread_max_pct"), "s-", markersize=3, color="C1", label="largest ΔQ/α spread (%)")
+    ax.plot(mid, series("settle_err_max_pct"), "^-", markersize=3, color="C2", label="largest error to the step (%)")
+    for key, tint in (("band_pct", "C0"), ("spread_max_pct", "C1"), ("settle_pct", "C2")):
+        if doc["limits"].get(key) is not None:
+            ax.axhline(doc["limits"][key], color=tint, linestyle="--", linewidth=0.8)
+    ax.set_yscale("log")
+    ax.set_ylabel("per window (dashed: limits)")
+    misses = ax.twinx()
+    pct = [w["deadline_miss_pct"] if w["deadline_miss_pct"] is not None else np.nan for w in ws]
+    misses.step([w["t0_s"] for w in ws] + [ws[-1]["t1_s"]] if ws else [], pct + pct[-1:], where="post", color="grey",
+                linewidth=0.8)
+    misses.set_ylabel("deadline misses (%, grey)")
+    misses.set_ylim(0, 100)
     for w in ws:
         if w["status"] == "fail":
             for a in axes:
                 a.axvspan(w["t0_s"], w["t1_s"], color="red", alpha=0.12)
-    ax.set_yscale("symlog", linthresh=0.01)
-    ax.set_xlabel("simulated time (s) (real time: wall clock after the start)")
+    ax.set_xlabel("simulated time (s) (real time: the wall clock after the start)")
     ax.legend(fontsize=7, loc="upper left")
     for a in axes:
         a.grid(True, alpha=0.3)
