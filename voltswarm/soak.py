@@ -22,7 +22,8 @@ soak.json (every window, every process's samples and memory verdict, each kill's
 deadline misses; rewritten at every window), soak.md (the report) and soak.png (RSS and CPU per process, and
 the windows' figures). The verdict holds when every window held, every process's resident memory stayed within
 --rss-tol of its range after its warm-up, every restarted agent rejoined within --rejoin-within s of its
-restarted controller's first step, and the scenario's own expectations held over the whole run (summary.json).
+restarted controller's first step, and the scenario's own bounds on a whole run (band, rho_bounded, diverged)
+held (summary.json; its other expectations, about the end or the last disturbance, are the windows' to judge).
 Exit 0 when it held, 1 when something failed, 2 on bad input (the option is named), 3 when the run could not
 complete, 130 when stopped by Ctrl-C or SIGTERM (what was recorded is written, and no process is left).
 """
@@ -59,6 +60,9 @@ DEFAULTS: dict[str, Any] = {
 RESTART_ROOM_S = 3.0  # a kill is over this long after its restart (its new process came up in 1.1–3.2 s here); the
 # churn also ends this long before the run, plus the grace time
 MAX_SAMPLES = 2000  # per process: --sample-every grows with the run beyond this
+# the kinds of the scenario's own expectations that bound a whole run, whatever the churn; the others (spread and ratio
+# at the end, settling and other metrics since the last disturbance, rejoin of the last kill) are the windows' to judge
+WHOLE_RUN = ("band", "rho_bounded", "diverged")
 
 
 def _pair(text: str) -> tuple[float, float]:
@@ -390,12 +394,17 @@ class Outcome:
         out.append({"name": "rejoin", "passed": not late, "text": text})
         s = self.summary
         if s is not None:
-            bad_ex = [e for e in s.expect if e.status == "failed"]
+            whole = [e for e in s.expect if e.kind in WHOLE_RUN]
+            bad_ex = [e for e in whole if e.status == "failed"]
+            other = [e for e in s.expect if e.kind not in WHOLE_RUN]
             out.append({"name": "scenario expectations", "passed": s.completed and not bad_ex,
-                        "text": f"{len(s.expect) - len(bad_ex)} of {len(s.expect)} of the scenario's own expectations "
-                        "held over the whole run (summary.json)" + ("" if s.completed else ", not all judged: the run "
-                                                                     "did not complete")
-                        + "".join(f"; {e.name}: {e.text}" for e in bad_ex)})
+                        "text": f"{len(whole) - len(bad_ex)} of {len(whole)} of the scenario's own bounds over the "
+                        f"whole run held ({', '.join(WHOLE_RUN)}; summary.json)"
+                        + ("" if s.completed else ", not all judged: the run did not complete")
+                        + "".join(f"; {e.name}: {e.text}" for e in bad_ex)
+                        + (f"; its {len(other)} others ({', '.join(sorted({e.kind for e in other}))}) are about the end "
+                           "or the last disturbance, which the churn makes its own: in summary.json, not judged here"
+                           if other else "")})
         out.append({"name": "completed", "passed": self.stop in ("end",),
                     "text": {"end": "ran to the end", "diverged": "a state diverged", "interrupted": "interrupted",
                              "running": "running"}.get(self.stop, f"could not complete: {self.error}")})
