@@ -77,8 +77,10 @@ def main(args: argparse.Namespace) -> int:
     print("voltswarm demo: secondary voltage control of the islanded CIGRE MV feeder by four inverter controllers, "
           "each its own process, talking over Zenoh", file=sys.stderr)
     print("\n".join(story(SCENARIO)), file=sys.stderr)
-    run = argparse.Namespace(scenario=SCENARIO, seed=None, out=args.out, overrides=[], quiet=False, clock=args.clock,
-                             engine="swarm", viz=viz, timeout=None)
+    parser = argparse.ArgumentParser()
+    runcmd.add_arguments(parser)  # `voltswarm run`'s options with their defaults, so that none is missing
+    run = parser.parse_args([str(SCENARIO), "--out", str(args.out), "--clock", args.clock, "--engine", "swarm",
+                             "--viz", viz])
     code = runcmd.main(run)
     what = "the whole run" if code in (0, 1) else "what was recorded"
     print(f"{what} is in {args.out / RECORDING}: voltswarm view {args.out} shows it again", file=sys.stderr)
