@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import re
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -80,7 +81,20 @@ def _tagged(tag: str) -> set[int]:
     return out
 
 
+class Tagged:
+    """tagged(tag): the pids of the processes started with VOLTSWARM_TEST_TAG=tag in their environment."""
+
+    def __call__(self, tag: str) -> set[int]:
+        return _tagged(tag)
+
+    def assert_gone(self, tag: str, what: str, within_s: float = 5.0) -> None:
+        """Assert that no such process is left within within_s (they may be exiting)."""
+        deadline = time.monotonic() + within_s
+        while _tagged(tag) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not _tagged(tag), f"{what}: a process outlived it"
+
+
 @pytest.fixture
-def tagged() -> Callable[[str], set[int]]:
-    """A function giving the pids of the processes started with VOLTSWARM_TEST_TAG=tag in their environment."""
-    return _tagged
+def tagged() -> Tagged:
+    return Tagged()

@@ -8,10 +8,13 @@ import subprocess
 import sys
 import time
 import uuid
-from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
+
+if TYPE_CHECKING:
+    from conftest import Tagged
 
 from voltswarm.viz import dashboard
 
@@ -24,7 +27,7 @@ def _listening(pids: set[int]) -> list[str]:
     return [ln.split()[3] for ln in lines if any(f"pid={p}," in ln for p in pids)]
 
 
-def _demo(out: Path, cwd: Path, tagged: Callable[[str], set[int]]) -> tuple[int, str, list[str]]:
+def _demo(out: Path, cwd: Path, tagged: Tagged) -> tuple[int, str, list[str]]:
     """One demo (CI set: no viewer, the recording saved), started elsewhere than the clone; its exit status,
     its stderr, and the addresses its processes listened on while the swarm ran."""
     tag = uuid.uuid4().hex
@@ -37,11 +40,7 @@ def _demo(out: Path, cwd: Path, tagged: Callable[[str], set[int]]) -> tuple[int,
         seen.update(_listening(tagged(tag)))
         time.sleep(0.5)
     out_text, err = p.communicate(timeout=60)
-    for _ in range(50):
-        if not tagged(tag):
-            break
-        time.sleep(0.1)
-    assert not tagged(tag), "a process of the demo outlived it"
+    tagged.assert_gone(tag, "the demo")
     return p.returncode, out_text + err, sorted(seen)
 
 

@@ -22,8 +22,12 @@ import time
 import uuid
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
+
+if TYPE_CHECKING:
+    from conftest import Tagged
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "scenarios/paper-s2.toml"
@@ -63,7 +67,7 @@ def _check_files(out: Path, what: str) -> None:
         assert float(rows[-1][0]) == pytest.approx(s["sim_s"], abs=1e-9), what
 
 
-def _round(rng: random.Random, out: Path, tagged: Callable[[str], set[int]],
+def _round(rng: random.Random, out: Path, tagged: Tagged,
            children_of: Callable[[int], dict[int, str]]) -> str:
     action, delay = rng.choice(ACTIONS), rng.uniform(0.0, 6.0)
     tag = uuid.uuid4().hex
@@ -82,11 +86,7 @@ def _round(rng: random.Random, out: Path, tagged: Callable[[str], set[int]],
         if p.poll() is None:
             p.kill()
             p.wait()
-    for _ in range(30):
-        if not tagged(tag):
-            break
-        time.sleep(0.1)
-    assert not tagged(tag), f"{what}: a process outlived the launcher"
+    tagged.assert_gone(tag, f"{what}: the launcher", within_s=3.0)
     if p.returncode in (-signal.SIGINT, -signal.SIGTERM):  # the signal came before Python had voltswarm loaded:
         assert not out.exists(), what  # the default action, with nothing started or written yet
     else:

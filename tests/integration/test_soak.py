@@ -17,9 +17,13 @@ import time
 import uuid
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
+
+if TYPE_CHECKING:
+    from conftest import Tagged
 
 from voltswarm.engines.swarm.injector import LATE_S
 from voltswarm.plan import load_plan
@@ -44,7 +48,7 @@ def _rows(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
-def _soak(out: Path, args: list[str], tagged: Callable[[str], set[int]], timeout: float,
+def _soak(out: Path, args: list[str], tagged: Tagged, timeout: float,
           watch: Callable[[int], None] | None = None) -> tuple[int, str]:
     """Run a soak in its own process with a tag; `watch(pid)` is called while it runs; (exit status, stderr).
     No process started with the tag may outlive it."""
@@ -63,11 +67,7 @@ def _soak(out: Path, args: list[str], tagged: Callable[[str], set[int]], timeout
         if p.poll() is None:
             p.kill()
             p.wait()
-    for _ in range(50):
-        if not tagged(tag):
-            break
-        time.sleep(0.1)
-    assert not tagged(tag), "a process of the soak outlived it"
+    tagged.assert_gone(tag, "the soak")
     return p.returncode, stdout + stderr
 
 
@@ -296,11 +296,7 @@ def test_an_interrupted_soak_leaves_what_it_recorded_and_no_process(sig: signal.
         if p.poll() is None:
             p.kill()
             p.wait()
-    for _ in range(50):
-        if not tagged(tag):
-            break
-        time.sleep(0.1)
-    assert not tagged(tag), "a process of the soak outlived it"
+    tagged.assert_gone(tag, "the soak")
     assert p.returncode == 130, stdout + stderr
     assert "INTERRUPTED" in stdout
     summary = json.loads((out / "summary.json").read_text())
