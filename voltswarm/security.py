@@ -177,8 +177,8 @@ def identity(directory: Path, name: str) -> Identity:
         raise InputError(str(directory), "no such directory: give --certs the directory `voltswarm certs` wrote")
     roster = _roster(directory, _load_cert(directory / CA_CERT, "run's CA certificate"))
     if name not in roster:
-        raise InputError(str(directory / f"{name}.pem"), f"missing: {name}'s certificate; `voltswarm certs DIR --agents "
-                         "...` makes one for every component")
+        make = "--agents ... --router` makes one" if name == ROUTER else "--agents ...` makes one for every component"
+        raise InputError(str(directory / f"{name}.pem"), f"missing: {name}'s certificate; `voltswarm certs DIR {make}")
     if COORDINATOR not in roster:
         raise InputError(str(directory / f"{COORDINATOR}.pem"), "missing: every component needs the coordinator's "
                          "certificate in its directory (the certificates are the roster of the run)")
