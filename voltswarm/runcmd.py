@@ -121,14 +121,10 @@ def record_main(args: argparse.Namespace) -> int:
         raise InputError("--run-id", f"{args.run_id!r}: use 1–64 letters, digits, '_', '.' or '-'")
     if not args.timeout > 0:
         raise InputError("--timeout", "must be > 0 s")
-    if args.secure and args.certs is None:
-        raise InputError("--secure", "needs --certs DIR: the components started elsewhere need certificates of the "
-                         "same CA (`voltswarm certs DIR --agents ...` makes a set)")
-    if args.certs is not None and not args.secure:
-        raise InputError("--certs", "is for a secure run: add --secure")
-    listen = list(args.listen) or [RECORD_LISTEN.replace("tcp/", "tls/") if args.secure else RECORD_LISTEN]
-    from voltswarm.shell import check_endpoints
+    from voltswarm.shell import check_endpoints, check_secure_options
 
+    check_secure_options(args.secure, args.certs, certs_required=True)  # the components elsewhere need the same CA
+    listen = list(args.listen) or [RECORD_LISTEN.replace("tcp/", "tls/") if args.secure else RECORD_LISTEN]
     check_endpoints(args.secure, listen)
 
     def engine(plan: RunPlan, sinks: list[Sink], control: RunControl) -> Summary:
@@ -177,8 +173,9 @@ def _engine_of(args: argparse.Namespace) -> Engine:
     if (args.secure or args.certs is not None) and args.engine != "swarm":
         raise InputError("--secure" if args.secure else "--certs", "is for the swarm engine (--engine swarm): the "
                          "in-process engine has no links to secure")
-    if args.certs is not None and not args.secure:
-        raise InputError("--certs", "is for a secure run: add --secure")
+    from voltswarm.shell import check_secure_options
+
+    check_secure_options(args.secure, args.certs, certs_required=False)  # without --certs: a throwaway set
     if args.clock not in ENGINES[args.engine].clocks:
         raise InputError("--clock", f"{args.clock}: the {args.engine} engine has only "
                          f"{', '.join(ENGINES[args.engine].clocks)}; the swarm engine (--engine swarm) runs in real time")

@@ -65,14 +65,17 @@ def shell_args(args: argparse.Namespace, name: str) -> ShellArgs:
 def secure_identity(secure: bool, certs: Path | None, name: str, *, required: bool) -> Identity | None:
     """--secure and --certs DIR: the identity of component `name` (None when not secure). `required`: --secure
     needs --certs (a component; `run` makes a throwaway set instead)."""
+    check_secure_options(secure, certs, required)
+    return security.identity(certs, name) if secure and certs is not None else None
+
+
+def check_secure_options(secure: bool, certs: Path | None, certs_required: bool) -> None:
+    """InputError for --certs without --secure, and for --secure without --certs where it is required."""
     if certs is not None and not secure:
         raise InputError("--certs", "is for a secure run: add --secure")
-    if not secure or certs is None:
-        if secure and required:
-            raise InputError("--secure", "needs --certs DIR, the run's certificates (`voltswarm certs DIR --agents "
-                             "...` makes them)")
-        return None
-    return security.identity(certs, name)
+    if secure and certs is None and certs_required:
+        raise InputError("--secure", "needs --certs DIR, the run's certificates (`voltswarm certs DIR --agents ...` "
+                         "makes them)")
 
 
 def check_endpoints(secure: bool, *endpoint_lists: Sequence[str]) -> None:

@@ -84,14 +84,15 @@ def run(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str = 
     if not secure:
         return _coordinate(plan, sinks, control, clock, run_id, (f"tcp/127.0.0.1:{port}",), startup_timeout_s,
                            spawn=True)
-    with contextlib.ExitStack() as stack:
-        if certs is None:  # a throwaway set, gone with the run
-            certs = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix=f"voltswarm-{run_id}-certs-")))
+    throwaway = tempfile.TemporaryDirectory(prefix=f"voltswarm-{run_id}-certs-") if certs is None else None
+    with throwaway or contextlib.nullcontext():  # a throwaway set is gone with the run
+        if throwaway is not None:
+            certs = Path(throwaway.name)
             security.make_certs(certs, security.component_names(plan.ids))
+        assert certs is not None
         identity = check_certs(plan, certs, local=True)
         return _coordinate(plan, sinks, control, clock, run_id, (f"tls/127.0.0.1:{port}",), startup_timeout_s,
                            spawn=True, identity=identity)
-    raise AssertionError("unreachable")
 
 
 def record(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, *, run_id: str, listen: Sequence[str],
