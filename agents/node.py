@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import copy
 import functools
 import math
 import sys
@@ -57,6 +58,7 @@ from voltswarm.topology.channel import FOREVER, ChannelPlan, Receiver
 PAUSED_S = LEASE_MS / 1000  # real time: a loop that did not run for this long was paused; its peers dropped it
 REJOIN_S = 5.0  # how long a process back from a pause waits for its peers
 REJOIN_DROP_S = 0.5  # how long it waits first to see them go (they closed their transports to it; see _rejoin)
+MEAS_RING = 64  # real time: the measurements kept unread (64 ms at 1 ms; older ones are never run)
 REJOIN_ASK_S = 0.5  # a restarted or resumed agent that waits this long for its link states asks again
 
 
@@ -133,10 +135,12 @@ class Node:
         self.cfg, self.keys = cfg, keys
         me = wire.component_name("agent", cfg.id)
         self.ctrl = AgentController(cfg.controller)
-        self.clock = bus.mailbox(keys.meas)  # the plant's measurements of every step, and its stop
+        self.realtime = cfg.clock == REALTIME
+        # the plant's measurements of every step, and its stop; in real time only the newest are kept: the loop takes
+        # the newest anyway, and a backlog would stay resident (see voltswarm.bus)
+        self.clock = bus.mailbox(keys.meas, ring=MEAS_RING if self.realtime else 0)
         self.box = bus.mailbox(keys.to(me))  # neighbours' states, link commands, the coordinator's bye
         stopper.boxes += [self.clock, self.box]
-        self.realtime = cfg.clock == REALTIME
         topic = Topic.REALTIME if self.realtime else Topic.LOCKSTEP
         self.name = me
         self.sp = bus.publisher(keys.to("plant", "sp", cfg.id), topic)
@@ -360,6 +364,8 @@ class Node:
                 else:  # restarted: the answer went nowhere (the controller did not know this process's subscription
                     # yet, or its transport was closing): ask again; seen in a soak, a restarted agent waited for good
                     self.join.put(wire.encode(wire.Ready(self.cfg.id)))
+            if self.realtime:
+                self._warm_up(self.link)
             return self._loop(self.link)
         except _Quit as why:
             with contextlib.suppress(BusError):  # the rows so far still reach the recorder if it is there
@@ -368,6 +374,28 @@ class Node:
             print(f"agent {self.cfg.id}: stopped at step {self.k} ({why}); rejected: {self.rejected or 'none'}",
                   file=sys.stderr)
             return 0
+
+    def _warm_up(self, link: LinkLayer) -> None:
+        """Real time: the per-step path once on made-up numbers before the first step: copies of the link layer's
+        receiver and of what it delivers, the pure controller at step 0 and at its first active step, the messages
+        encoded and decoded. Otherwise the first steps and the activation pay for first calls: paper-s2 at 1 ms
+        missed the deadlines of its first 3–8 steps, and some at its activation."""
+        cfg, ctrl, n = self.cfg, self.ctrl, self.cfg.n_agents
+        rx = copy.deepcopy(link.receiver)
+        for a in self.senders:
+            rx.receive(a, 0, (0.0, 0.0))
+        samples, weights = rx.take(0, link.up.copy())
+        meas = None
+        if cfg.grid and cfg.controller.tracker is not None:
+            lo, hi = cfg.controller.tracker.vn_limits
+            meas = Measurement(0.0, (lo + hi) / 2, (lo + hi) / 2, 1.0)
+        st = ctrl.start(meas)
+        for k in (0, cfg.controller.k_activation, cfg.controller.k_activation + 1):
+            st = ctrl.step(st, k, samples or [[0.0, 0.0]], weights or [1.0], meas)
+        m = wire.Meas(0, [0.0] * n, [1.0] * n, [1.0] * n, 1.0, time.time_ns()) if cfg.grid else wire.Tick(0, 1)
+        wire.decode(wire.encode(m), self.kinds)
+        wire.decode(wire.encode(wire.State(cfg.id, 0, st.x1, st.x2, time.time_ns())), wire.State, sender=cfg.id)
+        wire.encode(wire.SetPoint(cfg.id, 0, st.vn if cfg.grid else 0.0, False, time.time_ns()))
 
     def _loop(self, link: LinkLayer) -> int:
         """Steps until the plant's stop. The per-step path of the swarm, written flat: the plant and the

@@ -31,6 +31,7 @@ from typing import Any
 import msgpack
 import zenoh
 
+from voltswarm import rtsched
 from voltswarm.bus import RUNTIME, BusConfig
 from voltswarm.clock import DeadlineTimer, Pacer, precise_sleeps
 
@@ -56,15 +57,19 @@ def _wait_matched(pubs: list[zenoh.Publisher]) -> None:
         time.sleep(0.005)
 
 
-def plant(n: int, steps: int, comm_every: int, port: int, period_s: float = 0.0) -> dict[str, float]:
-    """Lockstep (period_s = 0: each step as soon as every answer of the last is in) or real time."""
+def plant(n: int, steps: int, comm_every: int, port: int, period_s: float = 0.0, priority: int | None = None
+          ) -> dict[str, float]:
+    """Lockstep (period_s = 0: each step as soon as every answer of the last is in) or real time; `priority`: this
+    process at SCHED_FIFO priority + 1 and the agents at priority, as the swarm's (None: normal)."""
+    if priority is not None:
+        rtsched.apply(priority + 1)
     root = f"bare/{os.getpid()}"
     s = _session(f"tcp/127.0.0.1:{port}", None)
     box = s.declare_subscriber(f"{root}/plant/**", zenoh.handlers.FifoChannel(1 << 16))
     meas = _publisher(s, f"{root}/meas")
     kids = [subprocess.Popen([sys.executable, "-m", "voltswarm.bench.bare", "agent", "--id", str(i), "--agents", str(n),
                               "--comm-every", str(comm_every), "--port", str(port), "--root", root,
-                              "--period-s", repr(period_s)])
+                              "--period-s", repr(period_s), *(["--rt-priority", str(priority)] if priority else [])])
             for i in range(n)]
     try:
         _wait_matched([meas])
@@ -257,10 +262,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--id", type=int, default=0)
     p.add_argument("--root", default="")
     p.add_argument("--period-s", type=float, default=0.0, help="real time at this control period (0: lockstep)")
+    p.add_argument("--rt-priority", type=int, default=None, help="SCHED_FIFO: the agents at N, the plant at N + 1")
     a = p.parse_args(argv)
     if a.role == "plant":
-        print(json.dumps(plant(a.agents, a.steps, a.comm_every, a.port, a.period_s)))
+        print(json.dumps(plant(a.agents, a.steps, a.comm_every, a.port, a.period_s, a.rt_priority)))
     elif a.role == "agent":
+        if a.rt_priority is not None:
+            rtsched.apply(a.rt_priority)
         agent(a.id, a.agents, a.comm_every, a.port, a.root, a.period_s)
     else:
         echo(a.port, a.root)

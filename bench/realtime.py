@@ -29,19 +29,21 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from voltswarm.bench.swarm import REPO_SCENARIOS, di_scenario, ring_sizes
+from voltswarm.bench.swarm import REPO_SCENARIOS, bare_priority, di_scenario, ring_sizes
+from voltswarm.rtsched import NORMAL, Scheduling
+from voltswarm.runcmd import rt_priority_argument, scheduling_of
 
 DI_DT = 10e-3
 
 
-def _swarm(path: Path, seconds: float, secure: bool = False) -> dict[str, Any]:
+def _swarm(path: Path, seconds: float, scheduling: Scheduling, secure: bool = False) -> dict[str, Any]:
     from voltswarm.engines import RunControl, swarm
     from voltswarm.errors import RunError
     from voltswarm.plan import load_plan
 
     plan = load_plan(path, [f"scenario.duration_s={seconds}", "expect=[]"])
     try:
-        s = swarm.run(plan, [], RunControl(), "realtime", secure=secure)
+        s = swarm.run(plan, [], RunControl(), "realtime", secure=secure, scheduling=scheduling)
     except RunError as exc:  # reported: how far a swarm this size gets is what is asked
         return {"failed": 1.0, "error": str(exc)}
     if s.timing is None:
@@ -53,18 +55,19 @@ def _swarm(path: Path, seconds: float, secure: bool = False) -> dict[str, Any]:
             "start_s": s.startup_s, "failed": 0.0}
 
 
-def _bare(n: int, seconds: float, dt: float, comm_every: int) -> dict[str, float]:
+def _bare(n: int, seconds: float, dt: float, comm_every: int, scheduling: Scheduling) -> dict[str, float]:
     from voltswarm.engines.swarm import free_port
 
     out = subprocess.run([sys.executable, "-m", "voltswarm.bench.bare", "plant", "--agents", str(n), "--steps",
                           str(round(seconds / dt)), "--comm-every", str(comm_every), "--port", str(free_port()),
-                          "--period-s", repr(dt)], capture_output=True, text=True, timeout=900, check=True)
+                          "--period-s", repr(dt), *bare_priority(scheduling)],
+                         capture_output=True, text=True, timeout=900, check=True)
     r: dict[str, float] = json.loads(out.stdout.strip().splitlines()[-1])
     return r
 
 
-def run(seconds: float = 4.0, agents: tuple[int, ...] = (16, 32, 64), runs: int = 1, secure: bool = False
-        ) -> dict[str, Any]:
+def run(seconds: float = 4.0, agents: tuple[int, ...] = (16, 32, 64), runs: int = 1, secure: bool = False,
+        scheduling: Scheduling = NORMAL) -> dict[str, Any]:
     from voltswarm.plan import load_plan
 
     grid = REPO_SCENARIOS / "paper-s2.toml"
@@ -78,11 +81,11 @@ def run(seconds: float = 4.0, agents: tuple[int, ...] = (16, 32, 64), runs: int 
         for _ in range(runs):
             for name, (path, n, dt, comm) in cases.items():
                 r = rows.setdefault(name, {"swarm": [], "bare": [], **({"secure": []} if secure else {})})
-                r["swarm"].append(_swarm(path, seconds))
+                r["swarm"].append(_swarm(path, seconds, scheduling))
                 if secure and name == "grid":
-                    r["secure"].append(_swarm(path, seconds, secure=True))
-                r["bare"].append(_bare(n, seconds, dt, comm))
-    res: dict[str, Any] = {"seconds": seconds, "runs": runs}
+                    r["secure"].append(_swarm(path, seconds, scheduling, secure=True))
+                r["bare"].append(_bare(n, seconds, dt, comm, scheduling))
+    res: dict[str, Any] = {"seconds": seconds, "runs": runs, "scheduling": scheduling.describe()}
     for name, r in rows.items():
         path, n, dt, comm = cases[name]
         res[name] = {"agents": n, "dt_s": dt, "comm_every": comm, "swarm": _median(r["swarm"]),
@@ -104,6 +107,7 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--runs", type=int, default=1, help="rounds; the median is reported (default 1)")
     p.add_argument("--secure", action="store_true", help="paper-s2 also with --secure, in the same rounds")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
+    rt_priority_argument(p, "the swarm and the bare exchange alike: ")
     return p
 
 
@@ -114,12 +118,12 @@ def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) 
     if not agents or min(agents) < 3 or args.runs < 1 or not args.seconds > 0:
         print("error: --agents takes ring sizes ≥ 3 like 16,32,64; --runs ≥ 1; --seconds > 0", file=sys.stderr)
         return 2
-    res = run(args.seconds, agents, args.runs, args.secure)
+    res = run(args.seconds, agents, args.runs, args.secure, scheduling_of(args, realtime=True))
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
     print(f"real time on this host, {res['seconds']:g} s per run, medians of {res['runs']} round(s); a deadline miss "
-          "is a set point not at the plant before the next step begins")
+          "is a set point not at the plant before the next step begins;\nscheduling: " + res["scheduling"])
     for name in ("grid", *(f"di-{a}" for a in agents)):
         r = res[name]
         what = "paper-s2, 4 grid agents" if name == "grid" else f"double integrators, ring of {r['agents']}"

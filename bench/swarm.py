@@ -29,6 +29,9 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from voltswarm.rtsched import NORMAL, Scheduling
+from voltswarm.runcmd import rt_priority_argument, scheduling_of
+
 DI_DT = 1e-3
 DI_COMM_EVERY = 10
 REPO_SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
@@ -62,31 +65,39 @@ graph = "ring"
     return path
 
 
-def _engine_rtf(path: Path, seconds: float, engine: str, secure: bool = False) -> tuple[float, float]:
+def _engine_rtf(path: Path, seconds: float, engine: str, scheduling: Scheduling, secure: bool = False
+                ) -> tuple[float, float]:
     """(rtf after the start, start in s) of one run (secure: the swarm with --secure)."""
     from voltswarm.engines import ENGINES, RunControl, swarm
     from voltswarm.plan import load_plan
 
     plan = load_plan(path, [f"scenario.duration_s={seconds}", "expect=[]"])  # speed only: any duration will do
-    s = (swarm.run(plan, [], RunControl(), "lockstep", secure=True) if secure
+    s = (swarm.run(plan, [], RunControl(), "lockstep", secure=secure, scheduling=scheduling) if engine == "swarm"
          else ENGINES[engine].run(plan, [], RunControl(), "lockstep"))
     if s.stop != "end":
         raise RuntimeError(f"bench swarm: the {engine} run of {path.name} stopped early ({s.stop}: {s.error})")
     return s.sim_s / (s.wall_s - s.startup_s), s.startup_s
 
 
-def _bare_rtf(n: int, steps: int, comm_every: int, dt: float) -> float:
+def bare_priority(scheduling: Scheduling) -> list[str]:
+    """The bare exchange's --rt-priority: its agents at the swarm's agents' priority, its plant one above."""
+    return ["--rt-priority", str(scheduling.base)] if scheduling.base is not None else []
+
+
+def _bare_rtf(n: int, steps: int, comm_every: int, dt: float, scheduling: Scheduling) -> float:
     from voltswarm.engines.swarm import free_port
 
     out = subprocess.run([sys.executable, "-m", "voltswarm.bench.bare", "plant", "--agents", str(n), "--steps",
-                          str(steps), "--comm-every", str(comm_every), "--port", str(free_port())],
+                          str(steps), "--comm-every", str(comm_every), "--port", str(free_port()),
+                          *bare_priority(scheduling)],
                          capture_output=True, text=True, timeout=600, check=True)
     rate: float = json.loads(out.stdout.strip().splitlines()[-1])["steps_per_s"]
     return rate * dt
 
 
 def run(scenario: Path, seconds: float = 4.0, agents: tuple[int, ...] = (4, 8, 16), runs: int = 3,
-        di_seconds: float = 2.0, secure: bool = False) -> dict[str, Any]:
+        di_seconds: float = 2.0, secure: bool = False, scheduling: Scheduling = NORMAL
+        ) -> dict[str, Any]:
     from voltswarm.plan import load_plan
 
     plan = load_plan(scenario, [f"scenario.duration_s={seconds}", "expect=[]"])
@@ -99,23 +110,23 @@ def run(scenario: Path, seconds: float = 4.0, agents: tuple[int, ...] = (4, 8, 1
         di = {a: di_scenario(a, di_seconds, Path(tmp)) for a in agents}
         for _ in range(runs):
             g = rows["grid"]
-            rtf, start = _engine_rtf(scenario, seconds, "swarm")
+            rtf, start = _engine_rtf(scenario, seconds, "swarm", scheduling)
             g["swarm"].append(rtf)
             g["start"].append(start)
-            g["inprocess"].append(_engine_rtf(scenario, seconds, "inprocess")[0])
+            g["inprocess"].append(_engine_rtf(scenario, seconds, "inprocess", scheduling)[0])
             if secure:
-                rtf, start = _engine_rtf(scenario, seconds, "swarm", secure=True)
+                rtf, start = _engine_rtf(scenario, seconds, "swarm", scheduling, secure=True)
                 g["secure"].append(rtf)
                 g["secure_start"].append(start)
-            g["bare"].append(_bare_rtf(n, round(seconds / dt), comm, dt))
+            g["bare"].append(_bare_rtf(n, round(seconds / dt), comm, dt, scheduling))
             for a, path in di.items():
                 r = rows[f"di-{a}"]
-                rtf, start = _engine_rtf(path, di_seconds, "swarm")
+                rtf, start = _engine_rtf(path, di_seconds, "swarm", scheduling)
                 r["swarm"].append(rtf)
                 r["start"].append(start)
-                r["bare"].append(_bare_rtf(a, round(di_seconds / DI_DT), DI_COMM_EVERY, DI_DT))
+                r["bare"].append(_bare_rtf(a, round(di_seconds / DI_DT), DI_COMM_EVERY, DI_DT, scheduling))
     res: dict[str, Any] = {"scenario": str(scenario), "agents": n, "dt_s": dt, "comm_every": comm, "seconds": seconds,
-                           "runs": runs, "di_seconds": di_seconds}
+                           "runs": runs, "di_seconds": di_seconds, "scheduling": scheduling.describe()}
     for name, r in rows.items():
         med = {k: statistics.median(v) for k, v in r.items()}
         med["swarm_over_bare"] = med["swarm"] / med["bare"]
@@ -136,6 +147,7 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--runs", type=int, default=3, help="rounds; the median is reported (default 3)")
     p.add_argument("--secure", action="store_true", help="the grid scenario also with --secure, in the same rounds")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
+    rt_priority_argument(p, "the swarm and the bare exchange alike: ")
     return p
 
 
@@ -158,12 +170,14 @@ def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) 
     if not args.scenario.is_file():
         print(f"error: --scenario {args.scenario}: no such file (give a grid scenario file)", file=sys.stderr)
         return 2
-    res = run(args.scenario, args.seconds, agents, args.runs, args.di_seconds, args.secure)
+    scheduling = scheduling_of(args, realtime=False)
+    res = run(args.scenario, args.seconds, agents, args.runs, args.di_seconds, args.secure, scheduling)
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
     g = res["grid"]
-    print(f"lockstep swarm on this host, medians of {res['runs']} rounds; rtf = simulated s / wall s after the start")
+    print(f"lockstep swarm on this host, medians of {res['runs']} rounds; rtf = simulated s / wall s after the start;\n"
+          f"scheduling: {res['scheduling']}")
     print(f"{res['scenario']}: {res['agents']} agents, dt {res['dt_s'] * 1e3:g} ms, states every {res['comm_every']} steps")
     print(f"  swarm       rtf {g['swarm']:6.2f}   (start {g['start']:.1f} s)")
     if "secure" in g:

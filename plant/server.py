@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import copy
 import sys
 import time
 
@@ -110,7 +111,16 @@ class Server:
         self.timeout_s = timeout_s
         self.last_meas = b""  # the last measurement message, sent again if the step stalls (lockstep)
         self.waiting_sp = False  # lockstep: collecting set points
+        if self.plant is not None and self.realtime:
+            self._warm_up(self.plant)
         self._handshake(timeout_s, set(self.ids))
+
+    def _warm_up(self, plant: Plant) -> None:
+        """Real time: one step of a copy of the plant, so that the run's first step does not pay for the model's
+        first call (on the CIGRE MV feeder 6.7 ms against 0.02–0.09 ms after: paper-s2 at 1 ms missed the
+        deadlines of its first 13 steps)."""
+        twin = copy.deepcopy(plant)
+        twin.advance(self.cfg.dt, v_n=twin.u[:, 0].copy())
 
     def _handshake(self, timeout_s: float, agents: set[str]) -> None:
         """Say Hello on the measurement key until every agent of `agents` has answered Ready: a publisher counts

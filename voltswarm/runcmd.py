@@ -18,6 +18,7 @@ from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Any
 
+from voltswarm import rtsched
 from voltswarm.engines import CLOCKS, ENGINES, RunControl
 from voltswarm.errors import InputError, RunError
 from voltswarm.sinks import RECORDING
@@ -63,8 +64,28 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "(voltswarm view DIR reopens it); none (default): no dashboard")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help=f"swarm: how long the processes may take to come up (default {STARTUP_TIMEOUT_S:g} s)")
+    rt_priority_argument(p, "swarm: ")
     secure_arguments(p, "swarm with --secure: the run's certificates (`voltswarm certs DIR --agents ...`), with "
                      "every component's key; default: a throwaway set made for this run and deleted after it")
+
+
+def rt_priority_argument(p: argparse.ArgumentParser, prefix: str = "") -> None:
+    """--rt-priority auto|off|N, for run, soak and the benches (`voltswarm.rtsched`)."""
+    p.add_argument("--rt-priority", default=rtsched.AUTO, metavar="auto|off|N",
+                   help=f"{prefix}run the plant server (at N + 1), the topology controller and the agents (at N) under "
+                   f"Linux's real-time scheduling (SCHED_FIFO), the launcher at N too; auto (default): in real time at "
+                   f"{rtsched.DEFAULT} where this user may, else at normal priority with a note saying how to allow it, "
+                   "and normal priority in lockstep; off: normal priority "
+                   "(docs/swarm.md, Real-time scheduling)")
+
+
+def scheduling_of(args: argparse.Namespace, realtime: bool) -> rtsched.Scheduling:
+    """The swarm's scheduling from --rt-priority (InputError for a priority this user may not have), printing the
+    note of an auto that is not permitted in real time (a run misses more deadlines without it)."""
+    scheduling, note = rtsched.resolve(rtsched.parse(args.rt_priority), realtime)
+    if note is not None and not getattr(args, "quiet", False):
+        print(f"note: {note}", file=sys.stderr)
+    return scheduling
 
 
 def secure_arguments(p: argparse.ArgumentParser, certs_help: str) -> None:
@@ -176,6 +197,11 @@ def _engine_of(args: argparse.Namespace) -> Engine:
     from voltswarm.shell import check_secure_options
 
     check_secure_options(args.secure, args.certs, certs_required=False)  # without --certs: a throwaway set
+    priority = rtsched.parse(args.rt_priority)
+    if isinstance(priority, int) and args.engine != "swarm":
+        raise InputError("--rt-priority", "is for the swarm engine (--engine swarm): the in-process engine is this "
+                         "one process (run it under chrt to give it a real-time priority)")
+    scheduling = scheduling_of(args, realtime=args.clock == "realtime") if args.engine == "swarm" else rtsched.NORMAL
     if args.clock not in ENGINES[args.engine].clocks:
         raise InputError("--clock", f"{args.clock}: the {args.engine} engine has only "
                          f"{', '.join(ENGINES[args.engine].clocks)}; the swarm engine (--engine swarm) runs in real time")
@@ -190,7 +216,7 @@ def _engine_of(args: argparse.Namespace) -> Engine:
                       "(docs/swarm.md, Speed); --engine inprocess runs the same plan in one process, with the "
                       "same trace", file=sys.stderr)
             return swarm.run(plan, sinks, control, args.clock, startup_timeout_s=timeout, secure=args.secure,
-                             certs=args.certs)
+                             certs=args.certs, scheduling=scheduling)
         return ENGINES[args.engine].run(plan, sinks, control, args.clock)
 
     return engine

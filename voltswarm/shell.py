@@ -18,6 +18,7 @@ import argparse
 import asyncio
 import contextlib
 import faulthandler
+import gc
 import resource
 import signal
 import sys
@@ -28,7 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-from voltswarm import security, wire
+from voltswarm import rtsched, security, wire
 from voltswarm.bus import Bus, BusClosed, BusConfig, BusError, Mailbox, opened
 from voltswarm.errors import InputError
 from voltswarm.latency import Histogram
@@ -44,6 +45,7 @@ class ShellArgs:
     run_id: str
     bus: BusConfig
     timeout_s: float
+    priority: int | None = None  # SCHED_FIFO, from before the session opens (`voltswarm.rtsched`); None: normal
 
 
 def shell_args(args: argparse.Namespace, name: str) -> ShellArgs:
@@ -57,9 +59,11 @@ def shell_args(args: argparse.Namespace, name: str) -> ShellArgs:
         raise InputError("--client", "joins through a router: give --connect the router's endpoint, and no --listen")
     listen = () if args.client else tuple(args.listen) or (f"{'tls' if identity else 'tcp'}/127.0.0.1:0",)
     check_endpoints(identity is not None, listen, args.connect)
+    if args.rt_priority is not None:
+        rtsched.check(args.rt_priority)
     return ShellArgs(args.run_id, BusConfig(listen=listen, connect=tuple(args.connect), identity=identity,
                                             run_id=args.run_id, mode="client" if args.client else "peer"),
-                     args.timeout)
+                     args.timeout, args.rt_priority)
 
 
 def secure_identity(secure: bool, certs: Path | None, name: str, *, required: bool) -> Identity | None:
@@ -174,6 +178,8 @@ def serve(work: Callable[[Bus, Stopper], int], args: ShellArgs, name: str) -> in
     """Run `work(bus, stopper)` in a worker thread under asyncio, with the session always closed and SIGINT and
     SIGTERM turned into a stop; the exit status is work's, 1 for a bus error."""
     die_with_parent()
+    if args.priority is not None:  # before the session opens: Zenoh's threads and the worker inherit it
+        rtsched.apply(args.priority)
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # the launcher's last word to a process that hangs
     stopper = Stopper()
 
@@ -217,6 +223,8 @@ def start(args: ShellArgs, name: str, from_data: Callable[[Any], Any],
         cfg = from_data(fetch_config(bus, keys, name, args.timeout_s).data)
         component = make(cfg, bus, keys, stopper, args.timeout_s)
         watch_coordinator(bus, keys, stopper)
+        gc.collect()
+        gc.freeze()  # what the start made is never scanned again: no collection in the loop walks the libraries' objects
         bus.announce(keys.alive(name))
         return component.run()
 

@@ -127,8 +127,9 @@ def build_parser(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="how long the processes may take to come up (default 60 s)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines, only the verdict")
-    from voltswarm.runcmd import secure_arguments
+    from voltswarm.runcmd import rt_priority_argument, secure_arguments
 
+    rt_priority_argument(p)
     secure_arguments(p, "with --secure: the run's certificates (`voltswarm certs DIR --agents ...`); default: a "
                      "throwaway set made for the soak and deleted after it")
     return p
@@ -685,10 +686,11 @@ def _write(outcome: Outcome, out: Path, figure_too: bool = False) -> dict[str, A
 
 def _main(args: argparse.Namespace, control: RunControl) -> int:
     from voltswarm.engines import swarm
-    from voltswarm.runcmd import STARTUP_TIMEOUT_S
+    from voltswarm.runcmd import STARTUP_TIMEOUT_S, scheduling_of
     from voltswarm.sinks import RunRecorder
     from voltswarm.windows import WindowJudge, n_windows
 
+    scheduling = scheduling_of(args, realtime=True)
     su, plan, judging, out = _prepare(args)
     if control.stop is not None:
         print(f"interrupted ({control.stop}) before the soak started; nothing was run", file=sys.stderr)
@@ -715,7 +717,7 @@ def _main(args: argparse.Namespace, control: RunControl) -> int:
     try:
         summary = swarm.run(plan, [RunRecorder(out), judge], control, "realtime",
                             startup_timeout_s=args.timeout if args.timeout is not None else STARTUP_TIMEOUT_S,
-                            secure=args.secure, certs=args.certs)
+                            secure=args.secure, certs=args.certs, scheduling=scheduling)
         outcome.summary, outcome.stop = summary, summary.stop
     except RunError as exc:  # the engine ended the sinks first: the judge has the summary of what was recorded
         outcome.stop, outcome.error, outcome.summary = "error", str(exc), judge.summary

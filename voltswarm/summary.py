@@ -144,6 +144,8 @@ class TimingSummary:
                                       "(Zenoh's threads included) over wall time, from its first step to its "
                                       "end (1 = one core)")
     memory_mib: dict[str, float] = doc("per component: the peak resident memory of its process", "MiB")
+    scheduling: str = doc("how the components were scheduled: SCHED_FIFO and their real-time priorities, or normal "
+                          "and why (run --rt-priority; docs/swarm.md, Real-time scheduling)", default="")
 
 
 @dataclass(frozen=True)

@@ -3,13 +3,18 @@ the timing figures of summary.json add up (every set point is either on time or 
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
+from voltswarm import rtsched
 from voltswarm.plan import RunPlan, load_plan
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -63,6 +68,57 @@ def _check_accounting(plan: RunPlan, s: dict) -> None:
     assert set(t["cpu_share"]) == {"plant", "topology", *(f"agent-{a}" for a in plan.ids)}
     assert all(0 < c < 2.5 for c in t["cpu_share"].values())
     assert set(t["memory_mib"]) == set(t["cpu_share"]) and all(20 < m < 2000 for m in t["memory_mib"].values())
+    assert t["scheduling"].startswith("SCHED_FIFO 20" if rtsched.refusal(21) is None else "normal"), t["scheduling"]
+
+
+def _sim_s(out: Path) -> float:
+    with contextlib.suppress(OSError, ValueError):
+        return float(json.loads((out / "summary.json").read_text())["sim_s"])
+    return 0.0
+
+
+def _policies(pid: int) -> dict[str, set[tuple[int, int]]]:
+    """{thread name: {(policy, priority)}} of process pid (the main thread is the interpreter's name)."""
+    out: dict[str, set[tuple[int, int]]] = {}
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        with contextlib.suppress(OSError):
+            name = Path(f"/proc/{pid}/task/{tid}/comm").read_text().strip()
+            out.setdefault(name, set()).add((os.sched_getscheduler(int(tid)), os.sched_getparam(int(tid)).sched_priority))
+    return out
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setscheduler") or rtsched.refusal(21) is not None,
+                    reason="this user may not use real-time scheduling (SCHED_FIFO): the swarm runs at normal priority")
+def test_the_components_and_the_launcher_run_at_their_real_time_priorities(tmp_path: Path, children_of):
+    p = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "run", str(ROOT / "scenarios/paper-s2.toml"),
+                          "--clock", "realtime", "--set", "scenario.duration_s=30", "--out", str(tmp_path), "-q"],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline, seen = time.monotonic() + 60, {}
+        while time.monotonic() < deadline and _sim_s(tmp_path) <= 0:  # every component is up: the run has begun
+            time.sleep(0.1)
+        for pid in children_of(p.pid):
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+            seen[argv[argv.index(b"voltswarm.cli") + 1].decode()] = _policies(pid)
+        launcher = _policies(p.pid)
+    finally:
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=30)
+    assert set(seen) == {"plant", "topology", "agent"}, seen
+    # Zenoh's receiving thread, started after the process chose its policy, has it (threads that libraries start
+    # at import keep the launcher's, and never run the loop); the launcher is at the agents' priority, which
+    # keeps them from starving it
+    for who, threads in (*seen.items(), ("launcher", launcher)):
+        assert threads["rx-0"] == {(os.SCHED_FIFO, 21 if who == "plant" else 20)}, (who, threads)
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["stop"] == "interrupted" and s["timing"]["scheduling"].startswith("SCHED_FIFO 20"), (s["timing"], err)
+
+
+@pytest.mark.parametrize("component", [["agent", "--id", "1"], ["plant"], ["topology"]])
+def test_a_component_refuses_a_priority_out_of_range(component: list[str]):
+    out = subprocess.run([sys.executable, "-m", "voltswarm.cli", *component, "--run-id", "r1", "--rt-priority", "0"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "--rt-priority" in out.stderr and "1–98" in out.stderr, out.stderr
 
 
 def test_the_inprocess_engine_refuses_real_time_and_says_what_runs_it(tmp_path: Path):

@@ -20,7 +20,7 @@ from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
-from voltswarm import outcome, security, wire
+from voltswarm import outcome, rtsched, security, wire
 from voltswarm.bus import BusConfig, BusError
 from voltswarm.engines import RunControl
 from voltswarm.engines.swarm import injector
@@ -29,6 +29,7 @@ from voltswarm.engines.swarm.launcher import Children
 from voltswarm.engines.swarm.recorder import Recorder
 from voltswarm.errors import InputError, RunError
 from voltswarm.plan import RunPlan
+from voltswarm.rtsched import NORMAL, Scheduling
 from voltswarm.security import Identity
 from voltswarm.sinks import Sink, TraceLayout
 from voltswarm.summary import Summary
@@ -52,11 +53,16 @@ def new_run_id() -> str:
     return f"run-{secrets.token_hex(4)}"
 
 
-def commands(plan: RunPlan, run_id: str, connect: str, certs: Path | None = None) -> list[tuple[str, list[str]]]:
-    """(name, voltswarm command line) of every component of the run (secure with the certificates in `certs`)."""
+def commands(plan: RunPlan, run_id: str, connect: str, certs: Path | None = None,
+             scheduling: Scheduling = NORMAL) -> list[tuple[str, list[str]]]:
+    """(name, voltswarm command line) of every component of the run (secure with the certificates in `certs`, at
+    the real-time priorities of `scheduling`)."""
     common = ["--run-id", run_id, "--connect", connect, *(["--secure", "--certs", str(certs)] if certs else [])]
-    out = [("plant", ["plant", *common]), ("topology", ["topology", *common])]
-    out += [(wire.component_name("agent", a), ["agent", "--id", a, *common]) for a in plan.ids]
+    out = [("plant", ["plant"]), ("topology", ["topology"])]
+    out += [(wire.component_name("agent", a), ["agent", "--id", a]) for a in plan.ids]
+    for name, argv in out:
+        priority = scheduling.priority(name)
+        argv += [*common, *(["--rt-priority", str(priority)] if priority is not None else [])]
     return out
 
 
@@ -76,14 +82,17 @@ def check_certs(plan: RunPlan, certs: Path, local: bool) -> Identity:
 
 
 def run(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str = "lockstep", *,
-        startup_timeout_s: float = STARTUP_TIMEOUT_S, secure: bool = False, certs: Path | None = None) -> Summary:
+        startup_timeout_s: float = STARTUP_TIMEOUT_S, secure: bool = False, certs: Path | None = None,
+        scheduling: Scheduling = NORMAL) -> Summary:
     """Run a plan on the swarm, all processes on this host (see the module docstring). `secure`: mutual TLS and
-    access control (`voltswarm.security`) with the certificates in `certs`, or a throwaway set made for the run."""
+    access control (`voltswarm.security`) with the certificates in `certs`, or a throwaway set made for the run.
+    `scheduling`: the components' real-time priorities (`voltswarm.rtsched`)."""
     port = free_port()
     run_id = new_run_id()
     if not secure:
-        return _coordinate(plan, sinks, control, clock, run_id, (f"tcp/127.0.0.1:{port}",), startup_timeout_s,
-                           spawn=True)
+        with rtsched.lifted(scheduling.priority("launcher")):
+            return _coordinate(plan, sinks, control, clock, run_id, (f"tcp/127.0.0.1:{port}",), startup_timeout_s,
+                               spawn=True, scheduling=scheduling)
     throwaway = tempfile.TemporaryDirectory(prefix=f"voltswarm-{run_id}-certs-") if certs is None else None
     with throwaway or contextlib.nullcontext():  # a throwaway set is gone with the run
         if throwaway is not None:
@@ -91,8 +100,9 @@ def run(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str = 
             security.make_certs(certs, security.component_names(plan.ids))
         assert certs is not None
         identity = check_certs(plan, certs, local=True)
-        return _coordinate(plan, sinks, control, clock, run_id, (f"tls/127.0.0.1:{port}",), startup_timeout_s,
-                           spawn=True, identity=identity)
+        with rtsched.lifted(scheduling.priority("launcher")):
+            return _coordinate(plan, sinks, control, clock, run_id, (f"tls/127.0.0.1:{port}",), startup_timeout_s,
+                               spawn=True, identity=identity, scheduling=scheduling)
 
 
 def record(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, *, run_id: str, listen: Sequence[str],
@@ -106,8 +116,8 @@ def record(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, *, run_id:
 
 
 def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str, run_id: str,
-                listen: tuple[str, ...], startup_timeout_s: float, *, spawn: bool, identity: Identity | None = None
-                ) -> Summary:
+                listen: tuple[str, ...], startup_timeout_s: float, *, spawn: bool, identity: Identity | None = None,
+                scheduling: Scheduling = NORMAL) -> Summary:
     wall0 = time.perf_counter()
     start = outcome.head(plan, "swarm", clock)
     for s in sinks:
@@ -123,7 +133,7 @@ def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock
         coord = Coordinator(plan, sinks, run_id, BusConfig(listen=listen, identity=identity, run_id=run_id), clock)
         faults = injector.Injector(plan, coord, children, clock, startup_timeout_s)
         certs = identity.ca.parent if identity is not None else None
-        for name, argv in commands(plan, run_id, listen[0], certs) if spawn else ():
+        for name, argv in commands(plan, run_id, listen[0], certs, scheduling) if spawn else ():
             children.start(name, argv)
 
         def check() -> None:
@@ -147,6 +157,7 @@ def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock
     recorder = coord.recorder if coord is not None else Recorder(plan, [])
     summary = replace(recorder.summary(start, stop, error, time.perf_counter() - wall0), startup_s=started,
                       faults=faults.results() if faults is not None else ())
+    summary = _with_scheduling(summary, scheduling.describe() if spawn else "set by each component (--rt-priority)")
     if coord is not None:
         coord.close()
     for s in sinks:
@@ -156,6 +167,10 @@ def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock
     if failure is not None:
         raise failure
     return summary
+
+
+def _with_scheduling(summary: Summary, scheduling: str) -> Summary:
+    return replace(summary, timing=replace(summary.timing, scheduling=scheduling)) if summary.timing else summary
 
 
 HALT_WAIT_S = 2.5  # after an interrupt, how long the final reports may take before the launcher stops anyway
