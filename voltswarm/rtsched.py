@@ -8,14 +8,17 @@ cut paper-s2's deadline misses at 1 ms from 10–35 % to 1–7 % and its CPU by 
 preemptions), and made lockstep a quarter faster (docs/swarm.md, Real-time scheduling).
 
 Priorities: the plant server runs at the base priority + 1 (it paces every step and must not wait for
-an agent); the agents, the topology controller and, for the run, the launcher with its recorder at the
-base. The launcher must not be below them: where the components keep both cores busy (lockstep, or 20
-agents), a normal-priority launcher got no CPU for longer than the transport lease, its sessions lost
-their peers, and their telemetry with them. At the same priority it takes its turn whenever the running
-thread waits. A process asks for its policy from its main thread before its Zenoh session opens, so every
-thread it starts afterwards (Zenoh's, its worker) has it too; the launcher goes back to its old policy
-after the run. Linux
-keeps 5 % of every core for normal processes however busy the real-time ones are (real-time throttling,
+an agent); the agents and the topology controller at the base; for the run, the launcher with its
+recorder one below the base in real time (recording and judging never delay a step, and it still runs
+before every normal process) and at the base in lockstep. Below its components in lockstep, where they
+keep both cores busy, a normal-priority launcher of 20 agents got no CPU for longer than the transport
+lease, its session lost their telemetry, and the trace differed; at their priority it takes its turn
+whenever the running thread waits.
+
+A process asks for its policy from its main thread before its Zenoh session opens, so every thread it
+starts afterwards (Zenoh's, its worker) has it too; the launcher starts its components at normal
+priority (they raise themselves once loaded) and goes back to its old policy after the run. Linux keeps
+5 % of every core for normal processes however busy the real-time ones are (real-time throttling,
 kernel.sched_rt_runtime_us), so a run at real-time priority cannot lock the machine up.
 
 Who may: root, a process with CAP_SYS_NICE, or a user whose real-time priority limit (RLIMIT_RTPRIO:
@@ -96,6 +99,23 @@ def lifted(priority: int | None) -> Iterator[None]:
         os.sched_setscheduler(0, *old)
 
 
+@contextmanager
+def children_at_normal_priority() -> Iterator[None]:
+    """The processes the calling thread starts in the block begin at normal priority, whatever its own
+    (SCHED_RESET_ON_FORK, Linux): a component raises itself once it has loaded, so that a restarted agent's
+    imports (a second of CPU) do not take a core from the running swarm at real-time priority."""
+    policy = os.sched_getscheduler(0) if hasattr(os, "sched_getscheduler") else None
+    if policy != os.SCHED_FIFO:
+        yield
+        return
+    param = os.sched_getparam(0)
+    os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, param)
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(0, os.SCHED_FIFO, param)
+
+
 @dataclass(frozen=True)
 class Scheduling:
     """How a local swarm's processes are scheduled: `base` None is the normal policy, for `why`."""
@@ -103,17 +123,20 @@ class Scheduling:
     base: int | None
     why: str = ""
 
-    def priority(self, component: str) -> int | None:
-        """The SCHED_FIFO priority of `component` (plant, topology, agent-<id>, launcher); None: normal."""
+    def priority(self, component: str, realtime: bool = True) -> int | None:
+        """The SCHED_FIFO priority of `component` (plant, topology, agent-<id>, launcher) with the real-time or the
+        lockstep clock; None: normal."""
         if self.base is None:
             return None
+        if component == "launcher":
+            return max(1, self.base - 1) if realtime else self.base
         return self.base + 1 if component == "plant" else self.base
 
     def describe(self) -> str:
         """What summary.json says of it."""
         if self.base is None:
             return f"normal ({self.why})"
-        return f"SCHED_FIFO {self.base} (the plant server {self.base + 1})"
+        return f"SCHED_FIFO {self.base} (the plant server {self.base + 1}, the launcher {self.base - 1} in real time)"
 
 
 NORMAL = Scheduling(None, "not asked for")

@@ -26,7 +26,9 @@ def test_values() -> None:
 def test_the_plant_server_is_one_above_the_rest() -> None:
     s = rtsched.Scheduling(20)
     assert (s.priority("plant"), s.priority("topology"), s.priority("agent-3")) == (21, 20, 20)
-    assert s.describe() == "SCHED_FIFO 20 (the plant server 21)"
+    # the launcher never delays a real-time step, and is never starved in lockstep
+    assert (s.priority("launcher"), s.priority("launcher", realtime=False)) == (19, 20)
+    assert s.describe() == "SCHED_FIFO 20 (the plant server 21, the launcher 19 in real time)"
     normal = rtsched.resolve("off")[0]
     assert normal.priority("plant") is None and normal.describe().startswith("normal")
 
@@ -70,3 +72,17 @@ def test_lifted_comes_back_to_the_old_policy() -> None:
     with rtsched.lifted(20):
         assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == (os.SCHED_FIFO, 20)
     assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
+
+
+@pytest.mark.skipif(not LINUX or rtsched.refusal(21) is not None, reason="this user may not use SCHED_FIFO")
+def test_a_process_started_by_a_real_time_launcher_begins_at_normal_priority() -> None:
+    import subprocess
+    import sys
+
+    probe = [sys.executable, "-c", "import os; print(os.sched_getscheduler(0))"]
+    with rtsched.lifted(20):
+        inherited = subprocess.run(probe, capture_output=True, text=True, check=True).stdout
+        with rtsched.children_at_normal_priority():
+            normal = subprocess.run(probe, capture_output=True, text=True, check=True).stdout
+        assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == (os.SCHED_FIFO, 20)
+    assert (int(inherited), int(normal)) == (os.SCHED_FIFO, os.SCHED_OTHER)
