@@ -58,6 +58,7 @@ from voltswarm.topology.channel import FOREVER, ChannelPlan, Receiver
 PAUSED_S = LEASE_MS / 1000  # real time: a loop that did not run for this long was paused; its peers dropped it
 REJOIN_S = 5.0  # how long a process back from a pause waits for its peers
 REJOIN_DROP_S = 0.5  # how long it waits first to see them go (they closed their transports to it; see _rejoin)
+MEAS_RING = 64  # real time: the measurements kept unread (64 ms at 1 ms; older ones are never run)
 REJOIN_ASK_S = 0.5  # a restarted or resumed agent that waits this long for its link states asks again
 
 
@@ -135,7 +136,9 @@ class Node:
         me = wire.component_name("agent", cfg.id)
         self.ctrl = AgentController(cfg.controller)
         self.realtime = cfg.clock == REALTIME
-        self.clock = bus.mailbox(keys.meas)  # the plant's measurements of every step, and its stop
+        # the plant's measurements of every step, and its stop; in real time only the newest are kept: the loop takes
+        # the newest anyway, and a backlog would stay resident (see voltswarm.bus)
+        self.clock = bus.mailbox(keys.meas, ring=MEAS_RING if self.realtime else 0)
         self.box = bus.mailbox(keys.to(me))  # neighbours' states, link commands, the coordinator's bye
         stopper.boxes += [self.clock, self.box]
         topic = Topic.REALTIME if self.realtime else Topic.LOCKSTEP

@@ -10,10 +10,11 @@ a hung peer is seen gone within about that.
 Received samples never wait in Zenoh's threads. A component's loop reads a `Mailbox`: one subscription
 on a key prefix with a FIFO channel, so that a sample goes from Zenoh's receiving thread to the loop's
 blocking `recv` (which releases the GIL while it waits) with no Python thread in between: one hand-over
-per message, the cheapest path from Zenoh to Python measured on these machines. Zenoh's ring channel,
-which would keep only the newest messages, is not used: its blocking receive took 57 µs at the median
-but 2.3 ms at p99 (the FIFO 83 µs and 0.28 ms, the same session), and a real-time paper-s2 through it
-missed 93 % of its deadlines. `Mailbox.wake` puts a
+per message, the cheapest path from Zenoh to Python measured on these machines. A reader that wants only
+the newest message (an agent's measurements in real time) uses a ring instead: an unread sample keeps
+about 9 KiB of its receive buffer resident, and the process keeps that memory after reading it (a
+bare session: 20 000 unread messages in a FIFO +167 MiB, through a ring of 16 +3 MiB). Its receive is as
+fast as the FIFO's: p50 71–74 µs, p99 176–281 µs against 66–78 and 292–458 µs, interleaved in one session. `Mailbox.wake` puts a
 message into it from this session only (to stop the loop from another thread). The coordinator, which
 must also wait with a timeout, uses an `Inbox` (a callback puts (tag, payload) into a queue). Every
 session is closed when its `Bus` closes (use it as a context manager): a Zenoh subscriber's thread would
@@ -63,6 +64,7 @@ LEASE_MS = 1000
 # transport to that peer: Zenoh's default of 5 s held up the sending thread, which on these sessions is also the
 # one that sends keep-alives, long enough for the other peers' leases to expire (a paused agent cut the plant off)
 BLOCK_CLOSE_US = 500_000
+FIFO_CAPACITY = 1 << 16  # messages a mailbox keeps unread
 RUNTIME = "(rx: (worker_threads: 1), acc: (handover: rx), net: (handover: rx))"  # see the module docstring
 
 
@@ -113,12 +115,15 @@ class BusClosed(BusError):
 
 
 class Mailbox:
-    """Everything published under one key prefix, in arrival order: recv() → (key suffix, payload)."""
+    """Everything published under one key prefix, in arrival order: recv() → (key suffix, payload). `ring`: keep
+    only the newest `ring` messages (the oldest unread one goes when a new one comes), for a reader that wants
+    the newest only; otherwise up to 65 536 are kept unread, and Zenoh's congestion control acts on the rest."""
 
-    def __init__(self, session: zenoh.Session, prefix: str, capacity: int = 1 << 16) -> None:
+    def __init__(self, session: zenoh.Session, prefix: str, ring: int = 0) -> None:
         self.session, self.prefix = session, prefix
         self._cut = len(prefix) + 1
-        self._sub = session.declare_subscriber(f"{prefix}/**", zenoh.handlers.FifoChannel(capacity))
+        handler = zenoh.handlers.RingChannel(ring) if ring else zenoh.handlers.FifoChannel(FIFO_CAPACITY)
+        self._sub = session.declare_subscriber(f"{prefix}/**", handler)
 
     def recv(self) -> tuple[str, bytes]:
         """The next message (blocks); BusClosed once the session is closed."""
@@ -192,9 +197,10 @@ class Bus:
         cc, rel, express, _ = topic.value
         return self.session.declare_publisher(key, congestion_control=cc, reliability=rel, express=express)
 
-    def mailbox(self, prefix: str) -> Mailbox:
-        """A FIFO subscription on everything under `prefix` (see the module docstring)."""
-        box = Mailbox(self.session, prefix)
+    def mailbox(self, prefix: str, ring: int = 0) -> Mailbox:
+        """A subscription on everything under `prefix`, read in arrival order (see the module docstring); `ring`:
+        only the newest `ring` messages are kept."""
+        box = Mailbox(self.session, prefix, ring)
         self._keep.append(box)
         return box
 

@@ -368,3 +368,18 @@ def test_a_component_still_starting_ends_cleanly_on_a_signal(component: str, sig
             proc.kill()
             proc.wait()
 
+
+def test_a_ring_mailbox_keeps_the_newest_messages_and_a_fifo_every_one():
+    """An agent's real-time measurements go through a ring (voltswarm.bus): the newest `ring` messages, in order."""
+    from voltswarm.bus import BusConfig, opened
+
+    with opened(BusConfig(listen=("tcp/127.0.0.1:0",))) as bus:
+        ring, fifo = bus.mailbox("test/ring", ring=4), bus.mailbox("test/fifo")
+        for box in (ring, fifo):
+            for i in range(10):
+                box.wake("m", str(i).encode())
+        got = {name: [] for name in ("ring", "fifo")}
+        for name, box in (("ring", ring), ("fifo", fifo)):
+            while (m := box.poll(0.5)) is not None:
+                got[name].append(int(m[1]))
+    assert got == {"ring": [6, 7, 8, 9], "fifo": list(range(10))}
