@@ -123,7 +123,8 @@ class Mailbox:
     def __init__(self, session: zenoh.Session, prefix: str, ring: int = 0) -> None:
         self.session, self.prefix = session, prefix
         self._cut = len(prefix) + 1
-        handler = zenoh.handlers.RingChannel(ring) if ring else zenoh.handlers.FifoChannel(FIFO_CAPACITY)
+        handler: zenoh.handlers.RingChannel[zenoh.Sample] | zenoh.handlers.FifoChannel[zenoh.Sample] = (
+            zenoh.handlers.RingChannel(ring) if ring else zenoh.handlers.FifoChannel(FIFO_CAPACITY))
         self._sub = session.declare_subscriber(f"{prefix}/**", handler)
 
     def recv(self) -> tuple[str, bytes]:

@@ -8,12 +8,12 @@ cut paper-s2's deadline misses at 1 ms from 10–35 % to 1–7 % and its CPU by 
 preemptions), and made lockstep a quarter faster (docs/swarm.md, Real-time scheduling).
 
 Priorities: the plant server runs at the base priority + 1 (it paces every step and must not wait for
-an agent); the agents and the topology controller at the base; for the run, the launcher with its
-recorder one below the base in real time (recording and judging never delay a step, and it still runs
-before every normal process) and at the base in lockstep. Below its components in lockstep, where they
-keep both cores busy, a normal-priority launcher of 20 agents got no CPU for longer than the transport
-lease, its session lost their telemetry, and the trace differed; at their priority it takes its turn
-whenever the running thread waits.
+an agent); the agents, the topology controller and, for the run, the launcher with its recorder at the
+base. The launcher is not below its components: where they kept both cores busy (lockstep with 20
+agents), a normal-priority launcher got no CPU for longer than the transport lease, its session lost
+their telemetry, and the trace differed; one priority below them (19), a real-time run's scripted kill
+of the plant server came 0.49 s late, and the fault scenario failed its expectations. At their priority
+it takes its turn whenever the running thread waits.
 
 A process asks for its policy from its main thread before its Zenoh session opens, so every thread it
 starts afterwards (Zenoh's, its worker) has it too; the launcher starts its components at normal
@@ -123,20 +123,17 @@ class Scheduling:
     base: int | None
     why: str = ""
 
-    def priority(self, component: str, realtime: bool = True) -> int | None:
-        """The SCHED_FIFO priority of `component` (plant, topology, agent-<id>, launcher) with the real-time or the
-        lockstep clock; None: normal."""
+    def priority(self, component: str) -> int | None:
+        """The SCHED_FIFO priority of `component` (plant, topology, agent-<id>, launcher); None: normal."""
         if self.base is None:
             return None
-        if component == "launcher":
-            return max(1, self.base - 1) if realtime else self.base
         return self.base + 1 if component == "plant" else self.base
 
     def describe(self) -> str:
         """What summary.json says of it."""
         if self.base is None:
             return f"normal ({self.why})"
-        return f"SCHED_FIFO {self.base} (the plant server {self.base + 1}, the launcher {self.base - 1} in real time)"
+        return f"SCHED_FIFO {self.base} (the plant server {self.base + 1})"
 
 
 NORMAL = Scheduling(None, "not asked for")

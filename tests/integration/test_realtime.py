@@ -105,10 +105,10 @@ def test_the_components_and_the_launcher_run_at_their_real_time_priorities(tmp_p
         p.send_signal(signal.SIGINT)
         _, err = p.communicate(timeout=30)
     assert set(seen) == {"plant", "topology", "agent"}, seen
-    # Zenoh's receiving thread, started after the process chose its policy, has it; the launcher is one below the
-    # agents (it never delays a step, and runs before every normal process)
+    # Zenoh's receiving thread, started after the process chose its policy, has it; the launcher is at the agents'
+    # priority (never starved by them)
     for who, threads in (*seen.items(), ("launcher", launcher)):
-        assert threads["rx-0"] == {(os.SCHED_FIFO, {"plant": 21, "launcher": 19}.get(who, 20))}, (who, threads)
+        assert threads["rx-0"] == {(os.SCHED_FIFO, 21 if who == "plant" else 20)}, (who, threads)
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["stop"] == "interrupted" and s["timing"]["scheduling"].startswith("SCHED_FIFO 20"), (s["timing"], err)
 

@@ -26,9 +26,8 @@ def test_values() -> None:
 def test_the_plant_server_is_one_above_the_rest() -> None:
     s = rtsched.Scheduling(20)
     assert (s.priority("plant"), s.priority("topology"), s.priority("agent-3")) == (21, 20, 20)
-    # the launcher never delays a real-time step, and is never starved in lockstep
-    assert (s.priority("launcher"), s.priority("launcher", realtime=False)) == (19, 20)
-    assert s.describe() == "SCHED_FIFO 20 (the plant server 21, the launcher 19 in real time)"
+    assert s.priority("launcher") == 20  # never starved by its components
+    assert s.describe() == "SCHED_FIFO 20 (the plant server 21)"
     normal = rtsched.resolve("off")[0]
     assert normal.priority("plant") is None and normal.describe().startswith("normal")
 

@@ -22,7 +22,6 @@ from pathlib import Path
 
 from voltswarm import outcome, rtsched, security, wire
 from voltswarm.bus import BusConfig, BusError
-from voltswarm.clock import REALTIME
 from voltswarm.engines import RunControl
 from voltswarm.engines.swarm import injector
 from voltswarm.engines.swarm.coordinator import Coordinator
@@ -91,7 +90,7 @@ def run(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str = 
     port = free_port()
     run_id = new_run_id()
     if not secure:
-        with rtsched.lifted(scheduling.priority("launcher", clock == REALTIME)):
+        with rtsched.lifted(scheduling.priority("launcher")):
             return _coordinate(plan, sinks, control, clock, run_id, (f"tcp/127.0.0.1:{port}",), startup_timeout_s,
                                spawn=True, scheduling=scheduling)
     throwaway = tempfile.TemporaryDirectory(prefix=f"voltswarm-{run_id}-certs-") if certs is None else None
@@ -101,7 +100,7 @@ def run(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str = 
             security.make_certs(certs, security.component_names(plan.ids))
         assert certs is not None
         identity = check_certs(plan, certs, local=True)
-        with rtsched.lifted(scheduling.priority("launcher", clock == REALTIME)):
+        with rtsched.lifted(scheduling.priority("launcher")):
             return _coordinate(plan, sinks, control, clock, run_id, (f"tls/127.0.0.1:{port}",), startup_timeout_s,
                                spawn=True, identity=identity, scheduling=scheduling)
 
