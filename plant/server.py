@@ -38,7 +38,7 @@ from voltswarm import component_config as cc
 from voltswarm import faults as flt
 from voltswarm import shell, wire
 from voltswarm.bus import Bus, BusClosed, BusError, Topic
-from voltswarm.clock import REALTIME, DeadlineTimer, Pacer, Watchdog, precise_sleeps
+from voltswarm.clock import REALTIME, START_LEAD_S, DeadlineTimer, Pacer, Watchdog, precise_sleeps
 from voltswarm.latency import Histogram, batch_figures_us
 from voltswarm.plant import model as mdl
 from voltswarm.plant.simulator import Measurements, Plant
@@ -311,12 +311,26 @@ class Server:
         else:
             precise_sleeps()
             self.pacer = Pacer(self.cfg.dt)
+            self._rehearse(self.pacer)
             timer = DeadlineTimer(self.pacer, lambda: self.k, lambda k: self.collecting == k, self._deadline)
         try:
             return self._steps(m)
         finally:
             if timer is not None:
                 timer.stop()
+
+    def _rehearse(self, pacer: Pacer) -> None:
+        """Real time, until step 0 begins: a Hello every control period, which every agent answers (Ready, not
+        counted), so that the exchange runs at the run's pace before it counts (the first steps after an idle
+        lead were each hop about 300 µs slow against 100–200 µs later, and missed their deadlines)."""
+        hello = wire.encode(wire.Hello())
+        k = -round(START_LEAD_S / self.cfg.dt)
+        while k < -1:
+            pacer.wait_start(k)
+            self.meas.put(hello)
+            while (got := self.box.try_recv()) is not None:
+                self._file(*got)
+            k += 1
 
     def _resend(self, k: int) -> None:
         with contextlib.suppress(BusClosed):
