@@ -250,3 +250,32 @@ def test_rows_a_killed_agent_sent_that_come_after_its_kill_are_stale_so_its_outa
     i = plan.ids.index(hit)
     assert [r[i] == 1.0 for r in rows.rho] == [True, True] + [False] * 7 + [True, True]
     assert rec.rejected == {wire.STALE: 3} and rec.lost == {}
+
+
+def test_an_agent_restarted_too_late_to_run_a_step_is_not_awaited_once_the_run_is_over():
+    """A restarted process that comes up after the plant's stop never sends a row: once the launcher gives up on it
+    (abandon_restarts), its rows from its restart on are empty, the run completes, and the agents that ran count."""
+    plan = load_plan(ROOT / "scenarios/di-ring.toml")
+    every, rows = plan.trace_every, Rows()
+    rec = Recorder(plan, [rows])
+    hit, *others = plan.ids
+    k_stop = 3 * every
+    rec.agent(hit, _tel(hit, [0], False))
+    rec.killed(f"agent-{hit}")
+    rec.restarted(f"agent-{hit}", every)
+    for a in others:
+        rec.agent(a, _tel(a, [0, every, 2 * every], False))
+        rec.agent(a, _tel(a, [k_stop], True))
+        rec.agent(a, _report(a))
+    rec.stop(wire.encode(wire.Stop(k_stop, "end")))
+    rec.plant_report(wire.encode(wire.PlantTelemetry([], [], [], [], [], 0, 0, 0, [], True, {})))
+    rec.topology_report(wire.encode(wire.TopologyReport({})))
+    for c in rec.components:
+        if c != f"agent-{hit}":
+            rec.process_report(c, _proc(c))
+    assert not rec.complete and f"agent-{hit}" in rec.waiting_for()
+    assert rec.abandon_restarts() == [f"agent-{hit}"] and rec.abandon_restarts() == []
+    assert rec.complete, rec.waiting_for()
+    assert rows.ks == [0, every, 2 * every, k_stop]
+    i = plan.ids.index(hit)
+    assert [r[i] == 1.0 for r in rows.rho] == [True, False, False, False]

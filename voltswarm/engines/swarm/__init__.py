@@ -14,6 +14,7 @@ import contextlib
 import secrets
 import shutil
 import socket
+import sys
 import tempfile
 import time
 from collections.abc import Sequence
@@ -175,6 +176,7 @@ def _with_scheduling(summary: Summary, scheduling: str) -> Summary:
 
 HALT_WAIT_S = 2.5  # after an interrupt, how long the final reports may take before the launcher stops anyway
 GONE_GRACE_S = 2.0  # a component that left may still have its last report on the way
+LATE_RESTART_S = 5.0  # after the plant's final report: how long a restarted agent that sent no row is awaited
 
 
 def _done(coord: Coordinator, name: str) -> bool:
@@ -207,11 +209,17 @@ def _record(plan: RunPlan, coord: Coordinator, faults: injector.Injector, childr
     halted, halted_at = False, 0.0
     last_t, last_progress = time.monotonic(), time.monotonic()
     seen = 0
+    plant_done: float | None = None  # when the plant server's final report came
     while not coord.recorder.complete:
         coord.pump(0.05)
         faults.poll()
         children.check()
         _check_gone(coord)
+        if coord.recorder.plant_final is not None:
+            plant_done = plant_done or time.monotonic()
+            if time.monotonic() - plant_done > LATE_RESTART_S and (late := coord.recorder.abandon_restarts()):
+                print(f"voltswarm: {', '.join(late)}, restarted, did not run a step before the run ended: its rows from "
+                      "its restart on are empty", file=sys.stderr)
         if control.stop is not None and not halted:
             coord.halt("interrupted")
             halted, halted_at = True, time.monotonic()

@@ -118,6 +118,21 @@ class Recorder:
         if agent in self.out:
             self.out[agent][1:] = [None, k]
 
+    def abandon_restarts(self) -> list[str]:
+        """The run is over (the plant's final report is in): an agent restarted whose new process has sent no row
+        never ran a step of it (it came up after the plant's stop, or not at all: seen in a soak whose last restart
+        took 8.7 s to come up, 0.4 s before the end). Its rows from its restart on are written empty and no final
+        report is awaited from it. Their names."""
+        names = []
+        for agent, o in self.out.items():
+            if o[1] is None and o[2] is not None:
+                o[1] = self.plan.n_steps + 1
+                names.append(wire.component_name("agent", agent))
+        self.gone_for_good.update(names)
+        if names:
+            self._emit_ready()
+        return names
+
     def _absent(self, agent: str, k: int) -> bool | None:
         """Whether agent has no row k because its process was not running (None: not known yet)."""
         o = self.out.get(agent)
