@@ -40,6 +40,7 @@ DEFAULT = 20  # the base priority of `run --rt-priority auto`
 MAX = 98  # the highest base: the plant server takes one more, and 99 is left to the kernel's own threads
 AUTO, OFF = "auto", "off"
 OPTION = "--rt-priority"
+NO_FIFO = "this OS has no SCHED_FIFO (Linux only)"
 
 
 def how_to_allow(priority: int) -> str:
@@ -52,7 +53,7 @@ def refusal(priority: int) -> str | None:
     """Why this process may not run a thread at SCHED_FIFO `priority`; None if it may. Tried on a thread of its
     own, which then ends: the caller's policy is unchanged."""
     if not hasattr(os, "sched_setscheduler"):
-        return "this OS has no SCHED_FIFO (Linux only)"
+        return NO_FIFO
     why: list[str] = []
 
     def attempt() -> None:
@@ -67,21 +68,34 @@ def refusal(priority: int) -> str | None:
     return why[0] if why else None
 
 
-def check(priority: int) -> None:
-    """InputError naming --rt-priority if `priority` is not 1..MAX + 1 or this process may not use it."""
+def _in_range(priority: int) -> None:
     if not 1 <= priority <= MAX + 1:
         raise InputError(OPTION, f"{priority}: a real-time priority is 1–{MAX}")
+
+
+def _not_permitted(priority: int, why: str) -> InputError:
+    return InputError(OPTION, f"{priority}: this process may not use real-time scheduling ({why}): "
+                      f"{how_to_allow(priority)}; or leave the option out")
+
+
+def check(priority: int) -> None:
+    """InputError naming --rt-priority if `priority` is not 1..MAX + 1 or this process may not use it."""
+    _in_range(priority)
     why = refusal(priority)
     if why is not None:
-        raise InputError(OPTION, f"{priority}: this process may not use real-time scheduling ({why}): "
-                         f"{how_to_allow(priority)}; or leave the option out")
+        raise _not_permitted(priority, why)
 
 
 def apply(priority: int) -> None:
     """Run the calling thread, and every thread it starts from now on, at SCHED_FIFO `priority` (InputError naming
     --rt-priority, with what to do, if it may not)."""
-    check(priority)
-    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    _in_range(priority)
+    if not hasattr(os, "sched_setscheduler"):
+        raise _not_permitted(priority, NO_FIFO)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as exc:
+        raise _not_permitted(priority, exc.strerror or str(exc)) from None
 
 
 @contextmanager

@@ -90,20 +90,15 @@ def run(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str = 
     `scheduling`: the components' real-time priorities (`voltswarm.rtsched`)."""
     port = free_port()
     run_id = new_run_id()
-    if not secure:
-        with rtsched.lifted(scheduling.priority("launcher")):
-            return _coordinate(plan, sinks, control, clock, run_id, (f"tcp/127.0.0.1:{port}",), startup_timeout_s,
-                               spawn=True, scheduling=scheduling)
-    throwaway = tempfile.TemporaryDirectory(prefix=f"voltswarm-{run_id}-certs-") if certs is None else None
+    throwaway = tempfile.TemporaryDirectory(prefix=f"voltswarm-{run_id}-certs-") if secure and certs is None else None
     with throwaway or contextlib.nullcontext():  # a throwaway set is gone with the run
         if throwaway is not None:
             certs = Path(throwaway.name)
             security.make_certs(certs, security.component_names(plan.ids))
-        assert certs is not None
-        identity = check_certs(plan, certs, local=True)
+        identity = check_certs(plan, certs, local=True) if secure and certs is not None else None
         with rtsched.lifted(scheduling.priority("launcher")):
-            return _coordinate(plan, sinks, control, clock, run_id, (f"tls/127.0.0.1:{port}",), startup_timeout_s,
-                               spawn=True, identity=identity, scheduling=scheduling)
+            return _coordinate(plan, sinks, control, clock, run_id, (f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}",),
+                               startup_timeout_s, spawn=True, identity=identity, scheduling=scheduling)
 
 
 def record(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, *, run_id: str, listen: Sequence[str],
