@@ -16,8 +16,10 @@ of the plant server came 0.49 s late, and the fault scenario failed its expectat
 it takes its turn whenever the running thread waits.
 
 A process asks for its policy from its main thread before its Zenoh session opens, so every thread it
-starts afterwards (Zenoh's, its worker) has it too; the launcher starts its components at normal
-priority (they raise themselves once loaded) and goes back to its old policy after the run. Linux keeps
+starts afterwards (Zenoh's, its worker) has it too. The components the launcher starts inherit its
+priority while they load (started at normal priority instead, restarted agents took 2.5–8.7 s to come
+up next to the running swarm, against 1.1–2.3 s, and the demo's restarted agent 3 missed the end of its
+run); the launcher goes back to its old policy after the run. Linux keeps
 5 % of every core for normal processes however busy the real-time ones are (real-time throttling,
 kernel.sched_rt_runtime_us), so a run at real-time priority cannot lock the machine up.
 
@@ -111,23 +113,6 @@ def lifted(priority: int | None) -> Iterator[None]:
         yield
     finally:
         os.sched_setscheduler(0, *old)
-
-
-@contextmanager
-def children_at_normal_priority() -> Iterator[None]:
-    """The processes the calling thread starts in the block begin at normal priority, whatever its own
-    (SCHED_RESET_ON_FORK, Linux): a component raises itself once it has loaded, so that a restarted agent's
-    imports (a second of CPU) do not take a core from the running swarm at real-time priority."""
-    policy = os.sched_getscheduler(0) if hasattr(os, "sched_getscheduler") else None
-    if policy != os.SCHED_FIFO:
-        yield
-        return
-    param = os.sched_getparam(0)
-    os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, param)
-    try:
-        yield
-    finally:
-        os.sched_setscheduler(0, os.SCHED_FIFO, param)
 
 
 @dataclass(frozen=True)

@@ -71,17 +71,3 @@ def test_lifted_comes_back_to_the_old_policy() -> None:
     with rtsched.lifted(20):
         assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == (os.SCHED_FIFO, 20)
     assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
-
-
-@pytest.mark.skipif(not LINUX or rtsched.refusal(21) is not None, reason="this user may not use SCHED_FIFO")
-def test_a_process_started_by_a_real_time_launcher_begins_at_normal_priority() -> None:
-    import subprocess
-    import sys
-
-    probe = [sys.executable, "-c", "import os; print(os.sched_getscheduler(0))"]
-    with rtsched.lifted(20):
-        inherited = subprocess.run(probe, capture_output=True, text=True, check=True).stdout
-        with rtsched.children_at_normal_priority():
-            normal = subprocess.run(probe, capture_output=True, text=True, check=True).stdout
-        assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == (os.SCHED_FIFO, 20)
-    assert (int(inherited), int(normal)) == (os.SCHED_FIFO, os.SCHED_OTHER)

@@ -19,7 +19,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
-from voltswarm import rtsched
 from voltswarm.errors import RunError
 
 TAIL_LINES = 12
@@ -48,9 +47,8 @@ class Children:
         log = self.log_dir / (f"{name}.log" if not lives else f"{name}.{lives + 1}.log")  # a restart: its own log
         fh = log.open("wb")
         env = {**os.environ, "VOLTSWARM_RUN_ID": self.run_id, "PYTHONUNBUFFERED": "1"}
-        with rtsched.children_at_normal_priority():  # it raises itself once loaded (its --rt-priority)
-            proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", *argv], stdin=subprocess.DEVNULL,
-                                    stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", *argv], stdin=subprocess.DEVNULL,
+                                stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
         self.children.append(Child(name, proc, log, fh, argv))
 
     def current(self, name: str) -> Child:
