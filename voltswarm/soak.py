@@ -105,7 +105,7 @@ def build_parser(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    "each process's memory is held to --rss-tol after the first S s of its life (default: one window, "
                    "at least the scenario's own duration_s)")
     p.add_argument("--rss-tol", type=float, default=d["rss_tol"], metavar="PCT",
-                   help="each process's resident memory after its warm-up must stay within this % of its smallest "
+                   help="each process's resident memory after its warm-up must stay within this %% of its smallest "
                    f"value ((max − min)/min; default {d['rss_tol']:g} %%)")
     p.add_argument("--rejoin-within", type=float, default=d["rejoin_within"], metavar="S",
                    help="a restarted agent must be within --rejoin-tol of the others this long after its restarted "
