@@ -72,7 +72,8 @@ def refusal(priority: int) -> str | None:
 
 def _in_range(priority: int) -> None:
     if not 1 <= priority <= MAX + 1:
-        raise InputError(OPTION, f"{priority}: a real-time priority is 1–{MAX}")
+        raise InputError(OPTION, f"{priority}: a component's real-time priority is 1–{MAX + 1} (the plant server's is "
+                         "the run's + 1)")
 
 
 def _not_permitted(priority: int, why: str) -> InputError:

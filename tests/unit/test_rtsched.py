@@ -19,6 +19,13 @@ def test_a_bad_value_names_the_option(value: str) -> None:
     assert "--rt-priority" in str(e.value) and "1–98" in str(e.value)
 
 
+@pytest.mark.parametrize("priority", [0, 100])
+def test_a_component_priority_out_of_range_names_the_option_and_the_range(priority: int) -> None:
+    with pytest.raises(InputError) as e:
+        rtsched.check(priority)
+    assert "--rt-priority" in str(e.value) and "1–99" in str(e.value)
+
+
 def test_values() -> None:
     assert rtsched.parse("auto") == "auto" and rtsched.parse("off") == "off" and rtsched.parse("7") == 7
 
