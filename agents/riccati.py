@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg import solve_continuous_are
 
 A: NDArray[np.float64] = np.array([[0.0, 1.0], [0.0, 0.0]])
 B: NDArray[np.float64] = np.array([[0.0], [1.0]])
@@ -42,6 +41,8 @@ def _check_M(M: ArrayLike) -> NDArray[np.float64]:
 
 def solve_are(M: ArrayLike) -> NDArray[np.float64]:
     """P > 0 solving eq. (30) for the double integrator and the positive definite 2x2 M."""
+    from scipy.linalg import solve_continuous_are  # here: an agent process never designs a gain (0.2 s of imports)
+
     m = _check_M(M)
     P = solve_continuous_are(A, B, m, np.eye(1))
     return np.asarray(0.5 * (P + P.T), dtype=float)

@@ -119,13 +119,26 @@ def _bus_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rt-priority", type=int, default=None, metavar="N",
                    help="run this process under Linux's real-time scheduling (SCHED_FIFO) at priority N (default: "
                    "normal priority; `voltswarm run` gives the plant server 21, the others 20; docs/swarm.md)")
-    from voltswarm import runcmd
+    from voltswarm.security import secure_arguments
 
-    runcmd.secure_arguments(p, "the run's certificate directory: ca.pem, every component's <name>.pem and this "
+    secure_arguments(p, "the run's certificate directory: ca.pem, every component's <name>.pem and this "
                             "component's <name>.key (`voltswarm certs`)")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _component(sub: argparse._SubParsersAction[argparse.ArgumentParser], name: str) -> None:
+    module, text = COMPONENTS[name]
+    cp = sub.add_parser(name, help=text, description=f"Start {text}: it fetches its configuration from the run's "
+                        "coordinator (`voltswarm run --engine swarm`, or `voltswarm record`) and runs until the run "
+                        f"ends. The process is {module}.")
+    if name == "agent":
+        cp.add_argument("--id", required=True, dest="agent", help="the agent's id in the scenario")
+    _bus_arguments(cp)
+    cp.set_defaults(func=lambda a, m=module: importlib.import_module(m).main(a))
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line; `only` a component's name: that command alone (what the launcher starts, and
+    restarts while the swarm runs, loads 0.3 s less without every other command's modules)."""
     parser = argparse.ArgumentParser(
         prog="voltswarm",
         description="Runtime and testbed for distributed secondary voltage control of inverter-based microgrids.",
@@ -133,6 +146,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"voltswarm {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    if only in COMPONENTS:
+        _component(sub, only)
+        return parser
 
     for name, (module, text) in TOOLS.items():  # commands whose module has build_parser, main and a docstring
         mod = importlib.import_module(module)
@@ -168,14 +184,8 @@ def build_parser() -> argparse.ArgumentParser:
     runcmd.add_record_arguments(p)
     p.set_defaults(func=runcmd.record_main)
 
-    for name, (module, text) in COMPONENTS.items():
-        cp = sub.add_parser(name, help=text, description=f"Start {text}: it fetches its configuration from the "
-                            "run's coordinator (`voltswarm run --engine swarm`, or `voltswarm record`) and runs until the "
-                            f"run ends. The process is {module}.")
-        if name == "agent":
-            cp.add_argument("--id", required=True, dest="agent", help="the agent's id in the scenario")
-        _bus_arguments(cp)
-        cp.set_defaults(func=lambda a, m=module: importlib.import_module(m).main(a))
+    for name in COMPONENTS:
+        _component(sub, name)
 
     p = sub.add_parser("certs", help="make a run CA and a certificate per component for --secure runs",
                        description="Make a certificate authority and one certificate and private key per component "
@@ -210,7 +220,8 @@ def _term_as_interrupt(_sig: int, _frame: object) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     try:
-        args = build_parser().parse_args(argv)
+        argv = sys.argv[1:] if argv is None else argv
+        args = build_parser(argv[0] if argv else None).parse_args(argv)
         if args.command in TOOLS:  # SIGTERM stops a tool as Ctrl-C does (run and the components handle it themselves)
             signal.signal(signal.SIGTERM, _term_as_interrupt)
         code: int = args.func(args)
@@ -219,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
-        run = (sys.argv[1:] if argv is None else argv)[:1] == ["run"]
+        run = (argv or [])[:1] == ["run"]
         print("interrupted before the run started; nothing was written" if run else "interrupted", file=sys.stderr)
         return 130
     except Exception:  # a bug: show exactly where, then exit like a run that could not complete

@@ -155,7 +155,7 @@ class MetricsAccumulator:
             if self.expect[j].k_at - sp.tail_steps <= s.k <= self.expect[j].k_at:
                 rows.append(s.share)
         after = s.k >= sp.k_disturbance
-        if sp.grid and sp.v_ref_pu is not None:
+        if sp.grid and sp.v_ref_pu is not None and not math.isnan(s.v_pilot_pu):  # nan: the plant's row was lost
             if after:
                 d = s.v_pilot_pu - sp.v_ref_pu
                 inside = abs(d) <= sp.band_pct / 100.0 * sp.v_ref_pu

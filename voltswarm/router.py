@@ -16,9 +16,9 @@ import argparse
 import sys
 import time
 
-from voltswarm import runcmd, shell, wire
+from voltswarm import shell, wire
 from voltswarm.errors import InputError
-from voltswarm.security import ROUTER
+from voltswarm.security import ROUTER, secure_arguments
 
 LISTEN = "127.0.0.1:7448"
 
@@ -30,7 +30,7 @@ def build_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                    help="another router or peer to connect to (repeatable)")
     p.add_argument("--run-id", default=None, help="with --secure: the run whose access control it applies")
-    runcmd.secure_arguments(p, "with --secure: ca.pem, every component's <name>.pem and router.pem with router.key")
+    secure_arguments(p, "with --secure: ca.pem, every component's <name>.pem and router.pem with router.key")
 
 
 def main(args: argparse.Namespace) -> int:

@@ -16,10 +16,13 @@ of the plant server came 0.49 s late, and the fault scenario failed its expectat
 it takes its turn whenever the running thread waits.
 
 A process asks for its policy from its main thread before its Zenoh session opens, so every thread it
-starts afterwards (Zenoh's, its worker) has it too. The components the launcher starts inherit its
-priority while they load (started at normal priority instead, restarted agents took 2.5–8.7 s to come
-up next to the running swarm, against 1.1–2.3 s, and the demo's restarted agent 3 missed the end of its
-run); the launcher goes back to its old policy after the run. Linux keeps
+starts afterwards (Zenoh's, its worker) has it too. The components the launcher starts at the run's
+beginning inherit its priority while they load; one it restarts during the run loads one priority below
+the swarm's (`children_below`) and raises itself once loaded. Loading at the swarm's own priority, a
+restarted agent was up in about 1 s, but its second of imports held a core from the running agents and
+the launcher (real-time threads of one priority do not share a core): in a soak the launcher missed the
+transport lease, the plant's trace rows in flight were lost with the transport, and the recorder waited
+for them for good. The launcher goes back to its old policy after the run. Linux keeps
 5 % of every core for normal processes however busy the real-time ones are (real-time throttling,
 kernel.sched_rt_runtime_us), so a run at real-time priority cannot lock the machine up.
 
@@ -114,6 +117,22 @@ def lifted(priority: int | None) -> Iterator[None]:
         yield
     finally:
         os.sched_setscheduler(0, *old)
+
+
+@contextmanager
+def children_below() -> Iterator[None]:
+    """The processes the calling thread starts in the block begin one real-time priority below it (it stays where
+    it is after the block); nothing changes for a thread at normal priority or at priority 1."""
+    policy = os.sched_getscheduler(0) if hasattr(os, "sched_getscheduler") else None
+    old = os.sched_getparam(0).sched_priority if policy == os.SCHED_FIFO else 0
+    if old <= 1:
+        yield
+        return
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(old - 1))  # lowering one's own priority is always allowed
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(old))
 
 
 @dataclass(frozen=True)

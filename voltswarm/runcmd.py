@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 from voltswarm import rtsched
 from voltswarm.engines import CLOCKS, ENGINES, RunControl
 from voltswarm.errors import InputError, RunError
+from voltswarm.security import secure_arguments
 from voltswarm.sinks import RECORDING
 from voltswarm.summary import Metrics, Summary, number
 
@@ -88,11 +89,6 @@ def scheduling_of(args: argparse.Namespace, realtime: bool) -> rtsched.Schedulin
     return scheduling
 
 
-def secure_arguments(p: argparse.ArgumentParser, certs_help: str) -> None:
-    """--secure and --certs, for run, record and the component commands."""
-    p.add_argument("--secure", action="store_true", help="mutual TLS on every link (tls/ endpoints only) and access "
-                   "control: each component may put only on its own keys (docs/security.md)")
-    p.add_argument("--certs", type=Path, default=None, metavar="DIR", help=certs_help)
 
 
 def add_record_arguments(p: argparse.ArgumentParser) -> None:

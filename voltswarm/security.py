@@ -21,6 +21,7 @@ i: keep keys on their host.
 
 from __future__ import annotations
 
+import argparse
 import datetime
 import os
 import re
@@ -261,3 +262,10 @@ def tls_config(identity_: Identity) -> dict[str, Any]:
              "connect_private_key": identity_.key}
     return {"protocols": ["tls"], "tls": {**{k: str(v) for k, v in files.items()}, "enable_mtls": True,
                                           "verify_name_on_connect": False}}
+
+
+def secure_arguments(p: argparse.ArgumentParser, certs_help: str) -> None:
+    """--secure and --certs, for run, record, soak, the router and the component commands."""
+    p.add_argument("--secure", action="store_true", help="mutual TLS on every link (tls/ endpoints only) and access "
+                   "control: each component may put only on its own keys (docs/security.md)")
+    p.add_argument("--certs", type=Path, default=None, metavar="DIR", help=certs_help)

@@ -127,7 +127,8 @@ def build_parser(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="how long the processes may take to come up (default 60 s)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines, only the verdict")
-    from voltswarm.runcmd import rt_priority_argument, secure_arguments
+    from voltswarm.runcmd import rt_priority_argument
+    from voltswarm.security import secure_arguments
 
     rt_priority_argument(p)
     secure_arguments(p, "with --secure: the run's certificates (`voltswarm certs DIR --agents ...`); default: a "

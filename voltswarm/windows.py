@@ -299,6 +299,8 @@ class WindowJudge:
         if t - self.last_disturbance < self.j.grace_s - 1e-9:
             w.in_grace += 1
             return
+        if self.grid and math.isnan(s.v_pilot_pu):  # the plant's row was lost on the way (summary: lost_rows)
+            return
         w.judged += 1
         self._judge(w, s, members)
 

@@ -4,6 +4,7 @@ messages per publisher only), and the rows that go to the sinks must not depend 
 from __future__ import annotations
 
 import itertools
+import math
 from pathlib import Path
 
 import pytest
@@ -157,6 +158,39 @@ def _plant(k_from: int, k_to: int, misses: int, lat: list[float], ks: list[int] 
     n = len(ks)
     return wire.encode(wire.PlantTelemetry(ks, [1e5] * n * c, vt if vt is not None else [20e3] * n * c, [1.0] * n,
                                            [True] * n * c, k_from, k_to, misses, lat, False, {}))
+
+
+def test_plant_rows_that_never_came_are_written_empty_counted_and_not_judged():
+    """The plant's rows come in order as an agent's do: when its row (k + 4)·every comes and rows (k + 1)·every ..
+    (k + 3)·every did not (a transport to the launcher closed with them queued; in a soak the recorder then waited
+    for them for good and the run failed after 60 s), those rows go to the sinks with the plant's values empty
+    (nan), the summary counts them as the plant's, and the pilot voltage's settling does not count them as outside
+    its band."""
+    plan = load_plan(ROOT / "scenarios/paper-s2.toml")
+    assert plan.grid is not None
+    every, c = plan.trace_every, len(plan.grid.case.iidgs)
+    pilots: list[float] = []
+
+    class Pilot(Rows):
+        def on_sample(self, s: Sample) -> None:
+            super().on_sample(s)
+            pilots.append(s.v_pilot_pu)
+
+    rows = Pilot()
+    rec = Recorder(plan, [rows])
+    first_after = -(-plan.metrics.k_disturbance // every)  # the first trace row after the disturbance
+    k = first_after + 2
+    ks = [j * every for j in range(k + 5)]
+    for a in plan.ids:
+        rec.agent(a, _tel(a, ks, False))
+    rec.plant_report(_plant(0, 0, 0, [], ks=ks[:k + 1], c=c))
+    assert rows.ks == ks[:k + 1]
+    rec.plant_report(_plant(0, ks[k + 4], 0, [], ks=ks[k + 4:], c=c))
+    assert rows.ks == ks
+    assert [math.isnan(p) for p in pilots[k:]] == [False, True, True, True, False]
+    assert rec.lost == {"plant": 3} and rec.rejected == {}
+    assert rec.timing().lost_rows == {"plant": 3}
+    assert rec.acc.settle.since[0] == pytest.approx(first_after * every * plan.dt)  # inside since, throughout
 
 
 def test_the_plants_timing_batches_go_to_the_sinks_in_order_and_bad_ones_are_counted():

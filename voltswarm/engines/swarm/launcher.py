@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
+from voltswarm import rtsched
 from voltswarm.errors import RunError
 
 TAIL_LINES = 12
@@ -64,8 +65,10 @@ class Children:
         c.fh.close()  # its log is complete; a soak restarts processes by the thousand, each with its own log
 
     def restart(self, name: str) -> None:
-        """Start a killed component again, with the same command line."""
-        self.start(name, self.current(name).argv)
+        """Start a killed component again, with the same command line, one real-time priority below the launcher's
+        while it loads (`rtsched.children_below`: its imports must not take a core from the running swarm)."""
+        with rtsched.children_below():
+            self.start(name, self.current(name).argv)
 
     def pause(self, name: str, paused: bool) -> None:
         """SIGSTOP (paused) or SIGCONT a component's process group (a scripted fault: a hung process)."""

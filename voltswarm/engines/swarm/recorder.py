@@ -18,6 +18,7 @@ Everything is validated; what is not a report this recorder expects is dropped a
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import replace
 from typing import NamedTuple
@@ -85,7 +86,8 @@ class Recorder:
         self.out: dict[str, list[int | None]] = {}
         self.gone_for_good: set[str] = set()  # components killed and not restarted: no final reports from them
         self.seen: dict[str, int] = {}  # each agent's latest trace step in
-        self.lost: dict[str, int] = {}  # each agent's trace rows lost on the way (see _lost_before)
+        self.lost: dict[str, int] = {}  # each agent's (and the plant's) trace rows lost on the way (see _lost_before)
+        self.plant_seen = -plan.trace_every  # the plant's latest trace step in
         self.timing_to = 0  # the end of the steps of the plant's timing batches so far
         # the agents' latency figures by the last trace row of their batch: [[meas], [state]] per agent's batch
         self.lat_pool: dict[int, list[tuple[list[float], list[float]]]] = {}
@@ -239,6 +241,7 @@ class Recorder:
             if not final and (why := self._row_step(k, False)) is not None:
                 self._reject(why)
                 continue
+            self._plant_lost_before(k)
             if k not in self.plant or final:
                 self.plant[k] = PlantRow(m.q_var[i * c:(i + 1) * c], m.v_term_v[i * c:(i + 1) * c], m.v_pilot_pu[i],
                                          m.alive[i * c:(i + 1) * c])
@@ -247,6 +250,20 @@ class Recorder:
             if self.refs is None and k == 0:
                 self.refs = GridRefs.of(self.plan, np.array(self.plant[k].q_var))
         self._emit_ready()
+
+    def _plant_lost_before(self, k: int) -> None:
+        """The plant's rows come in order too (see _lost_before): the trace rows it has not sent before row k are
+        lost with a transport that closed (seen in a soak: the launcher starved past the lease while a restarted
+        agent loaded; the recorder then waited for them for good). Written with the plant's values empty (nan),
+        counted as the plant's lost rows; the windows and the expectations do not judge them."""
+        every = self.plan.trace_every
+        first = max(self.next_row, self.plant_seen + every)
+        for j in range(first + -first % every, k, every):
+            if j not in self.plant:
+                self.plant[j] = PlantRow([math.nan] * self.n_iidg, [math.nan] * self.n_iidg, math.nan,
+                                         [False] * self.n_iidg)
+                self.lost["plant"] = self.lost.get("plant", 0) + 1
+        self.plant_seen = max(k, self.plant_seen)
 
     def _timing(self, m: wire.PlantTelemetry) -> None:
         """A batch's deadline misses and set-point latencies to the sinks, if it follows the previous batch (its
