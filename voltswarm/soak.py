@@ -563,6 +563,7 @@ def figure(doc: dict[str, Any], path: Path) -> None:
     axes[0].set_ylabel("resident memory (MiB)")
     axes[0].legend(fontsize=7, ncol=4, loc="upper left")
     axes[1].set_ylabel("CPU (cores)")
+    axes[0].set_title("the churn at the top: kills red, link outages grey", fontsize=8, loc="right")
     for e in doc["churn"]["events"]:  # the churn as a rug at the top of the memory panel: kills red, links grey
         axes[0].axvline(e["t_s"], ymin=0.97, ymax=1.0, color="red" if e["kind"] == churn.KILL else "grey",
                         linewidth=0.8)
