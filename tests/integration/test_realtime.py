@@ -117,7 +117,7 @@ def test_the_components_and_the_launcher_run_at_their_real_time_priorities(tmp_p
 def test_a_component_refuses_a_priority_out_of_range(component: list[str]):
     out = subprocess.run([sys.executable, "-m", "voltswarm.cli", *component, "--run-id", "r1", "--rt-priority", "0"],
                          capture_output=True, text=True, timeout=60)
-    assert out.returncode == 2 and "--rt-priority" in out.stderr and "1–98" in out.stderr, out.stderr
+    assert out.returncode == 2 and "--rt-priority" in out.stderr and "1–99" in out.stderr, out.stderr
 
 
 def test_the_inprocess_engine_refuses_real_time_and_says_what_runs_it(tmp_path: Path):
