@@ -60,8 +60,10 @@ def _check_accounting(plan: RunPlan, s: dict) -> None:
     assert sum(t["misses_by_agent"].values()) == t["deadline_misses"]
     assert t["late_setpoints"] <= t["deadline_misses"]  # a late one missed its deadline
     assert t["deadline_miss_pct"] == pytest.approx(100 * t["deadline_misses"] / (steps * n))
-    # the measurements reached the agents (DROP congestion control may lose one under overload, no more)
-    assert 0.99 * steps * n <= t["latency_us"]["meas"]["n"] <= steps * n
+    # every measurement an agent did not read (DROP congestion control, or its ring of the newest 64 overwritten
+    # while it was behind: seen in CI with 90 % of the deadlines missed) is of a step it skipped
+    skipped = sum(t["skipped_steps"].values())
+    assert steps * n - skipped <= t["latency_us"]["meas"]["n"] <= steps * n, (t["latency_us"]["meas"]["n"], skipped)
     for topic in ("meas", "sp", "state"):
         lat = t["latency_us"][topic]
         assert 1 <= lat["median_us"] <= lat["p99_us"] <= lat["max_us"] < 1e6, (topic, lat)
