@@ -208,13 +208,17 @@ class Recorder:
             if final:
                 self.final[agent] = row
 
+    def _not_out_between(self, seen: int, k: int) -> range:
+        """The trace steps after `seen` and before k that have not gone to the sinks yet."""
+        every = self.plan.trace_every
+        first = max(self.next_row, seen + every)
+        return range(first + -first % every, k, every)
+
     def _lost_before(self, agent: str, k: int) -> None:
         """An agent's rows come in order (one publisher, a reliable transport), so the rows it has not sent before
         row k, while its process was running, are lost: a transport closed with them queued (its process was
         paused past the lease just after sending them). They are written empty and counted, not waited for."""
-        every = self.plan.trace_every
-        first = max(self.next_row, self.seen.get(agent, -every) + every)
-        for j in range(first + -first % every, k, every):
+        for j in self._not_out_between(self.seen.get(agent, -self.plan.trace_every), k):
             if agent not in self.agents.get(j, {}) and self._absent(agent, j) is False:
                 self.agents.setdefault(j, {})[agent] = NOT_RUNNING
                 self.lost[agent] = self.lost.get(agent, 0) + 1
@@ -256,9 +260,7 @@ class Recorder:
         lost with a transport that closed (seen in a soak: the launcher starved past the lease while a restarted
         agent loaded; the recorder then waited for them for good). Written with the plant's values empty (nan),
         counted as the plant's lost rows; the windows and the expectations do not judge them."""
-        every = self.plan.trace_every
-        first = max(self.next_row, self.plant_seen + every)
-        for j in range(first + -first % every, k, every):
+        for j in self._not_out_between(self.plant_seen, k):
             if j not in self.plant:
                 self.plant[j] = PlantRow([math.nan] * self.n_iidg, [math.nan] * self.n_iidg, math.nan,
                                          [False] * self.n_iidg)
