@@ -454,6 +454,12 @@ class Receiver:
         self._w: FloatArray | None = None  # the weights of the last step, and the link states they are for
         self._up_key = b""
         self._lists: tuple[list[list[float]], list[float]] | None = None  # take()'s answer while nothing changes
+        # the steady path of `_step`: while the link states are those of the last step (`_up_raw`, their bytes), no
+        # packet is due and no held sample expires before `_quiet_until`, the last step's answer holds
+        self._next_due = FOREVER  # the earliest step at which a pending packet is due
+        self._quiet_until = -1
+        self._up_raw = b""
+        self._ua: BoolArray | None = None
 
     def receive(self, sender: object, step: object, x: object) -> bool:
         """Take one message (sender id, send step, state x (dim,)); False if rejected as malformed."""
@@ -473,6 +479,8 @@ class Receiver:
             return self._reject(f"duplicate message from {sender!r} for step {s}")
         self._pending[pos][s] = arr
         self._n_pending += 1
+        self._next_due = min(self._next_due, s + self._delay_l[pos])
+        self._quiet_until = min(self._quiet_until, self._next_due)
         return True
 
     def awaited(self, k: int, k0: int = 0) -> list[tuple[str, int]]:
@@ -493,7 +501,7 @@ class Receiver:
         pos = self._pos[sender]
         self._arrived[pos] = -1
         self._fresh[pos] = fresh_from
-        self._w, self._lists = None, None
+        self._w, self._lists, self._quiet_until = None, None, -1
 
     @property
     def delays(self) -> tuple[int, ...]:
@@ -533,6 +541,25 @@ class Receiver:
         """Deliver the packets due at k; (the up state of the incoming links, the weights a_ij(k))."""
         if self._k is not None and k != self._k + 1:
             raise ValueError(f"Receiver.advance must be called for consecutive steps: {self._k} then {k}")
+        raw = up.tobytes() if type(up) is np.ndarray and up.dtype == np.bool_ else None
+        if k < self._quiet_until and raw == self._up_raw and self._w is not None and self._ua is not None:
+            self._k = k  # nothing changed since the last step (most steps: a cold numpy call costs ~5 µs in a swarm)
+            return self._ua, self._w
+        ua, w = self._step_full(k, up)
+        self._ua, self._up_raw = ua, raw if raw is not None else b""
+        self._quiet_until = self._next_change(k) if raw is not None and self.plan.noise == 0.0 else -1
+        return ua, w
+
+    def _next_change(self, k: int) -> int:
+        """After step k: the first step at which a packet is due or a held sample expires (the weights may change)."""
+        hold = self.plan.hold_steps
+        if hold is None:
+            return self._next_due
+        a = self._arrived
+        held = a[(a >= 0) & (a + hold >= k)]  # those that still count at k
+        return min(self._next_due, int(held.min()) + hold + 1 if held.size else FOREVER)
+
+    def _step_full(self, k: int, up: ArrayLike) -> tuple[BoolArray, FloatArray]:
         m = self.links.size
         ua: BoolArray = up if type(up) is np.ndarray and up.dtype == np.bool_ else np.asarray(up, dtype=bool)
         if ua.shape != (m,) and ua.shape == (self.plan.links.n_links,):
@@ -545,6 +572,8 @@ class Receiver:
             if due:
                 self._deliver(k, due, ua.tolist())
                 self._w = None
+            self._next_due = min((s + self._delay_l[pos] for pos, pend in enumerate(self._pending) for s in pend),
+                                 default=FOREVER)
         self._k = k
         act = ua & self.plan.fresh(k, self._arrived)
         if self.plan.noise > 0.0:  # one draw per live link, in Python (numpy costs more on so few)

@@ -227,8 +227,9 @@ def test_receiver_late_message_does_not_replace_a_newer_sample() -> None:
         r.advance(6, up)
 
 
+@pytest.mark.parametrize("noise", [0.0, 0.1])  # without noise a receiver reuses its answer while nothing changes
 @pytest.mark.parametrize("hold_s", [None, 0.004])
-def test_per_agent_path_equals_vectorized_path_bit_for_bit(hold_s: float | None) -> None:
+def test_per_agent_path_equals_vectorized_path_bit_for_bit(hold_s: float | None, noise: float) -> None:
     n, n_steps = 12, 400
     g = G.random_connected(n, seed=21, mean_degree=3.5)
     a, b = g.edge_ids()[0]
@@ -240,7 +241,7 @@ def test_per_agent_path_equals_vectorized_path_bit_for_bit(hold_s: float | None)
     sch = S.compile_schedule(g, events, dt=DT, n_steps=n_steps, seed=77)
     cfg = C.ChannelConfig(
         random_delay_s=(0.0, 0.008), link_delays=(C.LinkDelay(a, b, 0.015),),
-        loss_probability=0.2, noise=0.1, comm_period_s=0.002, hold_s=hold_s,
+        loss_probability=0.2, noise=noise, comm_period_s=0.002, hold_s=hold_s,
     )
     plan = C.ChannelPlan.build(sch.links, cfg, dt=DT, seed=77)
     net = C.NetworkChannel(plan)
