@@ -233,6 +233,13 @@ class Node:
         if suffix == shell.QUIT:
             raise _Quit(raw.decode(errors="replace"))
         m, why = wire.decode(raw, self.kinds)
+        if type(m) is self.kinds[0] and m.k == self.k and not self.pauses and (  # most messages: this step's
+                isinstance(m, wire.Tick) or len(m.q_var) == len(m.v_term_v) == len(m.vn_v) == self.cfg.n_agents):
+            if m.t_ns:
+                ns = time.time_ns() - m.t_ns
+                self.latency["meas"].add(ns)
+                self.batch_latency["meas"].append(ns)
+            return m
         if isinstance(m, wire.Hello):  # the plant's start handshake
             self.sp.put(wire.encode(wire.Ready(self.cfg.id)))
         elif m is None or not isinstance(m, (wire.Meas, wire.Tick, wire.Stop)):

@@ -80,6 +80,7 @@ class Server:
                            "the topology controller and the recorder up?")
         self.stopper = stopper
         self.cols = np.array([a.column for a in cfg.agents], dtype=np.int64)
+        self.col_of = {a.id: a.column for a in cfg.agents}  # each agent's IIDG in the plant's arrays
         # where each agent's filtered Q and terminal voltage lie in `Measurements.iidg`, and its V_n in
         # `Plant.u`, flattened: one gather per step (fancy indexing cost three times more, and the start of a
         # step runs on a cold cache)
@@ -155,9 +156,11 @@ class Server:
 
     def _file(self, suffix: str, raw: bytes) -> None:
         kind, _, agent = suffix.partition("/")
-        if kind == shell.QUIT:
+        if kind == "sp" and agent in self.limits:  # most messages: tested first
+            self._setpoint(raw, agent)
+        elif kind == shell.QUIT:
             raise _Quit(raw.decode(errors="replace"))
-        if kind == "deadline":
+        elif kind == "deadline":
             if raw.isdigit() and int(raw) >= self.k:
                 self.passed = True
         elif kind == "resend":
@@ -170,8 +173,6 @@ class Server:
                 self.go = True
             elif isinstance(m, wire.Halt):
                 self.halt = m.reason
-        elif kind == "sp" and agent in self.limits:
-            self._setpoint(raw, agent)
         elif kind == "fault":
             self._fault_done(raw)
         else:
@@ -392,12 +393,9 @@ class Server:
             if k % cfg.clock_every == 0:
                 self.clock.put(wire.encode(wire.Clock(k)))
             self._collect(k)
-            if self.plant is not None:
-                v = self.plant.u[:, 0].copy()  # an agent that missed the deadline: its V_n is held
-                for a, col in zip(self.ids, self.cols.tolist(), strict=True):
-                    if a in self.vn:
-                        v[col] = self.vn[a]
-                m = self.plant.advance(cfg.dt, v_n=v)
+            if self.plant is not None:  # an agent that missed the deadline: its V_n is held
+                self.plant.set_vn([self.col_of[a] for a in self.vn], list(self.vn.values()))
+                m = self.plant.advance(cfg.dt)
             self.vn.clear()
             self.k = k + 1
             if self.flagged:

@@ -264,6 +264,10 @@ class Plant:
         if w_n is not None:
             self.u[:, 1] = w_n
 
+    def set_vn(self, iidgs: list[int], v_n: list[float]) -> None:
+        """Set the V_n set points (V, LL RMS) of the IIDGs at these indices; the others keep theirs."""
+        self.u[iidgs, 0] = v_n
+
     def advance(self, dt: float, v_n: F64 | None = None, w_n: F64 | None = None) -> Measurements:
         """Hold the set points for dt seconds (events inside dt split the interval) and measure.
 

@@ -419,11 +419,17 @@ class NetworkChannel:
         return {a: CommCounters(**{f: int(v[i]) for f, v in per.items()}) for i, a in enumerate(links.ids)}
 
 
+_BOOL = np.dtype(np.bool_)
 FOREVER = 2**62  # `Receiver.forget`: no sample counts again until the neighbour is back
 
 
 class Receiver:
-    """One agent's link layer: `receive` messages in any order, then `advance(k, up)` every step."""
+    """One agent's link layer: `receive` messages in any order, then `advance(k, up)` every step.
+
+    Its per-link state is kept in Python lists: an agent process steps one receiver with two or three links
+    every control period, where each numpy call on so few numbers costs more than the arithmetic (in a
+    swarm, on a cold cache, 3–5 µs a call).
+    """
 
     def __init__(self, plan: ChannelPlan, agent: str, dim: int = 2) -> None:
         _check_dim(dim)
@@ -433,33 +439,31 @@ class Receiver:
         self.dim = dim
         self._me = links.agent(agent)
         self.links = links.incoming(self._me)
-        self._snd = links.sender[self.links]
-        self._snd_l = [int(j) for j in self._snd]
-        self.senders = tuple(links.ids[j] for j in self._snd)
+        self._links_l = [int(lk) for lk in self.links]
+        self._snd_l = [int(j) for j in links.sender[self.links]]
+        self.senders = tuple(links.ids[j] for j in self._snd_l)
         self._pos = {a: p for p, a in enumerate(self.senders)}
-        self._delay = plan.delay_steps[self.links]
-        self._delay_l = [int(d) for d in self._delay]
-        m = self.links.size
-        self._pending: list[dict[int, FloatArray]] = [{} for _ in range(m)]
+        self._delay_l = [int(d) for d in plan.delay_steps[self.links]]
+        m = len(self._links_l)
+        self._pending: list[dict[int, list[float]]] = [{} for _ in range(m)]
         self._n_pending = 0
-        self._x = np.zeros((m, dim))
-        self._sent_step = np.full(m, -1, dtype=np.int64)
-        self._arrived = np.full(m, -1, dtype=np.int64)  # step the held sample arrived (−1: none, or forgotten)
-        self._fresh = np.zeros(m, dtype=np.int64)  # a sample counts only if sent at or after this step (see forget)
-        self._count = {f: np.zeros(m, dtype=np.int64) for f in ("sent", "delivered", "dropped_loss", "dropped_down")}
+        self._x = [[0.0] * dim for _ in range(m)]
+        self._sent_step = [-1] * m
+        self._arrived = [-1] * m  # step the held sample arrived (−1: none, or forgotten)
+        self._fresh = [0] * m  # a sample counts only if sent at or after this step (see forget)
+        self._count = {f: [0] * m for f in ("sent", "delivered", "dropped_loss", "dropped_down")}
         self.rejected = 0
         self.late = 0
         self.last_rejection: str | None = None
         self._k: int | None = None
-        self._w: FloatArray | None = None  # the weights of the last step, and the link states they are for
-        self._up_key = b""
+        self._ua: list[bool] = [True] * m  # the link states of the last step
+        self._w: list[float] | None = None  # the weights of the last step (None: to be computed)
         self._lists: tuple[list[list[float]], list[float]] | None = None  # take()'s answer while nothing changes
         # the steady path of `_step`: while the link states are those of the last step (`_up_raw`, their bytes), no
         # packet is due and no held sample expires before `_quiet_until`, the last step's answer holds
         self._next_due = FOREVER  # the earliest step at which a pending packet is due
         self._quiet_until = -1
         self._up_raw = b""
-        self._ua: BoolArray | None = None
 
     def receive(self, sender: object, step: object, x: object) -> bool:
         """Take one message (sender id, send step, state x (dim,)); False if rejected as malformed."""
@@ -469,15 +473,15 @@ class Receiver:
         if isinstance(step, bool) or not isinstance(step, int | np.integer) or step < 0:
             return self._reject(f"step {step!r} from {sender!r} is not an integer ≥ 0")
         try:
-            arr = np.array(x, dtype=np.float64)
+            xs = [float(v) for v in x]  # type: ignore[attr-defined]
         except (TypeError, ValueError):
-            arr = np.zeros(0)
-        if arr.shape != (self.dim,) or not np.all(np.isfinite(arr)):
+            xs = []
+        if len(xs) != self.dim or not all(math.isfinite(v) for v in xs):
             return self._reject(f"state from {sender!r} at step {step} is not {self.dim} finite numbers")
         s = int(step)
         if s in self._pending[pos]:
             return self._reject(f"duplicate message from {sender!r} for step {s}")
-        self._pending[pos][s] = arr
+        self._pending[pos][s] = xs
         self._n_pending += 1
         self._next_due = min(self._next_due, s + self._delay_l[pos])
         self._quiet_until = min(self._quiet_until, self._next_due)
@@ -523,70 +527,70 @@ class Receiver:
         `up`: the state at k of this agent's incoming links ((m,) bool, in `self.links` order) or of
         every directed link ((2E,) bool). Steps must be consecutive from the first call.
         """
-        ua, w = self._step(k, up)
-        return ReceiverView(k, self.agent, self.senders, self.links, self._x.copy(), self._sent_step.copy(), w.copy(),
-                            ua.copy())
+        w = self._step(k, up)
+        x = np.array(self._x, dtype=np.float64).reshape(len(self._links_l), self.dim)
+        return ReceiverView(k, self.agent, self.senders, self.links, x, np.array(self._sent_step, dtype=np.int64),
+                            np.array(w, dtype=np.float64), np.array(self._ua, dtype=bool))
 
     def take(self, k: int, up: ArrayLike) -> tuple[list[list[float]], list[float]]:
         """`advance`, returning only what a controller steps on: the samples [[x1, x2], ...] and the weights
         a_ij, as lists (the per-step path of an agent process; the lists are this receiver's, do not change them).
         """
-        self._step(k, up)
+        w = self._step(k, up)
         if self._lists is None:
-            assert self._w is not None
-            self._lists = (self._x.tolist(), self._w.tolist())
+            self._lists = ([list(x) for x in self._x], list(w))
         return self._lists
 
-    def _step(self, k: int, up: ArrayLike) -> tuple[BoolArray, FloatArray]:
-        """Deliver the packets due at k; (the up state of the incoming links, the weights a_ij(k))."""
+    def _step(self, k: int, up: ArrayLike) -> list[float]:
+        """Deliver the packets due at k; the weights a_ij(k) (the link states in `_ua`)."""
         if self._k is not None and k != self._k + 1:
             raise ValueError(f"Receiver.advance must be called for consecutive steps: {self._k} then {k}")
-        raw = up.tobytes() if type(up) is np.ndarray and up.dtype == np.bool_ else None
-        if k < self._quiet_until and raw == self._up_raw and self._w is not None and self._ua is not None:
-            self._k = k  # nothing changed since the last step (most steps: a cold numpy call costs ~5 µs in a swarm)
-            return self._ua, self._w
-        ua, w = self._step_full(k, up)
-        self._ua, self._up_raw = ua, raw if raw is not None else b""
+        raw = up.tobytes() if type(up) is np.ndarray and up.dtype is _BOOL else None  # (a builtin dtype is one object)
+        if k < self._quiet_until and raw == self._up_raw and self._w is not None:
+            self._k = k  # nothing changed since the last step (most steps)
+            return self._w
+        w = self._step_full(k, up)
+        self._up_raw = raw if raw is not None else b""
         self._quiet_until = self._next_change(k) if raw is not None and self.plan.noise == 0.0 else -1
-        return ua, w
+        return w
 
     def _next_change(self, k: int) -> int:
         """After step k: the first step at which a packet is due or a held sample expires (the weights may change)."""
         hold = self.plan.hold_steps
         if hold is None:
             return self._next_due
-        a = self._arrived
-        held = a[(a >= 0) & (a + hold >= k)]  # those that still count at k
-        return min(self._next_due, int(held.min()) + hold + 1 if held.size else FOREVER)
+        held = [a for a in self._arrived if a >= 0 and a + hold >= k]  # those that still count at k
+        return min(self._next_due, min(held) + hold + 1 if held else FOREVER)
 
-    def _step_full(self, k: int, up: ArrayLike) -> tuple[BoolArray, FloatArray]:
-        m = self.links.size
-        ua: BoolArray = up if type(up) is np.ndarray and up.dtype == np.bool_ else np.asarray(up, dtype=bool)
+    def _step_full(self, k: int, up: ArrayLike) -> list[float]:
+        m = len(self._links_l)
+        ua = np.asarray(up, dtype=bool)
         if ua.shape != (m,) and ua.shape == (self.plan.links.n_links,):
-            ua = ua[self.links]
-        elif ua.shape != (m,):
+            every = ua.tolist()
+            self._ua = [every[lk] for lk in self._links_l]
+        elif ua.shape == (m,):
+            self._ua = ua.tolist()
+        else:
             raise ValueError(f"up must have shape ({m},) or ({self.plan.links.n_links},); got {ua.shape}")
         if self._n_pending:
             due = [(pos, s) for pos, pend in enumerate(self._pending) if pend
                    for s in sorted(s for s in pend if s <= k - self._delay_l[pos])]
             if due:
-                self._deliver(k, due, ua.tolist())
-                self._w = None
+                self._deliver(k, due, self._ua)
             self._next_due = min((s + self._delay_l[pos] for pos, pend in enumerate(self._pending) for s in pend),
                                  default=FOREVER)
         self._k = k
-        act = ua & self.plan.fresh(k, self._arrived)
-        if self.plan.noise > 0.0:  # one draw per live link, in Python (numpy costs more on so few)
-            w = np.zeros(m)
+        hold, arrived = self.plan.hold_steps, self._arrived
+        act = [u and a >= 0 and (hold is None or k - a <= hold) for u, a in zip(self._ua, arrived, strict=True)]
+        if self.plan.noise > 0.0:  # one draw per live link
             weight, me = self.plan.weight_one, self._me
-            for p in np.flatnonzero(act).tolist():
-                w[p] = weight(self._snd_l[p], me, k)
-            self._w, self._lists = w, None
-            return ua, w
-        up_key = act.tobytes()
-        if self._w is None or up_key != self._up_key:  # the weights change with a delivery, a link state or an expiry
-            self._w, self._up_key, self._lists = act.astype(np.float64), up_key, None
-        return ua, self._w
+            w = [weight(self._snd_l[p], me, k) if on else 0.0 for p, on in enumerate(act)]
+        else:
+            w = [1.0 if on else 0.0 for on in act]
+        if w != self._w:  # the weights change with a delivery, a link state or an expiry (a new sample: `_deliver`)
+            self._lists = None
+        self._w = w
+        return w
 
     def _deliver(self, k: int, due: list[tuple[int, int]], up: list[bool]) -> None:
         """The packets due at k, in order of link and send step: counted, dropped or taken."""
@@ -594,7 +598,8 @@ class Receiver:
         if self.plan.loss_probability > 0.0:
             pa = np.array([p for p, _ in due], dtype=np.int64)
             sa = np.array([s for _, s in due], dtype=np.int64)
-            lost = self.plan.lost(self._snd[pa], np.full(pa.size, self._me), sa).tolist()
+            snd = np.array(self._snd_l, dtype=np.int64)
+            lost = self.plan.lost(snd[pa], np.full(pa.size, self._me), sa).tolist()
         c = self._count
         self._n_pending -= len(due)
         for (pos, s), ls in zip(due, lost, strict=True):
@@ -612,11 +617,12 @@ class Receiver:
                     self._x[pos] = xs
                     self._sent_step[pos] = s
                     self._arrived[pos] = k if s >= self._fresh[pos] else -1
+                    self._lists = None
 
     def link_counters(self) -> dict[str, IntArray]:
         """Per incoming link counts (m,) of sent, delivered, dropped_loss, dropped_down (copies)."""
-        return {f: c.copy() for f, c in self._count.items()}
+        return {f: np.array(c, dtype=np.int64) for f, c in self._count.items()}
 
     @property
     def counters(self) -> CommCounters:
-        return CommCounters(**{f: int(c.sum()) for f, c in self._count.items()}, rejected=self.rejected, late=self.late)
+        return CommCounters(**{f: sum(c) for f, c in self._count.items()}, rejected=self.rejected, late=self.late)
