@@ -420,6 +420,7 @@ class NetworkChannel:
 
 
 _BOOL = np.dtype(np.bool_)
+_INTEGER = (int, np.integer)
 FOREVER = 2**62  # `Receiver.forget`: no sample counts again until the neighbour is back
 
 
@@ -470,13 +471,13 @@ class Receiver:
         pos = self._pos.get(sender) if isinstance(sender, str) else None
         if pos is None:
             return self._reject(f"sender {sender!r} is not a neighbour of agent {self.agent!r}")
-        if isinstance(step, bool) or not isinstance(step, int | np.integer) or step < 0:
+        if isinstance(step, bool) or not isinstance(step, _INTEGER) or step < 0:
             return self._reject(f"step {step!r} from {sender!r} is not an integer ≥ 0")
         try:
             xs = [float(v) for v in x]  # type: ignore[attr-defined]
         except (TypeError, ValueError):
             xs = []
-        if len(xs) != self.dim or not all(math.isfinite(v) for v in xs):
+        if len(xs) != self.dim or not all(map(math.isfinite, xs)):
             return self._reject(f"state from {sender!r} at step {step} is not {self.dim} finite numbers")
         s = int(step)
         if s in self._pending[pos]:
@@ -549,7 +550,7 @@ class Receiver:
         if k < self._quiet_until and raw == self._up_raw and self._w is not None:
             self._k = k  # nothing changed since the last step (most steps)
             return self._w
-        w = self._step_full(k, up)
+        w = self._step_full(k, up, raw)
         self._up_raw = raw if raw is not None else b""
         self._quiet_until = self._next_change(k) if raw is not None and self.plan.noise == 0.0 else -1
         return w
@@ -562,16 +563,19 @@ class Receiver:
         held = [a for a in self._arrived if a >= 0 and a + hold >= k]  # those that still count at k
         return min(self._next_due, min(held) + hold + 1 if held else FOREVER)
 
-    def _step_full(self, k: int, up: ArrayLike) -> list[float]:
-        m = len(self._links_l)
-        ua = np.asarray(up, dtype=bool)
-        if ua.shape != (m,) and ua.shape == (self.plan.links.n_links,):
-            every = ua.tolist()
-            self._ua = [every[lk] for lk in self._links_l]
-        elif ua.shape == (m,):
-            self._ua = ua.tolist()
+    def _step_full(self, k: int, up: ArrayLike, raw: bytes | None) -> list[float]:
+        m, n_links = len(self._links_l), self.plan.links.n_links
+        if raw is not None and len(raw) == n_links != m and up.ndim == 1:  # type: ignore[union-attr]
+            self._ua = [raw[lk] != 0 for lk in self._links_l]  # every directed link's state, as bytes (no numpy)
         else:
-            raise ValueError(f"up must have shape ({m},) or ({self.plan.links.n_links},); got {ua.shape}")
+            ua = np.asarray(up, dtype=bool)
+            if ua.shape != (m,) and ua.shape == (n_links,):
+                every = ua.tolist()
+                self._ua = [every[lk] for lk in self._links_l]
+            elif ua.shape == (m,):
+                self._ua = ua.tolist()
+            else:
+                raise ValueError(f"up must have shape ({m},) or ({n_links},); got {ua.shape}")
         if self._n_pending:
             due = [(pos, s) for pos, pend in enumerate(self._pending) if pend
                    for s in sorted(s for s in pend if s <= k - self._delay_l[pos])]

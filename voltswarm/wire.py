@@ -442,8 +442,8 @@ def _checker(kind: tuple[Any, ...]) -> Callable[[Any], Any]:
 
 def _validator(cls: type[Any], spec: tuple[tuple[Any, ...], ...]) -> Callable[[list[Any]], Any]:
     """The check of one message type, compiled from its field kinds: validate(items) → the message, or raise
-    _Bad(reason). Steps and floats in range are tested inline (the common case of every step); anything
-    else goes through the kind's check, which converts or says what is wrong."""
+    _Bad(reason). Steps and floats in range, alone or in lists, are tested inline (the common case of every
+    step); anything else goes through the kind's check, which converts or says what is wrong."""
     env: dict[str, Any] = {"_Bad": _Bad, "_make": cls._make, "MALFORMED": MALFORMED, "OUT_OF_RANGE": OUT_OF_RANGE,
                            "inf": math.inf,
                            "_name": NAME.match}
@@ -456,6 +456,13 @@ def _validator(cls: type[Any], spec: tuple[tuple[Any, ...], ...]) -> Callable[[l
         elif kind[0] == "real":
             lo, hi = (repr(x) if math.isfinite(x) else ("-inf" if x < 0 else "inf") for x in kind[1:3])
             body.append(f"    if type({v}) is not float or not {lo} <= {v} <= {hi}: {v} = check{i}({v})")
+        elif kind[0] == "reals":
+            lo, hi = (repr(x) if math.isfinite(x) else ("-inf" if x < 0 else "inf") for x in kind[1:3])
+            body += [f"    if type({v}) is not list: {v} = check{i}({v})",
+                     f"    for x in {v}:",
+                     f"        if type(x) is not float or not {lo} <= x <= {hi}:",
+                     f"            {v} = check{i}({v})",
+                     "            break"]
         elif kind[0] == "id":
             body.append(f"    if type({v}) is not str or _name({v}) is None: raise _Bad(MALFORMED)")
         elif kind[0] == "flag":
