@@ -173,8 +173,9 @@ def rk4(x: F64, par: F64, u: F64, zr: F64, zi: F64, alive: NDArray[np.bool_], re
 
 @njit
 def measure(x: F64, par: F64, u: F64, zr: F64, zi: F64, zmr: F64, zmi: F64, alive: NDArray[np.bool_],
-            ref: int, out: F64, vbus: F64, work: F64) -> None:
-    """Local measurements of every IIDG (rows, M_* columns) and bus voltages (pu, common frame, re/im)."""
+            ref: int, out: F64, vbus: F64, work: F64, pilot: int) -> float:
+    """Local measurements of every IIDG (rows, M_* columns) and bus voltages (pu, common frame, re/im); returns the
+    voltage magnitude of bus `pilot` (pu; numba's hypot is libm's, as numpy's: the same bits)."""
     n = par.shape[0]
     c, s, icr, ici = _injections(x, alive, work[:4 * n])
     for i in range(n):
@@ -200,11 +201,12 @@ def measure(x: F64, par: F64, u: F64, zr: F64, zi: F64, zmr: F64, zmi: F64, aliv
         out[i, M_VBQ] = -vr * s[i] + vi * c[i]
     for k in range(zmr.shape[0]):
         vbus[k, 0], vbus[k, 1] = _row(zmr, zmi, k, icr, ici)
+    return float(np.hypot(vbus[pilot, 0], vbus[pilot, 1]))
 
 
 @njit
 def advance(x: F64, par: F64, u: F64, zr: F64, zi: F64, zmr: F64, zmi: F64, alive: NDArray[np.bool_], ref: int,
-            h: float, nsteps: int, scratch: F64, out: F64, vbus: F64) -> None:
-    """rk4 then measure in one call (one dispatch per control period)."""
+            h: float, nsteps: int, scratch: F64, out: F64, vbus: F64, pilot: int) -> float:
+    """rk4 then measure in one call (one dispatch per control period); the pilot bus's voltage magnitude (pu)."""
     rk4(x, par, u, zr, zi, alive, ref, h, nsteps, scratch)
-    measure(x, par, u, zr, zi, zmr, zmi, alive, ref, out, vbus, scratch[5 * x.shape[0]:])
+    return measure(x, par, u, zr, zi, zmr, zmi, alive, ref, out, vbus, scratch[5 * x.shape[0]:], pilot)

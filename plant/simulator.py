@@ -50,7 +50,8 @@ class Measurements:
     iidg: F64
     v_bus_reim: F64
     alive: NDArray[np.bool_]
-    pilot: int
+    pilot: int  # the pilot bus (index of v_bus_reim)
+    v_pilot_pu: float  # its voltage magnitude, pu
 
     p_w = property(lambda self: self.iidg[:, mdl.M_P], doc="filtered active power P, W")
     q_var = property(lambda self: self.iidg[:, mdl.M_Q], doc="filtered reactive power Q, var")
@@ -78,9 +79,6 @@ class Measurements:
     def v_bus_deg(self) -> F64:
         return np.degrees(np.angle(self.v_bus))
 
-    @property
-    def v_pilot_pu(self) -> float:
-        return float(np.hypot(*self.v_bus_reim[self.pilot]))
 
 
 class Plant:
@@ -292,10 +290,10 @@ class Plant:
                 self._next += 1
             return self.measure()
         h, n = self._substeps(span)
-        mdl.advance(self.x, self.par, self.u, self.zr, self.zi, self.zmr, self.zmi, self.alive, self.ref, h, n,
-                    self._scratch, self._meas, self._vbus)
+        vp = mdl.advance(self.x, self.par, self.u, self.zr, self.zi, self.zmr, self.zmi, self.alive, self.ref, h, n,
+                         self._scratch, self._meas, self._vbus, self.pilot)
         return Measurements(t=self.t, iidg=self._meas.copy(), v_bus_reim=self._vbus.copy(), alive=self.alive.copy(),
-                            pilot=self.pilot)
+                            pilot=self.pilot, v_pilot_pu=vp)
 
     def _substeps(self, span: float) -> tuple[float, int]:
         """(h, n): n equal RK4 steps covering span, h ≤ the chosen step."""
@@ -313,10 +311,10 @@ class Plant:
 
     def measure(self) -> Measurements:
         """Measurements at the current state, without advancing."""
-        mdl.measure(self.x, self.par, self.u, self.zr, self.zi, self.zmr, self.zmi, self.alive, self.ref,
-                    self._meas, self._vbus, self._work)
+        vp = mdl.measure(self.x, self.par, self.u, self.zr, self.zi, self.zmr, self.zmi, self.alive, self.ref,
+                         self._meas, self._vbus, self._work, self.pilot)
         return Measurements(t=self.t, iidg=self._meas.copy(), v_bus_reim=self._vbus.copy(), alive=self.alive.copy(),
-                            pilot=self.pilot)
+                            pilot=self.pilot, v_pilot_pu=vp)
 
     def apply(self, ev: GridEvent) -> None:
         """Apply a grid event now (the network is re-reduced at the current frequency and the step re-chosen)."""
