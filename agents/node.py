@@ -473,6 +473,8 @@ class Node:
             if k % c == 0:
                 self._send_state(k, st)
         if (k % c in due and link.receiver.awaited(k, self.k0)) or not self._links_known(link, k):
+            while (got := self.box.try_recv()) is not None:  # what is in already: most often all that is awaited
+                self._file(*got)
             while not self._ready(k):
                 if self._links_known(link, k) or not (self.cfg.start_k or self.skipped):
                     self._take()
