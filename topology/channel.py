@@ -473,8 +473,10 @@ class Receiver:
             return self._reject(f"sender {sender!r} is not a neighbour of agent {self.agent!r}")
         if isinstance(step, bool) or not isinstance(step, _INTEGER) or step < 0:
             return self._reject(f"step {step!r} from {sender!r} is not an integer ≥ 0")
+        if isinstance(x, np.ndarray):
+            x = x.tolist() if x.ndim == 1 else None
         try:
-            xs = [float(v) for v in x]  # type: ignore[attr-defined]
+            xs = [float(v) for v in x] if isinstance(x, list | tuple) else []
         except (TypeError, ValueError):
             xs = []
         if len(xs) != self.dim or not all(map(math.isfinite, xs)):

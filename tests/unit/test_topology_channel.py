@@ -201,13 +201,17 @@ def test_receiver_rejects_malformed_messages_and_counts_them() -> None:
     assert not r.receive("2", 0, [0.0])
     assert not r.receive("2", 0, [np.nan, 0.0])
     assert not r.receive("2", 0, "ab")
+    assert not r.receive("2", 0, "12")  # two characters are not two numbers
+    assert not r.receive("2", 0, {1.0: 0, 2.0: 0})
+    assert not r.receive("2", 0, np.zeros((2, 1)))
+    assert not r.receive("2", 0, [[1.0], [2.0]])
     assert r.receive("2", 0, [1.0, 2.0])
     assert not r.receive("2", 0, [1.0, 2.0])  # duplicate
-    assert r.rejected == 8 and "duplicate" in (r.last_rejection or "")
+    assert r.rejected == 12 and "duplicate" in (r.last_rejection or "")
     v = r.advance(0, np.ones(2, dtype=bool))
     assert v.samples[0].tolist() == [1.0, 2.0] and v.weights.tolist() == [1.0, 0.0]
     c = r.counters
-    assert c.sent == 1 and c.delivered == 1 and c.rejected == 8
+    assert c.sent == 1 and c.delivered == 1 and c.rejected == 12
 
 
 def test_receiver_late_message_does_not_replace_a_newer_sample() -> None:
