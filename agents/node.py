@@ -235,11 +235,7 @@ class Node:
         m, why = wire.decode(raw, self.kinds)
         if type(m) is self.kinds[0] and m.k == self.k and not self.pauses and (  # most messages: this step's
                 isinstance(m, wire.Tick) or len(m.q_var) == len(m.v_term_v) == len(m.vn_v) == self.cfg.n_agents):
-            if m.t_ns:
-                ns = time.time_ns() - m.t_ns
-                self.latency["meas"].add(ns)
-                self.batch_latency["meas"].append(ns)
-            return m
+            return self._timed(m)
         if isinstance(m, wire.Hello):  # the plant's start handshake
             self.sp.put(wire.encode(wire.Ready(self.cfg.id)))
         elif m is None or not isinstance(m, (wire.Meas, wire.Tick, wire.Stop)):
@@ -254,12 +250,16 @@ class Node:
         elif isinstance(m, wire.Meas) and not len(m.q_var) == len(m.v_term_v) == len(m.vn_v) == self.cfg.n_agents:
             self._reject(wire.MALFORMED)
         else:
-            if not isinstance(m, wire.Stop) and m.t_ns:
-                ns = time.time_ns() - m.t_ns
-                self.latency["meas"].add(ns)
-                self.batch_latency["meas"].append(ns)
-            return m
+            return m if isinstance(m, wire.Stop) else self._timed(m)
         return None
+
+    def _timed(self, m: wire.Meas | wire.Tick) -> wire.Meas | wire.Tick:
+        """A measurement taken: its latency into the figures."""
+        if m.t_ns:
+            ns = time.time_ns() - m.t_ns
+            self.latency["meas"].add(ns)
+            self.batch_latency["meas"].append(ns)
+        return m
 
     def _take(self) -> None:
         """One message from the mailbox, validated and filed."""

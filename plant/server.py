@@ -79,13 +79,13 @@ class Server:
             raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)}: are the agents, "
                            "the topology controller and the recorder up?")
         self.stopper = stopper
-        self.cols = np.array([a.column for a in cfg.agents], dtype=np.int64)
+        cols = np.array([a.column for a in cfg.agents], dtype=np.int64)
         self.col_of = {a.id: a.column for a in cfg.agents}  # each agent's IIDG in the plant's arrays
         # where each agent's filtered Q and terminal voltage lie in `Measurements.iidg`, and its V_n in
         # `Plant.u`, flattened: one gather per step (fancy indexing cost three times more, and the start of a
         # step runs on a cold cache)
-        self.meas_flat = np.concatenate([self.cols * mdl.NMEAS + mdl.M_Q, self.cols * mdl.NMEAS + mdl.M_VT])
-        self.vn_flat = self.cols * 2
+        self.meas_flat = np.concatenate([cols * mdl.NMEAS + mdl.M_Q, cols * mdl.NMEAS + mdl.M_VT])
+        self.vn_flat = cols * 2
         self.limits = {a.id: (a.vn_min, a.vn_max) for a in cfg.agents}
         self.rejected: dict[str, int] = {}
         self.go = False

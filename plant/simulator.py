@@ -80,7 +80,6 @@ class Measurements:
         return np.degrees(np.angle(self.v_bus))
 
 
-
 class Plant:
     """A case's islanded microgrid, integrated persistently. See the module docstring."""
 

@@ -441,7 +441,8 @@ class Receiver:
         self._me = links.agent(agent)
         self.links = links.incoming(self._me)
         self._links_l = [int(lk) for lk in self.links]
-        self._snd_l = [int(j) for j in links.sender[self.links]]
+        self._snd = links.sender[self.links]  # for the loss draws
+        self._snd_l = [int(j) for j in self._snd]
         self.senders = tuple(links.ids[j] for j in self._snd_l)
         self._pos = {a: p for p, a in enumerate(self.senders)}
         self._delay_l = [int(d) for d in plan.delay_steps[self.links]]
@@ -552,7 +553,7 @@ class Receiver:
         if k < self._quiet_until and raw == self._up_raw and self._w is not None:
             self._k = k  # nothing changed since the last step (most steps)
             return self._w
-        w = self._step_full(k, up, raw)
+        w = self._step_full(k, up)
         self._up_raw = raw if raw is not None else b""
         self._quiet_until = self._next_change(k) if raw is not None and self.plan.noise == 0.0 else -1
         return w
@@ -565,19 +566,16 @@ class Receiver:
         held = [a for a in self._arrived if a >= 0 and a + hold >= k]  # those that still count at k
         return min(self._next_due, min(held) + hold + 1 if held else FOREVER)
 
-    def _step_full(self, k: int, up: ArrayLike, raw: bytes | None) -> list[float]:
+    def _step_full(self, k: int, up: ArrayLike) -> list[float]:
         m, n_links = len(self._links_l), self.plan.links.n_links
-        if raw is not None and len(raw) == n_links != m and up.ndim == 1:  # type: ignore[union-attr]
-            self._ua = [raw[lk] != 0 for lk in self._links_l]  # every directed link's state, as bytes (no numpy)
+        ua = np.asarray(up, dtype=bool)
+        if ua.shape != (m,) and ua.shape == (n_links,):
+            every = ua.tolist()
+            self._ua = [every[lk] for lk in self._links_l]
+        elif ua.shape == (m,):
+            self._ua = ua.tolist()
         else:
-            ua = np.asarray(up, dtype=bool)
-            if ua.shape != (m,) and ua.shape == (n_links,):
-                every = ua.tolist()
-                self._ua = [every[lk] for lk in self._links_l]
-            elif ua.shape == (m,):
-                self._ua = ua.tolist()
-            else:
-                raise ValueError(f"up must have shape ({m},) or ({n_links},); got {ua.shape}")
+            raise ValueError(f"up must have shape ({m},) or ({n_links},); got {ua.shape}")
         if self._n_pending:
             due = [(pos, s) for pos, pend in enumerate(self._pending) if pend
                    for s in sorted(s for s in pend if s <= k - self._delay_l[pos])]
@@ -604,8 +602,7 @@ class Receiver:
         if self.plan.loss_probability > 0.0:
             pa = np.array([p for p, _ in due], dtype=np.int64)
             sa = np.array([s for _, s in due], dtype=np.int64)
-            snd = np.array(self._snd_l, dtype=np.int64)
-            lost = self.plan.lost(snd[pa], np.full(pa.size, self._me), sa).tolist()
+            lost = self.plan.lost(self._snd[pa], np.full(pa.size, self._me), sa).tolist()
         c = self._count
         self._n_pending -= len(due)
         for (pos, s), ls in zip(due, lost, strict=True):

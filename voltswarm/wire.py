@@ -440,6 +440,12 @@ def _checker(kind: tuple[Any, ...]) -> Callable[[Any], Any]:
     }[name])
 
 
+def _bounds_src(kind: tuple[Any, ...]) -> tuple[str, str]:
+    """The [lo, hi] of a real or reals kind as source text for `_validator`."""
+    lo, hi = (repr(x) if math.isfinite(x) else ("-inf" if x < 0 else "inf") for x in kind[1:3])
+    return lo, hi
+
+
 def _validator(cls: type[Any], spec: tuple[tuple[Any, ...], ...]) -> Callable[[list[Any]], Any]:
     """The check of one message type, compiled from its field kinds: validate(items) → the message, or raise
     _Bad(reason). Steps and floats in range, alone or in lists, are tested inline (the common case of every
@@ -454,10 +460,10 @@ def _validator(cls: type[Any], spec: tuple[tuple[Any, ...], ...]) -> Callable[[l
         if kind[0] == "step":
             body.append(f"    if type({v}) is not int or not {kind[1]!r} <= {v} <= {kind[2]!r}: {v} = check{i}({v})")
         elif kind[0] == "real":
-            lo, hi = (repr(x) if math.isfinite(x) else ("-inf" if x < 0 else "inf") for x in kind[1:3])
+            lo, hi = _bounds_src(kind)
             body.append(f"    if type({v}) is not float or not {lo} <= {v} <= {hi}: {v} = check{i}({v})")
         elif kind[0] == "reals":
-            lo, hi = (repr(x) if math.isfinite(x) else ("-inf" if x < 0 else "inf") for x in kind[1:3])
+            lo, hi = _bounds_src(kind)
             body += [f"    if type({v}) is not list: {v} = check{i}({v})",
                      f"    for x in {v}:",
                      f"        if type(x) is not float or not {lo} <= x <= {hi}:",
