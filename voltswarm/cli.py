@@ -225,6 +225,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.command in TOOLS:  # SIGTERM stops a tool as Ctrl-C does (run and the components handle it themselves)
             signal.signal(signal.SIGTERM, _term_as_interrupt)
         code: int = args.func(args)
+        for sig in (signal.SIGINT, signal.SIGTERM):  # done: a signal while the interpreter shuts down (it restores the
+            signal.signal(sig, signal.SIG_IGN)  # default action for Python handlers) would end it as killed
         return code
     except VoltswarmError as exc:
         print(f"error: {exc}", file=sys.stderr)
