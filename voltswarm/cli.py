@@ -116,6 +116,10 @@ def _bus_arguments(p: argparse.ArgumentParser) -> None:
                    "router`) as a Zenoh client: for a host the other peers cannot reach; it listens nowhere")
     p.add_argument("--timeout", type=float, default=STARTUP_TIMEOUT_S, metavar="S",
                    help=f"how long to wait for the coordinator and the peers at start (default {STARTUP_TIMEOUT_S:g} s)")
+    p.add_argument("--standby", action="store_true",
+                   help="load, then wait for a line on standard input before joining the run (what the launcher "
+                   "does for a process it restarts: it starts the new one at the kill and sends the line at the "
+                   "restart, so the restart does not wait for the interpreter and the imports)")
     p.add_argument("--rt-priority", type=int, default=None, metavar="N",
                    help="run this process under Linux's real-time scheduling (SCHED_FIFO) at priority N (default: "
                    "normal priority; `voltswarm run` gives the plant server 21, the others 20; docs/swarm.md)")

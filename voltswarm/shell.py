@@ -46,6 +46,7 @@ class ShellArgs:
     bus: BusConfig
     timeout_s: float
     priority: int | None = None  # SCHED_FIFO, from before the session opens (`voltswarm.rtsched`); None: normal
+    standby: bool = False  # loaded, wait for a line on stdin before anything else (`wait_for_go`)
 
 
 def shell_args(args: argparse.Namespace, name: str) -> ShellArgs:
@@ -63,7 +64,7 @@ def shell_args(args: argparse.Namespace, name: str) -> ShellArgs:
         rtsched.check(args.rt_priority)
     return ShellArgs(args.run_id, BusConfig(listen=listen, connect=tuple(args.connect), identity=identity,
                                             run_id=args.run_id, mode="client" if args.client else "peer"),
-                     args.timeout, args.rt_priority)
+                     args.timeout, args.rt_priority, args.standby)
 
 
 def secure_identity(secure: bool, certs: Path | None, name: str, *, required: bool) -> Identity | None:
@@ -174,10 +175,36 @@ def linger(box: Mailbox) -> None:
             return
 
 
+def wait_for_go(name: str) -> bool:
+    """--standby: this process has loaded; block until a line comes on stdin (the launcher's restart). False if
+    stdin ends first or SIGTERM or SIGINT comes meanwhile (the run ended before the restart): exit quietly."""
+
+    def stop(_sig: int, _frame: object) -> None:
+        raise _Quit
+
+    old = {sig: signal.signal(sig, stop) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        line = sys.stdin.buffer.readline()
+    except _Quit:
+        return False
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    if not line:
+        print(f"{name}: standing by, stdin ended before the go: exiting", file=sys.stderr, flush=True)
+    return bool(line)
+
+
+class _Quit(Exception):
+    """A signal while standing by."""
+
+
 def serve(work: Callable[[Bus, Stopper], int], args: ShellArgs, name: str) -> int:
     """Run `work(bus, stopper)` in a worker thread under asyncio, with the session always closed and SIGINT and
     SIGTERM turned into a stop; the exit status is work's, 1 for a bus error."""
     die_with_parent()
+    if args.standby and not wait_for_go(name):
+        return 0
     if args.priority is not None:  # before the session opens: Zenoh's threads and the worker inherit it
         rtsched.apply(args.priority)
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # the launcher's last word to a process that hangs

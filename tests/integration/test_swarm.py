@@ -3,6 +3,7 @@ launcher, components that die or never come up, and the several-shells example o
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
@@ -362,6 +363,51 @@ def test_a_component_still_starting_ends_cleanly_on_a_signal(component: str, sig
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=20)
         assert proc.returncode == 0 and "Traceback" not in err, err
+        assert time.monotonic() - t0 < 5.0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def _sockets(pid: int) -> int:
+    """How many sockets process pid has open."""
+    n = 0
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        with contextlib.suppress(OSError):
+            n += os.readlink(fd).startswith("socket:")
+    return n
+
+
+@pytest.mark.parametrize("end", ["SIGTERM", "SIGINT", "stdin closed", "go, then SIGTERM"])
+def test_a_component_standing_by_joins_nothing_until_its_go_and_ends_cleanly(end: str):
+    """--standby (what the launcher starts at a kill, to restart): the process loads and opens no socket until a
+    line comes on stdin; a signal or the end of stdin meanwhile ends it with status 0. After the go it opens its
+    session and asks for its configuration, as a component started without it does."""
+    proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "agent", "--id", "1", "--run-id",
+                             f"standby-{os.getpid()}", "--timeout", "30", "--standby"], stdin=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(3.0)  # past the imports: standing by
+        assert proc.poll() is None and _sockets(proc.pid) == 0, proc.communicate()
+        assert proc.stdin is not None
+        if end.startswith("go"):
+            proc.stdin.write("go\n")
+            proc.stdin.flush()
+            deadline = time.monotonic() + 10
+            while _sockets(proc.pid) == 0 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert _sockets(proc.pid) > 0 and proc.poll() is None  # its session, waiting for a coordinator
+        t0 = time.monotonic()
+        if end == "stdin closed":
+            proc.stdin.close()
+        else:
+            proc.send_signal(signal.SIGINT if end == "SIGINT" else signal.SIGTERM)
+        proc.wait(timeout=20)  # stdin stays open until it has ended
+        assert proc.stderr is not None
+        err = proc.stderr.read()
+        assert proc.returncode == 0 and "Traceback" not in err, err
+        assert ("stdin ended before the go" in err) == (end == "stdin closed"), err
         assert time.monotonic() - t0 < 5.0
     finally:
         if proc.poll() is None:

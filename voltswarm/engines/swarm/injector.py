@@ -2,8 +2,10 @@
 
 The plant server sends a `FaultRequest` at the start of the step a fault is due; the launcher SIGKILLs,
 restarts, SIGSTOPs or SIGCONTs the target's process group and answers `FaultDone`. A kill waits for the
-process to be gone; a restart for its old liveliness token to go and its new one to come (the new
-process is served its restart step, and an agent its IIDG's Q0, with its configuration). In lockstep an
+process to be gone, and starts its next process standing by if it is to be restarted (it loads meanwhile:
+`Children.stand_by`); a restart lets that process go once the old liveliness token has gone, and waits for
+its new one (the new process is served its restart step, and an agent its IIDG's Q0, with its
+configuration). In lockstep an
 agent is killed only once the recorder has all its trace rows before the fault's step, so that every
 run records the same. Killing the plant server ends the run: a `RunError` naming it (exit 3).
 """
@@ -51,6 +53,7 @@ class Injector:
         self.starting: list[tuple[wire.FaultRequest, float]] = []  # restarts not up yet, with their deadlines
         self.done: set[tuple[int, str, str]] = set()  # operations performed (a request may come twice)
         self.planned = list(flt.operations(plan.faults))  # real time: done on the wall clock if no request came
+        self.restarts = {(f.k, f.target) for f in plan.faults if f.action == flt.KILL and f.k_back is not None}
         self.when: dict[tuple[int, str, str], float] = {}  # each operation done: when (monotonic s)
         self.up: dict[tuple[int, str], float] = {}  # each restart: when its new process's token was up (monotonic s)
 
@@ -98,6 +101,8 @@ class Injector:
             coord.faulted.add(name)
             children.kill(name)
             coord.recorder.killed(name)
+            if (m.k, name) in self.restarts:  # its next process loads during the outage
+                children.stand_by(name)
         elif op == flt.RESTART:
             _until(coord, lambda: name not in coord.alive, WAIT_S)  # the killed process's token
             coord.restart_config(name, m.k)

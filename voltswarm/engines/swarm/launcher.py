@@ -33,6 +33,7 @@ class Child:
     fh: IO[bytes]
     argv: list[str]
     killed: bool = False  # by a scripted fault: its exit is not a failure
+    standing_by: bool = False  # started with --standby: loaded, waiting for its go on stdin
 
 
 class Children:
@@ -43,14 +44,16 @@ class Children:
         self.log_dir = log_dir
         self.children: list[Child] = []
 
-    def start(self, name: str, argv: list[str]) -> None:
+    def start(self, name: str, argv: list[str], standby: bool = False) -> None:
+        """Start a component's process; `standby`: with --standby, to be let go by `restart`."""
         lives = sum(1 for c in self.children if c.name == name)
         log = self.log_dir / (f"{name}.log" if not lives else f"{name}.{lives + 1}.log")  # a restart: its own log
         fh = log.open("wb")
         env = {**os.environ, "VOLTSWARM_RUN_ID": self.run_id, "PYTHONUNBUFFERED": "1"}
-        proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", *argv], stdin=subprocess.DEVNULL,
-                                stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
-        self.children.append(Child(name, proc, log, fh, argv))
+        proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", *argv, *(["--standby"] if standby else [])],
+                                stdin=subprocess.PIPE if standby else subprocess.DEVNULL, stdout=fh,
+                                stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        self.children.append(Child(name, proc, log, fh, argv, standing_by=standby))
 
     def current(self, name: str) -> Child:
         """The latest process of a component (a restarted one has had several)."""
@@ -64,11 +67,27 @@ class Children:
         c.proc.wait()
         c.fh.close()  # its log is complete; a soak restarts processes by the thousand, each with its own log
 
-    def restart(self, name: str) -> None:
-        """Start a killed component again, with the same command line, one real-time priority below the launcher's
-        while it loads (`rtsched.children_below`: its imports must not take a core from the running swarm)."""
+    def stand_by(self, name: str) -> None:
+        """Start the next process of a component just killed, with its command line and --standby: it loads
+        (interpreter and imports, about 0.4 s of CPU) during the outage, one real-time priority below the
+        launcher's (`rtsched.children_below`: its imports must not take a core from the running swarm), and
+        waits for `restart`."""
         with rtsched.children_below():
-            self.start(name, self.current(name).argv)
+            self.start(name, self.current(name).argv, standby=True)
+
+    def restart(self, name: str) -> None:
+        """Let a killed component's process standing by go (`stand_by`); start one with the same command line if
+        none is (as in `stand_by`)."""
+        c = self.current(name)
+        if not c.standing_by:
+            with rtsched.children_below():
+                self.start(name, c.argv)
+            return
+        c.standing_by = False
+        assert c.proc.stdin is not None
+        with contextlib.suppress(BrokenPipeError):  # it died meanwhile: `check` names it
+            c.proc.stdin.write(b"go\n")
+            c.proc.stdin.close()
 
     def pause(self, name: str, paused: bool) -> None:
         """SIGSTOP (paused) or SIGCONT a component's process group (a scripted fault: a hung process)."""
@@ -107,6 +126,9 @@ class Children:
             _signal(c.proc.pid, signal.SIGKILL)  # the group, in case a component left a child of its own
             c.proc.wait()
             c.fh.close()
+            if c.proc.stdin is not None:
+                with contextlib.suppress(BrokenPipeError):
+                    c.proc.stdin.close()
 
 
 def _signal(pgid: int, sig: signal.Signals) -> None:
