@@ -63,8 +63,8 @@ def story(path: Path) -> list[str]:
         if ev.text.startswith("link") and ev.text.endswith(" up"):
             hint = "its edge is back in the graph"
         if ev.text.startswith("fault") and "restarted" in ev.text:
-            hint = ("a new process comes up (about 3 s here: it loads below the running swarm's priority), starts from "
-                    "its IIDG's measurement and rejoins the consensus")
+            hint = ("its new process, loaded since the kill, joins, starts from its IIDG's measurement and rejoins "
+                    "the consensus")
         lines.append(f"  t = {ev.t_s:5.2f} s  {ev.text}" + (f": {hint}" if hint else ""))
     return lines
 
