@@ -18,13 +18,14 @@ it takes its turn whenever the running thread waits.
 A process asks for its policy from its main thread before its Zenoh session opens, so every thread it
 starts afterwards (Zenoh's, its worker) has it too. The components the launcher starts at the run's
 beginning inherit its priority while they load; the next process of one it kills to restart loads during
-the outage one priority below the swarm's (`children_below`, `--standby`) and raises itself at the restart. Loading at the swarm's own priority, a
-restarted agent was up in about 1 s, but its second of imports held a core from the running agents and
-the launcher (real-time threads of one priority do not share a core): in a soak the launcher missed the
-transport lease, the plant's trace rows in flight were lost with the transport, and the recorder waited
-for them for good. The launcher goes back to its old policy after the run. Linux keeps
-5 % of every core for normal processes however busy the real-time ones are (real-time throttling,
-kernel.sched_rt_runtime_us), so a run at real-time priority cannot lock the machine up.
+the outage one priority below the swarm's (`children_below`, `--standby`) and raises itself at the
+restart. Loading at the swarm's own priority, a restarted agent was up in about 1 s, but its second of
+imports held a core from the running agents and the launcher (real-time threads of one priority do not
+share a core): in a soak the launcher missed the transport lease, the plant's trace rows in flight were
+lost with the transport, and the recorder waited for them for good. The launcher goes back to its old
+policy after the run. Linux keeps 5 % of every core for normal processes however busy the real-time ones
+are (real-time throttling, kernel.sched_rt_runtime_us), so a run at real-time priority cannot lock the
+machine up.
 
 Who may: root, a process with CAP_SYS_NICE, or a user whose real-time priority limit (RLIMIT_RTPRIO:
 `ulimit -r`, or `rtprio` in /etc/security/limits.conf) is at least the priority asked for.
