@@ -3,11 +3,11 @@
 The plant server sends a `FaultRequest` at the start of the step a fault is due; the launcher SIGKILLs,
 restarts, SIGSTOPs or SIGCONTs the target's process group and answers `FaultDone`. A kill waits for the
 process to be gone, and starts its next process standing by if it is to be restarted (it loads meanwhile:
-`Children.stand_by`); a restart lets that process go once the old liveliness token has gone, and waits for
-its new one (the new process is served its restart step, and an agent its IIDG's Q0, with its
-configuration). In lockstep an
-agent is killed only once the recorder has all its trace rows before the fault's step, so that every
-run records the same. Killing the plant server ends the run: a `RunError` naming it (exit 3).
+`Children.stand_by`); a restart lets that process go once the old liveliness token has gone, and waits
+for its new one (the new process is served its restart step, and an agent its IIDG's Q0, with its
+configuration). In lockstep an agent is killed only once the recorder has all its trace rows before the
+fault's step, so that every run records the same. Killing the plant server ends the run: a `RunError`
+naming it (exit 3).
 """
 
 from __future__ import annotations
