@@ -415,6 +415,36 @@ def test_a_component_standing_by_joins_nothing_until_its_go_and_ends_cleanly(end
             proc.wait()
 
 
+def test_the_launcher_stands_the_next_process_by_at_the_kill_and_lets_it_go_at_the_restart(tmp_path: Path):
+    """Children: after a kill, `stand_by` starts the component's next process with --standby (loaded, no socket);
+    `restart` lets it go (it opens its session); `stop_all` ends every process, and the one still standing by
+    ends with status 0."""
+    from voltswarm.engines.swarm.launcher import Children
+
+    kids = Children(f"standby-{os.getpid()}", tmp_path)
+    argv = ["agent", "--id", "1", "--run-id", f"standby-{os.getpid()}", "--timeout", "30"]
+    try:
+        kids.start("agent-1", argv)
+        kids.start("agent-2", [*argv[:2], "2", *argv[3:]])
+        kids.kill("agent-1")
+        kids.kill("agent-2")
+        kids.stand_by("agent-1")
+        kids.stand_by("agent-2")
+        one, two = kids.current("agent-1"), kids.current("agent-2")
+        assert one.proc.args[-1] == "--standby" and one.log.name == "agent-1.2.log"
+        time.sleep(3.0)  # past the imports
+        assert one.proc.poll() is None and _sockets(one.proc.pid) == 0 and _sockets(two.proc.pid) == 0
+        kids.restart("agent-1")
+        deadline = time.monotonic() + 10
+        while _sockets(one.proc.pid) == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert _sockets(one.proc.pid) > 0 and _sockets(two.proc.pid) == 0  # only the one let go joins
+    finally:
+        kids.stop_all()
+    assert all(c.proc.poll() is not None for c in kids.children)
+    assert two.proc.returncode == 0 and one.proc.returncode == 0, (one.log.read_text(), two.log.read_text())
+
+
 def test_a_ring_mailbox_keeps_the_newest_messages_and_a_fifo_every_one():
     """An agent's real-time measurements go through a ring (voltswarm.bus): the newest `ring` messages, in order."""
     from voltswarm.bus import BusConfig, opened
