@@ -162,8 +162,10 @@ class FaultResult:
     done_s: float | None = doc("when the launcher signalled the process, wall clock (real time: t_s plus the plant "
                                "server's request on its way); null: the run ended before", "s")
     back_s: float | None = doc("when the launcher restarted or resumed the process, wall clock; null: not done", "s")
-    up_s: float | None = doc("a restart: from the launcher starting the new process until its liveliness token was "
-                             "up (interpreter, imports, session, configuration); null otherwise", "s")
+    up_s: float | None = doc("a restart: from the restart (the launcher letting go the process it started at the kill "
+                             "with `--standby`, loaded meanwhile) until its liveliness token was up (session, "
+                             "configuration; also the rest of the imports if the outage was shorter than they); "
+                             "null otherwise", "s")
 
 
 @dataclass(frozen=True)
