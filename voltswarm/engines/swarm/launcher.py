@@ -76,13 +76,10 @@ class Children:
             self.start(name, self.current(name).argv, standby=True)
 
     def restart(self, name: str) -> None:
-        """Let a killed component's process standing by go (`stand_by`); start one with the same command line if
-        none is (as in `stand_by`)."""
+        """Let a killed component's process standing by go (`stand_by`; one is stood by first if none is)."""
+        if not self.current(name).standing_by:
+            self.stand_by(name)
         c = self.current(name)
-        if not c.standing_by:
-            with rtsched.children_below():
-                self.start(name, c.argv)
-            return
         c.standing_by = False
         assert c.proc.stdin is not None
         with contextlib.suppress(BrokenPipeError):  # it died meanwhile: `check` names it
