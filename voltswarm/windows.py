@@ -42,7 +42,7 @@ from voltswarm.sinks import LatencyBatch, Timing, TimingBatch, TraceLayout
 from voltswarm.summary import Summary
 from voltswarm.topology import schedule as sch
 
-OVERLOADED_PCT = 50.0  # a window that missed more of its deadlines was not run in real time by the machine
+OVERLOADED_PCT = 50.0  # a run or a window that missed more of its deadlines was not run in real time by the machine
 
 
 @dataclass(frozen=True)

@@ -17,8 +17,8 @@ if TYPE_CHECKING:
     from conftest import Tagged
 
 from voltswarm.viz import dashboard
+from voltswarm.windows import OVERLOADED_PCT
 
-OVERLOADED_PCT = 50.0  # as in test_realtime: a run that missed more than this was not real time
 ATTEMPTS = 3
 
 

@@ -17,6 +17,7 @@ import pytest
 
 from voltswarm.engines.swarm.injector import LATE_S, RESUME_GRACE_S
 from voltswarm.plan import load_plan
+from voltswarm.windows import OVERLOADED_PCT
 
 ROOT = Path(__file__).resolve().parents[2]
 FAULTS = ROOT / "scenarios/faults.toml"
@@ -88,31 +89,58 @@ def test_the_fault_scenario_passes_in_lockstep_with_the_same_bytes_every_run(tmp
 
 @pytest.mark.slow
 def test_the_fault_scenario_passes_in_real_time(tmp_path: Path):
-    for _attempt in range(2):
-        out = _cli("run", str(FAULTS), "--clock", "realtime", "--out", str(tmp_path), "-q")
-        # a known, not yet fixed failure (docs/swarm.md, Process faults): now and then the agent resumed after its
-        # 2 s pause never hears the plant server again and the run ends with exit 3 after 60 s; one retry
-        if out.returncode == 0 or "no progress for 60 s" not in out.stderr:
-            break
-    assert out.returncode == 0, out.stdout + out.stderr
-    summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary["clock"] == "realtime" and all(e["passed"] for e in summary["expect"])
+    overloaded = []
+    for attempt in range(2):
+        run_dir = tmp_path / str(attempt)
+        for _retry in range(2):
+            out = _cli("run", str(FAULTS), "--clock", "realtime", "--out", str(run_dir), "-q")
+            # a known, not yet fixed failure (docs/swarm.md, Process faults): now and then the agent resumed after
+            # its 2 s pause never hears the plant server again and the run ends with exit 3 after 60 s; one retry
+            if out.returncode == 0 or "no progress for 60 s" not in out.stderr:
+                break
+        summary = json.loads((run_dir / "summary.json").read_text())
+        _check_realtime_accounting(summary, _rows(run_dir / "trace.csv"))  # whatever the machine did
+        try:
+            assert out.returncode == 0, out.stdout + out.stderr
+            _check_realtime_timing(summary, _rows(run_dir / "trace.csv"))
+            return
+        except AssertionError:
+            # a run the machine did not keep in real time (most set points missed their step): its timing and
+            # its expectations say nothing about the swarm; run once more, then skip saying so
+            if summary["timing"]["deadline_miss_pct"] <= OVERLOADED_PCT:
+                raise
+            overloaded.append(summary["timing"]["deadline_miss_pct"])
+    pytest.skip(f"the machine missed {', '.join(f'{p:.0f} %' for p in overloaded)} of the deadlines in 2 runs: "
+                "not real time, the restart's timing and the expectations were not judged")
+
+
+def _check_realtime_accounting(summary: dict, rows: list[dict[str, str]]) -> None:
+    """The laws of a real-time fault run that hold however late the machine ran it."""
+    assert summary["clock"] == "realtime" and summary["completed"], summary["stop"]
     _check_fault_results(summary, realtime=True)
     t = summary["timing"]
     # every agent's set point of every step was timed on arrival, a miss, or not awaited because a fault had its
     # process dead (agent 3: 1.5 s, and its restart) or paused (agent 4: 2 s, until it answered the plant again)
     assert t["steps"] == 10_000
     assert t["latency_us"]["sp"]["n"] + t["deadline_misses"] + sum(t["absent_steps"].values()) == 4 * t["steps"]
-    rows = _rows(tmp_path / "trace.csv")
+    assert t["absent_steps"]["1"] == t["absent_steps"]["2"] == 0
     assert any(r["x1_3"] == "" for r in _between(rows, 3.0, 4.5))
+    # agent 3 is absent from its kill (step 3000) at least until its restart; agent 4 for its pause (step 6000)
+    assert t["absent_steps"]["3"] >= 1500 and t["absent_steps"]["4"] >= 2000
+
+
+def _check_realtime_timing(summary: dict, rows: list[dict[str, str]]) -> None:
+    """What a real-time fault run shows when the machine kept its time: the expectations held, and the restarted
+    and the resumed agent were awaited again as soon as they answered the plant."""
+    assert all(e["passed"] for e in summary["expect"]), [e for e in summary["expect"] if not e["passed"]]
+    t = summary["timing"]
     # agent 3 is absent from its kill (step 3000) until its restarted process answered the plant, just before its
     # controller's first step (its first row with a state, rows every 10 steps; a fresh process's first steps are
     # slow: up to 60 ms were seen), however long its start took
     back = next(round(float(r["t"]) / 1e-3) for r in _between(rows, 4.5, 10.01) if r["x1_3"] != "")
-    assert back - 3000 - 200 <= t["absent_steps"]["3"] <= back - 3000 + 10, back
+    assert back - 3000 - 200 <= t["absent_steps"]["3"] <= back - 3000 + 10, (back, t["deadline_miss_pct"])
     # agent 4 from its pause (step 6000) until it answered again, within the launcher's grace for a resumed process
-    assert 2000 <= t["absent_steps"]["4"] <= 2000 + RESUME_GRACE_S / 1e-3
-    assert t["absent_steps"]["1"] == t["absent_steps"]["2"] == 0
+    assert t["absent_steps"]["4"] <= 2000 + RESUME_GRACE_S / 1e-3, t["deadline_miss_pct"]
 
 
 @pytest.mark.slow

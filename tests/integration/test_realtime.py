@@ -16,13 +16,11 @@ import pytest
 
 from voltswarm import rtsched
 from voltswarm.plan import RunPlan, load_plan
+from voltswarm.windows import OVERLOADED_PCT
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-# a run that misses more than this share of its deadlines was not run in real time by the machine (most set points
-# never reached the plant in their step): its expectations do not judge the controller, and it is run again
-OVERLOADED_PCT = 50.0
 ATTEMPTS = 3
 
 

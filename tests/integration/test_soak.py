@@ -28,6 +28,7 @@ if TYPE_CHECKING:
 from voltswarm.engines.swarm.injector import LATE_S
 from voltswarm.plan import load_plan
 from voltswarm.procwatch import component_of
+from voltswarm.windows import OVERLOADED_PCT
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER_S2 = ROOT / "scenarios/paper-s2.toml"
@@ -35,7 +36,6 @@ PAPER_S2 = ROOT / "scenarios/paper-s2.toml"
 # at 18.9 s and restarted at 20.3 s, and links 1–4 and 1–2 down for 1.2 and 1 s, one disturbance at a time
 SHORT = ["--hours", "0.01", "--window", "10", "--kill-every", "12", "--down", "1,1.5", "--link-every", "8",
          "--link-down", "1,1.5", "--grace", "1.5", "--sample-every", "1", "--seed", "10"]
-OVERLOADED_PCT = 50.0  # a run that missed more of its deadlines was not run in real time by the machine
 
 
 def _cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
