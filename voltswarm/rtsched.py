@@ -18,8 +18,10 @@ it takes its turn whenever the running thread waits.
 A process asks for its policy from its main thread before its Zenoh session opens, so every thread it
 starts afterwards (Zenoh's, its worker) has it too. The components the launcher starts at the run's
 beginning inherit its priority while they load; the next process of one it kills to restart loads during
-the outage one priority below the swarm's (`children_below`, `--standby`) and raises itself at the
-restart. Loading at the swarm's own priority, a restarted agent was up in about 1 s, but its second of
+the outage one priority below the swarm's (`children_below`, `--standby`), and the launcher raises it to the
+component's priority at the restart (`raise_process`): below the swarm, on a machine the swarm keeps busy, a
+process gets no CPU to finish loading or even to read its go (restarts up to 19 s late in a one-hour soak).
+Loading at the swarm's own priority from the restart on, a restarted agent was up in about 1 s, but its second of
 imports held a core from the running agents and the launcher (real-time threads of one priority do not
 share a core): in a soak the launcher missed the transport lease, the plant's trace rows in flight were
 lost with the transport, and the recorder waited for them for good. The launcher goes back to its old
@@ -33,6 +35,7 @@ Who may: root, a process with CAP_SYS_NICE, or a user whose real-time priority l
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import threading
@@ -118,6 +121,15 @@ def lifted(priority: int | None) -> Iterator[None]:
         yield
     finally:
         os.sched_setscheduler(0, *old)
+
+
+def raise_process(pid: int, priority: int) -> None:
+    """Every thread of process `pid` to SCHED_FIFO `priority` (the launcher's restart of a process standing by);
+    a thread that ended meanwhile, or a refusal, leaves it as it was (the process asks for its priority itself)."""
+    with contextlib.suppress(OSError):
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
 
 
 @contextmanager

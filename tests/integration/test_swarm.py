@@ -445,6 +445,44 @@ def test_the_launcher_stands_the_next_process_by_at_the_kill_and_lets_it_go_at_t
     assert two.proc.returncode == 0 and one.proc.returncode == 0, (one.log.read_text(), two.log.read_text())
 
 
+def test_a_restart_raises_the_process_standing_by_to_its_real_time_priority_whether_it_loaded_or_not(
+        tmp_path: Path):
+    """`stand_by` starts the next process one real-time priority below the launcher (its loading must not take a
+    core from the swarm); `restart` raises every thread of it to the priority its command line asks for itself, so
+    that a machine the swarm keeps busy cannot starve it: shown with the process stopped, so it cannot do it."""
+    from voltswarm import rtsched
+    from voltswarm.engines.swarm.launcher import Children
+
+    if (why := rtsched.refusal(21)) is not None:
+        pytest.skip(f"this process may not use SCHED_FIFO here: {why}")
+    kids = Children(f"lift-{os.getpid()}", tmp_path)
+    argv = ["agent", "--id", "1", "--run-id", f"lift-{os.getpid()}", "--timeout", "30", "--rt-priority", "21"]
+
+    def priorities(pid: int) -> set[tuple[int, int]]:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+        return {(os.sched_getscheduler(t), os.sched_getparam(t).sched_priority) for t in tids}
+
+    try:
+        with rtsched.lifted(21):
+            kids.start("agent-1", argv)
+            kids.kill("agent-1")
+            kids.stand_by("agent-1")
+        c = kids.current("agent-1")
+        time.sleep(0.3)  # some of its imports, and the threads they start
+        os.killpg(c.proc.pid, signal.SIGSTOP)
+        assert priorities(c.proc.pid) == {(os.SCHED_FIFO, 20)}
+        kids.restart("agent-1")
+        assert priorities(c.proc.pid) == {(os.SCHED_FIFO, 21)}
+        os.killpg(c.proc.pid, signal.SIGCONT)
+        deadline = time.monotonic() + 10
+        while _sockets(c.proc.pid) == 0 and time.monotonic() < deadline:  # it went on: its session is open
+            time.sleep(0.05)
+        assert _sockets(c.proc.pid) > 0
+    finally:
+        kids.stop_all()
+    assert all(k.proc.returncode == 0 for k in kids.children if not k.killed), c.log.read_text()
+
+
 def test_a_ring_mailbox_keeps_the_newest_messages_and_a_fifo_every_one():
     """An agent's real-time measurements go through a ring (voltswarm.bus): the newest `ring` messages, in order."""
     from voltswarm.bus import BusConfig, opened

@@ -71,16 +71,19 @@ class Children:
         """Start the next process of a component just killed, with its command line and --standby: it loads
         (interpreter and imports, about 0.4 s of CPU) during the outage, one real-time priority below the
         launcher's (`rtsched.children_below`: its imports must not take a core from the running swarm), and
-        waits for `restart`."""
+        waits for `restart`, which raises it."""
         with rtsched.children_below():
             self.start(name, self.current(name).argv, standby=True)
 
     def restart(self, name: str) -> None:
-        """Let a killed component's process standing by go (`stand_by`; one is stood by first if none is)."""
+        """Let a killed component's process standing by go (`stand_by`; one is stood by first if none is), at the
+        real-time priority its command line asks for from now on, whether it has finished loading or not."""
         if not self.current(name).standing_by:
             self.stand_by(name)
         c = self.current(name)
         c.standing_by = False
+        if rtsched.OPTION in c.argv:
+            rtsched.raise_process(c.proc.pid, int(c.argv[c.argv.index(rtsched.OPTION) + 1]))
         assert c.proc.stdin is not None
         with contextlib.suppress(BrokenPipeError):  # it died meanwhile: `check` names it
             c.proc.stdin.write(b"go\n")
