@@ -99,10 +99,11 @@ def test_the_fault_scenario_passes_in_real_time(tmp_path: Path):
             if out.returncode == 0 or "no progress for 60 s" not in out.stderr:
                 break
         summary = json.loads((run_dir / "summary.json").read_text())
-        _check_realtime_accounting(summary, _rows(run_dir / "trace.csv"))  # whatever the machine did
+        rows = _rows(run_dir / "trace.csv")
+        _check_realtime_accounting(summary, rows)  # whatever the machine did
         try:
             assert out.returncode == 0, out.stdout + out.stderr
-            _check_realtime_timing(summary, _rows(run_dir / "trace.csv"))
+            _check_realtime_timing(summary, rows)
             return
         except AssertionError:
             # a run the machine did not keep in real time (most set points missed their step): its timing and
