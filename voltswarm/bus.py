@@ -55,6 +55,7 @@ from typing import Any
 
 import zenoh
 
+from voltswarm import heap
 from voltswarm.security import Identity, access_control, tls_config
 
 Inbox = queue.SimpleQueue[tuple[Any, bytes]]  # (tag, payload bytes)
@@ -174,6 +175,7 @@ class Bus:
                            f"{list(config.connect)}): {exc}") from None
         self._keep: list[Any] = []  # declared entities live as long as the bus
         self._interrupted = threading.Event()
+        heap.keep_trimmed()  # what Zenoh's buffers held for unread messages goes back to the OS (voltswarm.heap)
 
     def interrupt(self) -> None:
         """Make the start-up waits (`wait_matched`, `fetch`) give up at once, from any thread, with BusClosed."""

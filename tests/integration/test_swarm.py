@@ -497,3 +497,48 @@ def test_a_ring_mailbox_keeps_the_newest_messages_and_a_fifo_every_one():
             while (m := box.poll(0.5)) is not None:
                 got[name].append(int(m[1]))
     assert got == {"ring": [6, 7, 8, 9], "fifo": list(range(10))}
+
+
+_BACKLOG = """
+import json, sys, time
+from voltswarm.bus import Bus, BusConfig, Topic
+
+def rss_mib():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+
+port, n = int(sys.argv[1]), int(sys.argv[2])
+end = f"tcp/127.0.0.1:{port}"
+with Bus(BusConfig(listen=(end,))) as rx, Bus(BusConfig(listen=(), connect=(end,))) as tx:
+    box = rx.mailbox("test/backlog")
+    pub = tx.publisher("test/backlog/m", Topic.LOCKSTEP)
+    assert not tx.wait_matched([pub], 10.0)
+    time.sleep(0.5)
+    before = rss_mib()
+    for i in range(n):
+        pub.put(b"s" * 150)  # about the size of a state message
+    time.sleep(1.0)
+    backlog = rss_mib()
+    got = 0
+    while box.poll(0.5) is not None:
+        got += 1
+    time.sleep(2.5)  # the trimming thread runs every second
+    print(json.dumps({"got": got, "before": before, "backlog": backlog, "after": rss_mib()}))
+"""
+
+
+def test_memory_held_for_a_backlog_of_unread_messages_goes_back_once_they_are_read():
+    """Zenoh holds about 8.5 KiB per unread message; glibc kept those pages after the backlog was read (a soak's
+    long-lived agent rose 12 % in an hour this way). The bus's process gives them back (voltswarm.heap): what the
+    backlog added is at most a quarter still resident 2.5 s after reading it (without: all of it)."""
+    if sys.platform != "linux":
+        pytest.skip("reads VmRSS from /proc; malloc_trim is glibc's")
+    out = subprocess.run([sys.executable, "-c", _BACKLOG, str(swarm_engine.free_port()), "5000"], capture_output=True,
+                         text=True, timeout=60, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    assert r["got"] == 5000
+    grew = r["backlog"] - r["before"]
+    assert grew > 20, f"the backlog should hold > 20 MiB (8.5 KiB a message): {r}"
+    assert r["after"] - r["before"] <= 0.25 * grew, r

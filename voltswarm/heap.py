@@ -1,0 +1,60 @@
+"""Freed heap memory goes back to the OS: one thread per process that calls glibc's `malloc_trim(0)` every second.
+
+Zenoh keeps a received message in its receive buffer until the message is read: about 8.5 KiB for every unread
+message on these machines. When a process falls behind (an overloaded real-time step, a burst of states), the
+backlog is read a moment later and freed, but glibc keeps the freed pages: the process's resident memory stays
+at the largest backlog it ever had. A bare session with 5000 messages unread rose from 29 to 70.6 MiB and stayed
+at 70.6 MiB after reading them all; `malloc_trim(0)` brought it to 30.5 MiB. One-hour soaks failed their memory
+bound this way: the leader, the only agent never restarted, rose by 12 % in steps at the most overloaded moments.
+Unlike glibc's own trimming of the top of a heap, `malloc_trim` also gives back the free pages inside the heaps
+of every thread's arena.
+
+A call costs about 0.08 ms when there is nothing to give back and about 8 ms for 40 MiB. The thread runs at the
+scheduling policy of the thread that starts it (the process's real-time priority, if it has one), so that it
+never holds an arena's lock while a higher-priority thread of its process waits for it. Where the C library is
+not glibc (no `malloc_trim`) nothing is started.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import threading
+import time
+from collections.abc import Callable
+
+EVERY_S = 1.0
+
+_started = threading.Lock()
+_thread: threading.Thread | None = None
+
+
+def trimmer() -> Callable[[], int] | None:
+    """glibc's malloc_trim(0) as a function (it releases the GIL while it runs), or None without glibc."""
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return None
+    try:
+        fn = ctypes.CDLL(name).malloc_trim
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes, fn.restype = [ctypes.c_size_t], ctypes.c_int
+    return lambda: int(fn(0))
+
+
+def keep_trimmed(every_s: float = EVERY_S) -> bool:
+    """Start this process's trimming thread (once; later calls do nothing). Whether one runs."""
+    global _thread
+    with _started:
+        if _thread is None:
+            trim = trimmer()
+            if trim is None:
+                return False
+            def loop() -> None:
+                while True:
+                    time.sleep(every_s)
+                    trim()
+
+            _thread = threading.Thread(target=loop, name="heap-trim", daemon=True)
+            _thread.start()
+        return True
