@@ -12,10 +12,11 @@ on a key prefix with a FIFO channel, so that a sample goes from Zenoh's receivin
 blocking `recv` (which releases the GIL while it waits) with no Python thread in between: one hand-over
 per message, the cheapest path from Zenoh to Python measured on these machines. A reader that wants only
 the newest message (an agent's measurements in real time) uses a ring instead: an unread sample keeps
-about 9 KiB of its receive buffer resident, and the process keeps that memory after reading it (a
-bare session: 20 000 unread messages in a FIFO +167 MiB, through a ring of 16 +3 MiB). Its receive is
-as fast as the FIFO's: p50 71–74 µs, p99 176–281 µs against 66–78 and 292–458 µs, interleaved in one
-session. `Mailbox.wake` puts a
+about 9 KiB of its receive buffer resident (a bare session: 20 000 unread messages in a FIFO +167 MiB,
+through a ring of 16 +3 MiB). Its receive is as fast as the FIFO's: p50 71–74 µs, p99 176–281 µs
+against 66–78 and 292–458 µs, interleaved in one session. Once a backlog is read, glibc keeps its pages
+until the process's trimming thread gives them back (`voltswarm.heap`, started with the first bus).
+`Mailbox.wake` puts a
 message into it from this session only (to stop the loop from another thread). The coordinator, which
 must also wait with a timeout, uses an `Inbox` (a callback puts (tag, payload) into a queue). Every
 session is closed when its `Bus` closes (use it as a context manager): a Zenoh subscriber's thread would
