@@ -18,7 +18,6 @@ not glibc (no `malloc_trim`) nothing is started.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import threading
 import time
 from collections.abc import Callable
@@ -30,31 +29,25 @@ _thread: threading.Thread | None = None
 
 
 def trimmer() -> Callable[[], int] | None:
-    """glibc's malloc_trim(0) as a function (it releases the GIL while it runs), or None without glibc."""
-    name = ctypes.util.find_library("c")
-    if name is None:
-        return None
-    try:
-        fn = ctypes.CDLL(name).malloc_trim
-    except (OSError, AttributeError):
+    """glibc's malloc_trim(0) as a function (it releases the GIL while it runs), or None without glibc. Looked up
+    among the symbols the process has loaded (`ctypes.util.find_library` would run ldconfig: 2.3 ms a start)."""
+    fn = getattr(ctypes.CDLL(None), "malloc_trim", None)
+    if fn is None:
         return None
     fn.argtypes, fn.restype = [ctypes.c_size_t], ctypes.c_int
     return lambda: int(fn(0))
 
 
-def keep_trimmed(every_s: float = EVERY_S) -> bool:
-    """Start this process's trimming thread (once; later calls do nothing). Whether one runs."""
+def _loop(trim: Callable[[], int], every_s: float) -> None:
+    while True:
+        time.sleep(every_s)
+        trim()
+
+
+def keep_trimmed(every_s: float = EVERY_S) -> None:
+    """Start this process's trimming thread, once (later calls do nothing; without glibc, nothing)."""
     global _thread
     with _started:
-        if _thread is None:
-            trim = trimmer()
-            if trim is None:
-                return False
-            def loop() -> None:
-                while True:
-                    time.sleep(every_s)
-                    trim()
-
-            _thread = threading.Thread(target=loop, name="heap-trim", daemon=True)
+        if _thread is None and (trim := trimmer()) is not None:
+            _thread = threading.Thread(target=_loop, args=(trim, every_s), name="heap-trim", daemon=True)
             _thread.start()
-        return True

@@ -500,13 +500,12 @@ def test_a_ring_mailbox_keeps_the_newest_messages_and_a_fifo_every_one():
 
 
 _BACKLOG = """
-import json, sys, time
+import json, os, sys, time
 from voltswarm.bus import Bus, BusConfig, Topic
+from voltswarm.procwatch import read_rss_kib
 
 def rss_mib():
-    for line in open("/proc/self/status"):
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
+    return read_rss_kib(os.getpid()) / 1024
 
 port, n = int(sys.argv[1]), int(sys.argv[2])
 end = f"tcp/127.0.0.1:{port}"
