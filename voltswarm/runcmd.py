@@ -19,11 +19,12 @@ from types import FrameType
 from typing import TYPE_CHECKING, Any
 
 from voltswarm import rtsched
+from voltswarm.clock import REALTIME
 from voltswarm.engines import CLOCKS, ENGINES, RunControl
 from voltswarm.errors import InputError, RunError
 from voltswarm.security import secure_arguments
 from voltswarm.sinks import RECORDING
-from voltswarm.summary import Metrics, Summary, number
+from voltswarm.summary import Metrics, Summary, TimingSummary, number
 
 if TYPE_CHECKING:
     from voltswarm.plan import RunPlan
@@ -312,6 +313,16 @@ def _run_and_report(args: argparse.Namespace, control: RunControl, engine: Engin
     return 0 if summary.passed else 1
 
 
+def deadlines(t: TimingSummary) -> str:
+    """A real-time run's deadline misses and set-point latency, as a person reads them."""
+    slots = t.steps * len(t.misses_by_agent)
+    text = f"{t.deadline_miss_pct:.2f} % ({t.deadline_misses} of {slots} agent-steps)"
+    sp = t.latency_us.get("sp")
+    if sp is not None and sp.median_us is not None and sp.p99_us is not None:
+        text += f", set points in {sp.median_us:.0f} µs median, {sp.p99_us:.0f} µs p99"
+    return text
+
+
 def report(s: Summary, out: Path, verbose: bool = True) -> str:
     """What a person reads after a run: metrics, expectations and the verdict, with units."""
     files = f"{out / 'summary.json'} and {out / 'trace.csv'}"
@@ -327,6 +338,8 @@ def report(s: Summary, out: Path, verbose: bool = True) -> str:
                 lines.append(f"  {label:<20} {number(v, Metrics.unit(key))}")
         if s.metrics.diverged:
             lines.append("  the run DIVERGED")
+        if s.timing is not None and s.clock == REALTIME:
+            lines.append(f"  {'deadline misses':<20} {deadlines(s.timing)}")
         lines += [f"  warning: {w}" for w in s.warnings]
         tag = {"passed": "pass", "failed": "FAIL", "not judged": "not judged"}
         lines += [f"  [{tag[r.status]}] {r.name}: {r.text}" for r in s.expect]

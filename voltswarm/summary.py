@@ -19,6 +19,7 @@ STOP_REASONS = {
     "running": "the run had not ended when this file was written (it is rewritten every simulated second; a "
     "run killed outright leaves it so)",
 }
+OVERLOADED_PCT = 50.0  # a real-time run (or a soak's window) that missed more of its deadlines was not run in real time
 
 
 def doc(text: str, unit: str = "", **default: Any) -> Any:
@@ -148,6 +149,17 @@ class TimingSummary:
     scheduling: str = doc("how the components were scheduled: SCHED_FIFO and their real-time priorities, or normal "
                           "and why (run --rt-priority; docs/swarm.md, Real-time scheduling)", default="")
 
+    @property
+    def overloaded(self) -> bool:
+        """Whether more than OVERLOADED_PCT % of the deadlines were missed: the machine did not run it in real time."""
+        return self.deadline_miss_pct > OVERLOADED_PCT
+
+    def overload_warning(self) -> str:
+        """What summary.json's warnings say of an overloaded run."""
+        return (f"{self.deadline_miss_pct:.0f} % of the deadlines were missed: this machine did not run the swarm in "
+                "real time, so the expectations judged a controller whose set points mostly came too late; run it in "
+                "lockstep, or where fewer processes share the cores (docs/swarm.md, Real-time scheduling)")
+
 
 @dataclass(frozen=True)
 class FaultResult:
@@ -191,7 +203,9 @@ class Summary:
     expect: tuple[ExpectResult, ...] = doc("each expectation (below)")
     comm: CommSummary = doc("packet counts (below)")
     timing: TimingSummary | None = doc("swarm: deadlines, latencies and CPU (below); null for the in-process engine")
-    warnings: tuple[str, ...] = doc("problems of the configuration that did not stop the run (e.g. ρ(0) above the cap)")
+    warnings: tuple[str, ...] = doc("problems that did not stop the run: of the configuration (e.g. ρ(0) above the "
+                                    f"cap), or a real-time run that missed more than {OVERLOADED_PCT:g} % of its "
+                                    "deadlines (overloaded)")
     faults: tuple[FaultResult, ...] = doc("swarm: each scripted process fault, as it was done (below); empty without "
                                           "faults", default=())
     events: tuple[EventRecord, ...] = doc("the scenario's planned events in time order (below)", default=())

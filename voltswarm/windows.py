@@ -39,10 +39,8 @@ from voltswarm import faults as flt
 from voltswarm.metrics import DI_BAND_PCT, Sample, _spread
 from voltswarm.plan import RunPlan
 from voltswarm.sinks import LatencyBatch, Timing, TimingBatch, TraceLayout
-from voltswarm.summary import Summary
+from voltswarm.summary import OVERLOADED_PCT, Summary
 from voltswarm.topology import schedule as sch
-
-OVERLOADED_PCT = 50.0  # a run or a window that missed more of its deadlines was not run in real time by the machine
 
 
 @dataclass(frozen=True)

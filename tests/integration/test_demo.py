@@ -16,8 +16,8 @@ import pytest
 if TYPE_CHECKING:
     from conftest import Tagged
 
+from voltswarm.summary import OVERLOADED_PCT
 from voltswarm.viz import dashboard
-from voltswarm.windows import OVERLOADED_PCT
 
 ATTEMPTS = 3
 

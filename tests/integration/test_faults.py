@@ -17,7 +17,7 @@ import pytest
 
 from voltswarm.engines.swarm.injector import LATE_S, RESUME_GRACE_S
 from voltswarm.plan import load_plan
-from voltswarm.windows import OVERLOADED_PCT
+from voltswarm.summary import OVERLOADED_PCT
 
 ROOT = Path(__file__).resolve().parents[2]
 FAULTS = ROOT / "scenarios/faults.toml"

@@ -16,7 +16,7 @@ import pytest
 
 from voltswarm import rtsched
 from voltswarm.plan import RunPlan, load_plan
-from voltswarm.windows import OVERLOADED_PCT
+from voltswarm.summary import OVERLOADED_PCT
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -58,6 +58,8 @@ def _check_accounting(plan: RunPlan, s: dict) -> None:
     assert sum(t["misses_by_agent"].values()) == t["deadline_misses"]
     assert t["late_setpoints"] <= t["deadline_misses"]  # a late one missed its deadline
     assert t["deadline_miss_pct"] == pytest.approx(100 * t["deadline_misses"] / (steps * n))
+    # an overloaded run says so, and only such a run
+    assert any("deadlines were missed" in w for w in s["warnings"]) == (t["deadline_miss_pct"] > OVERLOADED_PCT)
     # every measurement an agent did not read (DROP congestion control, or its ring of the newest 64 overwritten
     # while it was behind: seen in CI with 90 % of the deadlines missed) is of a step it skipped
     skipped = sum(t["skipped_steps"].values())

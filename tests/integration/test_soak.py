@@ -28,7 +28,7 @@ if TYPE_CHECKING:
 from voltswarm.engines.swarm.injector import LATE_S
 from voltswarm.plan import load_plan
 from voltswarm.procwatch import component_of
-from voltswarm.windows import OVERLOADED_PCT
+from voltswarm.summary import OVERLOADED_PCT
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER_S2 = ROOT / "scenarios/paper-s2.toml"

@@ -5,14 +5,16 @@ from __future__ import annotations
 
 import itertools
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
-from voltswarm import latency, wire
+from voltswarm import latency, outcome, wire
 from voltswarm.engines.swarm.recorder import Recorder
 from voltswarm.metrics import Sample
 from voltswarm.plan import load_plan
+from voltswarm.runcmd import report
 from voltswarm.sinks import LatencyBatch, Timing, TimingBatch
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -113,6 +115,32 @@ def test_timing_adds_up_what_the_components_report():
     assert t.latency_us["state"].n == 0 and t.latency_us["state"].median_us is None
     assert t.cpu_share["plant"] == pytest.approx(0.5) and t.cpu_share[f"agent-{ids[0]}"] == pytest.approx(0.25)
     assert t.memory_mib["plant"] == 60.0
+
+
+@pytest.mark.parametrize("missed", [0, 1999, 2001])
+def test_a_real_time_run_that_missed_more_than_half_its_deadlines_says_so(missed, tmp_path):
+    """summary.json's warnings and the report after the run name an overloaded run (> 50 % of the deadlines
+    missed: the machine did not run it in real time), and only such a run; the report's line gives the misses."""
+    plan = load_plan(ROOT / "scenarios/di-ring.toml")
+    ids = plan.ids
+    rec = Recorder(plan, [Rows()])
+    rec.stop(wire.encode(wire.Stop(1000, "end")))
+    per = [missed // len(ids) + (1 if i < missed % len(ids) else 0) for i in range(len(ids))]
+    rec.process_report("plant", _proc("plant", misses=dict(zip(ids, per, strict=True))))
+    assert len(ids) == 4  # 4000 agent-steps: half of them is 2000
+    start = outcome.head(plan, "swarm", "realtime")
+    s = rec.summary(start, "end", None, 5.0)
+    assert plan.warnings == ()
+    if missed > 2000:
+        assert len(s.warnings) == 1 and s.warnings[0].startswith(f"{100 * missed / 4000:.0f} % of the deadlines were "
+                                                                 "missed: this machine did not run the swarm in real time")
+    else:
+        assert s.warnings == ()
+    assert s.timing is not None and s.timing.deadline_misses == missed
+    text = report(s, tmp_path)
+    assert f"deadline misses      {100 * missed / 4000:.2f} % ({missed} of 4000 agent-steps)" in text
+    assert ("warning: " in text) == (missed > 2000)
+    assert "deadline misses" not in report(replace(s, clock="lockstep"), tmp_path)
 
 
 @pytest.mark.parametrize("bad", [

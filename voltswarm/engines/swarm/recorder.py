@@ -489,7 +489,9 @@ class Recorder:
         in_cons = outcome.in_consensus(plan, self.cursor.advance(max(k_done, self.cursor.step)))
         out = outcome.finish(plan, start, self.acc, self.last, stop, error, k_done, wall_s, final, in_cons,
                              self.alive(), self.comm(), self.refs)
-        return replace(out, timing=self.timing())
+        timing = self.timing()
+        overloaded = (timing.overload_warning(),) if timing.overloaded else ()
+        return replace(out, timing=timing, warnings=out.warnings + overloaded)
 
 
 def _counts(v: object, ids: Sequence[str]) -> bool:
