@@ -314,9 +314,11 @@ def _run_and_report(args: argparse.Namespace, control: RunControl, engine: Engin
 
 
 def deadlines(t: TimingSummary) -> str:
-    """A real-time run's deadline misses and set-point latency, as a person reads them."""
-    slots = t.steps * len(t.misses_by_agent)
-    text = f"{t.deadline_miss_pct:.2f} % ({t.deadline_misses} of {slots} agent-steps)"
+    """A real-time run's deadline misses and set-point latency, as a person reads them (the plant server counts the
+    misses of every agent of the run: none counted means its report never came)."""
+    if not t.misses_by_agent:
+        return "not known: the plant server's report did not come"
+    text = f"{t.deadline_miss_pct:.2f} % ({t.deadline_misses} of {t.steps * len(t.misses_by_agent)} agent-steps)"
     sp = t.latency_us.get("sp")
     if sp is not None and sp.median_us is not None and sp.p99_us is not None:
         text += f", set points in {sp.median_us:.0f} µs median, {sp.p99_us:.0f} µs p99"
