@@ -4,6 +4,9 @@
 double-integrator step), `laws` (paper, safeguarded, fixed, dapi, droop), `leader` (the PI giving
 x_r, the reference profile), `realization` (x1 -> V_n) and `controller` (one agent's control step,
 or N agents' with one vectorized law step). See docs/controllers.md.
+
+Imports: nothing beyond the leaves (pure: no zenoh, rerun or asyncio, no file I/O), except the process shell
+node.py, which says what it imports.
 """
 
 from .consensus import AgentState, NeighbourView, SwarmState, SwarmView, propagate, weight_sum, zeta_bar

@@ -15,7 +15,7 @@ model's `topology.channel.Receiver` configured and switched by the topology cont
    measurement, so it travels while the plant integrates (x(0) goes out at step 0, after the first
    measurement); at a trace step, add x(k), ρ, V_n and x1_ref to the recorder's batch.
 
-In real time (`voltswarm.clock`) nothing waits but for the measurement: step k runs when the plant's
+In real time (`voltswarm.runtime.clock`) nothing waits but for the measurement: step k runs when the plant's
 measurement of k comes, on the neighbours' states and link states that are in by then (a state that
 comes after its arrival step is delivered late and counted by the link layer). An agent that fell
 behind (the CPU was busy elsewhere) takes the newest measurement and catches up: it steps its controller
@@ -25,10 +25,13 @@ counts them. Only a process that was stopped (no step for longer than the transp
 them with its controller frozen, as the hung process it was. x(k+1) goes out after the set point as in
 lockstep.
 
-Every message is validated (`voltswarm.wire`); what is malformed, from another version or sender, out of
+Every message is validated (`voltswarm.runtime.wire`); what is malformed, from another version or sender, out of
 range, stale, from the future or duplicated is dropped and counted, and the counts go to the recorder
 with the link layer's counters at the end, with the latencies of the measurements and states and the
 process's CPU time (`ProcessReport`).
+
+Imports (a process shell): voltswarm.runtime, voltswarm.components, voltswarm.scenario.faults,
+voltswarm.topology.channel.
 """
 
 from __future__ import annotations
@@ -44,15 +47,16 @@ from collections import deque
 
 import numpy as np
 
-from voltswarm import component_config as cc
-from voltswarm import faults as flt
-from voltswarm import shell, wire
 from voltswarm.agents.consensus import DIVERGED
 from voltswarm.agents.controller import AgentController, ControllerState, Measurement
-from voltswarm.bus import LEASE_MS, Bus, BusError, Topic
-from voltswarm.clock import REALTIME
+from voltswarm.components import config as cc
+from voltswarm.components import shell
 from voltswarm.errors import InputError
-from voltswarm.latency import Histogram, batch_figures_us
+from voltswarm.runtime import wire
+from voltswarm.runtime.bus import LEASE_MS, Bus, BusError, Topic
+from voltswarm.runtime.clock import REALTIME
+from voltswarm.runtime.latency import Histogram, batch_figures_us
+from voltswarm.scenario import faults as flt
 from voltswarm.topology.channel import FOREVER, ChannelPlan, Receiver
 
 PAUSED_S = LEASE_MS / 1000  # real time: a loop that did not run for this long was paused; its peers dropped it
@@ -137,7 +141,7 @@ class Node:
         self.ctrl = AgentController(cfg.controller)
         self.realtime = cfg.clock == REALTIME
         # the plant's measurements of every step, and its stop; in real time only the newest are kept: the loop takes
-        # the newest anyway, and a backlog would stay resident (see voltswarm.bus)
+        # the newest anyway, and a backlog would stay resident (see voltswarm.runtime.bus)
         self.clock = bus.mailbox(keys.meas, ring=MEAS_RING if self.realtime else 0)
         self.box = bus.mailbox(keys.to(me))  # neighbours' states, link commands, the coordinator's bye
         stopper.boxes += [self.clock, self.box]

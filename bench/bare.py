@@ -31,9 +31,9 @@ from typing import Any
 import msgpack
 import zenoh
 
-from voltswarm import rtsched
-from voltswarm.bus import RUNTIME, BusConfig
-from voltswarm.clock import DeadlineTimer, Pacer, precise_sleeps
+from voltswarm.runtime import rtsched
+from voltswarm.runtime.bus import RUNTIME, BusConfig
+from voltswarm.runtime.clock import DeadlineTimer, Pacer, precise_sleeps
 
 READY_TIMEOUT_S = 60.0
 

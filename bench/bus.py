@@ -3,8 +3,8 @@
     voltswarm bench bus [--rounds 5] [--trips 2000] [--json]
 
 Two processes bounce one message back and forth: the bench publishes, the other process answers at
-once, the bench waits for the answer. Ours: `voltswarm.bus` (a `Mailbox` receive, a publisher of the
-lockstep topic) with the agents' state message encoded and validated by `voltswarm.wire` on both
+once, the bench waits for the answer. Ours: `voltswarm.runtime.bus` (a `Mailbox` receive, a publisher of the
+lockstep topic) with the agents' state message encoded and validated by `voltswarm.runtime.wire` on both
 ends. Raw: zenoh-python with the same session settings, a FIFO subscriber and msgpack (`bench.bare`).
 Then each floods the other end with FLOOD messages one way (the other end decodes and counts them and
 answers once at the end): messages per second. The rounds alternate between the two, so that the
@@ -23,7 +23,7 @@ import sys
 import time
 from typing import Any
 
-from voltswarm import wire
+from voltswarm.runtime import wire
 
 ROOT = "voltswarm/bench-bus"
 FLOOD = 20000  # messages per throughput round
@@ -31,7 +31,7 @@ FLOOD = 20000  # messages per throughput round
 
 def echo(port: int) -> None:
     """Answer every state on <ROOT>/to/echo with the same state on <ROOT>/to/pinger, until Stop."""
-    from voltswarm.bus import Bus, BusConfig, Topic
+    from voltswarm.runtime.bus import Bus, BusConfig, Topic
 
     with Bus(BusConfig(connect=(f"tcp/127.0.0.1:{port}",))) as bus:
         box = bus.mailbox(f"{ROOT}/to/echo")
@@ -61,7 +61,7 @@ class Pinger:
     """The measuring end of a round trip through the bus (its echo runs in a child process). Close it."""
 
     def __init__(self, port: int) -> None:
-        from voltswarm.bus import Bus, BusConfig, Topic  # zenoh loads when the bench runs, not with the CLI
+        from voltswarm.runtime.bus import Bus, BusConfig, Topic  # zenoh loads when the bench runs, not with the CLI
 
         self.bus = Bus(BusConfig(listen=(f"tcp/127.0.0.1:{port}",)))
         self.box = self.bus.mailbox(f"{ROOT}/to/pinger")

@@ -30,8 +30,8 @@ from pathlib import Path
 from typing import Any
 
 from voltswarm.bench.swarm import REPO_SCENARIOS, bare_priority, di_scenario, ring_sizes
-from voltswarm.rtsched import NORMAL, Scheduling
-from voltswarm.runcmd import rt_priority_argument, scheduling_of
+from voltswarm.commands.run import rt_priority_argument, scheduling_of
+from voltswarm.runtime.rtsched import NORMAL, Scheduling
 
 DI_DT = 10e-3
 
@@ -39,7 +39,7 @@ DI_DT = 10e-3
 def _swarm(path: Path, seconds: float, scheduling: Scheduling, secure: bool = False) -> dict[str, Any]:
     from voltswarm.engines import RunControl, swarm
     from voltswarm.errors import RunError
-    from voltswarm.plan import load_plan
+    from voltswarm.scenario.plan import load_plan
 
     plan = load_plan(path, [f"scenario.duration_s={seconds}", "expect=[]"])
     try:
@@ -68,7 +68,7 @@ def _bare(n: int, seconds: float, dt: float, comm_every: int, scheduling: Schedu
 
 def run(seconds: float = 4.0, agents: tuple[int, ...] = (16, 32, 64), runs: int = 1, secure: bool = False,
         scheduling: Scheduling = NORMAL) -> dict[str, Any]:
-    from voltswarm.plan import load_plan
+    from voltswarm.scenario.plan import load_plan
 
     grid = REPO_SCENARIOS / "paper-s2.toml"
     plan = load_plan(grid)

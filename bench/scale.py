@@ -28,8 +28,8 @@ from voltswarm.bench.swarm import REPO_SCENARIOS, ring_sizes
 
 def _rtf(path: Path, seconds: float, per_agent: bool) -> float:
     from voltswarm.engines import RunControl, inprocess
-    from voltswarm.plan import load_plan
-    from voltswarm.sinks import RunRecorder
+    from voltswarm.results.sinks import RunRecorder
+    from voltswarm.scenario.plan import load_plan
 
     plan = load_plan(path, [f"scenario.duration_s={seconds}", "expect=[]"])
     with tempfile.TemporaryDirectory(prefix="voltswarm-bench-scale-") as tmp:

@@ -29,8 +29,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from voltswarm.rtsched import NORMAL, Scheduling
-from voltswarm.runcmd import rt_priority_argument, scheduling_of
+from voltswarm.commands.run import rt_priority_argument, scheduling_of
+from voltswarm.runtime.rtsched import NORMAL, Scheduling
 
 DI_DT = 1e-3
 DI_COMM_EVERY = 10
@@ -69,7 +69,7 @@ def _engine_rtf(path: Path, seconds: float, engine: str, scheduling: Scheduling,
                 ) -> tuple[float, float]:
     """(rtf after the start, start in s) of one run (secure: the swarm with --secure)."""
     from voltswarm.engines import ENGINES, RunControl, swarm
-    from voltswarm.plan import load_plan
+    from voltswarm.scenario.plan import load_plan
 
     plan = load_plan(path, [f"scenario.duration_s={seconds}", "expect=[]"])  # speed only: any duration will do
     s = (swarm.run(plan, [], RunControl(), "lockstep", secure=secure, scheduling=scheduling) if engine == "swarm"
@@ -98,7 +98,7 @@ def _bare_rtf(n: int, steps: int, comm_every: int, dt: float, scheduling: Schedu
 def run(scenario: Path, seconds: float = 4.0, agents: tuple[int, ...] = (4, 8, 16), runs: int = 3,
         di_seconds: float = 2.0, secure: bool = False, scheduling: Scheduling = NORMAL
         ) -> dict[str, Any]:
-    from voltswarm.plan import load_plan
+    from voltswarm.scenario.plan import load_plan
 
     plan = load_plan(scenario, [f"scenario.duration_s={seconds}", "expect=[]"])
     n, dt, comm = len(plan.ids), plan.dt, plan.channel.comm_period

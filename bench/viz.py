@@ -31,7 +31,7 @@ def _cpu_s(scenario: Path, seconds: float, viz: str) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="voltswarm-bench-viz-") as tmp:
         out, log = Path(tmp) / "run", Path(tmp) / "stderr.log"
         with log.open("wb") as fh:
-            proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "run", str(scenario), "--clock",
+            proc = subprocess.Popen([sys.executable, "-m", "voltswarm", "run", str(scenario), "--clock",
                                      "realtime", "--viz", viz, "--out", str(out), "-q", "--set",
                                      f"scenario.duration_s={seconds}", "--set", "expect=[]"],
                                     stdout=subprocess.DEVNULL, stderr=fh)

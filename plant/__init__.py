@@ -3,6 +3,9 @@
     from voltswarm.plant import load_case, Plant, to_pandapower, from_pandapower
 
 The names are loaded on first use, so that reading a case file does not load the compiled model.
+
+Imports: nothing beyond the leaves (pure: no zenoh, rerun or asyncio), except the process shell server.py, which
+says what it imports.
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ of step k, hold them for one control period (zero-order hold) and integrate, and
 the recorder at the trace period (each IIDG's filtered Q, terminal voltage and state, the pilot
 voltage). Grid events are part of the plant model and happen at their times.
 
-The clock (`voltswarm.clock`) decides when a step begins and how long set points are awaited: in
+The clock (`voltswarm.runtime.clock`) decides when a step begins and how long set points are awaited: in
 lockstep, step k begins when every set point of step k − 1 is in; in real time, at t0 + k·dt, and the
 set points are taken until the step's deadline. An agent whose set point is not in by then misses the
 deadline (counted per agent): its IIDG keeps the V_n it had; a set point that comes later is late
@@ -18,10 +18,12 @@ largest) of the steps since the previous one, for the dashboard.
 The run ends after the last step, when an agent reports a diverged state (after that step), or at the
 next step after the coordinator's `Halt`: then every agent and the recorder get `Stop`.
 
-Set points are validated (`voltswarm.wire`); besides their shape, one must come from the agent its
+Set points are validated (`voltswarm.runtime.wire`); besides their shape, one must come from the agent its
 key names, be for the current step (else stale or future), be the first for that step (else
 duplicate), and lie within the agent's V_n limits. Rejections are counted and reported at the end,
 with the deadline misses, the latencies of the set points and the process's CPU time (`ProcessReport`).
+
+Imports (a process shell): voltswarm.runtime, voltswarm.components, voltswarm.scenario.faults.
 """
 
 from __future__ import annotations
@@ -34,14 +36,15 @@ import time
 
 import numpy as np
 
-from voltswarm import component_config as cc
-from voltswarm import faults as flt
-from voltswarm import shell, wire
-from voltswarm.bus import Bus, BusClosed, BusError, Topic
-from voltswarm.clock import REALTIME, START_LEAD_S, DeadlineTimer, Pacer, Watchdog, precise_sleeps
-from voltswarm.latency import Histogram, batch_figures_us
+from voltswarm.components import config as cc
+from voltswarm.components import shell
 from voltswarm.plant import model as mdl
 from voltswarm.plant.simulator import Measurements, Plant
+from voltswarm.runtime import wire
+from voltswarm.runtime.bus import Bus, BusClosed, BusError, Topic
+from voltswarm.runtime.clock import REALTIME, START_LEAD_S, DeadlineTimer, Pacer, Watchdog, precise_sleeps
+from voltswarm.runtime.latency import Histogram, batch_figures_us
+from voltswarm.scenario import faults as flt
 
 RESEND_S = 0.5  # lockstep: a step that waits this long for its set points sends its measurement again
 

@@ -10,6 +10,8 @@ before the horizon other than those sent, so in lockstep an agent knows when it 
 the next window when the plant's clock comes within half a window of the horizon, and its rejections to
 the recorder at the end. The agents' controllers see only delivered samples and weights: they cannot
 tell this emulation from a real network.
+
+Imports (a process shell): voltswarm.runtime, voltswarm.components.
 """
 
 from __future__ import annotations
@@ -20,9 +22,10 @@ from typing import Any
 
 import numpy as np
 
-from voltswarm import component_config as cc
-from voltswarm import shell, wire
-from voltswarm.bus import Bus, BusError, Topic
+from voltswarm.components import config as cc
+from voltswarm.components import shell
+from voltswarm.runtime import wire
+from voltswarm.runtime.bus import Bus, BusError, Topic
 from voltswarm.topology.graphs import Graph
 from voltswarm.topology.schedule import LinkSchedule, compile_schedule
 

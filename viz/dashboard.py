@@ -36,11 +36,11 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from voltswarm.metrics import Sample
-from voltswarm.plan import RunPlan
-from voltswarm.sinks import RECORDING, LatencyBatch, Timing, TraceLayout
-from voltswarm.summary import Summary
-from voltswarm.timeline import timeline
+from voltswarm.results.metrics import Sample
+from voltswarm.results.sinks import RECORDING, LatencyBatch, Timing, TraceLayout
+from voltswarm.results.summary import Summary
+from voltswarm.scenario.plan import RunPlan
+from voltswarm.scenario.timeline import timeline
 
 APP_ID = "voltswarm"
 TIMELINE = "sim_time"

@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from voltswarm.errors import InputError
-from voltswarm.summary import Metrics, markdown_table, number
+from voltswarm.results.summary import Metrics, markdown_table, number
 
 F64 = NDArray[np.float64]
 FIG_SIZE = (8.0, 4.2)  # in

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import IO
 from urllib.parse import quote
 
-from voltswarm.lifetime import die_with_parent
+from voltswarm.runtime.lifetime import die_with_parent
 
 START_TIMEOUT_S = 30.0
 

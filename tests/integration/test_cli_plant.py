@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-VOLTSWARM = [sys.executable, "-m", "voltswarm.cli"]
+VOLTSWARM = [sys.executable, "-m", "voltswarm"]
 CIGRE_8 = "cigre-mv-8iidg"
 
 

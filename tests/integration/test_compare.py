@@ -20,7 +20,7 @@ METRICS = {"settling_s": "settling_s", "sharing_spread_pct": "sharing_spread_pct
 
 
 def _cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "voltswarm.cli", *args], capture_output=True, text=True, timeout=600,
+    return subprocess.run([sys.executable, "-m", "voltswarm", *args], capture_output=True, text=True, timeout=600,
                           cwd=cwd)
 
 

@@ -16,7 +16,7 @@ import pytest
 if TYPE_CHECKING:
     from conftest import Tagged
 
-from voltswarm.summary import OVERLOADED_PCT
+from voltswarm.results.summary import OVERLOADED_PCT
 from voltswarm.viz import dashboard
 
 ATTEMPTS = 3
@@ -31,7 +31,7 @@ def _demo(out: Path, cwd: Path, tagged: Tagged) -> tuple[int, str, list[str]]:
     """One demo (CI set: no viewer, the recording saved), started elsewhere than the clone; its exit status,
     its stderr, and the addresses its processes listened on while the swarm ran."""
     tag = uuid.uuid4().hex
-    p = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "demo", "--out", str(out)], cwd=cwd,
+    p = subprocess.Popen([sys.executable, "-m", "voltswarm", "demo", "--out", str(out)], cwd=cwd,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
                          env={**os.environ, "CI": "true", "VOLTSWARM_TEST_TAG": tag})
     seen: set[str] = set()

@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 
 from voltswarm.engines import ENGINES, RunControl, inprocess
-from voltswarm.plan import load_plan
-from voltswarm.scenario import load_scenario
-from voltswarm.sinks import RunRecorder
+from voltswarm.results.sinks import RunRecorder
+from voltswarm.scenario.file import load_scenario
+from voltswarm.scenario.plan import load_plan
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS = [p for p in sorted((ROOT / "scenarios").glob("*.toml")) if not load_scenario(p).faults]  # faults: swarm
@@ -118,7 +118,7 @@ def test_a_stop_request_ends_the_run_at_the_next_step(tmp_path: Path):
 
 
 def test_the_engine_registry_is_what_the_cli_offers(capsys):
-    from voltswarm.cli import build_parser
+    from voltswarm.commands.cli import build_parser
 
     for name in ENGINES:
         assert build_parser().parse_args(["run", "s.toml", "--engine", name]).engine == name

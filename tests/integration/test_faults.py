@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 
 from voltswarm.engines.swarm.injector import LATE_S, RESUME_GRACE_S
-from voltswarm.plan import load_plan
-from voltswarm.summary import OVERLOADED_PCT
+from voltswarm.results.summary import OVERLOADED_PCT
+from voltswarm.scenario.plan import load_plan
 
 ROOT = Path(__file__).resolve().parents[2]
 FAULTS = ROOT / "scenarios/faults.toml"
@@ -25,7 +25,7 @@ PLANT_KILL = ROOT / "tests/data/plant-kill.toml"
 
 
 def _cli(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "voltswarm.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "voltswarm", *args], capture_output=True, text=True,
                           timeout=timeout)
 
 
@@ -147,7 +147,7 @@ def _check_realtime_timing(summary: dict, rows: list[dict[str, str]]) -> None:
 @pytest.mark.slow
 def test_killing_the_plant_server_ends_the_run_with_exit_3_naming_it_within_5_s(tmp_path: Path, run_ids,
                                                                                 children_of):
-    proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "run", str(PLANT_KILL), "--clock", "realtime",
+    proc = subprocess.Popen([sys.executable, "-m", "voltswarm", "run", str(PLANT_KILL), "--clock", "realtime",
                              "--out", str(tmp_path), "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     kids: dict[int, str] = {}
     plant = None
@@ -187,7 +187,7 @@ def test_killing_the_plant_server_ends_the_run_with_exit_3_naming_it_within_5_s(
 
 def test_a_run_interrupted_before_its_faults_lists_them_as_not_done(tmp_path: Path):
     """Ctrl-C while the swarm starts: summary.json still lists every planned fault, none done."""
-    proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "run", str(FAULTS), "--out", str(tmp_path), "-q"],
+    proc = subprocess.Popen([sys.executable, "-m", "voltswarm", "run", str(FAULTS), "--out", str(tmp_path), "-q"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     time.sleep(1.0)
     os.killpg(proc.pid, signal.SIGINT)

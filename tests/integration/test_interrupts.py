@@ -71,7 +71,7 @@ def _round(rng: random.Random, out: Path, tagged: Tagged,
            children_of: Callable[[int], dict[int, str]]) -> str:
     action, delay = rng.choice(ACTIONS), rng.uniform(0.0, 6.0)
     tag = uuid.uuid4().hex
-    p = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "run", str(SCENARIO), "--engine", "swarm",
+    p = subprocess.Popen([sys.executable, "-m", "voltswarm", "run", str(SCENARIO), "--engine", "swarm",
                           "--out", str(out), "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env={**os.environ, "VOLTSWARM_TEST_TAG": tag})
     what = f"{action} at {delay:.2f} s"

@@ -14,7 +14,7 @@ S2 = ROOT / "scenarios/paper-s2.toml"
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "voltswarm.cli", *args], capture_output=True, text=True, timeout=600)
+    return subprocess.run([sys.executable, "-m", "voltswarm", *args], capture_output=True, text=True, timeout=600)
 
 
 @pytest.mark.slow

@@ -10,14 +10,14 @@ from pathlib import Path
 
 import pytest
 
-from voltswarm.margin import Criteria, combinations, criteria_overrides, split_values
+from voltswarm.analysis.margin import Criteria, combinations, criteria_overrides, split_values
 
 ROOT = Path(__file__).resolve().parents[2]
 S2 = ROOT / "scenarios/paper-s2.toml"
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "voltswarm.cli", *args], capture_output=True, text=True, timeout=600)
+    return subprocess.run([sys.executable, "-m", "voltswarm", *args], capture_output=True, text=True, timeout=600)
 
 
 def test_values_split_at_top_level_commas_only():

@@ -79,7 +79,7 @@ def _host_certs(made: Path, host: Path, names: tuple[str, ...]) -> tuple[str, ..
     return ("--secure", "--certs", str(host))
 
 
-CLI = [sys.executable, "-m", "voltswarm.cli"]
+CLI = [sys.executable, "-m", "voltswarm"]
 
 
 class Hosts:

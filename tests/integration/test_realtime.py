@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from voltswarm import rtsched
-from voltswarm.plan import RunPlan, load_plan
-from voltswarm.summary import OVERLOADED_PCT
+from voltswarm.results.summary import OVERLOADED_PCT
+from voltswarm.runtime import rtsched
+from voltswarm.scenario.plan import RunPlan, load_plan
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -31,7 +31,7 @@ def test_paper_scenarios_hold_in_real_time_and_account_for_every_set_point(name:
     overloaded = []
     for attempt in range(ATTEMPTS):
         out_dir = tmp_path / str(attempt)
-        out = subprocess.run([sys.executable, "-m", "voltswarm.cli", "run", str(scenario), "--clock", "realtime",
+        out = subprocess.run([sys.executable, "-m", "voltswarm", "run", str(scenario), "--clock", "realtime",
                               "--out", str(out_dir), "-q"], capture_output=True, text=True, timeout=120)
         s = json.loads((out_dir / "summary.json").read_text())
         _check_accounting(plan, s)  # whatever the machine did
@@ -92,7 +92,7 @@ def _policies(pid: int) -> dict[str, set[tuple[int, int]]]:
 @pytest.mark.skipif(not hasattr(os, "sched_setscheduler") or rtsched.refusal(21) is not None,
                     reason="this user may not use real-time scheduling (SCHED_FIFO): the swarm runs at normal priority")
 def test_the_components_and_the_launcher_run_at_their_real_time_priorities(tmp_path: Path, children_of):
-    p = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "run", str(ROOT / "scenarios/paper-s2.toml"),
+    p = subprocess.Popen([sys.executable, "-m", "voltswarm", "run", str(ROOT / "scenarios/paper-s2.toml"),
                           "--clock", "realtime", "--set", "scenario.duration_s=30", "--out", str(tmp_path), "-q"],
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
@@ -101,7 +101,7 @@ def test_the_components_and_the_launcher_run_at_their_real_time_priorities(tmp_p
             time.sleep(0.1)
         for pid in children_of(p.pid):
             argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-            seen[argv[argv.index(b"voltswarm.cli") + 1].decode()] = _policies(pid)
+            seen[argv[3].decode()] = _policies(pid)
         launcher = _policies(p.pid)
     finally:
         p.send_signal(signal.SIGINT)
@@ -117,13 +117,13 @@ def test_the_components_and_the_launcher_run_at_their_real_time_priorities(tmp_p
 
 @pytest.mark.parametrize("component", [["agent", "--id", "1"], ["plant"], ["topology"]])
 def test_a_component_refuses_a_priority_out_of_range(component: list[str]):
-    out = subprocess.run([sys.executable, "-m", "voltswarm.cli", *component, "--run-id", "r1", "--rt-priority", "0"],
+    out = subprocess.run([sys.executable, "-m", "voltswarm", *component, "--run-id", "r1", "--rt-priority", "0"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "--rt-priority" in out.stderr and "1–99" in out.stderr, out.stderr
 
 
 def test_the_inprocess_engine_refuses_real_time_and_says_what_runs_it(tmp_path: Path):
-    out = subprocess.run([sys.executable, "-m", "voltswarm.cli", "run", str(ROOT / "scenarios/paper-s2.toml"),
+    out = subprocess.run([sys.executable, "-m", "voltswarm", "run", str(ROOT / "scenarios/paper-s2.toml"),
                           "--engine", "inprocess", "--clock", "realtime", "--out", str(tmp_path)],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
@@ -132,7 +132,7 @@ def test_the_inprocess_engine_refuses_real_time_and_says_what_runs_it(tmp_path: 
 
 
 def test_bench_realtime_reports_the_swarm_next_to_the_bare_exchange():
-    out = subprocess.run([sys.executable, "-m", "voltswarm.cli", "bench", "realtime", "--agents", "3", "--seconds", "1",
+    out = subprocess.run([sys.executable, "-m", "voltswarm", "bench", "realtime", "--agents", "3", "--seconds", "1",
                           "--json"], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     res = json.loads(out.stdout)
@@ -146,6 +146,6 @@ def test_bench_realtime_reports_the_swarm_next_to_the_bare_exchange():
 
 @pytest.mark.parametrize("args", [["--agents", "2"], ["--runs", "0"], ["--seconds", "-1"], ["--agents", "x"]])
 def test_bench_realtime_options_out_of_range_exit_2(args: list[str]):
-    out = subprocess.run([sys.executable, "-m", "voltswarm.cli", "bench", "realtime", *args], capture_output=True,
+    out = subprocess.run([sys.executable, "-m", "voltswarm", "bench", "realtime", *args], capture_output=True,
                          text=True, timeout=60)
     assert out.returncode == 2 and "error:" in out.stderr

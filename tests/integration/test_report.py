@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from voltswarm.summary import number
+from voltswarm.results.summary import number
 from voltswarm.viz.dashboard import colours
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def _cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "voltswarm.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "voltswarm", *args], capture_output=True, text=True,
                           timeout=300, cwd=cwd)
 
 

@@ -23,7 +23,7 @@ AGENT_KEYS = {"rho_final", "x1_final", "dq_final_mvar", "alive", "in_consensus"}
 
 
 def run(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "voltswarm.cli", "run", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "voltswarm", "run", *args], capture_output=True, text=True,
                           timeout=timeout)
 
 
@@ -167,7 +167,7 @@ def _stopped_run(tmp_path: Path, sig: int, after_s: float, scenario: str = "pape
     result, and the run ids of its swarm processes just before the signal (if `kids` is given). engine:
     swarm, inprocess, or swarm:realtime (the swarm with --clock realtime)."""
     engine, _, clock = engine.partition(":")
-    proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "run", str(ROOT / "scenarios" / scenario),
+    proc = subprocess.Popen([sys.executable, "-m", "voltswarm", "run", str(ROOT / "scenarios" / scenario),
                              "--out", str(tmp_path), "--set", f"scenario.duration_s={duration}", "--engine", engine,
                              "--clock", clock or "lockstep"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
@@ -254,7 +254,7 @@ UNBOUNDED = [
 @pytest.mark.parametrize(("scenario", "edit", "key"), [u for u in UNBOUNDED if u[2]], ids=[u[1] for u in UNBOUNDED if u[2]])
 def test_what_one_machine_cannot_run_exits_2_at_once_naming_the_key(scenario: str, edit: str, key: str, tmp_path: Path):
     """Under a 4 GB address-space limit, within 5 s, without a traceback, and before anything is written."""
-    cmd = [sys.executable, "-m", "voltswarm.cli", "run", str(ROOT / "scenarios" / scenario), "--out",
+    cmd = [sys.executable, "-m", "voltswarm", "run", str(ROOT / "scenarios" / scenario), "--out",
            str(tmp_path / "o"), "--set", edit]
     start = time.perf_counter()
     res = subprocess.run(["bash", "-c", 'ulimit -v 4000000 && exec "$@"', "run", *cmd], capture_output=True, text=True,
@@ -281,7 +281,7 @@ def test_memory_does_not_grow_with_the_duration(tmp_path: Path):
     for hours in (0.05, 0.5):
         code = (
             "import sys\n"
-            "from voltswarm.cli import main\n"
+            "from voltswarm.commands.cli import main\n"
             f"rc = main(['run', {str(ROOT / 'scenarios/di-ring.toml')!r}, '--out', {str(tmp_path / str(hours))!r}, '-q',"
             f" '--set', 'scenario.duration_s={hours * 3600}', '--set', 'controller.control_period_s=0.05',"
             " '--set', 'controller.comm_period_s=0.05', '--set', 'scenario.trace_period_s=0.05',"
@@ -305,13 +305,13 @@ def test_input_messages_read_as_a_person_would(tmp_path: Path):
     assert res.returncode == 2 and "--set controller.law=magic (controller.law): must be one of" in res.stderr
     res = run(str(ROOT / "scenarios"), "--out", str(tmp_path))
     assert res.returncode == 2 and "is a directory" in res.stderr and "paper-s2.toml" in res.stderr
-    res = subprocess.run([sys.executable, "-m", "voltswarm.cli", "validate", "--help"], capture_output=True, text=True)
+    res = subprocess.run([sys.executable, "-m", "voltswarm", "validate", "--help"], capture_output=True, text=True)
     assert "0.1 % / 0.1 degrees" in res.stdout and "%%" not in res.stdout
 
 
 @pytest.mark.slow
 def test_the_help_example_works(tmp_path: Path):
-    from voltswarm.runcmd import EXAMPLE
+    from voltswarm.commands.run import EXAMPLE
 
     res = run(str(ROOT / "scenarios/paper-s2.toml"), "--out", str(tmp_path), *EXAMPLE.split())
     assert res.returncode == 0, res.stdout + res.stderr

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from voltswarm.engines import RunControl, inprocess
-from voltswarm.plan import load_plan
+from voltswarm.scenario.plan import load_plan
 
 ROOT = Path(__file__).resolve().parents[2]
 FAMILY = sorted((ROOT / "scenarios/scale").glob("*.toml"), key=lambda p: (p.stem.split("-")[0], int(p.stem.split("-")[1])))
@@ -46,7 +46,7 @@ def test_1000_agents_on_switching_random_graphs_settle_within_20_s():
 
 
 def _bench(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "voltswarm.cli", "bench", "scale", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "voltswarm", "bench", "scale", *args], capture_output=True,
                           text=True, timeout=300, cwd="/")
 
 
@@ -67,8 +67,8 @@ def test_bench_scale_bad_options_exit_2_saying_what_to_give(args: list[str]):
 def test_a_swarm_too_large_for_the_memory_is_refused_before_anything_starts(monkeypatch, tmp_path: Path, capsys):
     """16 agent processes at 180 MiB each do not fit in 1 GiB: exit 2 saying to use --engine inprocess, no
     process started and no run directory made."""
-    from voltswarm import cli, runcmd
-
+    from voltswarm.commands import cli
+    from voltswarm.commands import run as runcmd
     monkeypatch.setattr(runcmd, "_available_mib", lambda: 1024.0)
     out = tmp_path / "run"
     code = cli.main(["run", str(ROOT / "scenarios/scale/ring-16.toml"), "--out", str(out)])

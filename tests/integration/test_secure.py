@@ -19,20 +19,20 @@ from typing import Any
 import pytest
 import zenoh
 
-from voltswarm import security, wire
-from voltswarm.bus import BusConfig
 from voltswarm.engines import RunControl, inprocess
 from voltswarm.engines import swarm as swarm_engine
 from voltswarm.errors import InputError
-from voltswarm.plan import load_plan
-from voltswarm.sinks import RunRecorder
+from voltswarm.results.sinks import RunRecorder
+from voltswarm.runtime import security, wire
+from voltswarm.runtime.bus import BusConfig
+from voltswarm.scenario.plan import load_plan
 
 ROOT = Path(__file__).resolve().parents[2]
 S2 = ROOT / "scenarios/paper-s2.toml"
 
 
 def _cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "voltswarm.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "voltswarm", *args], capture_output=True, text=True,
                           timeout=timeout)
 
 

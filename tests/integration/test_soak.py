@@ -26,9 +26,9 @@ if TYPE_CHECKING:
     from conftest import Tagged
 
 from voltswarm.engines.swarm.injector import LATE_S
-from voltswarm.plan import load_plan
-from voltswarm.procwatch import component_of
-from voltswarm.summary import OVERLOADED_PCT
+from voltswarm.results.summary import OVERLOADED_PCT
+from voltswarm.scenario.plan import load_plan
+from voltswarm.soak.procwatch import component_of
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER_S2 = ROOT / "scenarios/paper-s2.toml"
@@ -39,7 +39,7 @@ SHORT = ["--hours", "0.01", "--window", "10", "--kill-every", "12", "--down", "1
 
 
 def _cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "voltswarm.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "voltswarm", *args], capture_output=True, text=True,
                           timeout=timeout)
 
 
@@ -53,7 +53,7 @@ def _soak(out: Path, args: list[str], tagged: Tagged, timeout: float,
     """Run a soak in its own process with a tag; `watch(pid)` is called while it runs; (exit status, stderr).
     No process started with the tag may outlive it."""
     tag = uuid.uuid4().hex
-    p = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "soak", str(PAPER_S2), *args, "--out", str(out)],
+    p = subprocess.Popen([sys.executable, "-m", "voltswarm", "soak", str(PAPER_S2), *args, "--out", str(out)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env={**os.environ, "VOLTSWARM_TEST_TAG": tag})
     deadline = time.monotonic() + timeout
@@ -89,7 +89,7 @@ BAD = [
 
 def test_bad_options_exit_2_naming_the_option(tmp_path: Path):
     procs = [(args, opt, what, subprocess.Popen(
-        [sys.executable, "-m", "voltswarm.cli", "soak", str(PAPER_S2), *args, "--out", str(tmp_path / str(k))],
+        [sys.executable, "-m", "voltswarm", "soak", str(PAPER_S2), *args, "--out", str(tmp_path / str(k))],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)) for k, (args, opt, what) in enumerate(BAD)]
     for args, opt, what, p in procs:  # run side by side: each only reads the scenario
         _, err = p.communicate(timeout=120)
@@ -296,7 +296,7 @@ def test_an_interrupted_soak_leaves_what_it_recorded_and_no_process(sig: signal.
     summary.json, trace.csv, soak.json and soak.md readable, and no process left."""
     tag = uuid.uuid4().hex
     out = tmp_path / "soak"
-    p = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "soak", str(PAPER_S2), *SHORT, "--out", str(out)],
+    p = subprocess.Popen([sys.executable, "-m", "voltswarm", "soak", str(PAPER_S2), *SHORT, "--out", str(out)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env={**os.environ, "VOLTSWARM_TEST_TAG": tag})
     try:

@@ -19,13 +19,13 @@ from pathlib import Path
 
 import pytest
 
-from voltswarm import wire
-from voltswarm.bus import Bus, BusConfig
 from voltswarm.engines import RunControl, inprocess
 from voltswarm.engines import swarm as swarm_engine
-from voltswarm.plan import load_plan
-from voltswarm.scenario import load_scenario
-from voltswarm.sinks import RunRecorder
+from voltswarm.results.sinks import RunRecorder
+from voltswarm.runtime import wire
+from voltswarm.runtime.bus import Bus, BusConfig
+from voltswarm.scenario.file import load_scenario
+from voltswarm.scenario.plan import load_plan
 
 ROOT = Path(__file__).resolve().parents[2]
 IDENTITY = ["paper-s1", "paper-s2", "paper-s3", "paper-s4", "di-ring", "di-ring-paper", "di-small-step",
@@ -33,7 +33,7 @@ IDENTITY = ["paper-s1", "paper-s2", "paper-s3", "paper-s4", "di-ring", "di-ring-
 
 
 def _cli(*args: str, env: dict[str, str] | None = None, timeout: float = 600) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "voltswarm.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "voltswarm", *args], capture_output=True, text=True,
                           timeout=timeout, env=env)
 
 
@@ -188,7 +188,7 @@ def test_a_rogue_peer_changes_nothing_and_every_message_it_sends_is_counted(tmp_
 def test_a_signal_to_the_launcher_stops_everything_within_5_s_and_keeps_the_trace(sig: signal.Signals, when: str,
                                                                                   tmp_path: Path, run_ids,
                                                                                   children_of):
-    proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "run", str(ROOT / "scenarios/paper-s2.toml"),
+    proc = subprocess.Popen([sys.executable, "-m", "voltswarm", "run", str(ROOT / "scenarios/paper-s2.toml"),
                              "--engine", "swarm", "--set", "scenario.duration_s=60", "--out", str(tmp_path), "-q"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     trace = tmp_path / "trace.csv"
@@ -275,7 +275,7 @@ def test_the_readme_several_shells_example_works_as_written(tmp_path: Path):
     for i, line in enumerate(lines):
         line = line.replace("7447", str(port)).replace("--run-id demo", f"--run-id {run_id}")
         line = line.replace("runs/demo", str(tmp_path / "runs/demo"))
-        argv = [sys.executable, "-m", "voltswarm.cli", *line.split()[1:]]
+        argv = [sys.executable, "-m", "voltswarm", *line.split()[1:]]
         procs.append(subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
         if i == 0:
             time.sleep(0.5)
@@ -330,7 +330,7 @@ def test_a_component_with_an_id_the_run_does_not_have_is_told_which_ids_it_has(t
     """A user's likely mistake in the several-shells setup: a wrong --id. The agent exits 1 at once with the
     run's components; the coordinator, which nobody joined, exits 3 at its timeout naming who is missing."""
     port, run_id = swarm_engine.free_port(), f"wrong-id-{os.getpid()}"
-    rec = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "record", str(ROOT / "scenarios/paper-s2.toml"),
+    rec = subprocess.Popen([sys.executable, "-m", "voltswarm", "record", str(ROOT / "scenarios/paper-s2.toml"),
                             "--run-id", run_id, "--listen", f"tcp/127.0.0.1:{port}", "--out", str(tmp_path / "o"),
                             "--timeout", "10", "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -354,7 +354,7 @@ def test_a_component_still_starting_ends_cleanly_on_a_signal(component: str, sig
     """A component waiting for a coordinator that is not there (it would wait 30 s) stops at once on Ctrl-C
     or SIGTERM, with status 0: the launcher's SIGTERM during a run's start needs no SIGKILL."""
     args = ["--id", "1"] if component == "agent" else []
-    proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", component, *args, "--run-id",
+    proc = subprocess.Popen([sys.executable, "-m", "voltswarm", component, *args, "--run-id",
                              f"nobody-{os.getpid()}", "--timeout", "30"], stderr=subprocess.PIPE, text=True)
     try:
         time.sleep(3.0)  # past the imports: asking for its configuration
@@ -384,7 +384,7 @@ def test_a_component_standing_by_joins_nothing_until_its_go_and_ends_cleanly(end
     """--standby (what the launcher starts at a kill, to restart): the process loads and opens no socket until a
     line comes on stdin; a signal or the end of stdin meanwhile ends it with status 0. After the go it opens its
     session and asks for its configuration, as a component started without it does."""
-    proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", "agent", "--id", "1", "--run-id",
+    proc = subprocess.Popen([sys.executable, "-m", "voltswarm", "agent", "--id", "1", "--run-id",
                              f"standby-{os.getpid()}", "--timeout", "30", "--standby"], stdin=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
@@ -450,8 +450,8 @@ def test_a_restart_raises_the_process_standing_by_to_its_real_time_priority_whet
     """`stand_by` starts the next process one real-time priority below the launcher (its loading must not take a
     core from the swarm); `restart` raises every thread of it to the priority its command line asks for itself, so
     that a machine the swarm keeps busy cannot starve it: shown with the process stopped, so it cannot do it."""
-    from voltswarm import rtsched
     from voltswarm.engines.swarm.launcher import Children
+    from voltswarm.runtime import rtsched
 
     if (why := rtsched.refusal(21)) is not None:
         pytest.skip(f"this process may not use SCHED_FIFO here: {why}")
@@ -484,8 +484,8 @@ def test_a_restart_raises_the_process_standing_by_to_its_real_time_priority_whet
 
 
 def test_a_ring_mailbox_keeps_the_newest_messages_and_a_fifo_every_one():
-    """An agent's real-time measurements go through a ring (voltswarm.bus): the newest `ring` messages, in order."""
-    from voltswarm.bus import BusConfig, opened
+    """An agent's real-time measurements go through a ring (voltswarm.runtime.bus): the newest `ring` messages, in order."""
+    from voltswarm.runtime.bus import BusConfig, opened
 
     with opened(BusConfig(listen=("tcp/127.0.0.1:0",))) as bus:
         ring, fifo = bus.mailbox("test/ring", ring=4), bus.mailbox("test/fifo")
@@ -501,8 +501,8 @@ def test_a_ring_mailbox_keeps_the_newest_messages_and_a_fifo_every_one():
 
 _BACKLOG = """
 import json, os, sys, time
-from voltswarm.bus import Bus, BusConfig, Topic
-from voltswarm.procwatch import read_rss_kib
+from voltswarm.runtime.bus import Bus, BusConfig, Topic
+from voltswarm.soak.procwatch import read_rss_kib
 
 def rss_mib():
     return read_rss_kib(os.getpid()) / 1024
@@ -529,7 +529,7 @@ with Bus(BusConfig(listen=(end,))) as rx, Bus(BusConfig(listen=(), connect=(end,
 
 def test_memory_held_for_a_backlog_of_unread_messages_goes_back_once_they_are_read():
     """Zenoh holds about 8.5 KiB per unread message; glibc kept those pages after the backlog was read (a soak's
-    long-lived agent rose 12 % in an hour this way). The bus's process gives them back (voltswarm.heap): what the
+    long-lived agent rose 12 % in an hour this way). The bus's process gives them back (voltswarm.runtime.heap): what the
     backlog added is at most a quarter still resident 2.5 s after reading it (without: all of it)."""
     if sys.platform != "linux":
         pytest.skip("reads VmRSS from /proc; malloc_trim is glibc's")

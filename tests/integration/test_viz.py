@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from voltswarm import latency
+from voltswarm.runtime import latency
 from voltswarm.viz import dashboard
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -39,7 +39,7 @@ def test_a_saved_recording_holds_every_panel_equal_to_the_trace(engine: str, tmp
     where the trace's link 2–3 does (down from 0.55 s, every 0.1 s), and the event log has the load step,
     the activation, the toggling link and each expectation's result."""
     out = tmp_path / "run"
-    run = subprocess.run([sys.executable, "-m", "voltswarm.cli", "run", str(ROOT / "scenarios/paper-s2.toml"),
+    run = subprocess.run([sys.executable, "-m", "voltswarm", "run", str(ROOT / "scenarios/paper-s2.toml"),
                           "--engine", engine, "--viz", "save", "--out", str(out), "-q"],
                          capture_output=True, text=True, timeout=240)
     assert run.returncode == 0, run.stderr
@@ -94,7 +94,7 @@ def test_a_real_time_recording_has_the_deadline_misses_and_latencies_of_the_summ
     histogram bin (±6 %). The agents' latencies of the measurements and states, likewise per batch: every figure in
     [0, the summary's max_us × 1.07], median ≤ largest, and the largest of them the summary's max_us to 7 %."""
     out = tmp_path / "run"
-    run = subprocess.run([sys.executable, "-m", "voltswarm.cli", "run", str(ROOT / "scenarios/paper-s2.toml"),
+    run = subprocess.run([sys.executable, "-m", "voltswarm", "run", str(ROOT / "scenarios/paper-s2.toml"),
                           "--clock", "realtime", "--viz", "save", "--out", str(out), "-q",
                           "--set", "scenario.duration_s=1.5", "--set", "expect=[]"],
                          capture_output=True, text=True, timeout=240)
@@ -142,7 +142,7 @@ def _listening(pids: set[int]) -> list[str]:
 
 def _start(args: list[str]) -> tuple[subprocess.Popen[str], str]:
     """A voltswarm command in a session of its own; its stderr up to the line saying the viewer is open."""
-    p = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", *args], stdout=subprocess.PIPE,
+    p = subprocess.Popen([sys.executable, "-m", "voltswarm", *args], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, start_new_session=True, env=NO_ANALYTICS)
     err = ""
     assert p.stderr is not None
@@ -167,7 +167,7 @@ def test_the_web_viewer_listens_on_loopback_only_and_leaves_no_process(how: str,
         p, err = _start(["run", str(ROOT / "scenarios/paper-s2.toml"), "--engine", "inprocess", "--viz", "serve",
                          "--out", str(out)])
     else:
-        prep = subprocess.run([sys.executable, "-m", "voltswarm.cli", "run", str(ROOT / "scenarios/paper-s1.toml"),
+        prep = subprocess.run([sys.executable, "-m", "voltswarm", "run", str(ROOT / "scenarios/paper-s1.toml"),
                                "--engine", "inprocess", "--viz", "save", "--out", str(out), "-q"], capture_output=True,
                               text=True, timeout=120)
         assert prep.returncode == 0, prep.stderr
@@ -206,7 +206,7 @@ def test_the_headless_viewer_draws_every_panel(tmp_path: Path):
     from voltswarm.viz import viewer
 
     out = tmp_path / "run"
-    run = subprocess.run([sys.executable, "-m", "voltswarm.cli", "run", str(ROOT / "scenarios/paper-s2.toml"),
+    run = subprocess.run([sys.executable, "-m", "voltswarm", "run", str(ROOT / "scenarios/paper-s2.toml"),
                           "--engine", "inprocess", "--viz", "save", "--out", str(out), "-q"], capture_output=True,
                          text=True, timeout=120)
     assert run.returncode == 0, run.stderr
@@ -223,7 +223,7 @@ def test_the_headless_viewer_draws_every_panel(tmp_path: Path):
 
 @pytest.mark.slow
 def test_bench_viz_reports_the_swarm_cpu_with_and_without_the_dashboard():
-    out = subprocess.run([sys.executable, "-m", "voltswarm.cli", "bench", "viz", "--runs", "1", "--seconds", "1",
+    out = subprocess.run([sys.executable, "-m", "voltswarm", "bench", "viz", "--runs", "1", "--seconds", "1",
                           "--json"], capture_output=True, text=True, timeout=300, cwd="/")
     assert out.returncode == 0, out.stderr
     res = json.loads(out.stdout)

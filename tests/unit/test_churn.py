@@ -1,4 +1,4 @@
-"""The churn of a soak (voltswarm.churn): drawn from the seed, one disturbance at a time, leaders never touched,
+"""The churn of a soak (voltswarm.soak.churn): drawn from the seed, one disturbance at a time, leaders never touched,
 inside the window it is given, at the rate asked for."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import itertools
 import numpy as np
 import pytest
 
-from voltswarm import churn
+from voltswarm.soak import churn
 
 AGENTS = ("2", "3", "4")
 LINKS = (("1", "2"), ("2", "3"), ("3", "4"), ("1", "4"))

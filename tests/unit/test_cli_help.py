@@ -7,7 +7,7 @@ import argparse
 
 import pytest
 
-from voltswarm.cli import build_parser
+from voltswarm.commands.cli import build_parser
 
 
 def _parsers(parser: argparse.ArgumentParser, path: tuple[str, ...] = ()):

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from voltswarm.clock import DeadlineTimer, Pacer
+from voltswarm.runtime.clock import DeadlineTimer, Pacer
 
 
 def test_the_deadline_timer_fires_at_each_deadline_the_loop_waits_on_and_follows_the_loop():

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from voltswarm import workers
+from voltswarm.analysis import workers
 from voltswarm.errors import CaseError, RunError, ScenarioError
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from voltswarm import latency
+from voltswarm.runtime import latency
 
 ACCURACY = 10 ** (1 / (2 * latency.PER_DECADE)) - 1  # half a bin, relative (about 6 %)
 

@@ -1,40 +1,48 @@
-"""The module structure: pure cores, leaf modules, engines that read only the plan, and no import cycle.
+"""The module structure: each package's docstring says what it may import, and the code keeps to it.
 
-Modules are found by walking the source folders, so a new module is checked without being listed.
+A package's `__init__.py` docstring has a line `Imports: voltswarm.x, voltswarm.y.z, ...` naming the packages or
+modules its modules may import beyond their own package and the leaves (the modules directly in voltswarm/, which
+import nothing of the project). A process shell inside a pure core says its own `Imports (a process shell): ...`
+in its module docstring. Modules are found by walking the source folders, so a new module is checked without
+being listed, and a new package must declare its rule.
 """
 
 from __future__ import annotations
 
 import ast
+import re
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-PACKAGES = {"voltswarm": "voltswarm", "voltswarm.agents": "agents", "voltswarm.plant": "plant",
-            "voltswarm.topology": "topology", "voltswarm.viz": "viz", "voltswarm.bench": "bench"}
+PACKAGES = {name: ROOT / folder for name, folder in
+            tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"].items()}
 CORES = ("voltswarm.agents", "voltswarm.plant", "voltswarm.topology")
-SHELLS = {"voltswarm.agents.node", "voltswarm.plant.server", "voltswarm.topology.controller"}  # process shells
-LEAVES = {"voltswarm.errors", "voltswarm.schema", "voltswarm.timebase", "voltswarm.limits"}
 IO_FREE = ("voltswarm.agents", "voltswarm.topology")  # no file I/O at all (plant reads case files)
+RULE = re.compile(r"^Imports(?P<shell> \(a process shell\))?:(?P<names>.*?)(?:\n\n|\Z)", re.M | re.S)
 
 
 def _modules() -> dict[str, Path]:
     out = {}
-    for pkg, folder in PACKAGES.items():
-        base = ROOT / folder
+    mapped = {p.resolve() for n, p in PACKAGES.items() if n != "voltswarm"}
+    for pkg, base in PACKAGES.items():
         for path in sorted(base.rglob("*.py")):
+            if pkg == "voltswarm" and any(path.is_relative_to(m) for m in mapped):
+                continue
             rel = path.relative_to(base).with_suffix("")
             parts = [p for p in rel.parts if p != "__init__"]
-            if pkg == "voltswarm" and parts and parts[0] in {f for f in PACKAGES.values() if f != "voltswarm"}:
-                continue
             out[".".join([pkg, *parts])] = path
     return out
 
 
 MODULES = _modules()
+PACKAGE_NAMES = {m for m, p in MODULES.items() if p.name == "__init__.py"}
+LEAVES = {m for m, p in MODULES.items() if m.count(".") == 1 and m not in PACKAGE_NAMES and p.parent == ROOT / "voltswarm"
+          and m != "voltswarm.__main__"}
 
 
 def _imports(name: str, path: Path) -> set[str]:
@@ -61,9 +69,54 @@ def _imports(name: str, path: Path) -> set[str]:
 GRAPH = {name: _imports(name, path) for name, path in MODULES.items()}
 
 
+def _rule(doc: str | None) -> tuple[bool, set[str]] | None:
+    """(is a process shell, the names it may import) from a docstring's `Imports:` line, or None without one."""
+    m = RULE.search(doc or "")
+    if m is None:
+        return None
+    names = set(re.findall(r"voltswarm(?:\.\w+)+", m.group("names")))
+    unknown = names - set(MODULES)
+    assert not unknown, f"an Imports: line names what does not exist: {sorted(unknown)}"
+    return bool(m.group("shell")), names
+
+
+def _doc(module: str) -> str | None:
+    return ast.get_docstring(ast.parse(MODULES[module].read_text(encoding="utf-8")))
+
+
+SHELLS = {m for m in MODULES if (r := _rule(_doc(m))) is not None and r[0]}
+
+
+def _package_of(module: str) -> str:
+    """The subpackage whose rule governs `module`: its own top-level subpackage of voltswarm."""
+    parts = module.split(".")
+    return ".".join(parts[:2])
+
+
+def _allowed(module: str) -> set[str]:
+    own = _rule(_doc(module))
+    if own is not None:
+        return own[1]
+    rule = _rule(_doc(_package_of(module)))
+    assert rule is not None, f"{_package_of(module)}'s docstring has no `Imports:` line saying what it may import"
+    return rule[1]
+
+
+def _within(dep: str, names: set[str]) -> bool:
+    return any(dep == n or dep.startswith(n + ".") for n in names)
+
+
 def test_the_walk_finds_the_modules():
-    assert {"voltswarm.plan", "voltswarm.agents.controller", "voltswarm.engines.inprocess",
-            "voltswarm.topology.channel", "voltswarm.plant.simulator"} <= set(MODULES)
+    assert {"voltswarm.scenario.plan", "voltswarm.agents.controller", "voltswarm.engines.inprocess",
+            "voltswarm.topology.channel", "voltswarm.plant.simulator", "voltswarm.runtime.wire"} <= set(MODULES)
+    assert {"voltswarm.agents.node", "voltswarm.plant.server", "voltswarm.topology.controller"} == SHELLS
+    assert {"voltswarm.errors", "voltswarm.schema", "voltswarm.timebase"} == LEAVES
+
+
+def test_every_subpackage_says_what_it_may_import():
+    subpackages = {_package_of(m) for m in MODULES if m.count(".") >= 1 and m not in LEAVES}
+    missing = sorted(p for p in subpackages if _rule(_doc(p)) is None)
+    assert not missing, f"no `Imports:` line in the docstring of {missing}"
 
 
 def test_no_import_cycle():
@@ -106,22 +159,24 @@ def test_leaf_modules_import_nothing_of_the_project(leaf: str):
     assert GRAPH[leaf] == set()
 
 
-def test_engines_read_the_plan_never_the_scenario_or_each_other():
-    engines = [m for m in MODULES if m.startswith("voltswarm.engines.")]
-    assert engines
-    for e in engines:
-        own = ".".join(e.split(".")[:3])  # an engine may be a package of its own modules
-        bad = {m for m in GRAPH[e] if m.startswith(("voltswarm.scenario", "voltswarm.engines."))
-               and m != own and not m.startswith(own + ".")}
+@pytest.mark.parametrize("module", sorted(m for m in MODULES if m not in LEAVES and m != "voltswarm"))
+def test_each_module_imports_only_what_its_package_allows(module: str):
+    own = _package_of(module)
+    allowed = _allowed(module)
+    bad = {d for d in GRAPH[module] if d not in LEAVES | {"voltswarm"} and d != own and not d.startswith(own + ".")
+           and not _within(d, allowed)}
+    assert not bad, f"{module} imports {sorted(bad)}, which {own}'s Imports: line does not allow"
+
+
+def test_engines_import_no_other_engine():
+    """An engine is a subpackage of voltswarm.engines; the modules directly in it (the registry, `outcome`) are
+    what every engine shares."""
+    engines = {m for m in PACKAGE_NAMES if m.count(".") == 2 and m.startswith("voltswarm.engines.")}
+    assert {"voltswarm.engines.inprocess", "voltswarm.engines.swarm"} <= engines
+    for e in (m for m in MODULES if m.startswith(tuple(f"{x}." for x in engines)) or m in engines):
+        own = next(x for x in engines if e == x or e.startswith(x + "."))
+        bad = {m for m in GRAPH[e] if any(m == x or m.startswith(x + ".") for x in engines - {own})}
         assert not bad, f"{e} imports {sorted(bad)}"
-
-
-def test_cores_import_only_their_own_package_and_the_leaves():
-    for m, deps in GRAPH.items():
-        if m.startswith(CORES) and m not in SHELLS:
-            own = ".".join(m.split(".")[:2])
-            bad = {d for d in deps if not (d == own or d.startswith(own + ".") or d in LEAVES)}
-            assert not bad, f"{m} imports {sorted(bad)}"
 
 
 def test_pure_cores_do_no_file_io():

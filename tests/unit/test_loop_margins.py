@@ -1,4 +1,4 @@
-"""The leader-loop analysis (`voltswarm.loop`) on plants whose margins are known in closed form."""
+"""The leader-loop analysis (`voltswarm.analysis.loop`) on plants whose margins are known in closed form."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from voltswarm.loop import Response, assess
+from voltswarm.analysis.loop import Response, assess
 
 DT = 1e-3
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from voltswarm.metrics import Expectation, MetricsAccumulator, MetricSpec, Sample
+from voltswarm.results.metrics import Expectation, MetricsAccumulator, MetricSpec, Sample
 
 DT = 0.01  # the synthetic samples are one per step
 

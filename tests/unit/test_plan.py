@@ -8,8 +8,8 @@ import pytest
 
 from voltswarm.agents.laws import LAWS, SafeguardedLaw
 from voltswarm.errors import ScenarioError
-from voltswarm.plan import LAW_BUILDERS, load_plan, make_law
-from voltswarm.scenario import load_scenario
+from voltswarm.scenario.file import load_scenario
+from voltswarm.scenario.plan import LAW_BUILDERS, load_plan, make_law
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -47,7 +47,7 @@ def test_times_take_effect_at_the_first_step_at_or_after_them():
 
 
 def test_a_core_that_refuses_what_the_checks_let_through_is_still_an_input_error(monkeypatch):
-    import voltswarm.plan as planmod
+    import voltswarm.scenario.plan as planmod
 
     def refuse(*_args, **_kwargs):
         raise ValueError("no such channel")

@@ -132,6 +132,5 @@ def test_from_pandapower_rebuilds_the_builtin_case(cigre):
 
 
 def test_reference_pages_are_up_to_date():
-    from voltswarm import docgen
-
-    assert docgen.main(["--check"]) == 0, "run: python -m voltswarm.docgen"
+    from voltswarm.commands import docgen
+    assert docgen.main(["--check"]) == 0, "run: python -m voltswarm.commands.docgen"

@@ -8,8 +8,8 @@ import sys
 
 import pytest
 
-from voltswarm import rtsched
 from voltswarm.errors import InputError
+from voltswarm.runtime import rtsched
 
 LINUX = hasattr(os, "sched_setscheduler")
 

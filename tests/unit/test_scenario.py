@@ -8,7 +8,7 @@ import pytest
 
 from voltswarm.agents.leader import ReferenceProfile
 from voltswarm.errors import ScenarioError
-from voltswarm.scenario import apply_overrides, load_scenario, parse_override
+from voltswarm.scenario.file import apply_overrides, load_scenario, parse_override
 
 ROOT = Path(__file__).resolve().parents[2]
 

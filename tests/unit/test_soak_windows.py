@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-from voltswarm.metrics import Sample
-from voltswarm.plan import load_plan
-from voltswarm.windows import Judging, WindowJudge
+from voltswarm.results.metrics import Sample
+from voltswarm.scenario.plan import load_plan
+from voltswarm.soak.windows import Judging, WindowJudge
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -10,12 +10,13 @@ from pathlib import Path
 
 import pytest
 
-from voltswarm import latency, outcome, wire
+from voltswarm.commands.run import report
+from voltswarm.engines import outcome
 from voltswarm.engines.swarm.recorder import Recorder
-from voltswarm.metrics import Sample
-from voltswarm.plan import load_plan
-from voltswarm.runcmd import report
-from voltswarm.sinks import LatencyBatch, Timing, TimingBatch
+from voltswarm.results.metrics import Sample
+from voltswarm.results.sinks import LatencyBatch, Timing, TimingBatch
+from voltswarm.runtime import latency, wire
+from voltswarm.scenario.plan import load_plan
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -1,4 +1,4 @@
-"""The swarm's wire (voltswarm.wire): encode/decode round trips, a decoder that never raises, its rejection
+"""The swarm's wire (voltswarm.runtime.wire): encode/decode round trips, a decoder that never raises, its rejection
 reasons, and the per-run key namespace. Message strategies are derived from `wire.SCHEMA`, so a new message
 type is covered without editing this file, and a new field kind fails loudly until it gets a strategy."""
 
@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from voltswarm import wire
+from voltswarm.runtime import wire
 
 FAST = settings(max_examples=200, deadline=None, database=None)
 CLASSES = list(wire.SCHEMA)

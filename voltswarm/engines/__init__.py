@@ -3,7 +3,12 @@
 An engine is a module with `run(plan, sinks, control, clock) -> Summary`. It reads the run plan only
 (never the scenario, its checks or another engine), emits every trace sample to the sinks, and
 always ends them with a summary, also when the run is interrupted or fails (then it re-raises the
-failure). Engines are imported when used, so the registry costs nothing.
+failure). Engines are imported when used, so the registry costs nothing. `outcome` is what every engine turns
+its observations into: the trace samples and the summary.
+
+Imports: voltswarm.agents, voltswarm.plant, voltswarm.topology, voltswarm.scenario.plan, voltswarm.scenario.faults,
+voltswarm.scenario.timeline, voltswarm.results, voltswarm.runtime, voltswarm.components.config; an engine imports no
+other engine.
 """
 
 from __future__ import annotations
@@ -14,9 +19,9 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from voltswarm.plan import RunPlan
-    from voltswarm.sinks import Sink
-    from voltswarm.summary import Summary
+    from voltswarm.results.sinks import Sink
+    from voltswarm.results.summary import Summary
+    from voltswarm.scenario.plan import RunPlan
 
 
 @dataclass

@@ -26,17 +26,16 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
-from voltswarm import outcome
 from voltswarm.agents.consensus import diverged
 from voltswarm.agents.controller import AgentController, ControllerGroup, ControllerState, Measurement
-from voltswarm.engines import RunControl
+from voltswarm.engines import RunControl, outcome
 from voltswarm.engines.inprocess.compiled import Compiled
-from voltswarm.metrics import MetricsAccumulator, Sample
-from voltswarm.outcome import GridRefs
-from voltswarm.plan import RunPlan
+from voltswarm.engines.outcome import GridRefs
 from voltswarm.plant.simulator import Plant
-from voltswarm.sinks import Sink, TraceLayout
-from voltswarm.summary import CommSummary, Summary
+from voltswarm.results.metrics import MetricsAccumulator, Sample
+from voltswarm.results.sinks import Sink, TraceLayout
+from voltswarm.results.summary import CommSummary, Summary
+from voltswarm.scenario.plan import RunPlan
 from voltswarm.topology.channel import CommCounters, NetworkChannel, Receiver
 
 F64 = NDArray[np.float64]

@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from voltswarm.agents.laws import DapiLaw, DroopOnly, FixedGainLaw, Law, PaperLaw, SafeguardedLaw
-from voltswarm.plan import RunPlan
+from voltswarm.scenario.plan import RunPlan
 from voltswarm.topology import draws
 from voltswarm.topology.channel import CommCounters
 

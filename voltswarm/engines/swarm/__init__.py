@@ -21,19 +21,19 @@ from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
-from voltswarm import outcome, rtsched, security, wire
-from voltswarm.bus import BusConfig, BusError
-from voltswarm.engines import RunControl
+from voltswarm.engines import RunControl, outcome
 from voltswarm.engines.swarm import injector
 from voltswarm.engines.swarm.coordinator import Coordinator
 from voltswarm.engines.swarm.launcher import Children
 from voltswarm.engines.swarm.recorder import Recorder
 from voltswarm.errors import InputError, RunError
-from voltswarm.plan import RunPlan
-from voltswarm.rtsched import NORMAL, Scheduling
-from voltswarm.security import Identity
-from voltswarm.sinks import Sink, TraceLayout
-from voltswarm.summary import Summary
+from voltswarm.results.sinks import Sink, TraceLayout
+from voltswarm.results.summary import Summary
+from voltswarm.runtime import rtsched, security, wire
+from voltswarm.runtime.bus import BusConfig, BusError
+from voltswarm.runtime.rtsched import NORMAL, Scheduling
+from voltswarm.runtime.security import Identity
+from voltswarm.scenario.plan import RunPlan
 
 STARTUP_TIMEOUT_S = 60.0
 STALL_S = 60.0  # no report for this long during the run: something hangs
@@ -86,8 +86,8 @@ def run(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str = 
         startup_timeout_s: float = STARTUP_TIMEOUT_S, secure: bool = False, certs: Path | None = None,
         scheduling: Scheduling = NORMAL) -> Summary:
     """Run a plan on the swarm, all processes on this host (see the module docstring). `secure`: mutual TLS and
-    access control (`voltswarm.security`) with the certificates in `certs`, or a throwaway set made for the run.
-    `scheduling`: the components' real-time priorities (`voltswarm.rtsched`)."""
+    access control (`voltswarm.runtime.security`) with the certificates in `certs`, or a throwaway set made for the run.
+    `scheduling`: the components' real-time priorities (`voltswarm.runtime.rtsched`)."""
     port = free_port()
     run_id = new_run_id()
     throwaway = tempfile.TemporaryDirectory(prefix=f"voltswarm-{run_id}-certs-") if secure and certs is None else None

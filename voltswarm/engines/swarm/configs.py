@@ -1,11 +1,11 @@
-"""The run plan as each component of the swarm gets it (`voltswarm.component_config`)."""
+"""The run plan as each component of the swarm gets it (`voltswarm.components.config`)."""
 
 from __future__ import annotations
 
-from voltswarm import component_config as cc
-from voltswarm import wire
-from voltswarm.clock import LOCKSTEP
-from voltswarm.plan import RunPlan
+from voltswarm.components import config as cc
+from voltswarm.runtime import wire
+from voltswarm.runtime.clock import LOCKSTEP
+from voltswarm.scenario.plan import RunPlan
 
 WINDOW = 1000  # steps of link states the topology controller sends at a time
 CLOCK_EVERY = WINDOW // 4  # steps between the plant's clock messages

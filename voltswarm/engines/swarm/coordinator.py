@@ -15,15 +15,16 @@ from collections.abc import Callable, Sequence
 from dataclasses import replace
 from typing import Any
 
-from voltswarm import component_config as cc
-from voltswarm import faults, wire
-from voltswarm.bus import Bus, BusConfig, Inbox
-from voltswarm.clock import LOCKSTEP
+from voltswarm.components import config as cc
 from voltswarm.engines.swarm.configs import components
 from voltswarm.engines.swarm.recorder import Recorder
 from voltswarm.errors import RunError
-from voltswarm.plan import RunPlan
-from voltswarm.sinks import Sink
+from voltswarm.results.sinks import Sink
+from voltswarm.runtime import wire
+from voltswarm.runtime.bus import Bus, BusConfig, Inbox
+from voltswarm.runtime.clock import LOCKSTEP
+from voltswarm.scenario import faults
+from voltswarm.scenario.plan import RunPlan
 
 
 class Coordinator:

@@ -1,4 +1,4 @@
-"""The launcher's side of scripted process faults (`voltswarm.faults`): the plant server asks, this does it.
+"""The launcher's side of scripted process faults (`voltswarm.scenario.faults`): the plant server asks, this does it.
 
 The plant server sends a `FaultRequest` at the start of the step a fault is due; the launcher SIGKILLs,
 restarts, SIGSTOPs or SIGCONTs the target's process group and answers `FaultDone`. A kill waits for the
@@ -16,14 +16,14 @@ import sys
 import time
 from collections.abc import Callable
 
-from voltswarm import faults as flt
-from voltswarm import wire
-from voltswarm.clock import LOCKSTEP, START_LEAD_S
 from voltswarm.engines.swarm.coordinator import Coordinator
 from voltswarm.engines.swarm.launcher import Children
 from voltswarm.errors import RunError
-from voltswarm.plan import RunPlan
-from voltswarm.summary import FaultResult
+from voltswarm.results.summary import FaultResult
+from voltswarm.runtime import wire
+from voltswarm.runtime.clock import LOCKSTEP, START_LEAD_S
+from voltswarm.scenario import faults as flt
+from voltswarm.scenario.plan import RunPlan
 
 WAIT_S = 10.0  # at most, for a killed process's token to go, or for rows before a kill (lockstep)
 RESUME_GRACE_S = 10.0  # how long a resumed process has for its liveliness token to come back

@@ -1,6 +1,6 @@
 """The swarm's processes on this host: started, watched, and always stopped.
 
-Each component runs as `python -m voltswarm.cli <component> ...` in its own session (process group), with
+Each component runs as `python -m voltswarm <component> ...` in its own session (process group), with
 its stderr in a log file, the run's id in its environment (VOLTSWARM_RUN_ID) and, on Linux, a signal to
 stop if the launcher dies. `stop_all` sends SIGTERM to every group still running, waits, then SIGKILL:
 no process survives the launcher, whether the run ends, is interrupted or a component fails.
@@ -19,8 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
-from voltswarm import rtsched
 from voltswarm.errors import RunError
+from voltswarm.runtime import rtsched
 
 TAIL_LINES = 12
 
@@ -50,7 +50,7 @@ class Children:
         log = self.log_dir / (f"{name}.log" if not lives else f"{name}.{lives + 1}.log")  # a restart: its own log
         fh = log.open("wb")
         env = {**os.environ, "VOLTSWARM_RUN_ID": self.run_id, "PYTHONUNBUFFERED": "1"}
-        proc = subprocess.Popen([sys.executable, "-m", "voltswarm.cli", *argv, *(["--standby"] if standby else [])],
+        proc = subprocess.Popen([sys.executable, "-m", "voltswarm", *argv, *(["--standby"] if standby else [])],
                                 stdin=subprocess.PIPE if standby else subprocess.DEVNULL, stdout=fh,
                                 stderr=subprocess.STDOUT, env=env, start_new_session=True)
         self.children.append(Child(name, proc, log, fh, argv, standing_by=standby))

@@ -3,7 +3,7 @@
 Row k (every trace period, and the step the run stopped at) is complete when every agent's
 row of k (`AgentTelemetry`, which carries rows in batches) and, on the grid, the plant's row of k
 (`PlantTelemetry`) are in; rows go to the sinks
-in order, through `voltswarm.outcome`, so they are the in-process engine's rows bit for bit. The link
+in order, through `voltswarm.engines.outcome`, so they are the in-process engine's rows bit for bit. The link
 columns and the consensus at the end come from the run plan's link schedule, which the topology
 controller plays. The run is over when the plant's `Stop` has come, every row up to it is out, and
 every agent's `AgentReport`, the plant's final report and the topology controller's are in, and every
@@ -26,12 +26,14 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from voltswarm import faults, latency, outcome, wire
-from voltswarm.metrics import MetricsAccumulator, Sample
-from voltswarm.outcome import GridRefs
-from voltswarm.plan import RunPlan
-from voltswarm.sinks import LatencyBatch, Sink, TimingBatch
-from voltswarm.summary import CommSummary, LatencySummary, Summary, TimingSummary
+from voltswarm.engines import outcome
+from voltswarm.engines.outcome import GridRefs
+from voltswarm.results.metrics import MetricsAccumulator, Sample
+from voltswarm.results.sinks import LatencyBatch, Sink, TimingBatch
+from voltswarm.results.summary import CommSummary, LatencySummary, Summary, TimingSummary
+from voltswarm.runtime import latency, wire
+from voltswarm.scenario import faults
+from voltswarm.scenario.plan import RunPlan
 
 
 class Row(NamedTuple):

@@ -20,11 +20,11 @@ import os
 import sys
 from pathlib import Path
 
-from voltswarm import runcmd
+from voltswarm.commands import run as runcmd
 from voltswarm.engines import CLOCKS
-from voltswarm.sinks import RECORDING
+from voltswarm.results.sinks import RECORDING
 
-SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "demo.toml"
+SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "demo.toml"
 PANELS = {  # where to look, by the event's first words
     "load": "the pilot-bus voltage drops (panel 'pilot-bus voltage'); the IIDGs' ΔQ jump under droop",
     "secondary": "x1 follows the leader's reference and the pilot voltage returns to V_ref",
@@ -54,8 +54,8 @@ def build_parser(p: argparse.ArgumentParser) -> None:
 
 def story(path: Path) -> list[str]:
     """What the demo shows, line by line, from the scenario's own events."""
-    from voltswarm.plan import load_plan
-    from voltswarm.timeline import timeline
+    from voltswarm.scenario.plan import load_plan
+    from voltswarm.scenario.timeline import timeline
 
     lines = []
     for ev in timeline(load_plan(path)):

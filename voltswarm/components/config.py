@@ -18,10 +18,10 @@ from voltswarm.agents.controller import ControllerConfig
 from voltswarm.agents.laws import LAWS, Law
 from voltswarm.agents.leader import LeaderPI, ReferenceProfile
 from voltswarm.agents.realization import TrackerConfig
-from voltswarm.clock import CLOCKS
-from voltswarm.faults import Fault
 from voltswarm.plant.case import Case, case_from_dict, case_to_dict
 from voltswarm.plant.events import GridEvent, IidgTrip, LineSwitch, LoadStep
+from voltswarm.runtime.clock import CLOCKS
+from voltswarm.scenario.faults import Fault
 from voltswarm.topology import schedule as sch
 from voltswarm.topology.channel import ChannelPlan
 from voltswarm.topology.links import LinkIndex
@@ -54,7 +54,7 @@ class PlantServerConfig:
     agents: tuple[PlantAgent, ...]
     case: Case | None
     events: tuple[GridEvent, ...]
-    clock: str = "lockstep"  # or realtime (`voltswarm.clock`)
+    clock: str = "lockstep"  # or realtime (`voltswarm.runtime.clock`)
     faults: tuple[Fault, ...] = ()  # the scripted process faults, whose operations the plant asks for
 
 

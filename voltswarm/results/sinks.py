@@ -22,8 +22,8 @@ from typing import Protocol, TextIO
 
 import numpy as np
 
-from voltswarm.metrics import Sample
-from voltswarm.summary import Summary
+from voltswarm.results.metrics import Sample
+from voltswarm.results.summary import Summary
 
 TRACE_COLUMNS = (
     ("t", "s", "simulated time of the sample: k·dt, every trace_period_s and once more where the run stopped"),

@@ -1,7 +1,7 @@
 """What a run reports: summary.json as typed objects, each field declared once with its unit and meaning.
 
 The output reference (docs/output-reference.md) is generated from these declarations and from the
-trace columns in `voltswarm.sinks`. `Summary.to_json()` is exactly what summary.json holds.
+trace columns in `voltswarm.results.sinks`. `Summary.to_json()` is exactly what summary.json holds.
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ the newest message (an agent's measurements in real time) uses a ring instead: a
 about 9 KiB of its receive buffer resident (a bare session: 20 000 unread messages in a FIFO +167 MiB,
 through a ring of 16 +3 MiB). Its receive is as fast as the FIFO's: p50 71–74 µs, p99 176–281 µs
 against 66–78 and 292–458 µs, interleaved in one session. Once a backlog is read, glibc keeps its pages
-until the process's trimming thread gives them back (`voltswarm.heap`, started with the first bus).
+until the process's trimming thread gives them back (`voltswarm.runtime.heap`, started with the first bus).
 `Mailbox.wake` puts a
 message into it from this session only (to stop the loop from another thread). The coordinator, which
 must also wait with a timeout, uses an `Inbox` (a callback puts (tag, payload) into a queue). Every
@@ -56,8 +56,8 @@ from typing import Any
 
 import zenoh
 
-from voltswarm import heap
-from voltswarm.security import Identity, access_control, tls_config
+from voltswarm.runtime import heap
+from voltswarm.runtime.security import Identity, access_control, tls_config
 
 Inbox = queue.SimpleQueue[tuple[Any, bytes]]  # (tag, payload bytes)
 
@@ -176,7 +176,7 @@ class Bus:
                            f"{list(config.connect)}): {exc}") from None
         self._keep: list[Any] = []  # declared entities live as long as the bus
         self._interrupted = threading.Event()
-        heap.keep_trimmed()  # what Zenoh's buffers held for unread messages goes back to the OS (voltswarm.heap)
+        heap.keep_trimmed()  # what Zenoh's buffers held for unread messages goes back to the OS (voltswarm.runtime.heap)
 
     def interrupt(self) -> None:
         """Make the start-up waits (`wait_matched`, `fetch`) give up at once, from any thread, with BusClosed."""

@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 from types import FrameType
 
-from voltswarm.sinks import RECORDING
+from voltswarm.results.sinks import RECORDING
 
 
 def build_parser(p: argparse.ArgumentParser) -> None:

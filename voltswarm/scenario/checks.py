@@ -3,7 +3,7 @@
 Every key that names an agent, IIDG, bus, line or link must name one that exists; values that depend
 on each other must agree (periods that are whole numbers of control steps, a toggle no faster than
 the control period, a random graph whose degree can be drawn); and the run must fit in one machine
-(`voltswarm.limits`). The checks run on the tables as parsed: a key that failed its own declaration
+(`voltswarm.scenario.limits`). The checks run on the tables as parsed: a key that failed its own declaration
 is absent and every check that needs it is skipped, so one pass reports every problem at once.
 """
 
@@ -16,9 +16,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from voltswarm import limits
-from voltswarm import network_plan as netp
 from voltswarm.errors import InputError
+from voltswarm.scenario import limits
+from voltswarm.scenario import network as netp
 from voltswarm.schema import Problem
 from voltswarm.timebase import is_multiple, steps_ceil, steps_floor
 

@@ -16,9 +16,10 @@ import argparse
 import sys
 import time
 
-from voltswarm import shell, wire
+from voltswarm.components import shell
 from voltswarm.errors import InputError
-from voltswarm.security import ROUTER, secure_arguments
+from voltswarm.runtime import wire
+from voltswarm.runtime.security import ROUTER, secure_arguments
 
 LISTEN = "127.0.0.1:7448"
 
@@ -34,7 +35,7 @@ def build_parser(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from voltswarm.bus import BusConfig, opened
+    from voltswarm.runtime.bus import BusConfig, opened
 
     identity = shell.secure_identity(args.secure, args.certs, ROUTER, required=True)
     if identity is not None and args.run_id is None:

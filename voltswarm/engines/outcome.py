@@ -14,11 +14,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from voltswarm.metrics import MetricsAccumulator, Sample
-from voltswarm.plan import RunPlan
-from voltswarm.summary import AgentSummary, CommSummary, Metrics, Summary
+from voltswarm.results.metrics import MetricsAccumulator, Sample
+from voltswarm.results.summary import AgentSummary, CommSummary, Metrics, Summary
+from voltswarm.scenario.plan import RunPlan
+from voltswarm.scenario.timeline import timeline
 from voltswarm.timebase import VAR_PER_MVAR
-from voltswarm.timeline import timeline
 from voltswarm.topology.graphs import Graph
 
 F64 = NDArray[np.float64]

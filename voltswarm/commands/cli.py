@@ -49,11 +49,11 @@ def _cases(args: argparse.Namespace) -> int:
 
 
 def _certs(args: argparse.Namespace) -> int:
-    from voltswarm import security, wire
     from voltswarm.errors import InputError
+    from voltswarm.runtime import security, wire
 
     if args.scenario is not None:
-        from voltswarm.plan import load_plan
+        from voltswarm.scenario.plan import load_plan
 
         ids = list(load_plan(args.scenario, []).ids)
     else:
@@ -88,14 +88,15 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 TOOLS = {
-    "demo": ("voltswarm.demo", "the main job: a live story on the swarm in real time, with the dashboard"),
-    "view": ("voltswarm.viewcmd", "reopen a run's saved dashboard (RUN_DIR/recording.rrd)"),
+    "demo": ("voltswarm.commands.demo", "the main job: a live story on the swarm in real time, with the dashboard"),
+    "view": ("voltswarm.commands.view", "reopen a run's saved dashboard (RUN_DIR/recording.rrd)"),
     "report": ("voltswarm.viz.report", "a run's figures (PNG, like the paper's) and a Markdown summary"),
-    "margin": ("voltswarm.margin", "the largest link delay a scenario's controller still holds, by search"),
-    "compare": ("voltswarm.compare", "every scenario under every law or variant and seed: one table, two figures"),
-    "loop": ("voltswarm.loop", "the leader's loop linearized: phase and delay margins of its PI, by identification"),
-    "router": ("voltswarm.router", "a Zenoh router for a swarm whose hosts cannot all reach each other"),
-    "soak": ("voltswarm.soak", "hours on the swarm in real time with random kills, restarts and link churn, judged "
+    "margin": ("voltswarm.analysis.margin", "the largest link delay a scenario's controller still holds, by search"),
+    "compare": ("voltswarm.analysis.compare", "every scenario under every law or variant and seed: one table, two figures"),
+    "loop": ("voltswarm.analysis.loop", "the leader's loop linearized: phase and delay margins of its PI, by "
+             "identification"),
+    "router": ("voltswarm.components.router", "a Zenoh router for a swarm whose hosts cannot all reach each other"),
+    "soak": ("voltswarm.commands.soak", "hours on the swarm in real time with random kills, restarts and link churn, judged "
              "window by window, with every process's memory and CPU"),
 }
 COMPONENTS = {
@@ -123,7 +124,7 @@ def _bus_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rt-priority", type=int, default=None, metavar="N",
                    help="run this process under Linux's real-time scheduling (SCHED_FIFO) at priority N (default: "
                    "normal priority; `voltswarm run` gives the plant server 21, the others 20; docs/swarm.md)")
-    from voltswarm.security import secure_arguments
+    from voltswarm.runtime.security import secure_arguments
 
     secure_arguments(p, "the run's certificate directory: ca.pem, every component's <name>.pem and this "
                             "component's <name>.key (`voltswarm certs`)")
@@ -170,8 +171,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
                    help="seconds to run the plant after its start before comparing (default 1)")
     p.set_defaults(func=_validate)
 
-    from voltswarm import runcmd
-
+    from voltswarm.commands import run as runcmd
     p = sub.add_parser("run", help="run a scenario: exit 0 if every expectation held, 1 if one failed",
                        description="Run a scenario and write DIR/summary.json and DIR/trace.csv. Exit 0 when the "
                        "run completed and every expectation held, 1 when one failed, 2 on bad input, 3 when the run "

@@ -2,7 +2,7 @@
 
 `MetricsAccumulator` takes the trace samples as the engine produces them and keeps only running
 extremes, per-agent settling marks and the samples of the last 0.2 s, so a run of any duration costs
-the same memory. The definitions are those of `voltswarm.summary.Metrics` (docs/output-reference.md).
+the same memory. The definitions are those of `voltswarm.results.summary.Metrics` (docs/output-reference.md).
 Times are compared as control-step indices (`voltswarm.timebase`), never as floats.
 
 Expectations of a run that did not complete (interrupted, crashed) are judged only where the part
@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from voltswarm.summary import ExpectResult, Metrics, number
+from voltswarm.results.summary import ExpectResult, Metrics, number
 
 F64 = NDArray[np.float64]
 TAIL_S = 0.2

@@ -90,7 +90,7 @@ Q_VAR = real(-1e12, 1e12)  # var
 VOLT = real(0.0, 1e7)  # V, line to line RMS
 PU = real(0.0, 10.0)  # pu
 STATE = real(-1e12, 1e12)  # x1 (pu), x2 (pu/s); an agent whose |x| passes 1e6 has diverged and stops the run
-LATENCY_MAX_US = 1e7  # 10 s, the last bin of voltswarm.latency: a larger latency figure is out of range
+LATENCY_MAX_US = 1e7  # 10 s, the last bin of voltswarm.runtime.latency: a larger latency figure is out of range
 LOOSE = real(-math.inf, math.inf, finite=False)  # a diverged agent's last report may hold inf or nan
 LOOSES = reals(-math.inf, math.inf, finite=False)
 
@@ -203,7 +203,7 @@ class PlantTelemetry(NamedTuple):
 class ProcessReport(NamedTuple):
     """What a component (plant, topology, agent-<id>) measured of itself, at its end: the CPU time of its
     process (s), the wall time since its start (s) and its peak resident memory (MiB); the latencies of the
-    messages it received, per topic (meas, sp, state), as `voltswarm.latency` histograms; `misses`
+    messages it received, per topic (meas, sp, state), as `voltswarm.runtime.latency` histograms; `misses`
     {agent: count}: the plant server's deadline misses (set points that were not in at the deadline), an
     agent's skipped measurements (steps it fell behind on) under its own id; `late` {agent: count}: set
     points that came after their step was over; `absent` {agent: count}: the plant server's steps in which an
@@ -252,7 +252,7 @@ class LinkSync(NamedTuple):
 
 
 class FaultRequest(NamedTuple):
-    """The plant server to the launcher: do a scripted fault's operation (`voltswarm.faults`: kill,
+    """The plant server to the launcher: do a scripted fault's operation (`voltswarm.scenario.faults`: kill,
     restart, pause or resume) on the target process at the start of step k."""
 
     k: int

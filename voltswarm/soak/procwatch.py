@@ -1,7 +1,7 @@
 """Resident memory and CPU time of a launcher and of every swarm process it started, sampled from /proc.
 
 `ProcessWatch` is a thread in the launcher's process (`voltswarm soak`). Every `every_s` it reads, for the
-launcher itself and for each of its child processes that is a swarm component (`python -m voltswarm.cli
+launcher itself and for each of its child processes that is a swarm component (`python -m voltswarm
 plant|topology|agent ...`, found by its parent pid and its command line), VmRSS from /proc/<pid>/status and
 utime + stime from /proc/<pid>/stat. A component restarted by a fault is a new process: a new `Life` of the
 same name. Nothing here is in a numerical core or on the bus; Linux only (elsewhere `available()` is false).
@@ -81,9 +81,9 @@ def component_of(pid: int) -> str | None:
         argv = (PROC / str(pid) / "cmdline").read_bytes().decode(errors="replace").split("\0")
     except OSError:
         return None
-    if "voltswarm.cli" not in argv:
+    if argv[1:3] != ["-m", "voltswarm"]:
         return None
-    rest = argv[argv.index("voltswarm.cli") + 1:]
+    rest = argv[3:]
     if not rest or rest[0] not in COMPONENTS:
         return None
     if rest[0] != "agent":

@@ -18,17 +18,17 @@ from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Any
 
-from voltswarm import rtsched
-from voltswarm.clock import REALTIME
 from voltswarm.engines import CLOCKS, ENGINES, RunControl
 from voltswarm.errors import InputError, RunError
-from voltswarm.security import secure_arguments
-from voltswarm.sinks import RECORDING
-from voltswarm.summary import Metrics, Summary, TimingSummary, number
+from voltswarm.results.sinks import RECORDING
+from voltswarm.results.summary import Metrics, Summary, TimingSummary, number
+from voltswarm.runtime import rtsched
+from voltswarm.runtime.clock import REALTIME
+from voltswarm.runtime.security import secure_arguments
 
 if TYPE_CHECKING:
-    from voltswarm.plan import RunPlan
-    from voltswarm.sinks import Sink
+    from voltswarm.results.sinks import Sink
+    from voltswarm.scenario.plan import RunPlan
 
 EXAMPLE = "--set controller.law=fixed --set network.loss=0.1"
 STARTUP_TIMEOUT_S = 60.0  # the swarm's processes on this host
@@ -72,7 +72,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def rt_priority_argument(p: argparse.ArgumentParser, prefix: str = "") -> None:
-    """--rt-priority auto|off|N, for run, soak and the benches (`voltswarm.rtsched`)."""
+    """--rt-priority auto|off|N, for run, soak and the benches (`voltswarm.runtime.rtsched`)."""
     p.add_argument("--rt-priority", default=rtsched.AUTO, metavar="auto|off|N",
                    help=f"{prefix}run the plant server (at N + 1), the topology controller and the agents (at N) under "
                    f"Linux's real-time scheduling (SCHED_FIFO), the launcher at N too; auto (default): in real time at "
@@ -112,7 +112,7 @@ def _progress(t: float, total: float) -> None:
     sys.stderr.flush()
 
 
-def _stop_on_signals(control: RunControl) -> None:
+def stop_on_signals(control: RunControl) -> None:
     """SIGINT and SIGTERM ask the run to stop; a second one raises KeyboardInterrupt at once."""
 
     def handler(signum: int, _frame: FrameType | None) -> None:
@@ -133,13 +133,12 @@ def main(args: argparse.Namespace) -> int:
 
 def record_main(args: argparse.Namespace) -> int:
     """`voltswarm record`: the coordinator and recorder of a swarm run whose components start elsewhere."""
-    from voltswarm import wire
-
+    from voltswarm.runtime import wire
     if not wire.NAME.match(args.run_id):
         raise InputError("--run-id", f"{args.run_id!r}: use 1–64 letters, digits, '_', '.' or '-'")
     if not args.timeout > 0:
         raise InputError("--timeout", "must be > 0 s")
-    from voltswarm.shell import check_endpoints, check_secure_options
+    from voltswarm.components.shell import check_endpoints, check_secure_options
 
     check_secure_options(args.secure, args.certs, certs_required=True)  # the components elsewhere need the same CA
     listen = list(args.listen) or [RECORD_LISTEN.replace("tcp/", "tls/") if args.secure else RECORD_LISTEN]
@@ -163,7 +162,7 @@ Engine = Callable[["RunPlan", "list[Sink]", RunControl], Summary]
 AGENT_PROCESS_MIB = 180  # peak resident memory of one agent process (README, Measured)
 
 
-def _check_fits(plan: RunPlan) -> None:
+def check_fits(plan: RunPlan) -> None:
     """A swarm whose agent processes would not fit in this machine's memory is refused before anything starts."""
     need, have = len(plan.ids) * AGENT_PROCESS_MIB, _available_mib()
     if have is not None and need > have:
@@ -191,7 +190,7 @@ def _engine_of(args: argparse.Namespace) -> Engine:
     if (args.secure or args.certs is not None) and args.engine != "swarm":
         raise InputError("--secure" if args.secure else "--certs", "is for the swarm engine (--engine swarm): the "
                          "in-process engine has no links to secure")
-    from voltswarm.shell import check_secure_options
+    from voltswarm.components.shell import check_secure_options
 
     check_secure_options(args.secure, args.certs, certs_required=False)  # without --certs: a throwaway set
     priority = rtsched.parse(args.rt_priority)
@@ -222,7 +221,7 @@ def _engine_of(args: argparse.Namespace) -> Engine:
 def _main(args: argparse.Namespace, engine: Engine, no_faults: str | None) -> int:
     """Run the scenario on `engine`; no_faults: why this engine refuses a scenario's [[faults]] (None: it runs them)."""
     control = RunControl()
-    _stop_on_signals(control)  # first, so that a Ctrl-C while the plan loads is a clean stop too
+    stop_on_signals(control)  # first, so that a Ctrl-C while the plan loads is a clean stop too
     try:
         return _run(args, control, engine, no_faults)
     except KeyboardInterrupt:  # a second Ctrl-C before the engine started
@@ -231,8 +230,8 @@ def _main(args: argparse.Namespace, engine: Engine, no_faults: str | None) -> in
 
 
 def _run(args: argparse.Namespace, control: RunControl, engine: Engine, no_faults: str | None) -> int:
-    from voltswarm.plan import load_plan
-    from voltswarm.sinks import RunRecorder
+    from voltswarm.results.sinks import RunRecorder
+    from voltswarm.scenario.plan import load_plan
 
     overrides = list(args.overrides)
     if args.seed is not None:
@@ -243,7 +242,7 @@ def _run(args: argparse.Namespace, control: RunControl, engine: Engine, no_fault
     if plan.faults and no_faults is not None:
         raise InputError(f"{args.scenario}: [[faults]]", f"{len(plan.faults)} process fault(s) {no_faults}")
     if getattr(args, "engine", None) == "swarm":
-        _check_fits(plan)
+        check_fits(plan)
     if args.certs is not None:  # before anything is written: every certificate there, and here every key
         from voltswarm.engines import swarm
 

@@ -29,12 +29,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-from voltswarm import rtsched, security, wire
-from voltswarm.bus import Bus, BusClosed, BusConfig, BusError, Mailbox, opened
 from voltswarm.errors import InputError
-from voltswarm.latency import Histogram
-from voltswarm.lifetime import die_with_parent
-from voltswarm.security import Identity
+from voltswarm.runtime import rtsched, security, wire
+from voltswarm.runtime.bus import Bus, BusClosed, BusConfig, BusError, Mailbox, opened
+from voltswarm.runtime.latency import Histogram
+from voltswarm.runtime.lifetime import die_with_parent
+from voltswarm.runtime.security import Identity
 
 QUIT = "quit"
 LINGER_S = 10.0
@@ -45,12 +45,12 @@ class ShellArgs:
     run_id: str
     bus: BusConfig
     timeout_s: float
-    priority: int | None = None  # SCHED_FIFO, from before the session opens (`voltswarm.rtsched`); None: normal
+    priority: int | None = None  # SCHED_FIFO, from before the session opens (`voltswarm.runtime.rtsched`); None: normal
     standby: bool = False  # loaded, wait for a line on stdin before anything else (`wait_for_go`)
 
 
 def shell_args(args: argparse.Namespace, name: str) -> ShellArgs:
-    """The bus arguments of component `name` (`voltswarm.cli` declares them); InputError naming a bad one."""
+    """The bus arguments of component `name` (`voltswarm.commands.cli` declares them); InputError naming a bad one."""
     if not wire.NAME.match(args.run_id):
         raise InputError("--run-id", f"{args.run_id!r}: use 1–64 letters, digits, '_', '.' or '-'")
     if not args.timeout > 0:

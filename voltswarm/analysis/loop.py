@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from voltswarm import workers
+from voltswarm.analysis import workers
 from voltswarm.errors import ScenarioError
 
 F64 = NDArray[np.float64]
@@ -108,7 +108,7 @@ def identify(path: Path, overrides: tuple[str, ...], delay_s: float, settle_s: f
     """G_τ's step response at link delay delay_s (s), identified as the module docstring says."""
     from voltswarm.agents.leader import ReferenceProfile
     from voltswarm.engines.inprocess import Simulation
-    from voltswarm.plan import load_plan
+    from voltswarm.scenario.plan import load_plan
 
     plan = load_plan(path, analysis_overrides(overrides, delay_s, settle_s, window_s))
     dt = plan.dt
@@ -215,7 +215,7 @@ def build_parser(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 
 def main(args: argparse.Namespace) -> int:
-    from voltswarm.plan import load_plan
+    from voltswarm.scenario.plan import load_plan
 
     if not (args.settle > 0 and args.window >= 2.0):
         print("error: loop needs --settle > 0 and --window ≥ 2 s", file=sys.stderr)

@@ -17,18 +17,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
-from voltswarm import network_plan as netp
 from voltswarm.agents.controller import ControllerConfig
 from voltswarm.agents.laws import LAWS, DapiLaw, DroopOnly, FixedGainLaw, Law, PaperLaw, SafeguardedLaw
 from voltswarm.agents.leader import LeaderPI, ReferenceProfile
 from voltswarm.agents.realization import TrackerConfig
 from voltswarm.agents.riccati import gain_from_M
 from voltswarm.errors import ScenarioError
-from voltswarm.faults import Fault
-from voltswarm.metrics import Expectation, MetricSpec
 from voltswarm.plant.case import Case
 from voltswarm.plant.events import GridEvent, IidgTrip, LineSwitch, LoadStep
-from voltswarm.scenario import Scenario, load_scenario
+from voltswarm.results.metrics import Expectation, MetricSpec
+from voltswarm.scenario import network as netp
+from voltswarm.scenario.faults import Fault
+from voltswarm.scenario.file import Scenario, load_scenario
 from voltswarm.schema import Problem
 from voltswarm.timebase import VAR_PER_MVAR, step_at, steps_ceil, steps_exact, steps_floor
 from voltswarm.topology.channel import ChannelPlan

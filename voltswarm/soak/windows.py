@@ -35,11 +35,11 @@ from numpy.typing import NDArray
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from voltswarm import faults as flt
-from voltswarm.metrics import DI_BAND_PCT, Sample, _spread
-from voltswarm.plan import RunPlan
-from voltswarm.sinks import LatencyBatch, Timing, TimingBatch, TraceLayout
-from voltswarm.summary import OVERLOADED_PCT, Summary
+from voltswarm.results.metrics import DI_BAND_PCT, Sample, _spread
+from voltswarm.results.sinks import LatencyBatch, Timing, TimingBatch, TraceLayout
+from voltswarm.results.summary import OVERLOADED_PCT, Summary
+from voltswarm.scenario import faults as flt
+from voltswarm.scenario.plan import RunPlan
 from voltswarm.topology import schedule as sch
 
 

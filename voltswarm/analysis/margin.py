@@ -24,7 +24,7 @@ import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from voltswarm import workers
+from voltswarm.analysis import workers
 from voltswarm.errors import ScenarioError
 
 
@@ -64,7 +64,7 @@ def holds(path: Path, overrides: tuple[str, ...], delay_s: float, crit: Criteria
           ) -> tuple[bool, float | None]:
     """Whether the scenario (a grid one or not) holds at delay_s (see the module docstring), and its settling time."""
     from voltswarm.engines import ENGINES, RunControl
-    from voltswarm.plan import load_plan
+    from voltswarm.scenario.plan import load_plan
 
     plan = load_plan(path, [*overrides, *criteria_overrides(delay_s, crit, grid)])
     s = ENGINES["inprocess"].run(plan, [], RunControl(), "lockstep")
@@ -160,7 +160,7 @@ def main(args: argparse.Namespace) -> int:
         print("error: margin needs --resolution > 0, --max-delay ≥ --resolution, --band > 0, --spread > 0 and "
               "0 < --tail < --duration", file=sys.stderr)
         return 2
-    from voltswarm.plan import load_plan
+    from voltswarm.scenario.plan import load_plan
 
     combos = combinations(args.vary)
     base = tuple(args.overrides)

@@ -18,7 +18,7 @@ T = TypeVar("T")
 
 
 def _init() -> None:
-    from voltswarm.lifetime import die_with_parent
+    from voltswarm.runtime.lifetime import die_with_parent
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     die_with_parent()

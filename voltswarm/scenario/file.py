@@ -5,7 +5,7 @@ checks every key against its declaration here and every cross-reference, depende
 (`scenario_checks`), and returns a frozen `Scenario`. All problems are reported in one pass as a
 `ScenarioError` naming the file and each key path (a value that came from `--set` is named as such);
 nothing is replaced by a guess. Times are in seconds, voltages in per unit unless a key says otherwise.
-The engines never read a `Scenario`: `voltswarm.plan` turns it into a typed run plan.
+The engines never read a `Scenario`: `voltswarm.scenario.plan` turns it into a typed run plan.
 """
 
 from __future__ import annotations
@@ -18,12 +18,12 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
 
-from voltswarm import faults
 from voltswarm.agents import laws
 from voltswarm.agents.leader import ReferenceProfile
 from voltswarm.errors import ScenarioError
-from voltswarm.limits import MAX_AGENTS, MAX_DELAY_S, MIN_CONTROL_PERIOD_S
-from voltswarm.scenario_checks import Parsed, check
+from voltswarm.scenario import faults
+from voltswarm.scenario.checks import Parsed, check
+from voltswarm.scenario.limits import MAX_AGENTS, MAX_DELAY_S, MIN_CONTROL_PERIOD_S
 from voltswarm.schema import Field, Problem, check_table, join, table_list
 
 if TYPE_CHECKING:

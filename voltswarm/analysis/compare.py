@@ -30,11 +30,11 @@ from typing import Any
 
 import numpy as np
 
-from voltswarm import workers
+from voltswarm.analysis import workers
+from voltswarm.analysis.margin import combinations
 from voltswarm.errors import InputError, RunError, ScenarioError
-from voltswarm.margin import combinations
-from voltswarm.scenario import LAWS
-from voltswarm.summary import markdown_table
+from voltswarm.results.summary import markdown_table
+from voltswarm.scenario.file import LAWS
 
 # (metric in summary.json, column heading); the error column takes v_pilot_error_pct on the grid
 COLUMNS = (("settling_s", "settling (s)"), ("error_pct", "error at the end (%)"),
@@ -77,8 +77,8 @@ class Run:
 def run_one(path: Path, variant: tuple[str, ...], base: tuple[str, ...], seed: int | None, out: Path) -> Run:
     """One run on the in-process engine, its files written into `out`."""
     from voltswarm.engines import ENGINES, RunControl
-    from voltswarm.plan import load_plan
-    from voltswarm.sinks import RunRecorder
+    from voltswarm.results.sinks import RunRecorder
+    from voltswarm.scenario.plan import load_plan
 
     overrides = (*base, *variant, *((f"scenario.seed={seed}",) if seed is not None else ()))
     plan = load_plan(path, overrides)
@@ -350,8 +350,8 @@ def _variants(args: argparse.Namespace) -> list[tuple[str, ...]]:
 def main(args: argparse.Namespace) -> int:
     import sys
 
-    from voltswarm.plan import load_plan
-    from voltswarm.sinks import write_json
+    from voltswarm.results.sinks import write_json
+    from voltswarm.scenario.plan import load_plan
 
     variants = _variants(args)
     base = tuple(args.overrides)

@@ -11,11 +11,11 @@ seed and added to it as ordinary [[faults]] (SIGKILL and restart, SIGSTOP and SI
 [[network.events]] (link_down) rows, after the scenario's own story is over (its duration_s): DIR/scenario.toml
 is that scenario, and `voltswarm run DIR/scenario.toml --clock realtime` runs the same soak without its windows.
 The leaders (the agents that regulate the pilot voltage) are never killed or paused, and one disturbance happens
-at a time (voltswarm.churn). The run is cut into windows of simulated time, each judged by the scenario's own
+at a time (voltswarm.soak.churn). The run is cut into windows of simulated time, each judged by the scenario's own
 kinds of expectations (the pilot in its band, equal sharing among the live agents in the consensus, a ratio),
-except within the grace time after each disturbance (voltswarm.windows); a progress line per window. A thread
+except within the grace time after each disturbance (voltswarm.soak.windows); a progress line per window. A thread
 samples VmRSS and CPU time of the launcher and of every process it started, restarted ones included, from /proc
-(voltswarm.procwatch).
+(voltswarm.soak.procwatch).
 
 DIR (default runs/soak-<scenario>) gets summary.json and trace.csv as `voltswarm run` writes them, scenario.toml,
 soak.json (every window, every process's samples and memory verdict, each kill's rejoin, message counts and
@@ -42,16 +42,16 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from voltswarm import churn
 from voltswarm.errors import InputError, RunError
-from voltswarm.limits import MAX_STEPS
-from voltswarm.procwatch import Life, ProcessWatch
-from voltswarm.summary import markdown_table
+from voltswarm.results.summary import markdown_table
+from voltswarm.scenario.limits import MAX_STEPS
+from voltswarm.soak import churn
+from voltswarm.soak.procwatch import Life, ProcessWatch
 
-if TYPE_CHECKING:  # voltswarm.windows (scipy.sparse, the plan) is imported when a soak runs, not by every command line
+if TYPE_CHECKING:  # voltswarm.soak.windows (scipy.sparse, the plan) is imported when a soak runs, not by every command line
     from voltswarm.engines import RunControl
-    from voltswarm.plan import RunPlan
-    from voltswarm.windows import Judging, Rejoin, Window, WindowJudge
+    from voltswarm.scenario.plan import RunPlan
+    from voltswarm.soak.windows import Judging, Rejoin, Window, WindowJudge
 
 DEFAULTS: dict[str, Any] = {
     "window": 60.0, "kill_every": 60.0, "down": (1.0, 5.0), "pause_every": 0.0, "pause_for": (1.5, 3.0),
@@ -128,8 +128,8 @@ def build_parser(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="how long the processes may take to come up (default 60 s)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines, only the verdict")
-    from voltswarm.runcmd import rt_priority_argument
-    from voltswarm.security import secure_arguments
+    from voltswarm.commands.run import rt_priority_argument
+    from voltswarm.runtime.security import secure_arguments
 
     rt_priority_argument(p)
     secure_arguments(p, "with --secure: the run's certificates (`voltswarm certs DIR --agents ...`); default: a "
@@ -197,7 +197,7 @@ def _overrides(args: argparse.Namespace) -> list[str]:
 
 def _read(path: Path, overrides: list[str]) -> dict[str, Any]:
     """The scenario file as data, with the overrides applied (once it has been validated as it is, by load_plan)."""
-    from voltswarm.scenario import apply_overrides
+    from voltswarm.scenario.file import apply_overrides
 
     data = tomllib.loads(path.read_text(encoding="utf-8"))
     apply_overrides(data, overrides)
@@ -206,7 +206,7 @@ def _read(path: Path, overrides: list[str]) -> dict[str, Any]:
 
 def setup(args: argparse.Namespace) -> tuple[Setup, dict[str, Any], Any]:
     """The options checked, the base plan, the churn drawn: (setup, the soak scenario as data, the base plan)."""
-    from voltswarm.plan import load_plan
+    from voltswarm.scenario.plan import load_plan
 
     _positive(args)
     overrides = _overrides(args)
@@ -265,7 +265,7 @@ def setup(args: argparse.Namespace) -> tuple[Setup, dict[str, Any], Any]:
 
 def soak_scenario(data: dict[str, Any], su: Setup, source: Path) -> dict[str, Any]:
     """The scenario, su.duration_s long, with the churn added as [[faults]] and [[network.events]] rows."""
-    from voltswarm.scenario_checks import resolve_case_path
+    from voltswarm.scenario.checks import resolve_case_path
 
     out = copy.deepcopy(data)
     meta = out.setdefault("scenario", {})
@@ -360,7 +360,7 @@ class Outcome:
         return [r for r in self.judge.rejoins if r.restart_s <= t + 1e-9]
 
     def criteria(self, procs: list[dict[str, Any]]) -> list[dict[str, Any]]:
-        from voltswarm.windows import rejoin_summary
+        from voltswarm.soak.windows import rejoin_summary
 
         su, j = self.su, self.judging
         ws = self.judge.windows
@@ -423,7 +423,7 @@ class Outcome:
         return "pass" if all(c["passed"] for c in crit) else "fail"
 
     def to_json(self) -> dict[str, Any]:
-        from voltswarm.windows import rejoin_summary
+        from voltswarm.soak.windows import rejoin_summary
 
         su = self.su
         procs = self.processes()
@@ -627,11 +627,11 @@ def _line(w: Window, n: int, judging: Judging, watch: ProcessWatch) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
+    from voltswarm.commands.run import stop_on_signals
     from voltswarm.engines import RunControl
-    from voltswarm.runcmd import _stop_on_signals
 
     control = RunControl()
-    _stop_on_signals(control)
+    stop_on_signals(control)
     try:
         return _main(args, control)
     except KeyboardInterrupt:
@@ -641,9 +641,9 @@ def main(args: argparse.Namespace) -> int:
 
 def _prepare(args: argparse.Namespace) -> tuple[Setup, RunPlan, Judging, Path]:
     """Everything checked and written before the run: the setup, the soak's plan, its judging, the output folder."""
-    from voltswarm.plan import load_plan
-    from voltswarm.runcmd import _check_fits
-    from voltswarm.windows import Judging
+    from voltswarm.commands.run import check_fits
+    from voltswarm.scenario.plan import load_plan
+    from voltswarm.soak.windows import Judging
 
     su, data, _ = setup(args)
     out = args.out if args.out is not None else Path("runs") / f"soak-{su.name}"
@@ -653,7 +653,7 @@ def _prepare(args: argparse.Namespace) -> tuple[Setup, RunPlan, Judging, Path]:
         raise InputError("--out", f"cannot create {out}: {exc.strerror}") from None
     write_scenario(data, out / "scenario.toml", su)
     plan = load_plan(out / "scenario.toml")
-    _check_fits(plan)
+    check_fits(plan)
     judging = Judging.of(plan, window_s=su.window_s, judge_from_s=su.warmup_s, grace_s=su.grace_s,
                          rejoin_tol_pct=args.rejoin_tol, rejoin_max_s=args.rejoin_within)
     if not judging.judges_anything:
@@ -674,7 +674,7 @@ def _announce(su: Setup, out: Path, n_win: int) -> None:
 
 def _write(outcome: Outcome, out: Path, figure_too: bool = False) -> dict[str, Any]:
     """soak.json and soak.md of what is recorded so far (and soak.png at the end)."""
-    from voltswarm.sinks import write_json
+    from voltswarm.results.sinks import write_json
 
     doc = outcome.to_json()
     write_json(out / "soak.json", doc)
@@ -688,10 +688,10 @@ def _write(outcome: Outcome, out: Path, figure_too: bool = False) -> dict[str, A
 
 
 def _main(args: argparse.Namespace, control: RunControl) -> int:
+    from voltswarm.commands.run import STARTUP_TIMEOUT_S, scheduling_of
     from voltswarm.engines import swarm
-    from voltswarm.runcmd import STARTUP_TIMEOUT_S, scheduling_of
-    from voltswarm.sinks import RunRecorder
-    from voltswarm.windows import WindowJudge, n_windows
+    from voltswarm.results.sinks import RunRecorder
+    from voltswarm.soak.windows import WindowJudge, n_windows
 
     scheduling = scheduling_of(args, realtime=True)
     su, plan, judging, out = _prepare(args)

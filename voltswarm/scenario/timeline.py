@@ -3,9 +3,9 @@ and summary.json `events` say (pure: reads the run plan only)."""
 
 from __future__ import annotations
 
-from voltswarm.plan import RunPlan
 from voltswarm.plant.events import IidgTrip, LineSwitch, LoadStep
-from voltswarm.summary import EventRecord
+from voltswarm.results.summary import EventRecord
+from voltswarm.scenario.plan import RunPlan
 from voltswarm.topology import schedule as sch
 
 
