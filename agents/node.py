@@ -37,7 +37,6 @@ voltswarm.topology.channel.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import copy
 import functools
 import math
@@ -53,21 +52,15 @@ from voltswarm.components import config as cc
 from voltswarm.components import shell
 from voltswarm.errors import InputError
 from voltswarm.runtime import wire
-from voltswarm.runtime.bus import LEASE_MS, Bus, BusError, Topic
+from voltswarm.runtime.bus import Bus, Topic
 from voltswarm.runtime.clock import REALTIME
 from voltswarm.runtime.latency import Histogram, batch_figures_us
+from voltswarm.runtime.timeouts import LEASE_MS, REJOIN_ASK_S, REJOIN_DROP_S, REJOIN_S
 from voltswarm.scenario import faults as flt
 from voltswarm.topology.channel import FOREVER, ChannelPlan, Receiver
 
 PAUSED_S = LEASE_MS / 1000  # real time: a loop that did not run for this long was paused; its peers dropped it
-REJOIN_S = 5.0  # how long a process back from a pause waits for its peers
-REJOIN_DROP_S = 0.5  # how long it waits first to see them go (they closed their transports to it; see _rejoin)
 MEAS_RING = 64  # real time: the measurements kept unread (64 ms at 1 ms; older ones are never run)
-REJOIN_ASK_S = 0.5  # a restarted or resumed agent that waits this long for its link states asks again
-
-
-class _Quit(Exception):
-    pass
 
 
 class LinkLayer:
@@ -131,33 +124,84 @@ class LinkLayer:
         return self.up
 
 
-class Node:
-    """One agent of the swarm (see the module docstring)."""
+class FaultBook:
+    """Lockstep: what this agent does about the plan's process faults, step-exact so that every run gives the same
+    trace. A neighbour's states sent in its outage [a, b) are neither awaited nor used, and its held sample counts
+    again only from one sent at b; a paused agent uses nothing sent in [a, b], skips the steps [a, b) with its
+    controller frozen, and sends x(b) when it resumes; a restarted agent uses nothing sent up to its restart;
+    through an outage of the topology controller the links hold their states, and at its end the agents wait for
+    its link states. In real time only the restart's rule holds (`RealtimeNode` follows its neighbours' liveliness
+    instead)."""
+
+    def __init__(self, cfg: cc.AgentNodeConfig, me: str, lockstep: bool) -> None:
+        self.k0 = cfg.start_k + 1 if cfg.start_k else 0  # a restarted agent uses nothing sent up to its restart
+        self.peer_out = {a: o for a in cfg.senders if (o := flt.outages(cfg.faults, wire.component_name("agent", a)))
+                         } if lockstep else {}
+        mine = flt.outages(cfg.faults, me)
+        self.pauses = tuple(o for o in mine if not o.restart) if lockstep else ()
+        self.excuse = bool(self.peer_out or self.pauses)
+        self.flush_at = {o.k - 1 for o in mine if o.restart} if lockstep else set()  # rows all sent before a kill
+        self.topo_out = flt.outages(cfg.faults, flt.TOPOLOGY) if lockstep else ()
+
+    def excused(self, sender: str, s: int) -> bool:
+        """Whether a state sent at step s by a neighbour is not to be awaited nor used."""
+        return any(o.covers(s) for o in self.peer_out.get(sender, ())) or any(
+            o.k <= s <= (o.k_back or 0) for o in self.pauses)
+
+    def paused_at(self, k: int) -> bool:
+        return any(o.covers(k) for o in self.pauses)
+
+    def resumes(self, k: int, k_back: int) -> bool:
+        """Whether this agent, at step k, is paused until k_back (the plant's next measurement is of k_back)."""
+        return any((o.k, o.k_back) == (k, k_back) for o in self.pauses)
+
+    def links_known(self, link: LinkLayer, k: int) -> bool:
+        """Whether the link states of step k are known (through an outage of the topology controller they hold; at
+        its end, the restarted or resumed controller's LinkSync of that step is awaited)."""
+        for o in self.topo_out:
+            if o.covers(k):
+                return True
+            if o.k_back == k:
+                return link.synced == k
+        return link.horizon > k
+
+    def ready(self, link: LinkLayer | None, k: int) -> bool:
+        """Whether step k has every neighbour's message due at it that is to be awaited, and its link states."""
+        if link is None or not self.links_known(link, k):
+            return False
+        return all(self.excused(a, s) for a, s in link.receiver.awaited(k, self.k0))
+
+
+class Node(shell.Component):
+    """One agent of the swarm (see the module docstring): receiving, validation, the loop and the telemetry. How a
+    step gathers what it needs is its clock's: `LockstepNode` waits for it, `RealtimeNode` takes what is in."""
+
+    RING = 0  # measurements kept unread (0: all, in order)
+    TOPIC = Topic.LOCKSTEP
+    RESENDS = True  # the plant asks again for a set point it did not get (lockstep)
+    TAKES_NEWER = False  # a measurement of a later step than this agent's is run (it fell behind: real time)
+    LATE_IS_STALE = True  # a neighbour's state that comes after its arrival step is rejected, not counted late
+    PLANNED_FAULTS = True  # the plan's faults are followed step by step (`FaultBook`), not seen from liveliness
 
     def __init__(self, cfg: cc.AgentNodeConfig, bus: Bus, keys: wire.Keys, stopper: shell.Stopper,
                  timeout_s: float) -> None:
-        self.cfg, self.keys = cfg, keys
         me = wire.component_name("agent", cfg.id)
+        # the plant's measurements of every step and its stop first: in real time only the newest are kept (the loop
+        # takes the newest anyway, and a backlog would stay resident)
+        self.clock = bus.mailbox(keys.meas, ring=self.RING)
+        stopper.boxes.append(self.clock)
+        super().__init__(me, bus, keys, stopper, keys.to(me))  # neighbours' states, link commands, the bye
+        self.cfg, self.keys, self.bus = cfg, keys, bus
         self.ctrl = AgentController(cfg.controller)
-        self.realtime = cfg.clock == REALTIME
-        # the plant's measurements of every step, and its stop; in real time only the newest are kept: the loop takes
-        # the newest anyway, and a backlog would stay resident (see voltswarm.runtime.bus)
-        self.clock = bus.mailbox(keys.meas, ring=MEAS_RING if self.realtime else 0)
-        self.box = bus.mailbox(keys.to(me))  # neighbours' states, link commands, the coordinator's bye
-        stopper.boxes += [self.clock, self.box]
-        topic = Topic.REALTIME if self.realtime else Topic.LOCKSTEP
-        self.name = me
-        self.sp = bus.publisher(keys.to("plant", "sp", cfg.id), topic)
-        self.out = [bus.publisher(keys.to(wire.component_name("agent", r), "state", cfg.id), topic)
+        self.sp = bus.publisher(keys.to("plant", "sp", cfg.id), self.TOPIC)
+        self.out = [bus.publisher(keys.to(wire.component_name("agent", r), "state", cfg.id), self.TOPIC)
                     for r in cfg.receivers]
         self.tel = bus.publisher(keys.to("recorder", "agent", cfg.id), Topic.TELEMETRY)
-        self.proc = bus.publisher(keys.to("recorder", "process", me), Topic.TELEMETRY)
+        self.join = bus.publisher(keys.to("topology", "join", cfg.id))  # asks for the link states (see _rejoin)
         # a restarted agent does not wait for its neighbours: one may be dead or hung (what it sends them meanwhile
         # is lost, as on a real network)
-        unmatched = bus.wait_matched([self.sp, *([] if cfg.start_k else self.out), self.tel, self.proc], timeout_s)
-        if unmatched:
-            raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)}: are the plant "
-                           "server, the recorder and this agent's neighbours up?")
+        self.wait_subscribed(bus, [self.sp, *([] if cfg.start_k else self.out), self.tel, self.proc], timeout_s,
+                             "the plant server, the recorder and this agent's neighbours")
         self.senders = set(cfg.senders)
         self.kinds: tuple[type[wire.Meas | wire.Tick], type[wire.Stop], type[wire.Hello]] = (
             (wire.Meas if cfg.grid else wire.Tick), wire.Stop, wire.Hello)  # what the plant sends
@@ -166,49 +210,15 @@ class Node:
         self.last_sp = b""  # lockstep: the last set point, sent again when the plant asks again
         self.finished = False
         self.early: list[wire.State] = []  # states that came before the link layer was configured
-        self.rejected: dict[str, int] = {}
         self.rows: list[tuple[int, float, float, float, float, float, float]] = []  # trace rows not sent yet
         self.k = cfg.start_k
         self.latency = {"meas": Histogram(), "state": Histogram()}
         self.batch_latency: dict[str, list[int]] = {"meas": [], "state": []}  # since the last telemetry batch (ns)
-        self.skipped = 0  # real time: steps this agent fell behind on
-        self.meter = shell.Meter()
-        # how far ahead of this agent a neighbour's state may be: one step in lockstep (x(k+1) is sent during
-        # step k), up to a second in real time (this agent may be the one behind)
-        self.ahead = max(2, math.ceil(1.0 / cfg.controller.dt)) if self.realtime else 1
-        self._faults(cfg, bus, keys, me)
-
-    def _faults(self, cfg: cc.AgentNodeConfig, bus: Bus, keys: wire.Keys, me: str) -> None:
-        """What this agent does about process faults. Lockstep: the outages are known from the plan, and the rules
-        are step-exact, so every run gives the same trace: a neighbour's states sent in its outage [a, b) are
-        neither awaited nor used, and its held sample counts again only from one sent at b; a paused agent uses
-        nothing sent in [a, b], skips the steps [a, b) with its controller frozen, and sends x(b) when it
-        resumes; a restarted agent uses nothing sent up to its restart; through an outage of the topology
-        controller the links hold their states, and at its end the agents wait for its link states. Real time:
-        a neighbour whose liveliness token goes away (its process died, or hangs past the transport lease) is
-        dropped from ζ̄ until it is back and a state it sent since comes in."""
-        lock = not self.realtime
-        self.k0 = cfg.start_k + 1 if cfg.start_k else 0  # a restarted agent uses nothing sent up to its restart
-        self.peer_out = {a: o for a in cfg.senders if (o := flt.outages(cfg.faults, wire.component_name("agent", a)))
-                         } if lock else {}
-        mine = flt.outages(cfg.faults, me)
-        self.pauses = tuple(o for o in mine if not o.restart) if lock else ()
-        self.excuse = bool(self.peer_out or self.pauses)
-        self.flush_at = {o.k - 1 for o in mine if o.restart} if lock else set()  # rows all sent before a kill
-        self.topo_out = flt.outages(cfg.faults, flt.TOPOLOGY) if lock else ()
-        self.join = bus.publisher(keys.to("topology", "join", cfg.id))  # asks for the link states (see _rejoin)
-        self.bus = bus
-        self.t_step = 0.0  # real time: when the last step ran (monotonic s), to see that this process was paused
-        self.presence: deque[tuple[str, bool]] = deque()  # real time: neighbours' tokens that came or went
-        self.gone: set[str] = set()  # real time: neighbours seen gone and not back yet
-        if self.realtime:
-            for a in cfg.senders:
-                bus.watch(keys.alive(wire.component_name("agent", a)), functools.partial(self._neighbour_seen, a))
+        self.skipped = 0  # steps this agent fell behind on (real time) or was paused in
+        self.ahead = 1  # how far ahead of this agent a neighbour's state may be (x(k+1) is sent during step k)
+        self.faults = FaultBook(cfg, me, lockstep=self.PLANNED_FAULTS)
         for other in (flt.PLANT, flt.TOPOLOGY):
             bus.watch(keys.alive(other), functools.partial(self._presence_of, other))
-
-    def _neighbour_seen(self, agent: str, _key: str, alive: bool) -> None:
-        self.presence.append((agent, alive))
 
     def _presence_of(self, other: str, _key: str, alive: bool) -> None:
         """The plant server or the topology controller left during the run: say what this agent does (it holds)."""
@@ -219,37 +229,31 @@ class Node:
 
     # -- receiving ----------------------------------------------------------------------------------
 
-    def _reject(self, reason: str) -> None:
-        self.rejected[reason] = self.rejected.get(reason, 0) + 1
-
     def _measurement(self) -> wire.Meas | wire.Tick | wire.Stop:
-        """The plant's message for step k (others are counted and dropped); in real time the newest one there
-        is, for step k or later."""
+        """The plant's message for step k (others are counted and dropped)."""
         m = self._plant_message(self.clock.recv())
         while m is None:
             m = self._plant_message(self.clock.recv())
-        while self.realtime and not isinstance(m, wire.Stop) and (got := self.clock.try_recv()) is not None:
-            m = self._plant_message(got) or m  # a newer one came meanwhile: this agent is behind
         return m
 
     def _plant_message(self, got: tuple[str, bytes]) -> wire.Meas | wire.Tick | wire.Stop | None:
         suffix, raw = got
         if suffix == shell.QUIT:
-            raise _Quit(raw.decode(errors="replace"))
+            raise shell.Quit(raw.decode(errors="replace"))
         m, why = wire.decode(raw, self.kinds)
-        if type(m) is self.kinds[0] and m.k == self.k and not self.pauses and (  # most messages: this step's
+        faults = self.faults
+        if type(m) is self.kinds[0] and m.k == self.k and not faults.pauses and (  # most messages: this step's
                 isinstance(m, wire.Tick) or len(m.q_var) == len(m.v_term_v) == len(m.vn_v) == self.cfg.n_agents):
             return self._timed(m)
         if isinstance(m, wire.Hello):  # the plant's start handshake
             self.sp.put(wire.encode(wire.Ready(self.cfg.id)))
         elif m is None or not isinstance(m, (wire.Meas, wire.Tick, wire.Stop)):
             self._reject(why or wire.MALFORMED)
-        elif self.pauses and not isinstance(m, wire.Stop) and any(o.covers(m.k) for o in self.pauses):
+        elif faults.pauses and not isinstance(m, wire.Stop) and faults.paused_at(m.k):
             return None  # lockstep: a measurement of this agent's pause (it hung), never to be run
-        elif m.k == self.k - 1 and not self.realtime and not isinstance(m, wire.Stop) and self.last_sp:
+        elif m.k == self.k - 1 and self.RESENDS and not isinstance(m, wire.Stop) and self.last_sp:
             self.sp.put(self.last_sp)  # lockstep: the plant asks again (a measurement or this set point was lost)
-        elif m.k != self.k and not (self.realtime and m.k > self.k) and not any(
-                (o.k, o.k_back) == (self.k, m.k) for o in self.pauses):
+        elif m.k != self.k and not (self.TAKES_NEWER and m.k > self.k) and not faults.resumes(self.k, m.k):
             self._reject(wire.STALE if m.k < self.k else wire.FUTURE)
         elif isinstance(m, wire.Meas) and not len(m.q_var) == len(m.v_term_v) == len(m.vn_v) == self.cfg.n_agents:
             self._reject(wire.MALFORMED)
@@ -272,7 +276,7 @@ class Node:
     def _file(self, suffix: str, raw: bytes) -> None:
         kind, _, sender = suffix.partition("/")
         if kind == shell.QUIT:
-            raise _Quit(raw.decode(errors="replace"))
+            raise shell.Quit(raw.decode(errors="replace"))
         if kind == "state" and sender in self.senders:
             st, why = wire.decode(raw, wire.State, sender=sender)
             self._state(st) if st is not None else self._reject(why or wire.MALFORMED)
@@ -286,13 +290,14 @@ class Node:
             ns = time.time_ns() - st.t_ns
             self.latency["state"].add(ns)
             self.batch_latency["state"].append(ns)
-        if st.k < self.k0 or (self.excuse and self._excused(st.agent, st.k)):
+        faults = self.faults
+        if st.k < faults.k0 or (faults.excuse and faults.excused(st.agent, st.k)):
             return  # sent before this agent's restart, or in an outage (lockstep): never used, in every run
         if self.link is None:
             self.early.append(st)
             return
         d = self.link.receiver.delay_of(st.agent)
-        if st.k + d < self.k and not self.realtime:  # in real time the link layer counts it late
+        if st.k + d < self.k and self.LATE_IS_STALE:  # else the link layer counts it late
             self._reject(wire.STALE)
         elif st.k > self.k + self.ahead:
             self._reject(wire.FUTURE)
@@ -309,7 +314,7 @@ class Node:
                     self._reject(wire.DUPLICATE)
                 return
             try:
-                self.link = LinkLayer(cc.channel_from_data(m.plan), self.cfg.id, self.topo_out)
+                self.link = LinkLayer(cc.channel_from_data(m.plan), self.cfg.id, self.faults.topo_out)
                 self.link_plan = m.plan
             except (KeyError, TypeError, ValueError):
                 self._reject(wire.MALFORMED)
@@ -324,97 +329,36 @@ class Node:
             if why:
                 self._reject(why)
 
-    def _excused(self, sender: str, s: int) -> bool:
-        """Lockstep: whether a state sent at step s by a neighbour is not to be awaited nor used (see _faults)."""
-        return any(o.covers(s) for o in self.peer_out.get(sender, ())) or any(
-            o.k <= s <= (o.k_back or 0) for o in self.pauses)
-
-    def _links_known(self, link: LinkLayer, k: int) -> bool:
-        """Lockstep: whether the link states of step k are known (through an outage of the topology controller
-        they hold; at its end, the restarted or resumed controller's LinkSync of that step is awaited)."""
-        for o in self.topo_out:
-            if o.covers(k):
-                return True
-            if o.k_back == k:
-                return link.synced == k
-        return link.horizon > k
-
-    def _ready(self, k: int) -> bool:
-        link = self.link
-        if link is None or not self._links_known(link, k):
-            return False
-        return all(self._excused(a, s) for a, s in link.receiver.awaited(k, self.k0))
-
-    def _presence(self, k: int) -> None:
-        """Real time: a neighbour whose token went away is dropped from ζ̄; when it is back, it counts again from the
-        first state it sends from now on."""
-        assert self.link is not None
-        rx = self.link.receiver
-        while self.presence:
-            a, alive = self.presence.popleft()
-            if not alive and a not in self.gone:
-                self.gone.add(a)
-                rx.forget(a, FOREVER)
-                print(f"agent {self.cfg.id}: neighbour {a} is gone at step {k} (liveliness): out of ζ̄", file=sys.stderr)
-            elif alive and a in self.gone:
-                self.gone.discard(a)
-                rx.forget(a, k)
-                print(f"agent {self.cfg.id}: neighbour {a} is back at step {k}", file=sys.stderr)
-
     # -- the loop -----------------------------------------------------------------------------------
 
-    def run(self) -> int:
-        try:
-            if self.cfg.start_k:  # restarted: ask the topology controller for the link states
+    def steps(self) -> None:
+        if self.cfg.start_k:  # restarted: ask the topology controller for the link states
+            self.join.put(wire.encode(wire.Ready(self.cfg.id)))
+        while self.link is None:  # the topology controller sends the link layer's plan first
+            if not self.cfg.start_k:
+                self._take()
+            elif (got := self.box.poll(REJOIN_ASK_S)) is not None:
+                self._file(*got)
+            else:  # restarted: the answer went nowhere (the controller did not know this process's subscription
+                # yet, or its transport was closing): ask again
                 self.join.put(wire.encode(wire.Ready(self.cfg.id)))
-            while self.link is None:  # the topology controller sends the link layer's plan first
-                if not self.cfg.start_k:
-                    self._take()
-                elif (got := self.box.poll(REJOIN_ASK_S)) is not None:
-                    self._file(*got)
-                else:  # restarted: the answer went nowhere (the controller did not know this process's subscription
-                    # yet, or its transport was closing): ask again; seen in a soak, a restarted agent waited for good
-                    self.join.put(wire.encode(wire.Ready(self.cfg.id)))
-            if self.realtime:
-                self._warm_up(self.link)
-            return self._loop(self.link)
-        except _Quit as why:
-            with contextlib.suppress(BusError):  # the rows so far still reach the recorder if it is there
-                self._flush(final=False)
-                self._report()
-            print(f"agent {self.cfg.id}: stopped at step {self.k} ({why}); rejected: {self.rejected or 'none'}",
-                  file=sys.stderr)
-            return 0
+        self._prepare(self.link)
+        self._loop(self.link)
 
-    def _warm_up(self, link: LinkLayer) -> None:
-        """Real time: the per-step path once on made-up numbers before the first step: copies of the link layer's
-        receiver and of what it delivers, the pure controller at step 0 and at its first active step, the messages
-        encoded and decoded. Otherwise the first steps and the activation pay for first calls: paper-s2 at 1 ms
-        missed the deadlines of its first 3–8 steps, and some at its activation."""
-        cfg, ctrl, n = self.cfg, self.ctrl, self.cfg.n_agents
-        rx = copy.deepcopy(link.receiver)
-        for a in self.senders:
-            rx.receive(a, 0, (0.0, 0.0))
-        samples, weights = rx.take(0, link.up.copy())
-        meas = None
-        if cfg.grid and cfg.controller.tracker is not None:
-            lo, hi = cfg.controller.tracker.vn_limits
-            meas = Measurement(0.0, (lo + hi) / 2, (lo + hi) / 2, 1.0)
-        st = ctrl.start(meas)
-        for k in (0, cfg.controller.k_activation, cfg.controller.k_activation + 1):
-            st = ctrl.step(st, k, samples or [[0.0, 0.0]], weights or [1.0], meas)
-        m = wire.Meas(0, [0.0] * n, [1.0] * n, [1.0] * n, 1.0, time.time_ns()) if cfg.grid else wire.Tick(0, 1)
-        wire.decode(wire.encode(m), self.kinds)
-        wire.decode(wire.encode(wire.State(cfg.id, 0, st.x1, st.x2, time.time_ns())), wire.State, sender=cfg.id)
-        wire.encode(wire.SetPoint(cfg.id, 0, st.vn if cfg.grid else 0.0, False, time.time_ns()))
+    def stopped(self, why: shell.Quit) -> str:
+        return f"agent {self.cfg.id}: stopped at step {self.k} ({why}); rejected: {self.rejected or 'none'}"
 
-    def _loop(self, link: LinkLayer) -> int:
+    def _prepare(self, link: LinkLayer) -> None:
+        """Before the first step (the link layer is configured)."""
+
+    def _loop(self, link: LinkLayer) -> None:
         """Steps until the plant's stop. The per-step path of the swarm, written flat: the plant and the
         neighbours wait for what is sent here, so the trace row of step k comes after its set point."""
         cfg, ctrl, rx, encode = self.cfg, self.ctrl, link.receiver, wire.encode
         me, i, grid, every = cfg.id, cfg.index, cfg.grid, cfg.trace_every
         c = link.plan.comm_period
         due = {d % c for d in rx.delays}  # k % c of the steps at which a neighbour's message can be due
+        flush_at = self.faults.flush_at
         sp = self.sp.put
         st: ControllerState | None = None
         meas: Measurement | None = None
@@ -425,8 +369,7 @@ class Node:
                 if st is not None and m.k > k:  # real time: the plant ended steps this agent did not get to
                     k, st = self._skip(k, m.k, st, meas, catch_up=True)
                 self._finish(k, st)
-                shell.linger(self.box)
-                return 0
+                return
             meas = Measurement(m.q_var[i], m.v_term_v[i], m.vn_v[i], m.v_pilot_pu) if isinstance(m, wire.Meas) else None
             if st is None:  # the first step: x(k) comes from the measurement; later ones were sent ahead
                 self.meter.start()
@@ -435,8 +378,6 @@ class Node:
                 st = ctrl.restart(m.k, meas, cfg.q0_var) if cfg.start_k else ctrl.start(meas)
                 if m.k % c == 0:
                     self._send_state(m.k, st)
-            if self.presence:
-                self._presence(k)
             k, st = self._gather(k, m.k, st, due, meas)
             samples, weights = rx.take(k, link.at(k))
             new = ctrl.step(st, k, samples, weights, meas)
@@ -448,45 +389,16 @@ class Node:
                 self._send_state(k + 1, new)
             if k % every == 0:
                 self._telemetry(k, st, final=False)
-            if k in self.flush_at:  # lockstep: this agent is killed at the next step; its rows are all sent first
-                self._flush(final=False)
+            if k in flush_at:  # lockstep: this agent is killed at the next step; its rows are all sent first
+                self.flush(final=False)
             st = new
             self.k = k + 1
 
     def _gather(self, k: int, k_meas: int, st: ControllerState, due: set[int],
                 meas: Measurement | None) -> tuple[int, ControllerState]:
         """What step k needs besides the measurement (of step k_meas, `meas`); the step to run and the controller's
-        state at it. Lockstep: wait for every neighbour's message due at k and the link states of k. Real
-        time: take what is in, and if the measurement is of a later step (this agent fell behind), catch up
-        to it (skip to it frozen if this process was paused)."""
-        link = self.link
-        assert link is not None
-        if self.realtime:
-            now = time.monotonic()
-            paused = bool(self.t_step) and now - self.t_step > PAUSED_S
-            if paused:
-                self._rejoin()
-            self.t_step = now
-            while (got := self.box.try_recv()) is not None:
-                self._file(*got)
-            return self._skip(k, k_meas, st, meas, catch_up=not paused) if k_meas > k else (k, st)
-        c = link.plan.comm_period
-        if k_meas > k:  # back from a pause: its steps are skipped (the controller was frozen), x(b) goes out
-            self._rejoin()
-            k, st = self._skip(k, k_meas, st, meas, catch_up=False)
-            if k % c == 0:
-                self._send_state(k, st)
-        if (k % c in due and link.receiver.awaited(k, self.k0)) or not self._links_known(link, k):
-            while (got := self.box.try_recv()) is not None:  # what is in already: most often all that is awaited
-                self._file(*got)
-            while not self._ready(k):
-                if self._links_known(link, k) or not (self.cfg.start_k or self.skipped):
-                    self._take()
-                elif (got := self.box.poll(REJOIN_ASK_S)) is not None:  # restarted or resumed: the link states
-                    self._file(*got)
-                else:  # its request or the answer went with a transport that was closing: ask again
-                    self.join.put(wire.encode(wire.Ready(self.cfg.id)))
-        return k, st
+        state at it."""
+        raise NotImplementedError
 
     def _rejoin(self) -> None:
         """This process was paused (SIGSTOP) long enough for its peers to drop it (the transport lease): wait until
@@ -534,25 +446,25 @@ class Node:
     def _telemetry(self, k: int, st: ControllerState, final: bool) -> None:
         self.rows.append((k, st.x1, st.x2, st.rho, st.u, st.vn if self.cfg.grid else 0.0, st.x1_ref))
         if final or len(self.rows) >= self.cfg.trace_batch:
-            self._flush(final)
+            self.flush(final)
 
-    def _flush(self, final: bool) -> None:
+    def flush(self, final: bool = False) -> None:
         """Send the trace rows gathered so far (one message), with the latencies of what came since the last batch."""
         if self.rows:
             ks, x1, x2, rho, u, vn, x1_ref = (list(c) for c in zip(*self.rows, strict=True))
             self.rows = []
             lat = self.batch_latency
-            meas, state = (batch_figures_us(lat[t], wire.LATENCY_MAX_US) for t in ("meas", "state"))
+            meas, state = (batch_figures_us(lat[t]) for t in ("meas", "state"))
             lat["meas"], lat["state"] = [], []
             self.tel.put(wire.encode(wire.AgentTelemetry(self.cfg.id, ks, x1, x2, rho, u, vn, x1_ref, final,
                                                          meas, state)))
 
-    def _report(self) -> None:
+    def report(self) -> None:
         self.proc.put(self.meter.report(self.name, self.latency, {self.cfg.id: self.skipped}, {}))
 
     def _finish(self, k_done: int, st: ControllerState | None) -> None:
         self.finished = True
-        self._report()
+        self.report()
         if st is not None:
             self._telemetry(k_done, st, final=True)
         c = self.link.receiver.counters if self.link is not None else None
@@ -561,8 +473,127 @@ class Node:
             c.dropped_down if c else 0, c.late if c else 0, dict(self.rejected))))
 
 
+class LockstepNode(Node):
+    """Lockstep: step k waits for every neighbour's message due at it and for its link states (`FaultBook` says
+    which are excused), so that every run gives the same trace."""
+
+    def _gather(self, k: int, k_meas: int, st: ControllerState, due: set[int],
+                meas: Measurement | None) -> tuple[int, ControllerState]:
+        link = self.link
+        assert link is not None
+        faults = self.faults
+        c = link.plan.comm_period
+        if k_meas > k:  # back from a pause: its steps are skipped (the controller was frozen), x(b) goes out
+            self._rejoin()
+            k, st = self._skip(k, k_meas, st, meas, catch_up=False)
+            if k % c == 0:
+                self._send_state(k, st)
+        if (k % c in due and link.receiver.awaited(k, faults.k0)) or not faults.links_known(link, k):
+            while (got := self.box.try_recv()) is not None:  # what is in already: most often all that is awaited
+                self._file(*got)
+            while not faults.ready(link, k):
+                if faults.links_known(link, k) or not (self.cfg.start_k or self.skipped):
+                    self._take()
+                elif (got := self.box.poll(REJOIN_ASK_S)) is not None:  # restarted or resumed: the link states
+                    self._file(*got)
+                else:  # its request or the answer went with a transport that was closing: ask again
+                    self.join.put(wire.encode(wire.Ready(self.cfg.id)))
+        return k, st
+
+
+class RealtimeNode(Node):
+    """Real time: step k runs on the newest measurement and on what is in by then; an agent that fell behind catches
+    up, one that was paused skips the steps frozen; a neighbour whose liveliness token goes away (its process died,
+    or hangs past the transport lease) is out of ζ̄ until it is back and a state it sent since comes in."""
+
+    RING = MEAS_RING
+    TOPIC = Topic.REALTIME
+    RESENDS = False
+    TAKES_NEWER = True
+    LATE_IS_STALE = False
+    PLANNED_FAULTS = False
+
+    def __init__(self, cfg: cc.AgentNodeConfig, bus: Bus, keys: wire.Keys, stopper: shell.Stopper,
+                 timeout_s: float) -> None:
+        super().__init__(cfg, bus, keys, stopper, timeout_s)
+        self.ahead = max(2, math.ceil(1.0 / cfg.controller.dt))  # up to a second: this agent may be the one behind
+        self.t_step = 0.0  # when the last step ran (monotonic s), to see that this process was paused
+        self.presence: deque[tuple[str, bool]] = deque()  # neighbours' tokens that came or went
+        self.gone: set[str] = set()  # neighbours seen gone and not back yet
+        for a in cfg.senders:
+            bus.watch(keys.alive(wire.component_name("agent", a)), functools.partial(self._neighbour_seen, a))
+
+    def _neighbour_seen(self, agent: str, _key: str, alive: bool) -> None:
+        self.presence.append((agent, alive))
+
+    def _measurement(self) -> wire.Meas | wire.Tick | wire.Stop:
+        """The newest measurement there is, for step k or later (this agent may be behind), or the plant's stop."""
+        m = super()._measurement()
+        while not isinstance(m, wire.Stop) and (got := self.clock.try_recv()) is not None:
+            m = self._plant_message(got) or m  # a newer one came meanwhile: this agent is behind
+        return m
+
+    def _gather(self, k: int, k_meas: int, st: ControllerState, due: set[int],
+                meas: Measurement | None) -> tuple[int, ControllerState]:
+        """Take what is in, and if the measurement is of a later step (this agent fell behind), catch up to it (skip
+        to it frozen if this process was paused)."""
+        if self.presence:
+            self._presence(k)
+        now = time.monotonic()
+        paused = bool(self.t_step) and now - self.t_step > PAUSED_S
+        if paused:
+            self._rejoin()
+        self.t_step = now
+        while (got := self.box.try_recv()) is not None:
+            self._file(*got)
+        return self._skip(k, k_meas, st, meas, catch_up=not paused) if k_meas > k else (k, st)
+
+    def _presence(self, k: int) -> None:
+        """A neighbour whose token went away is dropped from ζ̄; when it is back, it counts again from the first state
+        it sends from now on."""
+        assert self.link is not None
+        rx = self.link.receiver
+        while self.presence:
+            a, alive = self.presence.popleft()
+            if not alive and a not in self.gone:
+                self.gone.add(a)
+                rx.forget(a, FOREVER)
+                print(f"agent {self.cfg.id}: neighbour {a} is gone at step {k} (liveliness): out of ζ̄", file=sys.stderr)
+            elif alive and a in self.gone:
+                self.gone.discard(a)
+                rx.forget(a, k)
+                print(f"agent {self.cfg.id}: neighbour {a} is back at step {k}", file=sys.stderr)
+
+    def _prepare(self, link: LinkLayer) -> None:
+        """The per-step path once on made-up numbers before the first step: copies of the link layer's receiver and
+        of what it delivers, the pure controller at step 0 and at its first active step, the messages encoded and
+        decoded, so that the first steps and the activation do not pay for first calls (and miss their deadlines)."""
+        cfg, ctrl, n = self.cfg, self.ctrl, self.cfg.n_agents
+        rx = copy.deepcopy(link.receiver)
+        for a in self.senders:
+            rx.receive(a, 0, (0.0, 0.0))
+        samples, weights = rx.take(0, link.up.copy())
+        meas = None
+        if cfg.grid and cfg.controller.tracker is not None:
+            lo, hi = cfg.controller.tracker.vn_limits
+            meas = Measurement(0.0, (lo + hi) / 2, (lo + hi) / 2, 1.0)
+        st = ctrl.start(meas)
+        for k in (0, cfg.controller.k_activation, cfg.controller.k_activation + 1):
+            st = ctrl.step(st, k, samples or [[0.0, 0.0]], weights or [1.0], meas)
+        m = wire.Meas(0, [0.0] * n, [1.0] * n, [1.0] * n, 1.0, time.time_ns()) if cfg.grid else wire.Tick(0, 1)
+        wire.decode(wire.encode(m), self.kinds)
+        wire.decode(wire.encode(wire.State(cfg.id, 0, st.x1, st.x2, time.time_ns())), wire.State, sender=cfg.id)
+        wire.encode(wire.SetPoint(cfg.id, 0, st.vn if cfg.grid else 0.0, False, time.time_ns()))
+
+
+def make_node(cfg: cc.AgentNodeConfig, bus: Bus, keys: wire.Keys, stopper: shell.Stopper, timeout_s: float) -> Node:
+    """The agent of `cfg`'s clock."""
+    kind = RealtimeNode if cfg.clock == REALTIME else LockstepNode
+    return kind(cfg, bus, keys, stopper, timeout_s)
+
+
 def main(args: argparse.Namespace) -> int:
     if not wire.NAME.match(args.agent):
         raise InputError("--id", f"{args.agent!r}: agent ids are 1–64 letters, digits, '_', '.' or '-'")
     name = wire.component_name("agent", args.agent)
-    return shell.start(shell.shell_args(args, name), name, cc.agent_from_data, Node, f"agent {args.agent}")
+    return shell.start(shell.shell_args(args, name), name, cc.agent_from_data, make_node, f"agent {args.agent}")

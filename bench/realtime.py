@@ -55,7 +55,9 @@ def _swarm(path: Path, seconds: float, scheduling: Scheduling, secure: bool = Fa
             "start_s": s.startup_s, "failed": 0.0}
 
 
-def _bare(n: int, seconds: float, dt: float, comm_every: int, scheduling: Scheduling) -> dict[str, float]:
+def bare(n: int, seconds: float, dt: float, comm_every: int, scheduling: Scheduling) -> dict[str, float]:
+    """The bare exchange of n agents at period dt for `seconds` in real time: its deadline misses (%) and set-point
+    latencies (µs), as `bench.bare` reports them."""
     from voltswarm.engines.swarm import free_port
 
     out = subprocess.run([sys.executable, "-m", "voltswarm.bench.bare", "plant", "--agents", str(n), "--steps",
@@ -84,7 +86,7 @@ def run(seconds: float = 4.0, agents: tuple[int, ...] = (16, 32, 64), runs: int 
                 r["swarm"].append(_swarm(path, seconds, scheduling))
                 if secure and name == "grid":
                     r["secure"].append(_swarm(path, seconds, scheduling, secure=True))
-                r["bare"].append(_bare(n, seconds, dt, comm, scheduling))
+                r["bare"].append(bare(n, seconds, dt, comm, scheduling))
     res: dict[str, Any] = {"seconds": seconds, "runs": runs, "scheduling": scheduling.describe()}
     for name, r in rows.items():
         path, n, dt, comm = cases[name]

@@ -42,33 +42,26 @@ from voltswarm.plant import model as mdl
 from voltswarm.plant.simulator import Measurements, Plant
 from voltswarm.runtime import wire
 from voltswarm.runtime.bus import Bus, BusClosed, BusError, Topic
-from voltswarm.runtime.clock import REALTIME, START_LEAD_S, DeadlineTimer, Pacer, Watchdog, precise_sleeps
+from voltswarm.runtime.clock import REALTIME, DeadlineTimer, Pacer, Watchdog, precise_sleeps
 from voltswarm.runtime.latency import Histogram, batch_figures_us
+from voltswarm.runtime.timeouts import RESEND_S, START_LEAD_S
 from voltswarm.scenario import faults as flt
 
-RESEND_S = 0.5  # lockstep: a step that waits this long for its set points sends its measurement again
 
-
-class _Quit(Exception):
-    pass
-
-
-class Server:
+class Server(shell.Component):
     """The plant server of one run (see the module docstring)."""
 
     def __init__(self, cfg: cc.PlantServerConfig, bus: Bus, keys: wire.Keys, stopper: shell.Stopper,
                  timeout_s: float) -> None:
+        super().__init__("plant", bus, keys, stopper, keys.to("plant"))  # set points, go / halt / bye, deadlines
         self.cfg = cfg
         self.plant = Plant(cfg.case, events=cfg.events) if cfg.case is not None else None
         self.ids = [a.id for a in cfg.agents]
         self.realtime = cfg.clock == REALTIME
-        self.box = bus.mailbox(keys.to("plant"))  # set points, the coordinator's go / halt / bye, deadlines
-        stopper.boxes.append(self.box)
         topic = Topic.REALTIME if self.realtime else Topic.LOCKSTEP
         self.meas = bus.publisher(keys.meas, topic)
         self.stop = bus.publisher(f"{keys.meas}/stop")  # never dropped, whatever the clock
         self.tel = bus.publisher(keys.to("recorder", "plant"), Topic.TELEMETRY)
-        self.proc = bus.publisher(keys.to("recorder", "process", "plant"), Topic.TELEMETRY)
         self.clock = bus.publisher(keys.to("topology", "clock"))
         self.ends = [bus.publisher(keys.to(c, "end")) for c in ("recorder", "topology")]
         self.ops: dict[int, list[flt.Operation]] = {}
@@ -77,10 +70,8 @@ class Server:
         self.launcher = bus.publisher(keys.to("launcher", "fault")) if self.ops else None
         self.sync = bus.publisher(keys.to("topology", "sync")) if any(f.target == flt.TOPOLOGY for f in cfg.faults) else None
         pubs = [self.meas, self.stop, self.tel, self.proc, self.clock, *self.ends]
-        unmatched = bus.wait_matched([*pubs, *(p for p in (self.launcher, self.sync) if p is not None)], timeout_s)
-        if unmatched:
-            raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)}: are the agents, "
-                           "the topology controller and the recorder up?")
+        self.wait_subscribed(bus, [*pubs, *(p for p in (self.launcher, self.sync) if p is not None)], timeout_s,
+                             "the agents, the topology controller and the recorder")
         self.stopper = stopper
         cols = np.array([a.column for a in cfg.agents], dtype=np.int64)
         self.col_of = {a.id: a.column for a in cfg.agents}  # each agent's IIDG in the plant's arrays
@@ -90,7 +81,6 @@ class Server:
         self.meas_flat = np.concatenate([cols * mdl.NMEAS + mdl.M_Q, cols * mdl.NMEAS + mdl.M_VT])
         self.vn_flat = cols * 2
         self.limits = {a.id: (a.vn_min, a.vn_max) for a in cfg.agents}
-        self.rejected: dict[str, int] = {}
         self.go = False
         self.halt: str | None = None
         self.k = 0
@@ -102,7 +92,6 @@ class Server:
         self.batch_latency: list[int] = []  # latencies of the set points timed since then (ns)
         self.flagged = False
         self.latency = Histogram()  # of the set points
-        self.meter = shell.Meter()
         self.misses = dict.fromkeys(self.ids, 0)  # deadline misses per agent (real time)
         self.absent_steps = dict.fromkeys(self.ids, 0)  # steps an agent was dead or paused by a fault
         self.late = dict.fromkeys(self.ids, 0)  # set points that came after their step was over (real time)
@@ -135,7 +124,7 @@ class Server:
         hello, ready = wire.encode(wire.Hello()), set[str]()
         while not agents <= ready:
             if self.stopper.why is not None:
-                raise _Quit(self.stopper.why) if self.go else BusClosed("stopped while starting")
+                raise shell.Quit(self.stopper.why) if self.go else BusClosed("stopped while starting")
             if time.monotonic() > deadline:
                 missing = ", ".join(f"agent-{a}" for a in self.ids if a in agents and a not in ready)
                 raise BusError(f"{missing} did not answer the plant server within {timeout_s:g} s: the plant cannot "
@@ -145,14 +134,11 @@ class Server:
             while (got := self.box.poll(max(0.0, until - time.monotonic()))) is not None:
                 kind, _, agent = got[0].partition("/")
                 if kind == shell.QUIT:
-                    raise _Quit(got[1].decode(errors="replace")) if self.go else BusClosed("stopped while starting")
+                    raise shell.Quit(got[1].decode(errors="replace")) if self.go else BusClosed("stopped while starting")
                 if kind == "sp" and agent in self.limits and wire.decode(got[1], wire.Ready, sender=agent)[0]:
                     ready.add(agent)
                 else:  # anything else is counted as always (a set point now is for a step that has not begun)
                     self._file(*got)
-
-    def _reject(self, reason: str) -> None:
-        self.rejected[reason] = self.rejected.get(reason, 0) + 1
 
     def _take(self) -> None:
         self._file(*self.box.recv())
@@ -162,7 +148,7 @@ class Server:
         if kind == "sp" and agent in self.limits:  # most messages: tested first
             self._setpoint(raw, agent)
         elif kind == shell.QUIT:
-            raise _Quit(raw.decode(errors="replace"))
+            raise shell.Quit(raw.decode(errors="replace"))
         elif kind == "deadline":
             if raw.isdigit() and int(raw) >= self.k:
                 self.passed = True
@@ -195,7 +181,7 @@ class Server:
         if m is None:
             self._reject(why or wire.MALFORMED)
         elif m.error:
-            raise _Quit(f"the launcher could not {m.op} {m.target}: {m.error}")
+            raise shell.Quit(f"the launcher could not {m.op} {m.target}: {m.error}")
         else:
             self.done.add((m.k, m.target, m.op))
 
@@ -243,38 +229,33 @@ class Server:
             self.rows.append((k, m.q_var.tolist(), m.v_term.tolist(), m.v_pilot_pu, m.alive.tolist()))
         self.batch_rows += 1
         if final or self.batch_rows >= self.cfg.trace_batch:
-            self._flush(final)
+            self.flush(final)
 
-    def _flush(self, final: bool) -> None:
+    def flush(self, final: bool = False) -> None:
         """Send the rows not sent yet, with the timing of the steps done since the previous batch: the deadline
         misses, and the median and largest set-point latency (clamped to the wire's [0, 10 s])."""
         rows, self.rows = self.rows, []
         if rows or final or self.k > self.batch_from:
-            figures = batch_figures_us(self.batch_latency, wire.LATENCY_MAX_US)
+            figures = batch_figures_us(self.batch_latency)
             self.tel.put(wire.encode(wire.PlantTelemetry(
                 [r[0] for r in rows], [q for r in rows for q in r[1]], [v for r in rows for v in r[2]],
                 [r[3] for r in rows], [a for r in rows for a in r[4]], self.batch_from, self.k, self.batch_misses,
                 figures, final, dict(self.rejected) if final else {})))
             self.batch_from, self.batch_misses, self.batch_latency, self.batch_rows = self.k, 0, [], 0
 
-    def run(self) -> int:
-        try:
-            while not self.go and self.halt is None:
-                self._take()
-            m = self.plant.measure() if self.plant is not None else None
-            self._telemetry(0, m, final=False)
-            self._loop(m)
-            shell.linger(self.box)
-        except _Quit as why:
-            with contextlib.suppress(BusError):  # the rows so far still reach the recorder if it is there
-                self._flush(final=False)
-                self._report()
-            waiting = [a for a in self.ids if a not in self.vn and a not in self.absent]
-            print(f"plant: stopped at step {self.k} ({why}); set points of this step not in: "
-                  f"{', '.join(waiting) or 'none'}; rejected: {self.rejected or 'none'}", file=sys.stderr)
-        return 0
+    def steps(self) -> None:
+        while not self.go and self.halt is None:
+            self._take()
+        m = self.plant.measure() if self.plant is not None else None
+        self._telemetry(0, m, final=False)
+        self._loop(m)
 
-    def _report(self) -> None:
+    def stopped(self, why: shell.Quit) -> str:
+        waiting = [a for a in self.ids if a not in self.vn and a not in self.absent]
+        return (f"plant: stopped at step {self.k} ({why}); set points of this step not in: "
+                f"{', '.join(waiting) or 'none'}; rejected: {self.rejected or 'none'}")
+
+    def report(self) -> None:
         self.proc.put(self.meter.report("plant", {"sp": self.latency}, self.misses, self.late, self.absent_steps))
 
     def _collect(self, k: int) -> None:
@@ -368,7 +349,7 @@ class Server:
                 if got is not None:
                     self._file(*got)
                 elif time.monotonic() > deadline:
-                    raise _Quit(f"the launcher did not {op.op} {op.target} within {self.timeout_s:g} s")
+                    raise shell.Quit(f"the launcher did not {op.op} {op.target} within {self.timeout_s:g} s")
                 else:  # the request or its answer may be lost with a transport: ask again (the launcher does it once)
                     self.launcher.put(wire.encode(wire.FaultRequest(op.k, op.target, op.op)))
             if agent is not None and back:
@@ -407,7 +388,7 @@ class Server:
         data = wire.encode(wire.Stop(self.k, reason))
         for p in (self.stop, *self.ends):
             p.put(data)
-        self._report()
+        self.report()
         self._telemetry(self.k, m, final=True)
         return reason
 

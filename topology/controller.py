@@ -17,7 +17,6 @@ Imports (a process shell): voltswarm.runtime, voltswarm.components.
 from __future__ import annotations
 
 import argparse
-import sys
 from typing import Any
 
 import numpy as np
@@ -25,13 +24,9 @@ import numpy as np
 from voltswarm.components import config as cc
 from voltswarm.components import shell
 from voltswarm.runtime import wire
-from voltswarm.runtime.bus import Bus, BusError, Topic
+from voltswarm.runtime.bus import Bus, Topic
 from voltswarm.topology.graphs import Graph
 from voltswarm.topology.schedule import LinkSchedule, compile_schedule
-
-
-class _Quit(Exception):
-    pass
 
 
 def windows(schedule: LinkSchedule, k0: int, size: int) -> tuple[list[list[Any]], int]:
@@ -51,27 +46,21 @@ def windows(schedule: LinkSchedule, k0: int, size: int) -> tuple[list[list[Any]]
     return changes, int(later[0]) if later.size else schedule.n_steps
 
 
-class Controller:
+class Controller(shell.Component):
     """The topology controller of one run (see the module docstring)."""
 
     def __init__(self, cfg: cc.TopologyConfig, bus: Bus, keys: wire.Keys, stopper: shell.Stopper,
                  timeout_s: float) -> None:
+        super().__init__("topology", bus, keys, stopper, keys.to("topology"))  # the plant's clock and stop, the bye
         self.cfg = cfg
         graph = Graph(cfg.ids, cfg.edges)
         self.schedule = compile_schedule(graph, list(cfg.events), dt=cfg.dt, n_steps=cfg.n_steps, seed=cfg.seed)
         links = self.schedule.links
         self.receiver = links.receiver
-        self.box = bus.mailbox(keys.to("topology"))  # the plant's clock and stop, the coordinator's bye
-        stopper.boxes.append(self.box)
         self.pubs = [bus.publisher(keys.to(wire.component_name("agent", a), "links")) for a in cfg.ids]
-        self.report = bus.publisher(keys.to("recorder", "topology"), Topic.TELEMETRY)
-        self.proc = bus.publisher(keys.to("recorder", "process", "topology"), Topic.TELEMETRY)
-        unmatched = bus.wait_matched([*self.pubs, self.report, self.proc], timeout_s)
-        if unmatched:
-            raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)}: are the agents up?")
+        self.final = bus.publisher(keys.to("recorder", "topology"), Topic.TELEMETRY)
+        self.wait_subscribed(bus, [*self.pubs, self.final, self.proc], timeout_s, "the agents")
         self.horizon = 0
-        self.rejected: dict[str, int] = {}
-        self.meter = shell.Meter()
         self.index = {a: i for i, a in enumerate(cfg.ids)}
         self.plan = wire.encode(wire.LinkPlan(cc.channel_data(cfg.channel)))
         self.k = -1  # the plant's last clock; -1: none yet (a restarted controller syncs every agent at the first)
@@ -98,13 +87,10 @@ class Controller:
             self.pubs[i].put(self.plan)
             self.pubs[i].put(wire.encode(wire.LinkSync(k, down, self.horizon, mine)))
 
-    def _reject(self, why: str | None) -> None:
-        self.rejected[why or wire.MALFORMED] = self.rejected.get(why or wire.MALFORMED, 0) + 1
-
     def _handle(self, kind: str, raw: bytes) -> bool:
         """One message; whether it was the plant's Stop."""
         if kind == shell.QUIT:
-            raise _Quit(raw.decode(errors="replace"))
+            raise shell.Quit(raw.decode(errors="replace"))
         if kind == "ctl":
             return False
         if kind.startswith("join/"):  # a restarted agent asks for its link states
@@ -117,11 +103,11 @@ class Controller:
         if kind not in ("clock", "sync"):
             stop, why = wire.decode(raw, wire.Stop)
             if stop is None:
-                self._reject(why)
+                self._reject(why or wire.MALFORMED)
             return stop is not None
         m, why = wire.decode(raw, wire.Clock)
         if m is None:
-            self._reject(why)
+            self._reject(why or wire.MALFORMED)
         elif kind == "sync" or self.k < 0:  # after this controller's outage: every agent's links from this step
             self.k = self.horizon = m.k
             self._sync(m.k, list(range(len(self.pubs))))
@@ -131,23 +117,17 @@ class Controller:
                 self._send(self.horizon)
         return False
 
-    def run(self) -> int:
+    def steps(self) -> None:
         self.meter.start()
         for p in self.pubs:
             p.put(self.plan)
         if not self.cfg.start_k:  # a restarted controller waits for the plant's clock and syncs every agent then
             self.k = 0
             self._send(0)
-        try:
-            while not self._handle(*self.box.recv()):
-                pass
-            self.proc.put(self.meter.report("topology", {}, {}, {}))
-            self.report.put(wire.encode(wire.TopologyReport(dict(self.rejected))))
-            shell.linger(self.box)
-            return 0
-        except _Quit as why:
-            print(f"topology: stopped ({why})", file=sys.stderr)
-            return 0
+        while not self._handle(*self.box.recv()):
+            pass
+        self.report()
+        self.final.put(wire.encode(wire.TopologyReport(dict(self.rejected))))
 
 
 def main(args: argparse.Namespace) -> int:

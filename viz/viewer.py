@@ -19,8 +19,7 @@ from typing import IO
 from urllib.parse import quote
 
 from voltswarm.runtime.lifetime import die_with_parent
-
-START_TIMEOUT_S = 30.0
+from voltswarm.runtime.timeouts import VIEWER_START_S
 
 
 class ViewerError(Exception):
@@ -126,7 +125,7 @@ def start(web: bool, files: tuple[Path, ...] = ()) -> Viewer:
     proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, process_group=0,
                             preexec_fn=die_with_parent)
     viewer = Viewer(proc, grpc, web_port, home, log)
-    deadline = time.monotonic() + START_TIMEOUT_S
+    deadline = time.monotonic() + VIEWER_START_S
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             text = (Path(home.name) / "viewer.log").read_text(errors="replace")[-600:]
@@ -136,7 +135,7 @@ def start(web: bool, files: tuple[Path, ...] = ()) -> Viewer:
             return viewer
         time.sleep(0.05)
     viewer.stop()
-    raise ViewerError(f"the rerun viewer did not listen on 127.0.0.1:{grpc} within {START_TIMEOUT_S:g} s")
+    raise ViewerError(f"the rerun viewer did not listen on 127.0.0.1:{grpc} within {VIEWER_START_S:g} s")
 
 
 def screenshot(rrd: Path, png: Path, size: str = "1400x900", timeout_s: float = 120.0) -> None:

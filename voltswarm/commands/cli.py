@@ -16,6 +16,7 @@ from pathlib import Path
 
 from voltswarm import __version__
 from voltswarm.errors import VoltswarmError
+from voltswarm.runtime.timeouts import STARTUP_S
 
 EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_CRASH = 0, 1, 2, 3
 
@@ -104,7 +105,6 @@ COMPONENTS = {
     "agent": ("voltswarm.agents.node", "one agent of a swarm run (one IIDG's controller)"),
     "topology": ("voltswarm.topology.controller", "the topology controller of a swarm run (the emulated network)"),
 }
-STARTUP_TIMEOUT_S = 60.0
 
 
 def _bus_arguments(p: argparse.ArgumentParser) -> None:
@@ -115,8 +115,8 @@ def _bus_arguments(p: argparse.ArgumentParser) -> None:
                    help="where to listen for peers (default tcp/127.0.0.1:0: loopback, a free port; repeatable)")
     p.add_argument("--client", action="store_true", help="join through the router given by --connect (`voltswarm "
                    "router`) as a Zenoh client: for a host the other peers cannot reach; it listens nowhere")
-    p.add_argument("--timeout", type=float, default=STARTUP_TIMEOUT_S, metavar="S",
-                   help=f"how long to wait for the coordinator and the peers at start (default {STARTUP_TIMEOUT_S:g} s)")
+    p.add_argument("--timeout", type=float, default=STARTUP_S, metavar="S",
+                   help=f"how long to wait for the coordinator and the peers at start (default {STARTUP_S:g} s)")
     p.add_argument("--standby", action="store_true",
                    help="load, then wait for a line on standard input before joining the run (what the launcher "
                    "does for a process it restarts: it starts the new one at the kill and sends the line at the "

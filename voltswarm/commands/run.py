@@ -25,14 +25,13 @@ from voltswarm.results.summary import Metrics, Summary, TimingSummary, number
 from voltswarm.runtime import rtsched
 from voltswarm.runtime.clock import REALTIME
 from voltswarm.runtime.security import secure_arguments
+from voltswarm.runtime.timeouts import RECORD_STARTUP_S, STARTUP_S
 
 if TYPE_CHECKING:
     from voltswarm.results.sinks import Sink
     from voltswarm.scenario.plan import RunPlan
 
 EXAMPLE = "--set controller.law=fixed --set network.loss=0.1"
-STARTUP_TIMEOUT_S = 60.0  # the swarm's processes on this host
-RECORD_TIMEOUT_S = 600.0  # components started by hand, in other shells or on other hosts
 RECORD_LISTEN = "tcp/127.0.0.1:7447"
 VIZ = ("none", "save", "serve", "spawn")
 PROCESSES_PER_CORE = 4  # more agent processes per core than this: the run says how slow that is
@@ -65,7 +64,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "viewer; every one of them also saves the whole run as recording.rrd next to summary.json "
                    "(voltswarm view DIR reopens it); none (default): no dashboard")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
-                   help=f"swarm: how long the processes may take to come up (default {STARTUP_TIMEOUT_S:g} s)")
+                   help=f"swarm: how long the processes may take to come up (default {STARTUP_S:g} s)")
     rt_priority_argument(p, "swarm: ")
     secure_arguments(p, "swarm with --secure: the run's certificates (`voltswarm certs DIR --agents ...`), with "
                      "every component's key; default: a throwaway set made for this run and deleted after it")
@@ -99,8 +98,8 @@ def add_record_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help=f"where the components connect (default {RECORD_LISTEN}; repeatable; an address other than "
                    "127.0.0.1 lets other hosts join)")
-    p.add_argument("--timeout", type=float, default=RECORD_TIMEOUT_S, metavar="S",
-                   help=f"how long to wait for every component to come up (default {RECORD_TIMEOUT_S:g} s)")
+    p.add_argument("--timeout", type=float, default=RECORD_STARTUP_S, metavar="S",
+                   help=f"how long to wait for every component to come up (default {RECORD_STARTUP_S:g} s)")
     secure_arguments(p, "with --secure: the run's certificates: ca.pem, every component's <name>.pem and "
                      "coordinator.key (`voltswarm certs DIR --agents ...`)")
 
@@ -184,7 +183,7 @@ def _available_mib() -> float | None:
 
 
 def _engine_of(args: argparse.Namespace) -> Engine:
-    timeout = STARTUP_TIMEOUT_S if args.timeout is None else args.timeout
+    timeout = STARTUP_S if args.timeout is None else args.timeout
     if args.timeout is not None and (args.engine != "swarm" or not args.timeout > 0):
         raise InputError("--timeout", "is for the swarm engine (--engine swarm) and must be > 0 s")
     if (args.secure or args.certs is not None) and args.engine != "swarm":

@@ -44,6 +44,7 @@ import numpy as np
 
 from voltswarm.errors import InputError, RunError
 from voltswarm.results.summary import markdown_table
+from voltswarm.runtime.timeouts import STARTUP_S
 from voltswarm.scenario.limits import MAX_STEPS
 from voltswarm.soak import churn
 from voltswarm.soak.procwatch import Life, ProcessWatch
@@ -688,7 +689,7 @@ def _write(outcome: Outcome, out: Path, figure_too: bool = False) -> dict[str, A
 
 
 def _main(args: argparse.Namespace, control: RunControl) -> int:
-    from voltswarm.commands.run import STARTUP_TIMEOUT_S, scheduling_of
+    from voltswarm.commands.run import scheduling_of
     from voltswarm.engines import swarm
     from voltswarm.results.sinks import RunRecorder
     from voltswarm.soak.windows import WindowJudge, n_windows
@@ -719,7 +720,7 @@ def _main(args: argparse.Namespace, control: RunControl) -> int:
     watch.start()
     try:
         summary = swarm.run(plan, [RunRecorder(out), judge], control, "realtime",
-                            startup_timeout_s=args.timeout if args.timeout is not None else STARTUP_TIMEOUT_S,
+                            startup_timeout_s=args.timeout if args.timeout is not None else STARTUP_S,
                             secure=args.secure, certs=args.certs, scheduling=scheduling)
         outcome.summary, outcome.stop = summary, summary.stop
     except RunError as exc:  # the engine ended the sinks first: the judge has the summary of what was recorded

@@ -27,17 +27,22 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 from voltswarm.errors import InputError
 from voltswarm.runtime import rtsched, security, wire
-from voltswarm.runtime.bus import Bus, BusClosed, BusConfig, BusError, Mailbox, opened
+from voltswarm.runtime.bus import Bus, BusClosed, BusConfig, BusError, Mailbox, Publisher, Topic, opened
 from voltswarm.runtime.latency import Histogram
 from voltswarm.runtime.lifetime import die_with_parent
 from voltswarm.runtime.security import Identity
+from voltswarm.runtime.timeouts import COORDINATOR_GRACE_S, LINGER_S
 
 QUIT = "quit"
-LINGER_S = 10.0
+
+
+class Quit(Exception):
+    """A stop request reached a component: SIGINT or SIGTERM, its coordinator gone, its parent dead (`Stopper`), or
+    a signal while it stood by; the text says which."""
 
 
 @dataclass(frozen=True)
@@ -123,9 +128,6 @@ def fetch_config(bus: Bus, keys: wire.Keys, component: str, timeout_s: float) ->
     return cfg
 
 
-COORDINATOR_GRACE_S = 3.0
-
-
 def watch_coordinator(bus: Bus, keys: wire.Keys, stopper: Stopper, grace_s: float = COORDINATOR_GRACE_S) -> None:
     """Stop the loop when the coordinator's liveliness token has been gone for grace_s: a process that was
     paused (SIGSTOP) past the transport lease sees every peer go, and back once it has reconnected."""
@@ -180,12 +182,12 @@ def wait_for_go(name: str) -> bool:
     stdin ends first or SIGTERM or SIGINT comes meanwhile (the run ended before the restart): exit quietly."""
 
     def stop(_sig: int, _frame: object) -> None:
-        raise _Quit
+        raise Quit(signal.Signals(_sig).name)
 
     old = {sig: signal.signal(sig, stop) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
         line = sys.stdin.buffer.readline()
-    except _Quit:
+    except Quit:
         return False
     finally:
         for sig, handler in old.items():
@@ -193,10 +195,6 @@ def wait_for_go(name: str) -> bool:
     if not line:
         print(f"{name}: standing by, stdin ended before the go: exiting", file=sys.stderr, flush=True)
     return bool(line)
-
-
-class _Quit(Exception):
-    """A signal while standing by."""
 
 
 def serve(work: Callable[[Bus, Stopper], int], args: ShellArgs, name: str) -> int:
@@ -235,8 +233,55 @@ def serve(work: Callable[[Bus, Stopper], int], args: ShellArgs, name: str) -> in
     return asyncio.run(main())
 
 
-class Component(Protocol):
-    def run(self) -> int: ...
+class Component:
+    """What the swarm's three process shells (plant server, topology controller, agent) share: a mailbox that a stop
+    reaches, publishers that wait for their subscribers, rejections counted by reason, and an end that keeps what
+    was recorded. `run` calls `steps()` (the loop, to the run's end and its final reports), then lingers for the
+    coordinator's bye; on a stop (`Quit`) it sends what is not sent yet (`flush`) and the process report (`report`),
+    and prints `stopped(why)`."""
+
+    def __init__(self, name: str, bus: Bus, keys: wire.Keys, stopper: Stopper, inbox: str) -> None:
+        self.name = name
+        self.box = bus.mailbox(inbox)
+        stopper.boxes.append(self.box)
+        self.proc = bus.publisher(keys.to("recorder", "process", name), Topic.TELEMETRY)
+        self.rejected: dict[str, int] = {}
+        self.meter = Meter()
+
+    @staticmethod
+    def wait_subscribed(bus: Bus, pubs: Sequence[Publisher], timeout_s: float, who: str) -> None:
+        """Block until each publisher has a subscriber, so that nothing is published into the void; BusError naming
+        the keys nobody subscribed to and `who` should have."""
+        unmatched = bus.wait_matched(list(pubs), timeout_s)
+        if unmatched:
+            raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)}: are {who} up?")
+
+    def _reject(self, reason: str) -> None:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+
+    def steps(self) -> None:
+        raise NotImplementedError
+
+    def flush(self) -> None:
+        """Send what was recorded and not sent yet (on a stop)."""
+
+    def report(self) -> None:
+        """Send this process's `ProcessReport` (its CPU, memory and latencies)."""
+        self.proc.put(self.meter.report(self.name, {}, {}, {}))
+
+    def stopped(self, why: Quit) -> str:
+        return f"{self.name}: stopped ({why})"
+
+    def run(self) -> int:
+        try:
+            self.steps()
+            linger(self.box)
+        except Quit as why:
+            with contextlib.suppress(BusError):  # the rows so far still reach the recorder if it is there
+                self.flush()
+                self.report()
+            print(self.stopped(why), file=sys.stderr)
+        return 0
 
 
 def start(args: ShellArgs, name: str, from_data: Callable[[Any], Any],

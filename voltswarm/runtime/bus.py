@@ -58,15 +58,12 @@ import zenoh
 
 from voltswarm.runtime import heap
 from voltswarm.runtime.security import Identity, access_control, tls_config
+from voltswarm.runtime.timeouts import BLOCK_CLOSE_US, LEASE_MS
 
 Inbox = queue.SimpleQueue[tuple[Any, bytes]]  # (tag, payload bytes)
+Publisher = zenoh.Publisher  # what `Bus.publisher` declares
 
 AUTOCONNECT = {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
-LEASE_MS = 1000
-# a BLOCK message that cannot be queued for a peer (it has not read for so long: hung) for this long closes the
-# transport to that peer: Zenoh's default of 5 s held up the sending thread, which on these sessions is also the
-# one that sends keep-alives, long enough for the other peers' leases to expire (a paused agent cut the plant off)
-BLOCK_CLOSE_US = 500_000
 FIFO_CAPACITY = 1 << 16  # messages a mailbox keeps unread
 RUNTIME = "(rx: (worker_threads: 1), acc: (handover: rx), net: (handover: rx))"  # see the module docstring
 
@@ -198,7 +195,7 @@ class Bus:
 
     # -- data ---------------------------------------------------------------------------------------
 
-    def publisher(self, key: str, topic: Topic = Topic.LOCKSTEP) -> zenoh.Publisher:
+    def publisher(self, key: str, topic: Topic = Topic.LOCKSTEP) -> Publisher:
         cc, rel, express, _ = topic.value
         return self.session.declare_publisher(key, congestion_control=cc, reliability=rel, express=express)
 

@@ -28,11 +28,12 @@ import threading
 import time
 from collections.abc import Callable
 
+from voltswarm.runtime.timeouts import START_LEAD_S
+
 LOCKSTEP = "lockstep"
 REALTIME = "realtime"
 CLOCKS = (LOCKSTEP, REALTIME)
 DEADLINE_FRACTION = 1.0  # control periods after a step begins: when its set points are due
-START_LEAD_S = 0.05  # realtime: step 0 starts this long after the go, so every agent waits for it
 
 
 def precise_sleeps() -> None:

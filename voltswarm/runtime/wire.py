@@ -41,6 +41,8 @@ from typing import Any, NamedTuple, TypeVar
 
 import msgpack
 
+from voltswarm.runtime.latency import HIGH_US
+
 VERSION = 5
 
 # rejection reasons (stable strings: they are the keys of summary.json comm.rejected_by)
@@ -90,7 +92,6 @@ Q_VAR = real(-1e12, 1e12)  # var
 VOLT = real(0.0, 1e7)  # V, line to line RMS
 PU = real(0.0, 10.0)  # pu
 STATE = real(-1e12, 1e12)  # x1 (pu), x2 (pu/s); an agent whose |x| passes 1e6 has diverged and stops the run
-LATENCY_MAX_US = 1e7  # 10 s, the last bin of voltswarm.runtime.latency: a larger latency figure is out of range
 LOOSE = real(-math.inf, math.inf, finite=False)  # a diverged agent's last report may hold inf or nan
 LOOSES = reals(-math.inf, math.inf, finite=False)
 
@@ -318,10 +319,10 @@ SCHEMA: dict[type[Any], tuple[str, tuple[tuple[Any, ...], ...]]] = {
     SetPoint: ("sp", (ID, STEP, VOLT, FLAG, NS)),
     State: ("st", (ID, STEP, STATE, STATE, NS)),
     AgentTelemetry: ("at", (ID, STEPS, LOOSES, LOOSES, LOOSES, LOOSES, reals(0.0, 1e7), reals(-1e12, 1e12), FLAG,
-                            reals(0.0, LATENCY_MAX_US), reals(0.0, LATENCY_MAX_US))),
+                            reals(0.0, HIGH_US), reals(0.0, HIGH_US))),
     AgentReport: ("ar", (ID, COUNT, COUNT, COUNT, COUNT, COUNT, ANY)),
     PlantTelemetry: ("pt", (STEPS, reals(-1e12, 1e12), reals(0.0, 1e7), reals(0.0, 10.0), flags(), STEP, STEP, COUNT,
-                            reals(0.0, LATENCY_MAX_US), FLAG, ANY)),
+                            reals(0.0, HIGH_US), FLAG, ANY)),
     ProcessReport: ("pr", (TEXT, real(0.0, 1e9), real(0.0, 1e9), real(0.0, 1e9), ANY, ANY, ANY, ANY)),
     TopologyReport: ("tr", (ANY,)),
     LinkChanges: ("lk", (STEP, ANY)),

@@ -33,10 +33,8 @@ from voltswarm.runtime import rtsched, security, wire
 from voltswarm.runtime.bus import BusConfig, BusError
 from voltswarm.runtime.rtsched import NORMAL, Scheduling
 from voltswarm.runtime.security import Identity
+from voltswarm.runtime.timeouts import GONE_GRACE_S, HALT_WAIT_S, LATE_RESTART_S, STALL_S, STARTUP_S
 from voltswarm.scenario.plan import RunPlan
-
-STARTUP_TIMEOUT_S = 60.0
-STALL_S = 60.0  # no report for this long during the run: something hangs
 
 
 class _Interrupted(Exception):
@@ -83,7 +81,7 @@ def check_certs(plan: RunPlan, certs: Path, local: bool) -> Identity:
 
 
 def run(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str = "lockstep", *,
-        startup_timeout_s: float = STARTUP_TIMEOUT_S, secure: bool = False, certs: Path | None = None,
+        startup_timeout_s: float = STARTUP_S, secure: bool = False, certs: Path | None = None,
         scheduling: Scheduling = NORMAL) -> Summary:
     """Run a plan on the swarm, all processes on this host (see the module docstring). `secure`: mutual TLS and
     access control (`voltswarm.runtime.security`) with the certificates in `certs`, or a throwaway set made for the run.
@@ -169,9 +167,6 @@ def _with_scheduling(summary: Summary, scheduling: str) -> Summary:
     return replace(summary, timing=replace(summary.timing, scheduling=scheduling)) if summary.timing else summary
 
 
-HALT_WAIT_S = 2.5  # after an interrupt, how long the final reports may take before the launcher stops anyway
-GONE_GRACE_S = 2.0  # a component that left may still have its last report on the way
-LATE_RESTART_S = 5.0  # after the plant's final report: how long a restarted agent that sent no row is awaited
 
 
 def _done(coord: Coordinator, name: str) -> bool:

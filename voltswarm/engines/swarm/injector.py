@@ -21,13 +21,10 @@ from voltswarm.engines.swarm.launcher import Children
 from voltswarm.errors import RunError
 from voltswarm.results.summary import FaultResult
 from voltswarm.runtime import wire
-from voltswarm.runtime.clock import LOCKSTEP, START_LEAD_S
+from voltswarm.runtime.clock import LOCKSTEP
+from voltswarm.runtime.timeouts import FAULT_LATE_S, FAULT_WAIT_S, RESUME_GRACE_S, START_LEAD_S
 from voltswarm.scenario import faults as flt
 from voltswarm.scenario.plan import RunPlan
-
-WAIT_S = 10.0  # at most, for a killed process's token to go, or for rows before a kill (lockstep)
-RESUME_GRACE_S = 10.0  # how long a resumed process has for its liveliness token to come back
-LATE_S = 1.0  # real time: a planned operation the plant has not asked for this long after its step is done anyway
 
 
 def _until(coord: Coordinator, done: Callable[[], bool], timeout_s: float, check: Callable[[], None] = lambda: None
@@ -63,12 +60,12 @@ class Injector:
         while coord.requests:
             self.perform(coord.requests.pop(0))
         if self.clock != LOCKSTEP and coord.go_at is not None:  # the plant's request may be lost with a transport
-            late = time.monotonic() - coord.go_at - LATE_S
+            late = time.monotonic() - coord.go_at - FAULT_LATE_S
             while self.planned and self.planned[0].k * self.plan.dt < late:
                 op = self.planned.pop(0)
                 if (op.k, op.target, op.op) not in self.done:
                     print(f"voltswarm: the plant server did not ask for {op.op} {op.target} at step {op.k}; done "
-                          f"{LATE_S:g} s late on the wall clock", file=sys.stderr)
+                          f"{FAULT_LATE_S:g} s late on the wall clock", file=sys.stderr)
                     self.perform(wire.FaultRequest(op.k, op.target, op.op))
         for m, deadline in list(self.starting):
             if m.target in coord.alive:
@@ -97,14 +94,14 @@ class Injector:
                 raise RunError(name, f"was killed by the scenario's fault at step {m.k} (t = {m.k * self.plan.dt:g} s): "
                                "a run cannot go on without its grid (the agents held their last set points)")
             if agent is not None and self.clock == LOCKSTEP:
-                _until(coord, lambda: coord.recorder.has_rows(agent, m.k), WAIT_S)
+                _until(coord, lambda: coord.recorder.has_rows(agent, m.k), FAULT_WAIT_S)
             coord.faulted.add(name)
             children.kill(name)
             coord.recorder.killed(name)
             if (m.k, name) in self.restarts:  # its next process loads during the outage
                 children.stand_by(name)
         elif op == flt.RESTART:
-            _until(coord, lambda: name not in coord.alive, WAIT_S)  # the killed process's token
+            _until(coord, lambda: name not in coord.alive, FAULT_WAIT_S)  # the killed process's token
             coord.restart_config(name, m.k)
             coord.recorder.restarted(name, m.k)
             children.restart(name)

@@ -1,0 +1,66 @@
+"""The swarm's timeouts and grace periods, in one table: each with its unit (in its name) and why it is that long.
+
+Every process of a run reads them from here, so that a component's wait and the coordinator's patience with it
+are chosen together. Times are wall-clock seconds unless the name says otherwise.
+"""
+
+from __future__ import annotations
+
+# -- Zenoh transports (every session, `voltswarm.runtime.bus`) ------------------------------------------------
+LEASE_MS = 1000
+"""A peer that sends nothing (not even keep-alives) for this long is dropped: a hung process is seen gone within
+about a second, and a component back from a pause this long knows its peers dropped it."""
+BLOCK_CLOSE_US = 500_000
+"""A BLOCK message that cannot be queued to a peer for this long (that peer stopped reading) closes the transport to
+it: Zenoh's default of 5 s held up the sending thread, which also sends the keep-alives, past the other peers'
+leases."""
+
+# -- starting -------------------------------------------------------------------------------------------------
+STARTUP_S = 60.0
+"""How long the processes of a local run may take to come up (`voltswarm run --timeout`, and a component's wait for
+its coordinator and peers): an interpreter start, the imports and the mesh, with room for a loaded machine."""
+RECORD_STARTUP_S = 600.0
+"""The same for `voltswarm record`, whose components a person starts by hand in other shells or on other hosts."""
+START_LEAD_S = 0.05
+"""Real time: step 0 begins this long after the go, so that every agent is waiting for it when it comes."""
+VIEWER_START_S = 30.0
+"""How long the Rerun viewer may take to listen on its port."""
+
+# -- running --------------------------------------------------------------------------------------------------
+STALL_S = 60.0
+"""No trace row and no report for this long while the run should progress: something hangs, and the run ends with
+exit 3 naming what it still waits for."""
+RESEND_S = 0.5
+"""Lockstep: a step whose set points have not all come for this long sends its measurement again (a message may
+have been lost with a transport); an agent that already answered sends its set point again."""
+REJOIN_ASK_S = 0.5
+"""A restarted or resumed agent that has waited this long for its link states asks the topology controller again:
+its request or the answer may have gone with a transport that was closing."""
+REJOIN_DROP_S = 0.5
+"""An agent back from a pause first waits up to this long to see its peers drop it (until then it still sends into
+transports that are closing)."""
+REJOIN_S = 5.0
+"""... and then up to this long for them to have it back before it goes on regardless."""
+COORDINATOR_GRACE_S = 3.0
+"""A component whose coordinator's liveliness token has been gone this long stops: shorter than a pause the others
+survive, longer than the lease's reconnection after one."""
+
+# -- faults (the launcher performs them, `voltswarm.engines.swarm.injector`) ------------------------------------
+FAULT_WAIT_S = 10.0
+"""At most this long for a killed process's token to go, or, in lockstep, for its trace rows before the kill."""
+RESUME_GRACE_S = 10.0
+"""A resumed process has this long for its liveliness token to come back before it counts as gone."""
+FAULT_LATE_S = 1.0
+"""Real time: a planned operation the plant server has not asked for this long after its step is done anyway (the
+plant may be the process that is behind)."""
+
+# -- ending ---------------------------------------------------------------------------------------------------
+LINGER_S = 10.0
+"""After its last report a component waits at most this long for the coordinator's bye, so that the report is not
+lost with a session closed too early."""
+HALT_WAIT_S = 2.5
+"""After an interrupt, how long the final reports may take before the launcher stops the processes anyway."""
+GONE_GRACE_S = 2.0
+"""A component that left may still have its last report on the way for this long."""
+LATE_RESTART_S = 5.0
+"""After the plant's final report, how long a restarted agent that has sent no trace row yet is awaited."""
