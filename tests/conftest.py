@@ -1,4 +1,9 @@
-"""Shared fixtures: plants are expensive to settle, so each built-in case is settled once per session."""
+"""The test tiers, and shared fixtures (plants are expensive to settle, so each built-in case is settled once).
+
+Tiers, chosen by name: the default run (`python -m pytest`) is the fast tier; `--run-slow`, `--run-realtime` and
+`--run-soak` add the tests marked `slow`, `realtime` and `soak` (trio's way: an option, not a `-m` in addopts that
+a user's own `-m` would replace). A test belongs to at most one tier.
+"""
 
 from __future__ import annotations
 
@@ -11,6 +16,26 @@ from pathlib import Path
 import pytest
 
 from voltswarm.plant.case import Case, load_case
+
+TIERS = {"slow": "--run-slow", "realtime": "--run-realtime", "soak": "--run-soak"}
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    for tier, option in TIERS.items():
+        parser.addoption(option, action="store_true", help=f"also run the {tier} tier (tests marked {tier})")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Deselect the tests of every tier not asked for."""
+    keep, drop = [], []
+    for item in items:
+        tiers = [t for t in TIERS if item.get_closest_marker(t) is not None]
+        if len(tiers) > 1:
+            raise pytest.UsageError(f"{item.nodeid} is marked {' and '.join(tiers)}: a test belongs to one tier")
+        (keep if all(config.getoption(TIERS[t]) for t in tiers) else drop).append(item)
+    if drop:
+        config.hook.pytest_deselected(items=drop)
+        items[:] = keep
 
 
 @pytest.fixture(scope="session")

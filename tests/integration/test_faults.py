@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from voltswarm.engines.swarm.injector import LATE_S, RESUME_GRACE_S
 from voltswarm.results.summary import OVERLOADED_PCT
+from voltswarm.runtime.timeouts import FAULT_LATE_S, RESUME_GRACE_S
 from voltswarm.scenario.plan import load_plan
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -48,15 +48,16 @@ def test_engines_that_cannot_run_faults_refuse_them_with_exit_2(tmp_path: Path):
 
 def _check_fault_results(summary: dict, realtime: bool) -> None:
     """summary.json `faults`: each fault of the scenario as the launcher did it, in the scenario's order; in real time
-    each signal within the launcher's fallback (LATE_S) of its time on the wall clock; a restarted process up."""
+    each signal within the launcher's fallback (FAULT_LATE_S) of its time on the wall clock; a restarted process up."""
     got = [(f["target"], f["action"], f["t_s"], f["until_s"]) for f in summary["faults"]]
     assert got == [("topology", "kill", 2.0, 2.5), ("agent-3", "kill", 3.0, 4.5), ("agent-4", "pause", 6.0, 8.0)]
     walls = [t for f in summary["faults"] for t in (f["done_s"], f["back_s"])]
     assert all(t is not None for t in walls) and walls == sorted(walls)
     for f in summary["faults"]:
         assert (f["up_s"] is not None and 0 < f["up_s"] < 60) == (f["action"] == "kill"), f
-        if realtime:  # the plant asks at the step's start; the launcher does it LATE_S after at the latest
-            assert 0 <= f["done_s"] - f["t_s"] <= LATE_S + 0.5 and 0 <= f["back_s"] - f["until_s"] <= LATE_S + 0.5, f
+        if realtime:  # the plant asks at the step's start; the launcher does it FAULT_LATE_S after at the latest
+            assert 0 <= f["done_s"] - f["t_s"] <= FAULT_LATE_S + 0.5, f
+            assert 0 <= f["back_s"] - f["until_s"] <= FAULT_LATE_S + 0.5, f
 
 
 @pytest.mark.slow

@@ -5,7 +5,7 @@ controller, four agents) and, at a random moment between its start and the end o
 SIGINT or SIGTERM to the launcher, or SIGKILL to one of its components chosen at random. The launcher must
 then exit within 20 s with a status that says what happened (or, signalled before the interpreter had
 loaded voltswarm, die of the signal with nothing started or written), and no process started with the
-round's tag may outlive it. The default suite runs 10 rounds; `pytest -m soak` runs 100.
+round's tag may outlive it. The slow tier runs 10 rounds, the soak tier 100.
 """
 
 from __future__ import annotations
@@ -95,8 +95,8 @@ def _round(rng: random.Random, out: Path, tagged: Tagged,
     return what
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("rounds", [10, pytest.param(100, marks=[pytest.mark.soak, pytest.mark.timeout(2400)])])
+@pytest.mark.parametrize("rounds", [pytest.param(10, marks=pytest.mark.slow),
+                                    pytest.param(100, marks=[pytest.mark.soak, pytest.mark.timeout(2400)])])
 def test_interrupted_runs_leave_no_process_behind(rounds: int, tmp_path: Path, tagged, children_of):
     rng = random.Random(rounds)
     for i in range(rounds):  # every check is in the round

@@ -13,6 +13,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from support import cli
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
@@ -22,9 +23,9 @@ METRIC_KEYS = {"v_ref_pu", "v_pilot_final_pu", "v_pilot_error_pct", "settling_s"
 AGENT_KEYS = {"rho_final", "x1_final", "dq_final_mvar", "alive", "in_consensus"}
 
 
-def run(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "voltswarm", "run", *args], capture_output=True, text=True,
-                          timeout=timeout)
+def run(*args: str) -> subprocess.CompletedProcess[str]:
+    """`voltswarm run ARGS`, in this process."""
+    return cli("run", *args)
 
 
 def test_the_shipped_scenarios_are_there():
@@ -72,20 +73,24 @@ def test_paper_figures(tmp_path: Path):
 
 
 def test_same_seed_same_trace(tmp_path: Path):
-    """Acceptance 5: identical trace.csv twice for the same scenario and seed (noise, toggling, delays)."""
+    """Identical trace.csv twice for the same scenario and seed (noise, toggling, delays), another with another
+    seed: on the in-process engine, the reference the swarm equals byte for byte (test_swarm), over the first
+    second, where paper-s3's events and its link toggling are."""
     scen = ROOT / "scenarios/paper-s3.toml"
     a, b = tmp_path / "a", tmp_path / "b"
+    short = ("--engine", "inprocess", "--set", "scenario.duration_s=1.0", "--set", "expect=[]", "-q")
     for d in (a, b):
-        res = run(str(scen), "--out", str(d), "--seed", "7", "-q")
+        res = run(str(scen), "--out", str(d), "--seed", "7", *short)
         assert res.returncode == 0, res.stderr
     assert (a / "trace.csv").read_bytes() == (b / "trace.csv").read_bytes()
     c = tmp_path / "c"
-    run(str(scen), "--out", str(c), "--seed", "8", "-q")
+    run(str(scen), "--out", str(c), "--seed", "8", *short)
     assert (c / "trace.csv").read_bytes() != (a / "trace.csv").read_bytes()  # the seed matters (noise)
 
 
 def test_failed_expectation_exits_1(tmp_path: Path):
-    res = run(str(ROOT / "scenarios/paper-s2.toml"), "--out", str(tmp_path), "--set", "controller.law=droop", "-q")
+    res = run(str(ROOT / "scenarios/paper-s2.toml"), "--out", str(tmp_path), "--set", "controller.law=droop", "-q",
+              "--engine", "inprocess")
     assert res.returncode == 1 and "FAIL" in res.stdout
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert not all(e["passed"] for e in summary["expect"])
@@ -159,13 +164,28 @@ def test_missing_file_and_bad_option(tmp_path: Path):
     assert res.returncode == 2 and "KEY=VALUE" in res.stderr
 
 
-def _stopped_run(tmp_path: Path, sig: int, after_s: float, scenario: str = "paper-s2.toml",
+def _stepping(out: Path) -> Callable[[], bool]:
+    """Readiness: the run has written its first simulated step (a trace row after the header)."""
+    def ready() -> bool:
+        try:
+            with (out / "trace.csv").open() as fh:
+                return sum(1 for _ in fh) >= 2
+        except OSError:
+            return False
+    return ready
+
+
+def _loaded(out: Path) -> Callable[[], bool]:
+    """Readiness: the run has loaded its plan and made its output directory (its signal handlers are in place)."""
+    return out.is_dir
+
+
+def _stopped_run(tmp_path: Path, sig: int, ready: Callable[[], bool], scenario: str = "paper-s2.toml",
                  duration: str = "100", engine: str = "swarm",
-                 kids: Callable[[int], dict[int, str]] | None = None, until: Callable[[], bool] | None = None,
-                 ) -> tuple[subprocess.CompletedProcess[str], set[str]]:
-    """Start a long run as a user would from a shell (SIGINT delivered as by Ctrl-C) and signal it; the
-    result, and the run ids of its swarm processes just before the signal (if `kids` is given). engine:
-    swarm, inprocess, or swarm:realtime (the swarm with --clock realtime)."""
+                 kids: Callable[[int], dict[int, str]] | None = None) -> tuple[subprocess.CompletedProcess[str], set[str]]:
+    """Start a long run as a user would from a shell (SIGINT delivered as by Ctrl-C), wait until `ready()`, and
+    signal it; the result, and the run ids of its swarm processes just before the signal (if `kids` is given).
+    engine: swarm, inprocess, or swarm:realtime (the swarm with --clock realtime)."""
     engine, _, clock = engine.partition(":")
     proc = subprocess.Popen([sys.executable, "-m", "voltswarm", "run", str(ROOT / "scenarios" / scenario),
                              "--out", str(tmp_path), "--set", f"scenario.duration_s={duration}", "--engine", engine,
@@ -173,10 +193,10 @@ def _stopped_run(tmp_path: Path, sig: int, after_s: float, scenario: str = "pape
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
-        time.sleep(after_s)
-        deadline = time.monotonic() + 60
-        while until is not None and not until() and time.monotonic() < deadline:  # a slow machine: wait for it
-            time.sleep(0.2)
+        deadline = time.monotonic() + 120
+        while not ready():
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate(timeout=5)
+            time.sleep(0.02)
         ids = set(kids(proc.pid).values()) if kids is not None else set()  # the run ids of its processes
         proc.send_signal(sig)
         out, err = proc.communicate(timeout=60)
@@ -186,19 +206,27 @@ def _stopped_run(tmp_path: Path, sig: int, after_s: float, scenario: str = "pape
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err), ids
 
 
-@pytest.mark.parametrize(("engine", "sig", "after_s"), [
-    ("swarm", signal.SIGINT, 1.0), ("swarm", signal.SIGINT, 1.5), ("swarm", signal.SIGINT, 2.0),
-    ("swarm", signal.SIGTERM, 2.0), ("swarm", signal.SIGINT, 4.0), ("inprocess", signal.SIGINT, 1.5),
-    ("inprocess", signal.SIGTERM, 2.0), ("swarm:realtime", signal.SIGINT, 4.0), ("swarm:realtime", signal.SIGTERM, 4.0)],
-    ids=["int-1.0", "int-1.5", "int-2.0", "term-2.0", "int-4.0", "inprocess-int-1.5", "inprocess-term-2.0",
-         "realtime-int-4.0", "realtime-term-4.0"])
-def test_a_stopped_run_keeps_what_it_recorded(engine: str, sig: int, after_s: float, tmp_path: Path):
-    """Ctrl-C or SIGTERM early in a long paper-s2 run, on either engine (the swarm's start takes about 2 s, so
-    its early signals come while it starts): exit 3, summary.json says completed false with the planned and
-    reached times, the expectations it could not decide are 'not judged', trace.csv holds every row up to
-    the stop. 130 is right only if the signal came before the run started (then it says so)."""
-    res, _ = _stopped_run(tmp_path, sig, after_s, engine=engine)
-    if res.returncode == 130:
+STOPS = [  # (engine, signal, when): when the run has loaded its plan (the swarm still starting), or is stepping
+    pytest.param("swarm", signal.SIGINT, "stepping", id="int-stepping"),
+    pytest.param("swarm", signal.SIGTERM, "loaded", id="term-loaded"),
+    pytest.param("inprocess", signal.SIGTERM, "stepping", id="inprocess-term-stepping"),
+    pytest.param("swarm", signal.SIGINT, "loaded", id="int-loaded", marks=pytest.mark.slow),
+    pytest.param("swarm", signal.SIGTERM, "stepping", id="term-stepping", marks=pytest.mark.slow),
+    pytest.param("inprocess", signal.SIGINT, "stepping", id="inprocess-int-stepping", marks=pytest.mark.slow),
+    pytest.param("swarm:realtime", signal.SIGINT, "stepping", id="realtime-int-stepping", marks=pytest.mark.slow),
+    pytest.param("swarm:realtime", signal.SIGTERM, "stepping", id="realtime-term-stepping", marks=pytest.mark.slow),
+]
+
+
+@pytest.mark.parametrize(("engine", "sig", "when"), STOPS)
+def test_a_stopped_run_keeps_what_it_recorded(engine: str, sig: int, when: str, tmp_path: Path):
+    """Ctrl-C or SIGTERM in a long paper-s2 run, on either engine, once it has loaded (the swarm's processes still
+    starting) or once it steps: exit 3, summary.json says completed false with the planned and reached times, the
+    expectations it could not decide are 'not judged', trace.csv holds every row up to the stop. A signal that
+    comes between the output directory's making and the run's start may still give 130 (then it says so)."""
+    tmp_path /= "out"  # made by the run: its making is the "loaded" readiness
+    res, _ = _stopped_run(tmp_path, sig, (_loaded if when == "loaded" else _stepping)(tmp_path), engine=engine)
+    if res.returncode == 130 and when == "loaded":
         assert "before the run started" in res.stderr, res.stderr
         return
     assert res.returncode == 3, res.stdout + res.stderr
@@ -206,6 +234,7 @@ def test_a_stopped_run_keeps_what_it_recorded(engine: str, sig: int, after_s: fl
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["completed"] is False and summary["stop"] == "interrupted"
     assert summary["planned_s"] == pytest.approx(100.0) and 0 <= summary["sim_s"] < 100
+    assert summary["sim_s"] > 0 or when == "loaded"
     assert summary["expect"] and {e["status"] for e in summary["expect"]} <= {"not judged", "failed"}
     assert all(e["passed"] is None for e in summary["expect"] if e["status"] == "not judged")
     with (tmp_path / "trace.csv").open() as fh:
@@ -216,6 +245,25 @@ def test_a_stopped_run_keeps_what_it_recorded(engine: str, sig: int, after_s: fl
     assert f"INTERRUPTED at t = {summary['sim_s']:.3f} of 100.000 s" in res.stdout
 
 
+def test_a_signal_before_the_run_starts_exits_130_and_writes_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    """Ctrl-C while the plan loads (here: a real SIGINT to this process, from inside the load): exit 130, and it
+    says that nothing was written."""
+    from voltswarm.scenario import plan
+
+    real = plan.load_plan
+
+    def interrupted_load(*args: object, **kwargs: object) -> plan.RunPlan:
+        os.kill(os.getpid(), signal.SIGINT)
+        return real(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(plan, "load_plan", interrupted_load)
+    res = run(str(ROOT / "scenarios/paper-s2.toml"), "--out", str(tmp_path / "o"), "--engine", "inprocess")
+    assert res.returncode == 130, res.stdout + res.stderr
+    assert "before the run started; nothing was written" in res.stderr
+    assert not (tmp_path / "o" / "trace.csv").exists()
+
+
+@pytest.mark.slow
 def test_a_run_killed_outright_still_leaves_a_readable_summary_and_trace(tmp_path: Path, run_ids, children_of):
     """SIGKILL gives no chance to finish: what was flushed (every simulated second) stays readable, and the
     swarm's processes, told by the kernel that their parent died, are all gone within 5 s."""
@@ -225,7 +273,7 @@ def test_a_run_killed_outright_still_leaves_a_readable_summary_and_trace(tmp_pat
         except (OSError, ValueError):
             return False
 
-    res, ours = _stopped_run(tmp_path, signal.SIGKILL, 6.0, "di-ring.toml", "3600", kids=children_of, until=flushed)
+    res, ours = _stopped_run(tmp_path, signal.SIGKILL, flushed, "di-ring.toml", "3600", kids=children_of)
     assert res.returncode == -signal.SIGKILL
     assert len(ours) == 1  # the swarm was running when the launcher was killed
     deadline = time.monotonic() + 5
@@ -251,18 +299,29 @@ UNBOUNDED = [
 ]
 
 
-@pytest.mark.parametrize(("scenario", "edit", "key"), [u for u in UNBOUNDED if u[2]], ids=[u[1] for u in UNBOUNDED if u[2]])
-def test_what_one_machine_cannot_run_exits_2_at_once_naming_the_key(scenario: str, edit: str, key: str, tmp_path: Path):
-    """Under a 4 GB address-space limit, within 5 s, without a traceback, and before anything is written."""
-    cmd = [sys.executable, "-m", "voltswarm", "run", str(ROOT / "scenarios" / scenario), "--out",
-           str(tmp_path / "o"), "--set", edit]
-    start = time.perf_counter()
-    res = subprocess.run(["bash", "-c", 'ulimit -v 4000000 && exec "$@"', "run", *cmd], capture_output=True, text=True,
-                         timeout=60)
-    elapsed = time.perf_counter() - start
-    assert res.returncode == 2, res.stdout + res.stderr
-    assert key in res.stderr and f"--set {edit}" in res.stderr and "Traceback" not in res.stderr
-    assert elapsed < 5.0
+LIMITED = (  # run in a process of its own under a 4 GB address-space limit: each case's code, message and time
+    "import json, sys, time\n"
+    "from support import cli\n"
+    "out = []\n"
+    "for scenario, edit, key in json.loads(sys.argv[1]):\n"
+    "    t0 = time.perf_counter()\n"
+    "    res = cli('run', scenario, '--out', sys.argv[2], '--set', edit)\n"
+    "    out.append([res.returncode, res.stdout + res.stderr, time.perf_counter() - t0])\n"
+    "print(json.dumps(out))\n"
+)
+
+
+def test_what_one_machine_cannot_run_exits_2_at_once_naming_the_key(tmp_path: Path):
+    """Under a 4 GB address-space limit, within 5 s each, without a traceback, and before anything is written."""
+    cases = [(str(ROOT / "scenarios" / s), edit, key) for s, edit, key in UNBOUNDED if key]
+    res = subprocess.run(["bash", "-c", 'ulimit -v 4000000 && exec "$@"', "run", sys.executable, "-c", LIMITED,
+                          json.dumps(cases), str(tmp_path / "o")], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "PYTHONPATH": str(ROOT / "tests")})
+    assert res.returncode == 0, res.stderr
+    for (_, edit, key), (code, text, elapsed) in zip(cases, json.loads(res.stdout), strict=True):
+        assert code == 2, (edit, text)
+        assert key in text and f"--set {edit}" in text and "Traceback" not in text, (edit, text)
+        assert elapsed < 5.0, (edit, elapsed)
     assert not (tmp_path / "o").exists()
 
 
@@ -305,7 +364,7 @@ def test_input_messages_read_as_a_person_would(tmp_path: Path):
     assert res.returncode == 2 and "--set controller.law=magic (controller.law): must be one of" in res.stderr
     res = run(str(ROOT / "scenarios"), "--out", str(tmp_path))
     assert res.returncode == 2 and "is a directory" in res.stderr and "paper-s2.toml" in res.stderr
-    res = subprocess.run([sys.executable, "-m", "voltswarm", "validate", "--help"], capture_output=True, text=True)
+    res = cli("validate", "--help")
     assert "0.1 % / 0.1 degrees" in res.stdout and "%%" not in res.stdout
 
 
@@ -318,7 +377,8 @@ def test_the_help_example_works(tmp_path: Path):
 
 
 def test_expectation_lines_are_sentences_with_units(tmp_path: Path):
-    res = run(str(ROOT / "scenarios/paper-s4.toml"), "--out", str(tmp_path), "--set", "scenario.duration_s=3.0")
+    res = run(str(ROOT / "scenarios/paper-s4.toml"), "--out", str(tmp_path), "--set", "scenario.duration_s=3.0",
+              "--engine", "inprocess")
     lines = [ln for ln in res.stdout.splitlines() if ln.startswith("  [")]
     assert lines and all("limit" in ln or "consensus" in ln or "diverge" in ln for ln in lines), res.stdout
     text = "\n".join(lines)
@@ -344,7 +404,7 @@ def test_a_users_own_case_file_next_to_the_scenario(tmp_path: Path):
         + '[network]\ngraph = "line"\n'
         '[[expect]]\nname = "runs to the end without diverging"\nkind = "diverged"\nexpected = false\n'
     )
-    res = run(str(scen), "--out", str(tmp_path / "o"), "-q")
+    res = run(str(scen), "--out", str(tmp_path / "o"), "-q", "--engine", "inprocess")
     assert res.returncode == 0, res.stdout + res.stderr
     summary = json.loads((tmp_path / "o/summary.json").read_text())
     assert summary["sim_s"] == pytest.approx(3.0) and summary["metrics"]["v_pilot_final_pu"] > 0.8

@@ -25,8 +25,8 @@ import pytest
 if TYPE_CHECKING:
     from conftest import Tagged
 
-from voltswarm.engines.swarm.injector import LATE_S
 from voltswarm.results.summary import OVERLOADED_PCT
+from voltswarm.runtime.timeouts import FAULT_LATE_S
 from voltswarm.scenario.plan import load_plan
 from voltswarm.soak.procwatch import component_of
 
@@ -170,12 +170,12 @@ def _check_churn_against_the_faults_and_the_trace(out: Path, soak: dict, summary
     for e in kills:
         f = faults[(e["target"], round(e["t_s"], 6), round(e["until_s"], 6))]
         assert f["action"] == "kill" and f["done_s"] is not None and f["back_s"] is not None and 0 < f["up_s"] < 60
-        # in real time the plant asks for it when the step begins, the launcher does it LATE_S later at the latest
-        assert 0 <= f["done_s"] - f["t_s"] <= LATE_S + 0.5 and 0 <= f["back_s"] - f["until_s"] <= LATE_S + 0.5, f
+        # in real time the plant asks for it when the step begins, the launcher does it FAULT_LATE_S later at the latest
+        assert 0 <= f["done_s"] - f["t_s"] <= FAULT_LATE_S + 0.5 and 0 <= f["back_s"] - f["until_s"] <= FAULT_LATE_S + 0.5, f
         agent = e["target"].removeprefix("agent-")
         out_rows = [r for r in rows if e["t_s"] <= float(r["t"]) < e["until_s"]]
         first = next(j for j, r in enumerate(out_rows) if r[f"x1_{agent}"] == "")  # its controller's rows stop ...
-        assert float(out_rows[first]["t"]) <= e["t_s"] + LATE_S + 0.5, e
+        assert float(out_rows[first]["t"]) <= e["t_s"] + FAULT_LATE_S + 0.5, e
         assert all(r[f"x1_{agent}"] == "" for r in out_rows[first:]), e  # ... until its restart, at least
         rj = next(r for r in soak["rejoins"] if r["agent"] == agent and r["restart_s"] == pytest.approx(e["until_s"]))
         first = next(float(r["t"]) for r in rows if float(r["t"]) >= e["until_s"] and r[f"x1_{agent}"] != "")

@@ -15,9 +15,11 @@ import sys
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from support import cli, program
 
 from voltswarm.engines import RunControl, inprocess
 from voltswarm.engines import swarm as swarm_engine
@@ -26,27 +28,31 @@ from voltswarm.runtime import wire
 from voltswarm.runtime.bus import Bus, BusConfig
 from voltswarm.scenario.file import load_scenario
 from voltswarm.scenario.plan import load_plan
+from voltswarm.scenario.timeline import timeline
 
 ROOT = Path(__file__).resolve().parents[2]
 IDENTITY = ["paper-s1", "paper-s2", "paper-s3", "paper-s4", "di-ring", "di-ring-paper", "di-small-step",
             "di-small-step-paper", "di-delays", "di-switching", "di-switching-paper"]
 
 
-def _cli(*args: str, env: dict[str, str] | None = None, timeout: float = 600) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "voltswarm", *args], capture_output=True, text=True,
-                          timeout=timeout, env=env)
-
-
 def _duration(path: Path) -> float:
-    """Grid scenarios in full; double-integrator ones for 2 s, which passes their steps and switching (20
-    agent processes on two cores run at a tenth of real time)."""
-    sc = load_scenario(path)
-    return float(sc.meta["duration_s"]) if sc.grid else min(float(sc.meta["duration_s"]), 2.0)
+    """Until the scenario's events are over (its last event, 0.25 s on: the longest delay of the shipped
+    scenarios plus a trace period), and at most its duration: every row after is the same arithmetic again."""
+    plan = load_plan(path)
+    last = max(e.t_s for e in timeline(plan))
+    return min(plan.n_steps * plan.dt, math.ceil((last + 0.25) * 10) / 10)
+
+
+def _cut(path: Path, seconds: float) -> list[str]:
+    """The overrides that run `path` for `seconds`: shorter than the scenario, without its expectations (they
+    judge times it does not reach)."""
+    full = float(load_scenario(path).meta["duration_s"])
+    return [f"scenario.duration_s={seconds}", *(["expect=[]"] if seconds < full else [])]
 
 
 def _reference(path: Path, seconds: float, out: Path) -> bytes:
     out.mkdir(parents=True, exist_ok=True)
-    inprocess.run(load_plan(path, [f"scenario.duration_s={seconds}"]), [RunRecorder(out)], RunControl())
+    inprocess.run(load_plan(path, _cut(path, seconds)), [RunRecorder(out)], RunControl())
     return (out / "trace.csv").read_bytes()
 
 
@@ -61,16 +67,16 @@ def _readable_trace(path: Path) -> list[list[str]]:
 # -- 1. the same bytes as the in-process engine -------------------------------------------------------------
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("name", IDENTITY)
+@pytest.mark.parametrize("name", [n if n == "paper-s2" else pytest.param(n, marks=pytest.mark.slow) for n in IDENTITY])
 def test_swarm_trace_is_the_inprocess_trace_byte_for_byte(name: str, tmp_path: Path):
     """Lockstep makes the swarm one deterministic discrete-time system: the scenario's trace.csv and its
-    metrics must be the in-process engine's exactly, however the processes were scheduled."""
+    metrics must be the in-process engine's exactly, however the processes were scheduled. The swarm is the
+    default engine: `voltswarm run` is given no --engine."""
     path = ROOT / "scenarios" / f"{name}.toml"
     seconds = _duration(path)
     ref = _reference(path, seconds, tmp_path / "inprocess")
-    out = _cli("run", str(path), "--engine", "swarm", "--set", f"scenario.duration_s={seconds}",
-               "--out", str(tmp_path / "swarm"), "-q")
+    out = cli("run", str(path), *(a for o in _cut(path, seconds) for a in ("--set", o)), "--out", str(tmp_path / "swarm"),
+              "-q")
     assert out.returncode in (0, 1), out.stdout + out.stderr
     assert (tmp_path / "swarm/trace.csv").read_bytes() == ref
     a = json.loads((tmp_path / "swarm/summary.json").read_text())
@@ -80,14 +86,6 @@ def test_swarm_trace_is_the_inprocess_trace_byte_for_byte(name: str, tmp_path: P
     assert {k: a["comm"][k] for k in ("sent", "delivered", "dropped")} == \
         {k: b["comm"][k] for k in ("sent", "delivered", "dropped")}
     assert a["comm"]["rejected"] == 0
-
-
-def test_swarm_is_the_default_engine(tmp_path: Path):
-    out = _cli("run", str(ROOT / "scenarios/di-ring.toml"), "--set", "scenario.duration_s=0.3", "--out", str(tmp_path),
-               "-q")
-    assert out.returncode in (0, 1), out.stdout + out.stderr  # 0.3 s is too short to settle: 1 is fine
-    summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary["engine"] == "swarm" and summary["completed"]
 
 
 # -- 2. a rogue peer -------------------------------------------------------------------------------------------
@@ -183,6 +181,7 @@ def test_a_rogue_peer_changes_nothing_and_every_message_it_sends_is_counted(tmp_
 # -- 3. signals and failures -------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 @pytest.mark.parametrize("when", ["mid-run", "at-start"])
 def test_a_signal_to_the_launcher_stops_everything_within_5_s_and_keeps_the_trace(sig: signal.Signals, when: str,
@@ -234,14 +233,14 @@ def _sitecustomize(tmp_path: Path, code: str) -> dict[str, str]:
 @pytest.mark.parametrize("fault, code, words", [
     ("dies", "print('agent 2 fails to start', file=sys.stderr)\nsys.stderr.flush()\nos._exit(7)",
      "agent-2: exited with status 7"),
-    ("hangs", "time.sleep(3600)", "agent-2 did not come up within 6 s"),
+    pytest.param("hangs", "time.sleep(3600)", "agent-2 did not come up within 6 s", marks=pytest.mark.slow),
 ], ids=["dies", "never-comes-up"])
 def test_a_component_that_fails_at_start_is_named_with_exit_3(fault: str, code: str, words: str, tmp_path: Path,
                                                               run_ids):
     before = run_ids()
     t0 = time.monotonic()
-    out = _cli("run", str(ROOT / "scenarios/di-ring.toml"), "--engine", "swarm", "--timeout", "6", "--out",
-               str(tmp_path / "out"), env=_sitecustomize(tmp_path, code), timeout=120)
+    out = program("run", str(ROOT / "scenarios/di-ring.toml"), "--engine", "swarm", "--timeout", "6", "--out",
+                  str(tmp_path / "out"), env=_sitecustomize(tmp_path, code), timeout=120)
     took = time.monotonic() - t0
     assert not run_ids() - before, "a process of the run survived the launcher"
     assert out.returncode == 3, out.stdout + out.stderr
@@ -295,8 +294,9 @@ def test_the_readme_several_shells_example_works_as_written(tmp_path: Path):
 # -- 5. the benches run and report their baselines --------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_bench_bus_reports_round_trips_and_throughput_next_to_raw_zenoh():
-    out = _cli("bench", "bus", "--rounds", "1", "--trips", "50", "--json", timeout=180)
+    out = cli("bench", "bus", "--rounds", "1", "--trips", "50", "--json")
     assert out.returncode == 0, out.stderr
     res = json.loads(out.stdout)
     assert 0 < res["raw_p50_us"] <= res["raw_p99_us"] and 0 < res["ours_p50_us"] <= res["ours_p99_us"]
@@ -307,8 +307,7 @@ def test_bench_bus_reports_round_trips_and_throughput_next_to_raw_zenoh():
 
 @pytest.mark.slow
 def test_bench_swarm_reports_the_swarm_next_to_the_inprocess_engine_and_the_bare_exchange():
-    out = _cli("bench", "swarm", "--seconds", "0.6", "--agents", "4", "--di-seconds", "0.3", "--runs", "1", "--json",
-               timeout=300)
+    out = cli("bench", "swarm", "--seconds", "0.6", "--agents", "4", "--di-seconds", "0.3", "--runs", "1", "--json")
     assert out.returncode == 0, out.stderr
     res = json.loads(out.stdout)
     for row in ("grid", "di-4"):
@@ -322,10 +321,11 @@ def test_bench_swarm_reports_the_swarm_next_to_the_inprocess_engine_and_the_bare
                                          (["swarm", "--agents", "1"], "--agents"),
                                          (["swarm", "--scenario", "nope.toml"], "--scenario")])
 def test_bench_options_out_of_range_exit_2_naming_them(args: list[str], words: str):
-    out = _cli("bench", *args, timeout=60)
+    out = cli("bench", *args)
     assert out.returncode == 2 and words in out.stderr, out.stderr
 
 
+@pytest.mark.slow
 def test_a_component_with_an_id_the_run_does_not_have_is_told_which_ids_it_has(tmp_path: Path):
     """A user's likely mistake in the several-shells setup: a wrong --id. The agent exits 1 at once with the
     run's components; the coordinator, which nobody joined, exits 3 at its timeout naming who is missing."""
@@ -335,8 +335,8 @@ def test_a_component_with_an_id_the_run_does_not_have_is_told_which_ids_it_has(t
                             "--timeout", "10", "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         t0 = time.monotonic()
-        out = _cli("agent", "--id", "9", "--run-id", run_id, "--connect", f"tcp/127.0.0.1:{port}", "--timeout", "8",
-                   timeout=60)
+        out = program("agent", "--id", "9", "--run-id", run_id, "--connect", f"tcp/127.0.0.1:{port}", "--timeout",
+                      "8", timeout=60)
         assert out.returncode == 1, out.stderr
         assert "has no component 'agent-9'" in out.stderr and "agent-1, agent-2, agent-3, agent-4" in out.stderr
         assert time.monotonic() - t0 < 8  # an answer, not the timeout
@@ -348,8 +348,11 @@ def test_a_component_with_an_id_the_run_does_not_have_is_told_which_ids_it_has(t
     assert rec.returncode == 3 and "did not come up within 10 s" in err and "plant" in err, err
 
 
-@pytest.mark.parametrize("component", ["plant", "topology", "agent"])
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize(("component", "sig"), [
+    pytest.param("agent", signal.SIGTERM, id="agent-SIGTERM"),
+    *(pytest.param(c, s, id=f"{c}-{s.name}", marks=pytest.mark.slow)
+      for c, s in [("plant", signal.SIGINT), ("plant", signal.SIGTERM), ("topology", signal.SIGINT),
+                   ("topology", signal.SIGTERM), ("agent", signal.SIGINT)])])
 def test_a_component_still_starting_ends_cleanly_on_a_signal(component: str, sig: signal.Signals):
     """A component waiting for a coordinator that is not there (it would wait 30 s) stops at once on Ctrl-C
     or SIGTERM, with status 0: the launcher's SIGTERM during a run's start needs no SIGKILL."""
@@ -357,8 +360,7 @@ def test_a_component_still_starting_ends_cleanly_on_a_signal(component: str, sig
     proc = subprocess.Popen([sys.executable, "-m", "voltswarm", component, *args, "--run-id",
                              f"nobody-{os.getpid()}", "--timeout", "30"], stderr=subprocess.PIPE, text=True)
     try:
-        time.sleep(3.0)  # past the imports: asking for its configuration
-        assert proc.poll() is None, proc.communicate()
+        _until(lambda: _sockets(proc.pid) > 0, proc)  # its session is open: it is asking for its configuration
         t0 = time.monotonic()
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=20)
@@ -370,6 +372,24 @@ def test_a_component_still_starting_ends_cleanly_on_a_signal(component: str, sig
             proc.wait()
 
 
+def _until(ready: Callable[[], bool], proc: subprocess.Popen[str], within_s: float = 60.0) -> None:
+    """Wait for a readiness marker of a process that must still be running."""
+    deadline = time.monotonic() + within_s
+    while not ready():
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate(timeout=5)
+        time.sleep(0.02)
+
+
+def _reading_stdin(pid: int) -> bool:
+    """Whether process pid's main thread is blocked reading its standard input (Linux: /proc/PID/syscall gives
+    the system call, 0 for read, and its first argument, the file descriptor)."""
+    try:
+        call = Path(f"/proc/{pid}/syscall").read_text().split()
+    except OSError:
+        return False
+    return len(call) > 1 and call[0] == "0" and int(call[1], 16) == 0
+
+
 def _sockets(pid: int) -> int:
     """How many sockets process pid has open."""
     n = 0
@@ -379,7 +399,8 @@ def _sockets(pid: int) -> int:
     return n
 
 
-@pytest.mark.parametrize("end", ["SIGTERM", "SIGINT", "stdin closed", "go, then SIGTERM"])
+@pytest.mark.parametrize("end", [*(pytest.param(e, marks=pytest.mark.slow) for e in ("SIGTERM", "SIGINT", "stdin closed")),
+                                 "go, then SIGTERM"])
 def test_a_component_standing_by_joins_nothing_until_its_go_and_ends_cleanly(end: str):
     """--standby (what the launcher starts at a kill, to restart): the process loads and opens no socket until a
     line comes on stdin; a signal or the end of stdin meanwhile ends it with status 0. After the go it opens its
@@ -388,8 +409,8 @@ def test_a_component_standing_by_joins_nothing_until_its_go_and_ends_cleanly(end
                              f"standby-{os.getpid()}", "--timeout", "30", "--standby"], stdin=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
-        time.sleep(3.0)  # past the imports: standing by
-        assert proc.poll() is None and _sockets(proc.pid) == 0, proc.communicate()
+        _until(lambda: _reading_stdin(proc.pid), proc)  # loaded, standing by
+        assert _sockets(proc.pid) == 0, proc.communicate()
         assert proc.stdin is not None
         if end.startswith("go"):
             proc.stdin.write("go\n")
@@ -415,6 +436,7 @@ def test_a_component_standing_by_joins_nothing_until_its_go_and_ends_cleanly(end
             proc.wait()
 
 
+@pytest.mark.slow
 def test_the_launcher_stands_the_next_process_by_at_the_kill_and_lets_it_go_at_the_restart(tmp_path: Path):
     """Children: after a kill, `stand_by` starts the component's next process with --standby (loaded, no socket);
     `restart` lets it go (it opens its session); `stop_all` ends every process, and the one still standing by
@@ -432,8 +454,9 @@ def test_the_launcher_stands_the_next_process_by_at_the_kill_and_lets_it_go_at_t
         kids.stand_by("agent-2")
         one, two = kids.current("agent-1"), kids.current("agent-2")
         assert one.proc.args[-1] == "--standby" and one.log.name == "agent-1.2.log"
-        time.sleep(3.0)  # past the imports
-        assert one.proc.poll() is None and _sockets(one.proc.pid) == 0 and _sockets(two.proc.pid) == 0
+        for c in (one, two):
+            _until(lambda c=c: _reading_stdin(c.proc.pid), c.proc)  # loaded, standing by
+        assert _sockets(one.proc.pid) == 0 and _sockets(two.proc.pid) == 0
         kids.restart("agent-1")
         deadline = time.monotonic() + 10
         while _sockets(one.proc.pid) == 0 and time.monotonic() < deadline:
@@ -445,6 +468,7 @@ def test_the_launcher_stands_the_next_process_by_at_the_kill_and_lets_it_go_at_t
     assert two.proc.returncode == 0 and one.proc.returncode == 0, (one.log.read_text(), two.log.read_text())
 
 
+@pytest.mark.slow
 def test_a_restart_raises_the_process_standing_by_to_its_real_time_priority_whether_it_loaded_or_not(
         tmp_path: Path):
     """`stand_by` starts the next process one real-time priority below the launcher (its loading must not take a
@@ -527,6 +551,7 @@ with Bus(BusConfig(listen=(end,))) as rx, Bus(BusConfig(listen=(), connect=(end,
 """
 
 
+@pytest.mark.slow
 def test_memory_held_for_a_backlog_of_unread_messages_goes_back_once_they_are_read():
     """Zenoh holds about 8.5 KiB per unread message; glibc kept those pages after the backlog was read (a soak's
     long-lived agent rose 12 % in an hour this way). The bus's process gives them back (voltswarm.runtime.heap): what the

@@ -1,0 +1,72 @@
+"""What the tests share: `voltswarm` called in this process, and a real-time test's calibration of the machine.
+
+`cli(...)` runs the command line in-process (`voltswarm.commands.cli.main`), so that an option or exit-code check
+costs no interpreter start; `program(...)` runs it as a real process, for what only a process shows (signals, the
+entry point, a fresh interpreter's imports).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = ROOT / "scenarios"
+
+
+def cli(*args: str, cwd: Path | str | None = None) -> subprocess.CompletedProcess[str]:
+    """`voltswarm ARGS` in this process: its exit status and what it printed, as `subprocess.run` gives them. The
+    signal handlers and working directory it changes are put back."""
+    from voltswarm.commands.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    here = os.getcwd()
+    try:
+        if cwd is not None:
+            os.chdir(cwd)
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main(list(args))
+            except SystemExit as exc:  # argparse: --help, or a usage error
+                code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+    finally:
+        os.chdir(here)
+        for s, h in handlers.items():
+            signal.signal(s, h)
+    return subprocess.CompletedProcess(["voltswarm", *args], code, out.getvalue(), err.getvalue())
+
+
+def program(*args: str, timeout: float = 600, cwd: Path | str | None = None,
+            env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    """`python -m voltswarm ARGS` as a process of its own."""
+    return subprocess.run([sys.executable, "-m", "voltswarm", *args], capture_output=True, text=True, timeout=timeout,
+                          cwd=cwd, env=env)
+
+
+CALIBRATION_MISS_PCT = 5.0  # a machine whose bare exchange misses more than this cannot hold the period
+
+
+def calibrate(agents: int, dt: float, comm_every: int, seconds: float = 2.0) -> dict[str, float]:
+    """The machine's floor for a real-time test, measured now: the bare zenoh-python exchange of `agents` agents at
+    period `dt` (`voltswarm bench realtime`'s baseline), with the scheduling a real-time run gets by default."""
+    from voltswarm.bench.realtime import bare
+    from voltswarm.runtime import rtsched
+
+    return bare(agents, seconds, dt, comm_every, rtsched.resolve(rtsched.AUTO, realtime=True)[0])
+
+
+def held(calibration: dict[str, float]) -> bool:
+    return calibration["miss_pct"] <= CALIBRATION_MISS_PCT
+
+
+def not_held(calibration: dict[str, float], what: str) -> str:
+    """The skip reason of a real-time test whose calibration shows the machine could not hold the period."""
+    return (f"{what}: not judged: the machine could not hold the period now; its bare exchange missed "
+            f"{calibration['miss_pct']:.1f} % of its deadlines (more than {CALIBRATION_MISS_PCT:g} %), set point p99 "
+            f"{calibration['sp_p99_us']:.0f} µs")
