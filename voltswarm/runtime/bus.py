@@ -3,30 +3,27 @@
 Sessions are peers (no broker): they listen on 127.0.0.1 only unless told otherwise (a port of 0 lets
 the OS pick), multicast scouting is off, and they find each other by gossip from the endpoints given to
 `connect` (in a local swarm, the coordinator's). The gossip autoconnect strategy
-`{"peer": {"to_router": "always", "to_peer": "greater-zid"}}` makes the mesh complete: with the default,
-meshes of 64 peers were seen to leave pairs that never exchanged data. The transport lease is 1 s, so
-a hung peer is seen gone within about that.
+`{"peer": {"to_router": "always", "to_peer": "greater-zid"}}` makes the mesh complete (the default can leave
+pairs of a large mesh that never exchange data: docs/swarm.md, The bus). The transport lease is 1 s, so a hung
+peer is seen gone within about that.
 
 Received samples never wait in Zenoh's threads. A component's loop reads a `Mailbox`: one subscription
 on a key prefix with a FIFO channel, so that a sample goes from Zenoh's receiving thread to the loop's
 blocking `recv` (which releases the GIL while it waits) with no Python thread in between: one hand-over
-per message, the cheapest path from Zenoh to Python measured on these machines. A reader that wants only
-the newest message (an agent's measurements in real time) uses a ring instead: an unread sample keeps
-about 9 KiB of its receive buffer resident (a bare session: 20 000 unread messages in a FIFO +167 MiB,
-through a ring of 16 +3 MiB). Its receive is as fast as the FIFO's: p50 71–74 µs, p99 176–281 µs
-against 66–78 and 292–458 µs, interleaved in one session. Once a backlog is read, glibc keeps its pages
-until the process's trimming thread gives them back (`voltswarm.runtime.heap`, started with the first bus).
-`Mailbox.wake` puts a
-message into it from this session only (to stop the loop from another thread). The coordinator, which
+per message, the cheapest path from Zenoh to Python. A reader that wants only the newest message (an agent's
+measurements in real time) uses a ring instead: an unread sample keeps its receive buffer resident, so a ring
+bounds what a reader that falls behind holds, and it receives as fast as the FIFO (docs/notes.md, The bus).
+Once a backlog is read, glibc keeps its pages until the process's trimming thread gives them back
+(`voltswarm.runtime.heap`, started with the first bus). `Mailbox.wake` puts a message into it from this
+session only (to stop the loop from another thread). The coordinator, which
 must also wait with a timeout, uses an `Inbox` (a callback puts (tag, payload) into a queue). Every
 session is closed when its `Bus` closes (use it as a context manager): a Zenoh subscriber's thread would
 otherwise keep the process from exiting, and a loop blocked in `recv` returns with `BusClosed`.
 
 Zenoh's threads: one receiving thread per process, which also runs the acceptor's and the network's
-tasks (`ZENOH_RUNTIME`, unless the environment sets it). With the default runtimes (two receiving
-threads, and separate acceptor and network threads) every message woke two or three threads; in a
-lockstep paper-s2 swarm here one receiving thread cut the voluntary context switches per step from
-about 40 to 24, and a thread's wake-up is the dearest thing on these virtual machines.
+tasks (`ZENOH_RUNTIME`, unless the environment sets it): with the default runtimes (two receiving threads,
+and separate acceptor and network threads) every message wakes two or three threads, and a thread's wake-up
+is the dearest part of a message on a small virtual machine (docs/swarm.md, The bus; docs/notes.md, The bus).
 
 Per topic, how a publisher sends (`Topic`):
 - LOCKSTEP (meas, set points, states, links, control): congestion control BLOCK, reliable, express. In
@@ -36,9 +33,9 @@ Per topic, how a publisher sends (`Topic`):
   waits for a message: one that comes too late is worth nothing, and a peer that stops reading (a hung
   agent) must not stall its senders; the receivers count what they miss.
 - TELEMETRY (to the recorder): BLOCK and reliable (every trace row must arrive), and express too: a
-  non-express batch waited in its sender's queue for up to 0.2 s, and one queued when its process was
-  SIGSTOPped was lost with the transport when the lease expired (the rows are already batched, 10 to a
-  message, so express costs one send per batch).
+  non-express batch waits in its sender's queue, and one queued when its process is SIGSTOPped is lost with
+  the transport when the lease expires (docs/swarm.md, The bus); the rows are already batched, 10 to a
+  message, so express costs one send per batch.
 """
 
 from __future__ import annotations
@@ -64,8 +61,8 @@ Inbox = queue.SimpleQueue[tuple[Any, bytes]]  # (tag, payload bytes)
 AUTOCONNECT = {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
 LEASE_MS = 1000
 # a BLOCK message that cannot be queued for a peer (it has not read for so long: hung) for this long closes the
-# transport to that peer: Zenoh's default of 5 s held up the sending thread, which on these sessions is also the
-# one that sends keep-alives, long enough for the other peers' leases to expire (a paused agent cut the plant off)
+# transport to that peer: Zenoh's default (5 s) holds up the sending thread, which with RUNTIME also sends the
+# keep-alives, long enough for the other peers' leases to expire (docs/swarm.md, Process faults: What Zenoh needed)
 BLOCK_CLOSE_US = 500_000
 FIFO_CAPACITY = 1 << 16  # messages a mailbox keeps unread
 RUNTIME = "(rx: (worker_threads: 1), acc: (handover: rx), net: (handover: rx))"  # see the module docstring

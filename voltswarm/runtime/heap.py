@@ -1,18 +1,15 @@
 """Freed heap memory goes back to the OS: one thread per process that calls glibc's `malloc_trim(0)` every second.
 
-Zenoh keeps a received message in its receive buffer until the message is read: about 8.5 KiB for every unread
-message on these machines. When a process falls behind (an overloaded real-time step, a burst of states), the
-backlog is read a moment later and freed, but glibc keeps the freed pages: the process's resident memory stays
-at the largest backlog it ever had. A bare session with 5000 messages unread rose from 29 to 70.6 MiB and stayed
-at 70.6 MiB after reading them all; `malloc_trim(0)` brought it to 30.5 MiB. One-hour soaks failed their memory
-bound this way: the leader, the only agent never restarted, rose by 12 % in steps at the most overloaded moments.
-Unlike glibc's own trimming of the top of a heap, `malloc_trim` also gives back the free pages inside the heaps
-of every thread's arena.
+Zenoh keeps a received message in its receive buffer until the message is read. When a process falls behind
+(an overloaded real-time step, a burst of states), the backlog is read a moment later and freed, but glibc keeps
+the freed pages: without the trimming, a process's resident memory stays at the largest backlog it ever had, and
+a long run can fail its memory bound on that alone (docs/swarm.md, Soak with churn: Found by soaking). Unlike
+glibc's own trimming of the top of a heap, `malloc_trim` also gives back the free pages inside the heaps of every
+thread's arena; once a second, because a call that finds nothing to give back costs next to nothing.
 
-A call costs about 0.08 ms when there is nothing to give back and about 8 ms for 40 MiB. The thread runs at the
-scheduling policy of the thread that starts it (the process's real-time priority, if it has one), so that it
-never holds an arena's lock while a higher-priority thread of its process waits for it. Where the C library is
-not glibc (no `malloc_trim`) nothing is started.
+The thread runs at the scheduling policy of the thread that starts it (the process's real-time priority, if it
+has one), so that it never holds an arena's lock while a higher-priority thread of its process waits for it.
+Where the C library is not glibc (no `malloc_trim`) nothing is started.
 """
 
 from __future__ import annotations
@@ -30,7 +27,7 @@ _thread: threading.Thread | None = None
 
 def trimmer() -> Callable[[], int] | None:
     """glibc's malloc_trim(0) as a function (it releases the GIL while it runs), or None without glibc. Looked up
-    among the symbols the process has loaded (`ctypes.util.find_library` would run ldconfig: 2.3 ms a start)."""
+    among the symbols the process has loaded (`ctypes.util.find_library` would run ldconfig at every start)."""
     fn = getattr(ctypes.CDLL(None), "malloc_trim", None)
     if fn is None:
         return None

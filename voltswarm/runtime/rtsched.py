@@ -3,31 +3,25 @@
 A real-time step is a chain of wake-ups: the plant server's measurement wakes every agent, each agent's
 set point wakes the plant server, all within one control period. Under Linux's default time-sharing
 policy a woken thread may wait behind whatever else runs on its core; under SCHED_FIFO it takes the core
-from every normal thread at once, and runs until it waits again. On this project's 2-core machines that
-cut paper-s2's deadline misses at 1 ms from 10–35 % to 1–7 % and its CPU by a tenth (fewer
-preemptions), and made lockstep a quarter faster (docs/swarm.md, Real-time scheduling).
+from every normal thread at once, and runs until it waits again, so that a small machine shared by the
+whole swarm misses far fewer deadlines (docs/swarm.md, Real-time scheduling, has the figures).
 
 Priorities: the plant server runs at the base priority + 1 (it paces every step and must not wait for
 an agent); the agents, the topology controller and, for the run, the launcher with its recorder at the
-base. The launcher is not below its components: where they kept both cores busy (lockstep with 20
-agents), a normal-priority launcher got no CPU for longer than the transport lease, its session lost
-their telemetry, and the trace differed; one priority below them (19), a real-time run's scripted kill
-of the plant server came 0.49 s late, and the fault scenario failed its expectations. At their priority
-it takes its turn whenever the running thread waits.
+base. The launcher is not below its components: below them, where they keep the cores occupied, it can go
+without CPU for longer than the transport lease and lose their telemetry with its session. At their
+priority it takes its turn whenever the running thread waits.
 
 A process asks for its policy from its main thread before its Zenoh session opens, so every thread it
 starts afterwards (Zenoh's, its worker) has it too. The components the launcher starts at the run's
 beginning inherit its priority while they load; the next process of one it kills to restart loads during
-the outage one priority below the swarm's (`children_below`, `--standby`), and the launcher raises it to the
-component's priority at the restart (`raise_process`): below the swarm, on a machine the swarm keeps busy, a
-process gets no CPU to finish loading or even to read its go (restarts up to 19 s late in a one-hour soak).
-Loading at the swarm's own priority from the restart on, a restarted agent was up in about 1 s, but its second of
-imports held a core from the running agents and the launcher (real-time threads of one priority do not
-share a core): in a soak the launcher missed the transport lease, the plant's trace rows in flight were
-lost with the transport, and the recorder waited for them for good. The launcher goes back to its old
-policy after the run. Linux keeps 5 % of every core for normal processes however busy the real-time ones
-are (real-time throttling, kernel.sched_rt_runtime_us), so a run at real-time priority cannot lock the
-machine up.
+the outage one priority below the swarm's (`children_below`, `--standby`): at the swarm's own priority its
+imports would hold a core from the running agents and the launcher (real-time threads of one priority do not
+share a core). The launcher raises it to the component's priority at the restart (`raise_process`): below a
+swarm that keeps the cores occupied, a process gets no CPU to finish loading or even to read its go. The
+launcher goes back to its old policy after the run. Linux keeps 5 % of every core for normal processes
+whatever the real-time ones ask for (real-time throttling, kernel.sched_rt_runtime_us), so a run at
+real-time priority cannot lock the machine up.
 
 Who may: root, a process with CAP_SYS_NICE, or a user whose real-time priority limit (RLIMIT_RTPRIO:
 `ulimit -r`, or `rtprio` in /etc/security/limits.conf) is at least the priority asked for.
