@@ -1,11 +1,11 @@
 """The secondary-control laws, stepped at the control period dt (s) on the agent's reference model.
 
 Every law is a frozen config with the same interface (`Law`): `step_all` advances N agents at once
-from a `SwarmView` (numpy arrays), `step` advances one agent from a `NeighbourView` (Python floats,
-about 20 times faster for one agent). Both run the law's one `_update`, written with arithmetic
-operators and the three functions of `Ops` only, on arrays or on floats: IEEE double arithmetic is the
-same in numpy and in Python, and the neighbour sums are taken in the same order (increasing sender),
-so both paths give the same bits.
+from a `SwarmView` (numpy arrays), `step` advances one agent from a `NeighbourView` (Python floats: for
+one agent numpy's per-call overhead would cost more than the arithmetic). Both run the law's one
+`_update`, written with arithmetic operators and the three functions of `Ops` only, on arrays or on
+floats: IEEE double arithmetic is the same in numpy and in Python, and the neighbour sums are taken in
+the same order (increasing sender), so both paths give the same bits.
 
 Discretization (all laws on the double integrator): u is computed from the state at the start of
 the step and held over dt; x is propagated exactly, x1 += dt·x2 + dt²/2·u, x2 += dt·u; ρ is

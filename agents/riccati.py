@@ -41,7 +41,7 @@ def _check_M(M: ArrayLike) -> NDArray[np.float64]:
 
 def solve_are(M: ArrayLike) -> NDArray[np.float64]:
     """P > 0 solving eq. (30) for the double integrator and the positive definite 2x2 M."""
-    from scipy.linalg import solve_continuous_are  # here: an agent process never designs a gain (0.2 s of imports)
+    from scipy.linalg import solve_continuous_are  # here: an agent process never designs a gain (scipy slows a start)
 
     m = _check_M(M)
     P = solve_continuous_are(A, B, m, np.eye(1))

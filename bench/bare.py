@@ -4,7 +4,7 @@
 
 A plant process and N agent processes, each a bare zenoh-python session with the same transport
 settings as voltswarm's bus (peer mode on 127.0.0.1, gossip, the same runtime threads) and blocking
-FIFO receives, the fastest receive path measured here. With --period-s P it runs in real time
+FIFO receives, the fastest receive path (`voltswarm.runtime.bus`). With --period-s P it runs in real time
 (`_paced`: the plant on the wall clock, answers due before the next step, agents waiting for nothing but
 the measurement), the baseline of `bench realtime`. Step k in lockstep: the plant publishes one measurement
 message for all agents (N × 3 floats and the pilot voltage, msgpack); every agent, at a communication

@@ -9,7 +9,7 @@ engine twice per round, in the same process: on the compiled path (every run of 
 --seconds simulated, and on the per-agent path (one AgentController and one channel Receiver per agent,
 messages passed one at a time, as the swarm's agent processes do) for --reference-seconds. The two give the
 same trace (a test checks it). rtf = simulated s / wall s of the whole run (plan built beforehand, compilation
-done by a warm-up run); each figure is the median of --runs rounds, the two paths interleaved.
+done by a warm-up run); each figure is the median of --runs rounds, the two paths alternating in every round.
 """
 
 from __future__ import annotations

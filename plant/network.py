@@ -132,7 +132,7 @@ class Reduction:
 
     The frequency-independent parts (the in-service branches and loads over the energized buses, the IIDG
     columns) are gathered once; `at(w)` builds Y(ω) from them and solves it for the IIDG columns in one
-    compiled call (about 10 µs for cigre-mv).
+    compiled call (its cost: docs/plant.md, Following the frequency).
     """
 
     def __init__(self, net: Network, br_on: Bool, loads: Loads, alive: Bool, w: float) -> None:

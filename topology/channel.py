@@ -428,8 +428,8 @@ class Receiver:
     """One agent's link layer: `receive` messages in any order, then `advance(k, up)` every step.
 
     Its per-link state is kept in Python lists: an agent process steps one receiver with two or three links
-    every control period, where each numpy call on so few numbers costs more than the arithmetic (in a
-    swarm, on a cold cache, 3–5 µs a call).
+    every control period, where each numpy call on so few numbers costs more than the arithmetic (docs/swarm.md,
+    Speed).
     """
 
     def __init__(self, plan: ChannelPlan, agent: str, dim: int = 2) -> None:

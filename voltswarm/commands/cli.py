@@ -143,7 +143,7 @@ def _component(sub: argparse._SubParsersAction[argparse.ArgumentParser], name: s
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The whole command line; `only` a component's name: that command alone (what the launcher starts, and
-    restarts while the swarm runs, loads 0.3 s less without every other command's modules)."""
+    restarts while the swarm runs, loads faster without every other command's modules)."""
     parser = argparse.ArgumentParser(
         prog="voltswarm",
         description="Runtime and testbed for distributed secondary voltage control of inverter-based microgrids.",

@@ -159,7 +159,7 @@ def record_main(args: argparse.Namespace) -> int:
 
 
 Engine = Callable[["RunPlan", "list[Sink]", RunControl], Summary]
-AGENT_PROCESS_MIB = 180  # peak resident memory of one agent process (README, Measured)
+AGENT_PROCESS_MIB = 180  # MiB: the peak resident memory of one agent process, the top of README's Measured range
 
 
 def check_fits(plan: RunPlan) -> None:

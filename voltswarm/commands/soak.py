@@ -57,9 +57,9 @@ DEFAULTS: dict[str, Any] = {
     "window": 60.0, "kill_every": 60.0, "down": (1.0, 5.0), "pause_every": 0.0, "pause_for": (1.5, 3.0),
     "link_every": 30.0, "link_down": (1.0, 5.0), "grace": 2.0, "rss_tol": 10.0, "rejoin_within": 1.0,
     "rejoin_tol": 1.0, "sample_every": 5.0}
-RESTART_ROOM_S = 3.0  # a kill is over this long after its restart (its new process up in 0.05–0.7 s here, 1.1–7.9 s when
-# it started at the restart rather than standing by from the kill, in overloaded hours); the
-# churn also ends this long before the run, plus the grace time
+RESTART_ROOM_S = 3.0  # a kill is over this long after its restart: room for its new process to come up (one standing
+# by from the kill is up well within it; docs/swarm.md, Soak with churn); the churn also ends this long before the run,
+# plus the grace time
 MAX_SAMPLES = 2000  # per process: --sample-every grows with the run beyond this
 # the kinds of the scenario's own expectations that bound a whole run, whatever the churn; the others (spread and ratio
 # at the end, settling and other metrics since the last disturbance, rejoin of the last kill) are the windows' to judge

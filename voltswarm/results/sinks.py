@@ -60,8 +60,8 @@ class TraceLayout:
 
 @dataclass(frozen=True)
 class TimingBatch:
-    """What the swarm's plant server measured of the control steps k_from ≤ k < k_to (real time: about 0.1 s
-    of them, one telemetry batch): the agent-steps whose set point missed its deadline (`slots` = steps ×
+    """The timing of the control steps k_from ≤ k < k_to as the swarm's plant server recorded it (real time:
+    about 0.1 s of them, one telemetry batch): the agent-steps whose set point missed its deadline (`slots` = steps ×
     agents), and the median and largest latency agent → plant of the set points timed in them (µs; None when
     none was). Only the swarm has it; the in-process engine never calls `on_timing`."""
 
@@ -80,7 +80,7 @@ class TimingBatch:
 
 @dataclass(frozen=True)
 class LatencyBatch:
-    """What the swarm's agents measured of the messages they received, pooled over the agents' telemetry batches
+    """The latencies of the messages the swarm's agents received, pooled over the agents' telemetry batches
     that end at the same trace row k (real time: about 0.1 s of steps each; every agent's batches end at the
     same rows unless it was restarted): `agents`, how many batches were pooled, and per topic (meas: plant →
     agents, state: agent → agent) the median across those agents of each one's batch median, and the largest

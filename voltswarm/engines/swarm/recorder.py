@@ -124,9 +124,9 @@ class Recorder:
 
     def abandon_restarts(self) -> list[str]:
         """The run is over (the plant's final report is in): an agent restarted whose new process has sent no row
-        never ran a step of it (it came up after the plant's stop, or not at all: seen in a soak whose last restart
-        took 8.7 s to come up, 0.4 s before the end). Its rows from its restart on are written empty and no final
-        report is awaited from it. Their names."""
+        never ran a step of it (it came up after the plant's stop, or not at all: a restart late in a run on an
+        overloaded machine; docs/swarm.md, Soak with churn). Its rows from its restart on are written empty and no
+        final report is awaited from it, so that the run still completes. Their names."""
         names = []
         for agent, o in self.out.items():
             if o[1] is None and o[2] is not None:
@@ -259,9 +259,9 @@ class Recorder:
 
     def _plant_lost_before(self, k: int) -> None:
         """The plant's rows come in order too (see _lost_before): the trace rows it has not sent before row k are
-        lost with a transport that closed (seen in a soak: the launcher starved past the lease while a restarted
-        agent loaded; the recorder then waited for them for good). Written with the plant's values empty (nan),
-        counted as the plant's lost rows; the windows and the expectations do not judge them."""
+        lost with a transport that closed (when the launcher's session misses the lease: docs/swarm.md, Process
+        faults), and waiting for them would stall the run. Written with the plant's values empty (nan), counted as the
+        plant's lost rows; the windows and the expectations do not judge them."""
         for j in self._not_out_between(self.plant_seen, k):
             if j not in self.plant:
                 self.plant[j] = PlantRow([math.nan] * self.n_iidg, [math.nan] * self.n_iidg, math.nan,
