@@ -12,8 +12,8 @@ LEASE_MS = 1000
 about a second, and a component back from a pause this long knows its peers dropped it."""
 BLOCK_CLOSE_US = 500_000
 """A BLOCK message that cannot be queued to a peer for this long (that peer stopped reading) closes the transport to
-it: Zenoh's default of 5 s held up the sending thread, which also sends the keep-alives, past the other peers'
-leases."""
+it: Zenoh's default (5 s) holds up the sending thread, which also sends the keep-alives, long enough for the other
+peers' leases to expire (docs/swarm.md, Process faults: What Zenoh needed)."""
 
 # -- starting -------------------------------------------------------------------------------------------------
 STARTUP_S = 60.0
