@@ -60,7 +60,7 @@ from voltswarm.scenario import faults as flt
 from voltswarm.topology.channel import FOREVER, ChannelPlan, Receiver
 
 PAUSED_S = LEASE_MS / 1000  # real time: a loop that did not run for this long was paused; its peers dropped it
-MEAS_RING = 64  # real time: the measurements kept unread (64 ms at 1 ms; older ones are never run)
+MEAS_RING = 64  # real time: the measurements kept unread (older ones are never run)
 
 
 class LinkLayer:

@@ -110,8 +110,7 @@ class Server(shell.Component):
 
     def _warm_up(self, plant: Plant) -> None:
         """Real time: one step of a copy of the plant, so that the run's first step does not pay for the model's
-        first call (on the CIGRE MV feeder 6.7 ms against 0.02–0.09 ms after: paper-s2 at 1 ms missed the
-        deadlines of its first 13 steps)."""
+        first call, many times a later step's (docs/swarm.md, Real-time scheduling)."""
         twin = copy.deepcopy(plant)
         twin.advance(self.cfg.dt, v_n=twin.u[:, 0].copy())
 
@@ -306,8 +305,8 @@ class Server(shell.Component):
 
     def _rehearse(self, pacer: Pacer) -> None:
         """Real time, until step 0 begins: a Hello every control period, which every agent answers (Ready, not
-        counted), so that the exchange runs at the run's pace before it counts (the first steps after an idle
-        lead were each hop about 300 µs slow against 100–200 µs later, and missed their deadlines)."""
+        counted), so that the exchange runs at the run's pace before it counts: after an idle lead the first
+        steps' hops are slower and miss their deadlines (docs/swarm.md, Real-time scheduling)."""
         hello = wire.encode(wire.Hello())
         k = -round(START_LEAD_S / self.cfg.dt)
         while k < -1:
