@@ -3,21 +3,19 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from support import cli as run
 
-VOLTSWARM = [sys.executable, "-m", "voltswarm"]
 CIGRE_8 = "cigre-mv-8iidg"
 
 
-def run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([*VOLTSWARM, *args], capture_output=True, text=True, timeout=timeout)
-
-
-@pytest.mark.parametrize("case", ["cigre-mv", "pogaku-4dg", CIGRE_8, "cigre-mv-16iidg"])
+@pytest.mark.parametrize("case", ["pogaku-4dg", *(pytest.param(c, marks=pytest.mark.slow)
+                                                    for c in ("cigre-mv", CIGRE_8, "cigre-mv-16iidg"))])
 def test_validate_against_pandapower(case: str):
     """Acceptance 1: |ΔV| ≤ 0.1 % and |Δθ| ≤ 0.1° at every bus against pandapower's Newton-Raphson."""
     out = run("validate", case, "--json")
@@ -63,6 +61,16 @@ def test_bench_plant_prints_both_figures():
     res = json.loads(out.stdout)
     assert res["rtf"] > 0 and res["baseline_rtf"] > 0
     assert res["ratio"] == pytest.approx(res["rtf"] / res["baseline_rtf"])
+
+
+def test_the_installed_command_answers():
+    """The entry point itself, as a user's shell starts it (the other tests call its main in-process)."""
+    exe = shutil.which("voltswarm", path=str(Path(sys.executable).parent)) or "voltswarm"
+    out = subprocess.run([exe, "--version"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.startswith("voltswarm "), out.stderr
+    out = subprocess.run([sys.executable, "-m", "voltswarm", "run", "nope.toml"], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 2 and "no such scenario file" in out.stderr
 
 
 def test_help_is_useful():

@@ -4,13 +4,12 @@ each verdict is the one `voltswarm run` gives."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from PIL import Image
+from support import cli as _cli
 
 ROOT = Path(__file__).resolve().parents[2]
 S100 = ROOT / "scenarios/paper-s2-delay-100.toml"
@@ -19,9 +18,6 @@ METRICS = {"settling_s": "settling_s", "sharing_spread_pct": "sharing_spread_pct
            "rho_max": "rho_max"}
 
 
-def _cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "voltswarm", *args], capture_output=True, text=True, timeout=600,
-                          cwd=cwd)
 
 
 @pytest.mark.slow

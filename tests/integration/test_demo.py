@@ -12,14 +12,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import pytest
+from support import SCENARIOS, calibrate, held, not_held
 
 if TYPE_CHECKING:
     from conftest import Tagged
 
 from voltswarm.results.summary import OVERLOADED_PCT
+from voltswarm.scenario.plan import load_plan
 from voltswarm.viz import dashboard
-
-ATTEMPTS = 3
 
 
 def _listening(pids: set[int]) -> list[str]:
@@ -27,11 +27,12 @@ def _listening(pids: set[int]) -> list[str]:
     return [ln.split()[3] for ln in lines if any(f"pid={p}," in ln for p in pids)]
 
 
-def _demo(out: Path, cwd: Path, tagged: Tagged) -> tuple[int, str, list[str]]:
+def _demo(out: Path, cwd: Path, tagged: Tagged, clock: str) -> tuple[int, str, list[str]]:
     """One demo (CI set: no viewer, the recording saved), started elsewhere than the clone; its exit status,
     its stderr, and the addresses its processes listened on while the swarm ran."""
     tag = uuid.uuid4().hex
-    p = subprocess.Popen([sys.executable, "-m", "voltswarm", "demo", "--out", str(out)], cwd=cwd,
+    short = ["--set", "scenario.duration_s=6"] if clock == "lockstep" else []  # 1.5 s after the restart
+    p = subprocess.Popen([sys.executable, "-m", "voltswarm", "demo", "--out", str(out), "--clock", clock, *short], cwd=cwd,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
                          env={**os.environ, "CI": "true", "VOLTSWARM_TEST_TAG": tag})
     seen: set[str] = set()
@@ -44,23 +45,24 @@ def _demo(out: Path, cwd: Path, tagged: Tagged) -> tuple[int, str, list[str]]:
     return p.returncode, out_text + err, sorted(seen)
 
 
-@pytest.mark.slow
-def test_the_demo_runs_its_story_saves_it_listens_on_loopback_and_leaves_nothing(tmp_path: Path, tagged):
-    overloaded = []
-    for attempt in range(ATTEMPTS):
-        out = tmp_path / f"demo{attempt}"
-        code, text, addresses = _demo(out, tmp_path, tagged)
-        s = json.loads((out / "summary.json").read_text())
-        if code == 0 or s["timing"]["deadline_miss_pct"] <= OVERLOADED_PCT:
-            break
-        overloaded.append(s["timing"]["deadline_miss_pct"])
-    else:
-        pytest.skip(f"the machine missed {', '.join(f'{p:.0f} %' for p in overloaded)} of the deadlines in "
-                    f"{ATTEMPTS} demos: not real time, the expectations were not judged")
+@pytest.mark.parametrize("clock", ["lockstep", pytest.param("realtime", marks=pytest.mark.realtime)])
+def test_the_demo_runs_its_story_saves_it_listens_on_loopback_and_leaves_nothing(clock: str, tmp_path: Path, tagged):
+    """The demo headless (as CI runs it): its story, its recording with every panel, loopback only, no process
+    left. Lockstep in the fast tier; in real time (its default) after a calibration, in the real-time tier."""
+    if clock == "realtime":
+        plan = load_plan(SCENARIOS / "demo.toml")
+        floor = calibrate(len(plan.ids), plan.dt, plan.channel.comm_period)
+        if not held(floor):
+            pytest.skip(not_held(floor, "the demo in real time"))
+    out = tmp_path / "demo"
+    code, text, addresses = _demo(out, tmp_path, tagged, clock)
+    s = json.loads((out / "summary.json").read_text())
+    if clock == "realtime":
+        assert s["timing"]["deadline_miss_pct"] <= OVERLOADED_PCT, (s["timing"]["deadline_miss_pct"], floor)
     assert code == 0, (text[-3000:], [e for e in s["expect"] if not e["passed"]])
     for needed in ("load 5 MVA", "link 2–3 down", "kill agent-3", "restarted", str(out / dashboard.RECORDING)):
         assert needed in text, needed
-    assert s["clock"] == "realtime" and s["engine"] == "swarm" and len(s["faults"]) == 1
+    assert s["clock"] == clock and s["engine"] == "swarm" and len(s["faults"]) == 1
     assert addresses and all(a.startswith("127.0.0.1:") for a in addresses), addresses
     rec = dashboard.read(out / dashboard.RECORDING)
     assert set(dashboard.entities(grid=True)) <= set(rec)

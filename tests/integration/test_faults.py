@@ -14,19 +14,14 @@ import time
 from pathlib import Path
 
 import pytest
+from support import calibrate, cli, held, not_held
 
-from voltswarm.results.summary import OVERLOADED_PCT
 from voltswarm.runtime.timeouts import FAULT_LATE_S, RESUME_GRACE_S
 from voltswarm.scenario.plan import load_plan
 
 ROOT = Path(__file__).resolve().parents[2]
 FAULTS = ROOT / "scenarios/faults.toml"
 PLANT_KILL = ROOT / "tests/data/plant-kill.toml"
-
-
-def _cli(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "voltswarm", *args], capture_output=True, text=True,
-                          timeout=timeout)
 
 
 def _rows(path: Path) -> list[dict[str, str]]:
@@ -39,9 +34,9 @@ def _between(rows: list[dict[str, str]], t0: float, t1: float) -> list[dict[str,
 
 
 def test_engines_that_cannot_run_faults_refuse_them_with_exit_2(tmp_path: Path):
-    out = _cli("run", str(FAULTS), "--engine", "inprocess", "--out", str(tmp_path))
+    out = cli("run", str(FAULTS), "--engine", "inprocess", "--out", str(tmp_path))
     assert out.returncode == 2 and "[[faults]]" in out.stderr and "swarm only" in out.stderr, out.stderr
-    out = _cli("record", str(FAULTS), "--run-id", "r1", "--out", str(tmp_path))
+    out = cli("record", str(FAULTS), "--run-id", "r1", "--out", str(tmp_path))
     assert out.returncode == 2 and "need the launcher" in out.stderr, out.stderr
     assert not (tmp_path / "trace.csv").exists()
 
@@ -60,12 +55,14 @@ def _check_fault_results(summary: dict, realtime: bool) -> None:
             assert 0 <= f["back_s"] - f["until_s"] <= FAULT_LATE_S + 0.5, f
 
 
-@pytest.mark.slow
-def test_the_fault_scenario_passes_in_lockstep_with_the_same_bytes_every_run(tmp_path: Path):
+@pytest.mark.parametrize("runs", [1, pytest.param(2, marks=pytest.mark.slow)])
+def test_the_fault_scenario_passes_in_lockstep_with_the_same_bytes_every_run(runs: int, tmp_path: Path):
+    """A kill and restart of agent 3, of the topology controller, and a pause of agent 4, in lockstep: every
+    expectation holds, the launcher did each fault at its step, and (slow tier) a second run has the same bytes."""
     traces = []
-    for run in ("a", "b"):
+    for run in ("a", "b")[:runs]:
         for _attempt in range(2):
-            out = _cli("run", str(FAULTS), "--out", str(tmp_path / run), "-q")
+            out = cli("run", str(FAULTS), "--out", str(tmp_path / run), "-q")
             # a known, not yet fixed failure (docs/swarm.md, Process faults): once in about 30 lockstep runs the
             # recorder waits for a row of agent 4 from the step of its pause and the run ends with exit 3 after
             # 60 s; one retry
@@ -73,7 +70,7 @@ def test_the_fault_scenario_passes_in_lockstep_with_the_same_bytes_every_run(tmp
                 break
         assert out.returncode == 0, out.stdout + out.stderr
         traces.append((tmp_path / run / "trace.csv").read_bytes())
-    assert traces[0] == traces[1]
+    assert traces[0] == traces[-1]
     summary = json.loads((tmp_path / "a/summary.json").read_text())
     assert summary["completed"] and all(e["passed"] for e in summary["expect"])
     _check_fault_results(summary, realtime=False)
@@ -88,32 +85,25 @@ def test_the_fault_scenario_passes_in_lockstep_with_the_same_bytes_every_run(tmp
     assert len({r["x1_4"] for r in _between(rows, 8.0, 10.01)}) > 1
 
 
-@pytest.mark.slow
+@pytest.mark.realtime
 def test_the_fault_scenario_passes_in_real_time(tmp_path: Path):
-    overloaded = []
-    for attempt in range(2):
-        run_dir = tmp_path / str(attempt)
-        for _retry in range(2):
-            out = _cli("run", str(FAULTS), "--clock", "realtime", "--out", str(run_dir), "-q")
-            # a known, not yet fixed failure (docs/swarm.md, Process faults): now and then the agent resumed after
-            # its 2 s pause never hears the plant server again and the run ends with exit 3 after 60 s; one retry
-            if out.returncode == 0 or "no progress for 60 s" not in out.stderr:
-                break
-        summary = json.loads((run_dir / "summary.json").read_text())
-        rows = _rows(run_dir / "trace.csv")
-        _check_realtime_accounting(summary, rows)  # whatever the machine did
-        try:
-            assert out.returncode == 0, out.stdout + out.stderr
-            _check_realtime_timing(summary, rows)
-            return
-        except AssertionError:
-            # a run the machine did not keep in real time (most set points missed their step): its timing and
-            # its expectations say nothing about the swarm; run once more, then skip saying so
-            if summary["timing"]["deadline_miss_pct"] <= OVERLOADED_PCT:
-                raise
-            overloaded.append(summary["timing"]["deadline_miss_pct"])
-    pytest.skip(f"the machine missed {', '.join(f'{p:.0f} %' for p in overloaded)} of the deadlines in 2 runs: "
-                "not real time, the restart's timing and the expectations were not judged")
+    """Judged when the machine, calibrated first with the bare exchange of as many agents at the same period, can
+    hold the period: then every expectation holds and the restart's and the pause's timing add up."""
+    plan = load_plan(FAULTS)
+    floor = calibrate(len(plan.ids), plan.dt, plan.channel.comm_period)
+    if not held(floor):
+        pytest.skip(not_held(floor, "the fault scenario in real time"))
+    for _retry in range(2):
+        out = cli("run", str(FAULTS), "--clock", "realtime", "--out", str(tmp_path), "-q")
+        # a known, not yet fixed failure (docs/swarm.md, Process faults): now and then the agent resumed after
+        # its 2 s pause never hears the plant server again and the run ends with exit 3 after 60 s; one retry
+        if out.returncode == 0 or "no progress for 60 s" not in out.stderr:
+            break
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    rows = _rows(tmp_path / "trace.csv")
+    _check_realtime_accounting(summary, rows)
+    assert out.returncode == 0, (out.stdout + out.stderr, summary["timing"]["deadline_miss_pct"], floor)
+    _check_realtime_timing(summary, rows)
 
 
 def _check_realtime_accounting(summary: dict, rows: list[dict[str, str]]) -> None:
@@ -145,7 +135,7 @@ def _check_realtime_timing(summary: dict, rows: list[dict[str, str]]) -> None:
     assert t["absent_steps"]["4"] <= 2000 + RESUME_GRACE_S / 1e-3, t["deadline_miss_pct"]
 
 
-@pytest.mark.slow
+@pytest.mark.realtime
 def test_killing_the_plant_server_ends_the_run_with_exit_3_naming_it_within_5_s(tmp_path: Path, run_ids,
                                                                                 children_of):
     proc = subprocess.Popen([sys.executable, "-m", "voltswarm", "run", str(PLANT_KILL), "--clock", "realtime",
@@ -190,7 +180,10 @@ def test_a_run_interrupted_before_its_faults_lists_them_as_not_done(tmp_path: Pa
     """Ctrl-C while the swarm starts: summary.json still lists every planned fault, none done."""
     proc = subprocess.Popen([sys.executable, "-m", "voltswarm", "run", str(FAULTS), "--out", str(tmp_path), "-q"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    time.sleep(1.0)
+    deadline = time.monotonic() + 120
+    while not (tmp_path / "trace.csv").exists():  # readiness: the run has begun recording (its first fault is 2 s on)
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate(timeout=5)
+        time.sleep(0.02)
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 3, err

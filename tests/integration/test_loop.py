@@ -3,18 +3,13 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from support import cli as _cli
 
 ROOT = Path(__file__).resolve().parents[2]
 S2 = ROOT / "scenarios/paper-s2.toml"
-
-
-def _cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "voltswarm", *args], capture_output=True, text=True, timeout=600)
 
 
 @pytest.mark.slow

@@ -4,20 +4,15 @@ same criteria stops holding, and on paper-s2 the leader's proportional gain buys
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from support import cli as _cli
 
 from voltswarm.analysis.margin import Criteria, combinations, criteria_overrides, split_values
 
 ROOT = Path(__file__).resolve().parents[2]
 S2 = ROOT / "scenarios/paper-s2.toml"
-
-
-def _cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "voltswarm", *args], capture_output=True, text=True, timeout=600)
 
 
 def test_values_split_at_top_level_commas_only():

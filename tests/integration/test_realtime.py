@@ -1,5 +1,9 @@
 """The swarm in real time: the paper's grid scenarios hold their expectations with the wall clock running, and
-the timing figures of summary.json add up (every set point is either on time or a deadline miss)."""
+the timing figures of summary.json add up (every set point is either on time or a deadline miss).
+
+A real-time run is judged after the machine has been calibrated in the same test: the bare zenoh-python exchange of
+as many agents at the same period (`voltswarm bench realtime`'s baseline). Only a calibration that could not hold
+the period skips the test (with its figures); a swarm that misses more deadlines than the machine allows fails."""
 
 from __future__ import annotations
 
@@ -13,6 +17,7 @@ import time
 from pathlib import Path
 
 import pytest
+from support import calibrate, cli, held, not_held
 
 from voltswarm.results.summary import OVERLOADED_PCT
 from voltswarm.runtime import rtsched
@@ -21,26 +26,20 @@ from voltswarm.scenario.plan import RunPlan, load_plan
 ROOT = Path(__file__).resolve().parents[2]
 
 
-ATTEMPTS = 3
-
-
-@pytest.mark.parametrize("name", ["paper-s2", "paper-s3", "paper-s4"])
+@pytest.mark.parametrize("name", ["paper-s2", *(pytest.param(n, marks=pytest.mark.realtime)
+                                              for n in ("paper-s3", "paper-s4"))])
 def test_paper_scenarios_hold_in_real_time_and_account_for_every_set_point(name: str, tmp_path: Path):
+    """Judged if the calibration held its period: the swarm then keeps the run in real time (at most
+    OVERLOADED_PCT of its deadlines missed) and every expectation holds."""
     scenario = ROOT / "scenarios" / f"{name}.toml"
     plan = load_plan(scenario)
-    overloaded = []
-    for attempt in range(ATTEMPTS):
-        out_dir = tmp_path / str(attempt)
-        out = subprocess.run([sys.executable, "-m", "voltswarm", "run", str(scenario), "--clock", "realtime",
-                              "--out", str(out_dir), "-q"], capture_output=True, text=True, timeout=120)
-        s = json.loads((out_dir / "summary.json").read_text())
-        _check_accounting(plan, s)  # whatever the machine did
-        if out.returncode == 0 or s["timing"]["deadline_miss_pct"] <= OVERLOADED_PCT:
-            break
-        overloaded.append(s["timing"]["deadline_miss_pct"])
-    else:
-        pytest.skip(f"the machine missed {', '.join(f'{p:.0f} %' for p in overloaded)} of the deadlines in "
-                    f"{ATTEMPTS} runs: not real time, the expectations were not judged")
+    floor = calibrate(len(plan.ids), plan.dt, plan.channel.comm_period)
+    if not held(floor):
+        pytest.skip(not_held(floor, f"{name} in real time"))
+    out = cli("run", str(scenario), "--clock", "realtime", "--out", str(tmp_path), "-q")
+    s = json.loads((tmp_path / "summary.json").read_text())
+    _check_accounting(plan, s)  # whatever the machine did
+    assert s["timing"]["deadline_miss_pct"] <= OVERLOADED_PCT, (s["timing"]["deadline_miss_pct"], floor)
     assert out.returncode == 0, (out.stderr[-2000:], [e for e in s["expect"] if not e["passed"]], s["timing"])
     # however many steps a slow moment of the machine made it miss (bench realtime measures how many), some set
     # points were on time and the expectations above held
@@ -89,6 +88,7 @@ def _policies(pid: int) -> dict[str, set[tuple[int, int]]]:
     return out
 
 
+@pytest.mark.realtime
 @pytest.mark.skipif(not hasattr(os, "sched_setscheduler") or rtsched.refusal(21) is not None,
                     reason="this user may not use real-time scheduling (SCHED_FIFO): the swarm runs at normal priority")
 def test_the_components_and_the_launcher_run_at_their_real_time_priorities(tmp_path: Path, children_of):
@@ -97,7 +97,8 @@ def test_the_components_and_the_launcher_run_at_their_real_time_priorities(tmp_p
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         deadline, seen = time.monotonic() + 60, {}
-        while time.monotonic() < deadline and _sim_s(tmp_path) <= 0:  # every component is up: the run has begun
+        while _sim_s(tmp_path) <= 0:  # readiness: every component is up, the run has begun
+            assert p.poll() is None and time.monotonic() < deadline, p.communicate(timeout=5)
             time.sleep(0.1)
         for pid in children_of(p.pid):
             argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
@@ -117,23 +118,21 @@ def test_the_components_and_the_launcher_run_at_their_real_time_priorities(tmp_p
 
 @pytest.mark.parametrize("component", [["agent", "--id", "1"], ["plant"], ["topology"]])
 def test_a_component_refuses_a_priority_out_of_range(component: list[str]):
-    out = subprocess.run([sys.executable, "-m", "voltswarm", *component, "--run-id", "r1", "--rt-priority", "0"],
-                         capture_output=True, text=True, timeout=60)
+    out = cli(*component, "--run-id", "r1", "--rt-priority", "0")
     assert out.returncode == 2 and "--rt-priority" in out.stderr and "1–99" in out.stderr, out.stderr
 
 
 def test_the_inprocess_engine_refuses_real_time_and_says_what_runs_it(tmp_path: Path):
-    out = subprocess.run([sys.executable, "-m", "voltswarm", "run", str(ROOT / "scenarios/paper-s2.toml"),
-                          "--engine", "inprocess", "--clock", "realtime", "--out", str(tmp_path)],
-                         capture_output=True, text=True, timeout=60)
+    out = cli("run", str(ROOT / "scenarios/paper-s2.toml"), "--engine", "inprocess", "--clock", "realtime", "--out",
+              str(tmp_path))
     assert out.returncode == 2
     assert "--clock" in out.stderr and "--engine swarm" in out.stderr
     assert not (tmp_path / "summary.json").exists()
 
 
+@pytest.mark.realtime
 def test_bench_realtime_reports_the_swarm_next_to_the_bare_exchange():
-    out = subprocess.run([sys.executable, "-m", "voltswarm", "bench", "realtime", "--agents", "3", "--seconds", "1",
-                          "--json"], capture_output=True, text=True, timeout=300)
+    out = cli("bench", "realtime", "--agents", "3", "--seconds", "1", "--json")
     assert out.returncode == 0, out.stderr[-2000:]
     res = json.loads(out.stdout)
     for name, n in (("grid", 4), ("di-3", 3)):
@@ -146,6 +145,5 @@ def test_bench_realtime_reports_the_swarm_next_to_the_bare_exchange():
 
 @pytest.mark.parametrize("args", [["--agents", "2"], ["--runs", "0"], ["--seconds", "-1"], ["--agents", "x"]])
 def test_bench_realtime_options_out_of_range_exit_2(args: list[str]):
-    out = subprocess.run([sys.executable, "-m", "voltswarm", "bench", "realtime", *args], capture_output=True,
-                         text=True, timeout=60)
+    out = cli("bench", "realtime", *args)
     assert out.returncode == 2 and "error:" in out.stderr

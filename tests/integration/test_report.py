@@ -3,23 +3,17 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from PIL import Image
+from support import cli as _cli
 
 from voltswarm.results.summary import number
 from voltswarm.viz.dashboard import colours
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def _cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "voltswarm", *args], capture_output=True, text=True,
-                          timeout=300, cwd=cwd)
 
 
 def _has_colour(png: Path, rgb: np.ndarray, tol: int = 40, min_pixels: int = 30) -> bool:

@@ -50,15 +50,18 @@ def build_parser(p: argparse.ArgumentParser) -> None:
                    help="realtime (default): paced to the wall clock; lockstep: as fast as the machine allows")
     p.add_argument("--out", type=Path, default=Path("runs") / "demo", metavar="DIR",
                    help="where summary.json, trace.csv and recording.rrd go (default runs/demo)")
+    p.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE",
+                   help="override one key of the demo's scenario, as `voltswarm run --set` does (e.g. --set "
+                   "scenario.duration_s=6 ends it 1.5 s after agent 3's restart); repeatable")
 
 
-def story(path: Path) -> list[str]:
-    """What the demo shows, line by line, from the scenario's own events."""
+def story(path: Path, overrides: list[str] | None = None) -> list[str]:
+    """What the demo shows, line by line, from the scenario's own events (with `--set` overrides applied)."""
     from voltswarm.scenario.plan import load_plan
     from voltswarm.scenario.timeline import timeline
 
     lines = []
-    for ev in timeline(load_plan(path)):
+    for ev in timeline(load_plan(path, overrides or [])):
         hint = next((h for k, h in PANELS.items() if ev.text.startswith(k) and h), "")
         if ev.text.startswith("link") and ev.text.endswith(" up"):
             hint = "its edge is back in the graph"
@@ -77,11 +80,11 @@ def main(args: argparse.Namespace) -> int:
     viz = args.viz or default_viz()
     print("voltswarm demo: secondary voltage control of the islanded CIGRE MV feeder by four inverter controllers, "
           "each its own process, talking over Zenoh", file=sys.stderr)
-    print("\n".join(story(SCENARIO)), file=sys.stderr)
+    print("\n".join(story(SCENARIO, args.overrides)), file=sys.stderr)
     parser = argparse.ArgumentParser()
     runcmd.add_arguments(parser)  # `voltswarm run`'s options with their defaults, so that none is missing
     run = parser.parse_args([str(SCENARIO), "--out", str(args.out), "--clock", args.clock, "--engine", "swarm",
-                             "--viz", viz])
+                             "--viz", viz, *(a for o in args.overrides for a in ("--set", o))])
     code = runcmd.main(run)
     what = "the whole run" if code in (0, 1) else "what was recorded"
     print(f"{what} is in {args.out / RECORDING}: voltswarm view {args.out} shows it again", file=sys.stderr)
