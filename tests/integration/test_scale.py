@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from support import cli
 
 from voltswarm.engines import RunControl, inprocess
 from voltswarm.scenario.plan import load_plan
@@ -46,10 +46,10 @@ def test_1000_agents_on_switching_random_graphs_settle_within_20_s():
 
 
 def _bench(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "voltswarm", "bench", "scale", *args], capture_output=True,
-                          text=True, timeout=300, cwd="/")
+    return cli("bench", "scale", *args, cwd="/")
 
 
+@pytest.mark.slow
 def test_bench_scale_reports_the_compiled_path_next_to_the_per_agent_path():
     out = _bench("--agents", "16", "--runs", "1", "--seconds", "0.5", "--reference-seconds", "0.05", "--json")
     assert out.returncode == 0, out.stderr

@@ -9,7 +9,6 @@ import os
 import socket
 import stat
 import subprocess
-import sys
 import threading
 import time
 from collections import Counter
@@ -18,22 +17,20 @@ from typing import Any
 
 import pytest
 import zenoh
+from support import calibrate, held, not_held
+from support import cli as _cli
 
 from voltswarm.engines import RunControl, inprocess
 from voltswarm.engines import swarm as swarm_engine
 from voltswarm.errors import InputError
 from voltswarm.results.sinks import RunRecorder
+from voltswarm.results.summary import OVERLOADED_PCT
 from voltswarm.runtime import security, wire
 from voltswarm.runtime.bus import BusConfig
 from voltswarm.scenario.plan import load_plan
 
 ROOT = Path(__file__).resolve().parents[2]
 S2 = ROOT / "scenarios/paper-s2.toml"
-
-
-def _cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "voltswarm", *args], capture_output=True, text=True,
-                          timeout=timeout)
 
 
 @pytest.fixture(scope="module")
@@ -123,17 +120,17 @@ def test_each_wrong_certificate_directory_is_named_with_what_to_do(certs: Path, 
     (["router", "--secure", "--certs", "x"], ["x", "no such directory"]),
 ])
 def test_secure_options_in_the_wrong_place_exit_2_naming_them(args: list[str], words: list[str]):
-    out = _cli(*args, timeout=60)
+    out = _cli(*args)
     assert out.returncode == 2, out.stderr
     assert all(w in out.stderr for w in words), out.stderr
 
 
 def test_a_secure_run_refuses_endpoints_that_are_not_tls_and_certificates_it_lacks(certs: Path, tmp_path: Path):
-    out = _cli("plant", "--run-id", "r", "--secure", "--certs", str(certs), "--listen", "tcp/127.0.0.1:0", timeout=60)
+    out = _cli("plant", "--run-id", "r", "--secure", "--certs", str(certs), "--listen", "tcp/127.0.0.1:0")
     assert out.returncode == 2 and "TLS endpoints only" in out.stderr, out.stderr
     d = _copy(certs, tmp_path / "few")
     (d / "agent-4.pem").unlink()
-    out = _cli("run", str(S2), "--secure", "--certs", str(d), "--out", str(tmp_path / "run"), timeout=60)
+    out = _cli("run", str(S2), "--secure", "--certs", str(d), "--out", str(tmp_path / "run"))
     assert out.returncode == 2 and "agent-4" in out.stderr and "voltswarm certs" in out.stderr, out.stderr
     assert not (tmp_path / "run" / "summary.json").exists()
 
@@ -271,16 +268,19 @@ def test_a_secure_run_keeps_out_peers_without_a_certificate_and_holds_agent_2s_t
     assert intruders.outsider_peers == {"no certificate": 0, "another CA's agent-2": 0, "plain TCP": 0}
 
 
-@pytest.mark.slow
+@pytest.mark.realtime
 def test_paper_s2_holds_in_real_time_with_secure_links(tmp_path: Path):
-    """A throwaway set of certificates, made for the run and deleted after it."""
+    """A throwaway set of certificates, made for the run and deleted after it; judged after a calibration."""
+    plan = load_plan(S2)
+    floor = calibrate(len(plan.ids), plan.dt, plan.channel.comm_period)
+    if not held(floor):
+        pytest.skip(not_held(floor, "paper-s2 in real time with --secure"))
     before = set(Path(os.environ.get("TMPDIR", "/tmp")).glob("voltswarm-*-certs-*"))
-    out = _cli("run", str(S2), "--clock", "realtime", "--secure", "--out", str(tmp_path), "-q", timeout=180)
+    out = _cli("run", str(S2), "--clock", "realtime", "--secure", "--out", str(tmp_path), "-q")
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["completed"], out.stderr[-2000:]
     assert set(Path(os.environ.get("TMPDIR", "/tmp")).glob("voltswarm-*-certs-*")) == before
-    if out.returncode != 0 and s["timing"]["deadline_miss_pct"] > 50:
-        pytest.skip(f"the machine missed {s['timing']['deadline_miss_pct']:.0f} % of the deadlines: not real time")
+    assert s["timing"]["deadline_miss_pct"] <= OVERLOADED_PCT, (s["timing"]["deadline_miss_pct"], floor)
     assert out.returncode == 0, (out.stderr[-2000:], [e for e in s["expect"] if not e["passed"]], s["timing"])
     assert s["comm"]["rejected"] == 0 and s["timing"]["latency_us"]["sp"]["n"] > 0
 
@@ -305,7 +305,7 @@ def test_an_operators_own_ca_made_with_openssl_as_documented_runs_a_secure_swarm
     d.mkdir(mode=0o700)
 
     def sh(cmd: str) -> None:
-        r = subprocess.run(["bash", "-c", cmd], cwd=d, capture_output=True, text=True, timeout=60)
+        r = subprocess.run(["bash", "-c", cmd], cwd=d, capture_output=True, text=True)
         assert r.returncode == 0, r.stderr
 
     sh("openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -subj '/CN=feeder CA' -days 2 "

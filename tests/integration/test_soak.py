@@ -1,6 +1,6 @@
 """`voltswarm soak`: the churn happens as planned, the windows say what the trace says, the memory samples are the
 processes' own, restarted agents come back, an interrupted soak leaves readable files and no process, bad options
-are named (exit 2); and under `pytest -m soak` a 10-minute soak meets the acceptance: every process's resident
+are named (exit 2); and in the soak tier (--run-soak) a 10-minute soak meets the acceptance: every process's resident
 memory flat within 10 % after its warm-up, no window failed, every restarted agent back within 1 s of its restarted
 controller's first step."""
 
@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
+from support import cli as _cli
 
 if TYPE_CHECKING:
     from conftest import Tagged
@@ -36,11 +37,6 @@ PAPER_S2 = ROOT / "scenarios/paper-s2.toml"
 # at 18.9 s and restarted at 20.3 s, and links 1–4 and 1–2 down for 1.2 and 1 s, one disturbance at a time
 SHORT = ["--hours", "0.01", "--window", "10", "--kill-every", "12", "--down", "1,1.5", "--link-every", "8",
          "--link-down", "1,1.5", "--grace", "1.5", "--sample-every", "1", "--seed", "10"]
-
-
-def _cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "voltswarm", *args], capture_output=True, text=True,
-                          timeout=timeout)
 
 
 def _rows(path: Path) -> list[dict[str, str]]:
@@ -88,13 +84,10 @@ BAD = [
 
 
 def test_bad_options_exit_2_naming_the_option(tmp_path: Path):
-    procs = [(args, opt, what, subprocess.Popen(
-        [sys.executable, "-m", "voltswarm", "soak", str(PAPER_S2), *args, "--out", str(tmp_path / str(k))],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)) for k, (args, opt, what) in enumerate(BAD)]
-    for args, opt, what, p in procs:  # run side by side: each only reads the scenario
-        _, err = p.communicate(timeout=120)
-        assert p.returncode == 2, (args, err)
-        assert opt in err and what in err, (args, err)
+    for k, (args, opt, what) in enumerate(BAD):
+        out = _cli("soak", str(PAPER_S2), *args, "--out", str(tmp_path / str(k)))
+        assert out.returncode == 2, (args, out.stderr)
+        assert opt in out.stderr and what in out.stderr, (args, out.stderr)
     assert not any((tmp_path / str(k)).exists() for k in range(len(BAD)))  # nothing written, nothing run
 
 
