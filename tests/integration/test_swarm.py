@@ -236,13 +236,13 @@ def _sitecustomize(tmp_path: Path, code: str) -> dict[str, str]:
     pytest.param("hangs", "time.sleep(3600)", "agent-2 did not come up within 6 s", marks=pytest.mark.slow),
 ], ids=["dies", "never-comes-up"])
 def test_a_component_that_fails_at_start_is_named_with_exit_3(fault: str, code: str, words: str, tmp_path: Path,
-                                                              run_ids):
-    before = run_ids()
+                                                              tagged):
+    tag = f"fails-at-start-{os.getpid()}-{fault}"
     t0 = time.monotonic()
     out = program("run", str(ROOT / "scenarios/di-ring.toml"), "--engine", "swarm", "--timeout", "6", "--out",
-                  str(tmp_path / "out"), env=_sitecustomize(tmp_path, code), timeout=120)
+                  str(tmp_path / "out"), env={**_sitecustomize(tmp_path, code), "VOLTSWARM_TEST_TAG": tag}, timeout=120)
     took = time.monotonic() - t0
-    assert not run_ids() - before, "a process of the run survived the launcher"
+    tagged.assert_gone(tag, "the launcher")
     assert out.returncode == 3, out.stdout + out.stderr
     assert words in out.stderr
     if fault == "dies":

@@ -11,6 +11,7 @@ import pytest
 from voltswarm.runtime.clock import DeadlineTimer, Pacer
 
 
+@pytest.mark.realtime  # it times wake-ups against the wall clock: the real-time tier runs it on a machine left alone
 def test_the_deadline_timer_fires_at_each_deadline_the_loop_waits_on_and_follows_the_loop():
     """A loop at step k waiting for it gets fire(k) at t0 + (k + DEADLINE_FRACTION)·dt, not before; steps it is
     not waiting on are not fired; a loop that jumps ahead is followed."""
