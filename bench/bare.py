@@ -12,7 +12,16 @@ step (k a multiple of comm_every), sends its state to its two ring neighbours an
 then answers with a set point; the plant waits for every answer. No controller, no plant model, no
 validation, no telemetry: what is left is the messages, so the swarm's steps per second over these
 are the price of everything voltswarm does on top. The plant prints one JSON line:
-{"steps_per_s": ..., "agents": N, "steps": ...}.
+{"steps_per_s": ..., "agents": N, "steps": ..., "agent_cpu_us_per_step": ..., "agent_cpu_us_per_step_each": [...]},
+the agents' CPU being their process's (`time.process_time`, Zenoh's threads included) from their first
+measurement to the plant's stop, over the plant's steps.
+
+--agent-loop: how an agent waits for its messages, to price an asyncio agent against today's thread on
+the same exchange. `thread` (default): blocking FIFO receives, as voltswarm's agents do. `asyncio`: the
+step loop is a coroutine; a callback in Zenoh's network thread (`Callback(indirect=False)`) appends each
+payload to a deque and wakes the event loop only when it waits. `asyncio-queue`: the callback hands every
+message to an `asyncio.Queue` (`call_soon_threadsafe`). `asyncio-uvloop`: `asyncio` on uvloop's event
+loop (not a dependency of voltswarm: install uvloop to use it).
 
 `echo`: the other end of `Pinger`: a round trip between two processes (publish, the other answers at
 once), and a one-way flood it counts; the raw counterpart of voltswarm's bus in `bench bus`.
@@ -21,11 +30,15 @@ once), and a one-way flood it counts; the raw counterpart of voltswarm's bus in 
 from __future__ import annotations
 
 import argparse
+import asyncio
+import importlib
 import json
 import os
 import subprocess
 import sys
+import threading
 import time
+from collections import deque
 from typing import Any
 
 import msgpack
@@ -36,6 +49,7 @@ from voltswarm.bus import RUNTIME, BusConfig
 from voltswarm.clock import DeadlineTimer, Pacer, precise_sleeps
 
 READY_TIMEOUT_S = 60.0
+AGENT_LOOPS = ("thread", "asyncio", "asyncio-queue", "asyncio-uvloop")
 
 
 def _session(listen: str, connect: str | None) -> zenoh.Session:
@@ -57,10 +71,11 @@ def _wait_matched(pubs: list[zenoh.Publisher]) -> None:
         time.sleep(0.005)
 
 
-def plant(n: int, steps: int, comm_every: int, port: int, period_s: float = 0.0, priority: int | None = None
-          ) -> dict[str, float]:
+def plant(n: int, steps: int, comm_every: int, port: int, period_s: float = 0.0, priority: int | None = None,
+          agent_loop: str = "thread") -> dict[str, Any]:
     """Lockstep (period_s = 0: each step as soon as every answer of the last is in) or real time; `priority`: this
-    process at SCHED_FIFO priority + 1 and the agents at priority, as the swarm's (None: normal)."""
+    process at SCHED_FIFO priority + 1 and the agents at priority, as the swarm's (None: normal); `agent_loop`:
+    the agents' receive style (AGENT_LOOPS, see the module docstring)."""
     if priority is not None:
         rtsched.apply(priority + 1)
     root = f"bare/{os.getpid()}"
@@ -69,7 +84,8 @@ def plant(n: int, steps: int, comm_every: int, port: int, period_s: float = 0.0,
     meas = _publisher(s, f"{root}/meas")
     kids = [subprocess.Popen([sys.executable, "-m", "voltswarm.bench.bare", "agent", "--id", str(i), "--agents", str(n),
                               "--comm-every", str(comm_every), "--port", str(port), "--root", root,
-                              "--period-s", repr(period_s), *(["--rt-priority", str(priority)] if priority else [])])
+                              "--period-s", repr(period_s), "--agent-loop", agent_loop,
+                              *(["--rt-priority", str(priority)] if priority else [])], stdout=subprocess.PIPE)
             for i in range(n)]
     try:
         _wait_matched([meas])
@@ -77,11 +93,9 @@ def plant(n: int, steps: int, comm_every: int, port: int, period_s: float = 0.0,
         while len(ready) < n:  # every agent's publishers are matched: it says so once
             ready.add(bytes(box.recv().payload.to_bytes()))
         if period_s > 0:
-            out = _paced(s, box, meas, root, n, steps, period_s)
+            out: dict[str, Any] = _paced(s, box, meas, root, n, steps, period_s)
             meas.put(msgpack.packb([-1]))
-            for kid in kids:
-                kid.wait(timeout=30)
-            return out
+            return {**out, **_agents_cpu(kids, steps, 30), "agent_loop": agent_loop}
         t0 = time.perf_counter()
         for k in range(steps):
             meas.put(msgpack.packb([k, [1e5] * n, [2e4] * n, [2e4] * n, 1.0]))
@@ -89,15 +103,23 @@ def plant(n: int, steps: int, comm_every: int, port: int, period_s: float = 0.0,
                 msgpack.unpackb(box.recv().payload.to_bytes())
         rate = steps / (time.perf_counter() - t0)
         meas.put(msgpack.packb([-1]))
-        for kid in kids:
-            kid.wait(timeout=10)
+        cpu = _agents_cpu(kids, steps, 10)
     finally:
         for kid in kids:
             if kid.poll() is None:
                 kid.kill()
                 kid.wait()
         s.close()  # type: ignore[no-untyped-call]
-    return {"steps_per_s": rate, "agents": n, "steps": steps}
+    return {"steps_per_s": rate, "agents": n, "steps": steps, **cpu, "agent_loop": agent_loop}
+
+
+def _agents_cpu(kids: list[subprocess.Popen[bytes]], steps: int, timeout_s: float) -> dict[str, Any]:
+    """Wait for the agents to exit; their CPU per plant step in µs (each agent prints its CPU time as its last line)."""
+    each = []
+    for kid in kids:
+        out, _ = kid.communicate(timeout=timeout_s)
+        each.append(json.loads(out.decode().strip().splitlines()[-1])["cpu_s"] * 1e6 / steps)
+    return {"agent_cpu_us_per_step": sum(each) / len(each), "agent_cpu_us_per_step_each": each}
 
 
 def _paced(s: zenoh.Session, box: Any, meas: zenoh.Publisher, root: str, n: int, steps: int,
@@ -144,7 +166,25 @@ def _paced(s: zenoh.Session, box: Any, meas: zenoh.Publisher, root: str, n: int,
             "agents": n, "steps": steps}
 
 
-def agent(i: int, n: int, comm_every: int, port: int, root: str, period_s: float = 0.0) -> None:
+def agent(i: int, n: int, comm_every: int, port: int, root: str, period_s: float = 0.0,
+          agent_loop: str = "thread") -> None:
+    """One agent (see the module docstring); at the end it prints {"cpu_s": ...}: its CPU from its first measurement."""
+    if agent_loop == "thread":
+        cpu = _agent_thread(i, n, comm_every, port, root, period_s)
+    else:
+        coro = _agent_async(i, n, comm_every, port, root, period_s, agent_loop == "asyncio-queue")
+        factory = None
+        if agent_loop == "asyncio-uvloop":
+            try:
+                factory = importlib.import_module("uvloop").new_event_loop
+            except ImportError:
+                raise SystemExit("bare exchange: --agent-loop asyncio-uvloop needs uvloop (pip install uvloop)") from None
+        with asyncio.Runner(loop_factory=factory) as runner:
+            cpu = runner.run(coro)
+    print(json.dumps({"cpu_s": cpu}), flush=True)
+
+
+def _agent_thread(i: int, n: int, comm_every: int, port: int, root: str, period_s: float) -> float:
     s = _session("tcp/127.0.0.1:0", f"tcp/127.0.0.1:{port}")
     clock = s.declare_subscriber(f"{root}/meas", zenoh.handlers.FifoChannel(1 << 16))
     states = s.declare_subscriber(f"{root}/agent/{i}/**", zenoh.handlers.FifoChannel(1 << 16))
@@ -154,29 +194,125 @@ def agent(i: int, n: int, comm_every: int, port: int, root: str, period_s: float
     _wait_matched([sp, *out])
     sp.put(str(i).encode())
     paced = period_s > 0
+    cpu0 = None
     while True:
         m = msgpack.unpackb(clock.recv().payload.to_bytes())
+        if cpu0 is None:
+            cpu0 = time.process_time()
         while paced and m[0] >= 0 and (newer := clock.try_recv()) is not None:  # behind: the newest one
             m = msgpack.unpackb(newer.payload.to_bytes())
         k = m[0]
         if k < 0:
             break
         if k == 0:  # later states go out right after the set point before them, as voltswarm's agents do
-            data = msgpack.packb([i, k, 0.1, 0.0, time.time_ns()])
-            for p in out:
-                p.put(data)
+            _send_state(i, k, out)
         if paced:  # real time: what has come, without waiting
             while (st := states.try_recv()) is not None:
                 msgpack.unpackb(st.payload.to_bytes())
         elif k % comm_every == 0:
             for _ in ring:
                 msgpack.unpackb(states.recv().payload.to_bytes())
-        sp.put(msgpack.packb([i, k, m[3][i], False, time.time_ns()]))
-        if (k + 1) % comm_every == 0:
-            data = msgpack.packb([i, k + 1, 0.1, 0.0, time.time_ns()])
-            for p in out:
-                p.put(data)
+        _answer(i, k, m, comm_every, sp, out)
+    cpu = time.process_time() - (cpu0 or 0.0)
     s.close()  # type: ignore[no-untyped-call]
+    return cpu
+
+
+def _send_state(i: int, k: int, out: list[zenoh.Publisher]) -> None:
+    data = msgpack.packb([i, k, 0.1, 0.0, time.time_ns()])
+    for p in out:
+        p.put(data)
+
+
+def _answer(i: int, k: int, m: list[Any], comm_every: int, sp: zenoh.Publisher, out: list[zenoh.Publisher]) -> None:
+    """Step k's set point, then x(k+1) to the neighbours if k + 1 is a communication step."""
+    sp.put(msgpack.packb([i, k, m[3][i], False, time.time_ns()]))
+    if (k + 1) % comm_every == 0:
+        _send_state(i, k + 1, out)
+
+
+class _Wakeup:
+    """A subscription's payloads for a coroutine: Zenoh's network thread appends each to a deque and wakes the event
+    loop only if the coroutine is waiting (`queue`: hands every payload to an asyncio.Queue instead)."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, queue: bool) -> None:
+        self.loop, self.items, self.lock = loop, deque[bytes](), threading.Lock()
+        self.waiter: asyncio.Future[None] | None = None
+        self.queue: asyncio.Queue[bytes] | None = asyncio.Queue() if queue else None
+
+    def __call__(self, sample: zenoh.Sample) -> None:  # Zenoh's network thread
+        data = bytes(sample.payload.to_bytes())
+        if self.queue is not None:
+            self.loop.call_soon_threadsafe(self.queue.put_nowait, data)
+            return
+        with self.lock:
+            self.items.append(data)
+            waiter, self.waiter = self.waiter, None
+        if waiter is not None:
+            self.loop.call_soon_threadsafe(_wake, waiter)
+
+    async def get(self) -> bytes:
+        if self.queue is not None:
+            return await self.queue.get()
+        while True:
+            with self.lock:
+                if self.items:
+                    return self.items.popleft()
+                waiter = self.waiter = self.loop.create_future()
+            await waiter
+
+    def try_get(self) -> bytes | None:
+        if self.queue is not None:
+            return None if self.queue.empty() else self.queue.get_nowait()
+        with self.lock:
+            return self.items.popleft() if self.items else None
+
+
+def _wake(waiter: asyncio.Future[None]) -> None:
+    if not waiter.done():
+        waiter.set_result(None)
+
+
+async def _agent_async(i: int, n: int, comm_every: int, port: int, root: str, period_s: float, queue: bool) -> float:
+    """The thread's loop as a coroutine, each receive awaited (see `_Wakeup`)."""
+    loop = asyncio.get_running_loop()
+    s = _session("tcp/127.0.0.1:0", f"tcp/127.0.0.1:{port}")
+    clock, states = _Wakeup(loop, queue), _Wakeup(loop, queue)
+    subs = [s.declare_subscriber(f"{root}/meas", zenoh.handlers.Callback(clock, indirect=False)),
+            s.declare_subscriber(f"{root}/agent/{i}/**", zenoh.handlers.Callback(states, indirect=False))]
+    sp = _publisher(s, f"{root}/plant/sp/{i}")
+    ring = sorted({(i - 1) % n, (i + 1) % n} - {i})
+    out = [_publisher(s, f"{root}/agent/{j}/state/{i}") for j in ring]
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while not all(getattr(p.matching_status, "matching", False) for p in [sp, *out]):
+        if time.monotonic() > deadline:
+            raise SystemExit("bare exchange: peers did not connect within 60 s")
+        await asyncio.sleep(0.005)
+    sp.put(str(i).encode())
+    paced = period_s > 0
+    cpu0 = None
+    while True:
+        m = msgpack.unpackb(await clock.get())
+        if cpu0 is None:
+            cpu0 = time.process_time()
+        while paced and m[0] >= 0 and (newer := clock.try_get()) is not None:  # behind: the newest one
+            m = msgpack.unpackb(newer)
+        k = m[0]
+        if k < 0:
+            break
+        if k == 0:
+            _send_state(i, k, out)
+        if paced:
+            while (st := states.try_get()) is not None:
+                msgpack.unpackb(st)
+        elif k % comm_every == 0:
+            for _ in ring:
+                msgpack.unpackb(await states.get())
+        _answer(i, k, m, comm_every, sp, out)
+    cpu = time.process_time() - (cpu0 or 0.0)
+    del subs
+    s.close()  # type: ignore[no-untyped-call]
+    return cpu
 
 
 def echo(port: int, root: str) -> None:
@@ -263,13 +399,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--root", default="")
     p.add_argument("--period-s", type=float, default=0.0, help="real time at this control period (0: lockstep)")
     p.add_argument("--rt-priority", type=int, default=None, help="SCHED_FIFO: the agents at N, the plant at N + 1")
+    p.add_argument("--agent-loop", choices=AGENT_LOOPS, default="thread",
+                   help="how the agents wait for their messages (default thread; see above)")
     a = p.parse_args(argv)
     if a.role == "plant":
-        print(json.dumps(plant(a.agents, a.steps, a.comm_every, a.port, a.period_s, a.rt_priority)))
+        print(json.dumps(plant(a.agents, a.steps, a.comm_every, a.port, a.period_s, a.rt_priority, a.agent_loop)))
     elif a.role == "agent":
         if a.rt_priority is not None:
             rtsched.apply(a.rt_priority)
-        agent(a.id, a.agents, a.comm_every, a.port, a.root, a.period_s)
+        agent(a.id, a.agents, a.comm_every, a.port, a.root, a.period_s, a.agent_loop)
     else:
         echo(a.port, a.root)
     return 0

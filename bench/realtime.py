@@ -1,6 +1,7 @@
 """Real-time swarm: deadline misses and latencies next to raw zenoh-python processes doing the same exchange.
 
-    voltswarm bench realtime [--seconds 4] [--agents 16,32,64] [--runs 1] [--secure] [--json]
+    voltswarm bench realtime [--seconds 4] [--agents 16,32,64] [--runs 1] [--secure]
+                             [--agent-loop thread|asyncio|asyncio-queue] [--json]
 
 1. The grid: paper-s2 (the CIGRE MV feeder, four IIDG agents) at its 1 ms control period, on the swarm
    in real time (a plant server, a topology controller and one process per agent on this host).
@@ -16,6 +17,8 @@ plant model, no validation, no telemetry. Reported: deadline misses (% of agent-
 latency agent → plant (median and p99, µs), and for the swarm the largest peak memory of one process
 and the processes' total CPU. Each line is the median of --runs rounds. --secure: paper-s2 also with
 `--secure` (mutual TLS and access control, a throwaway set of certificates), in the same rounds.
+The bare exchange also reports its agents' CPU per step; --agent-loop: how its agents wait for their
+messages (`bench.bare`), to price a receive style on the same exchange.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from voltswarm.bench.bare import AGENT_LOOPS
 from voltswarm.bench.swarm import REPO_SCENARIOS, bare_priority, di_scenario, ring_sizes
 from voltswarm.rtsched import NORMAL, Scheduling
 from voltswarm.runcmd import rt_priority_argument, scheduling_of
@@ -55,19 +59,21 @@ def _swarm(path: Path, seconds: float, scheduling: Scheduling, secure: bool = Fa
             "start_s": s.startup_s, "failed": 0.0}
 
 
-def _bare(n: int, seconds: float, dt: float, comm_every: int, scheduling: Scheduling) -> dict[str, float]:
+def _bare(n: int, seconds: float, dt: float, comm_every: int, scheduling: Scheduling, agent_loop: str = "thread"
+          ) -> dict[str, float]:
+    """The bare exchange's figures of one run (its numbers only)."""
     from voltswarm.engines.swarm import free_port
 
     out = subprocess.run([sys.executable, "-m", "voltswarm.bench.bare", "plant", "--agents", str(n), "--steps",
                           str(round(seconds / dt)), "--comm-every", str(comm_every), "--port", str(free_port()),
-                          "--period-s", repr(dt), *bare_priority(scheduling)],
+                          "--period-s", repr(dt), "--agent-loop", agent_loop, *bare_priority(scheduling)],
                          capture_output=True, text=True, timeout=900, check=True)
-    r: dict[str, float] = json.loads(out.stdout.strip().splitlines()[-1])
-    return r
+    r: dict[str, Any] = json.loads(out.stdout.strip().splitlines()[-1])
+    return {k: float(v) for k, v in r.items() if isinstance(v, int | float)}
 
 
 def run(seconds: float = 4.0, agents: tuple[int, ...] = (16, 32, 64), runs: int = 1, secure: bool = False,
-        scheduling: Scheduling = NORMAL) -> dict[str, Any]:
+        scheduling: Scheduling = NORMAL, agent_loop: str = "thread") -> dict[str, Any]:
     from voltswarm.plan import load_plan
 
     grid = REPO_SCENARIOS / "paper-s2.toml"
@@ -84,8 +90,9 @@ def run(seconds: float = 4.0, agents: tuple[int, ...] = (16, 32, 64), runs: int 
                 r["swarm"].append(_swarm(path, seconds, scheduling))
                 if secure and name == "grid":
                     r["secure"].append(_swarm(path, seconds, scheduling, secure=True))
-                r["bare"].append(_bare(n, seconds, dt, comm, scheduling))
-    res: dict[str, Any] = {"seconds": seconds, "runs": runs, "scheduling": scheduling.describe()}
+                r["bare"].append(_bare(n, seconds, dt, comm, scheduling, agent_loop))
+    res: dict[str, Any] = {"seconds": seconds, "runs": runs, "scheduling": scheduling.describe(),
+                           "bare_agent_loop": agent_loop}
     for name, r in rows.items():
         path, n, dt, comm = cases[name]
         res[name] = {"agents": n, "dt_s": dt, "comm_every": comm, "swarm": _median(r["swarm"]),
@@ -106,6 +113,8 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--agents", default="16,32,64", help="ring sizes of the double-integrator runs (default 16,32,64)")
     p.add_argument("--runs", type=int, default=1, help="rounds; the median is reported (default 1)")
     p.add_argument("--secure", action="store_true", help="paper-s2 also with --secure, in the same rounds")
+    p.add_argument("--agent-loop", choices=AGENT_LOOPS, default="thread",
+                   help="how the bare exchange's agents wait for their messages (default thread; bench.bare)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     rt_priority_argument(p, "the swarm and the bare exchange alike: ")
     return p
@@ -118,12 +127,13 @@ def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) 
     if not agents or min(agents) < 3 or args.runs < 1 or not args.seconds > 0:
         print("error: --agents takes ring sizes ≥ 3 like 16,32,64; --runs ≥ 1; --seconds > 0", file=sys.stderr)
         return 2
-    res = run(args.seconds, agents, args.runs, args.secure, scheduling_of(args, realtime=True))
+    res = run(args.seconds, agents, args.runs, args.secure, scheduling_of(args, realtime=True), args.agent_loop)
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
     print(f"real time on this host, {res['seconds']:g} s per run, medians of {res['runs']} round(s); a deadline miss "
-          "is a set point not at the plant before the next step begins;\nscheduling: " + res["scheduling"])
+          "is a set point not at the plant before the next step begins;\nscheduling: " + res["scheduling"]
+          + f"; the bare agents' loop: {res['bare_agent_loop']}")
     for name in ("grid", *(f"di-{a}" for a in agents)):
         r = res[name]
         what = "paper-s2, 4 grid agents" if name == "grid" else f"double integrators, ring of {r['agents']}"
@@ -141,7 +151,7 @@ def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) 
                       f"{sw['sp_p99_us']:7.0f} µs   CPU {sw['cpu_cores']:.2f} cores   largest process "
                       f"{sw['rss_mib_max']:.0f} MiB   (start {sw['start_s']:.1f} s)")
         print(f"  bare   misses {b['miss_pct']:6.2f} %   set point p50 {b['sp_p50_us']:7.0f} µs  p99 "
-              f"{b['sp_p99_us']:7.0f} µs")
+              f"{b['sp_p99_us']:7.0f} µs   agent CPU {b['agent_cpu_us_per_step']:.0f} µs/step")
     return 0
 
 

@@ -1,7 +1,7 @@
 """Lockstep swarm speed next to the in-process engine and a bare exchange of the same shape, in the same call.
 
     voltswarm bench swarm [--scenario scenarios/paper-s2.toml] [--seconds 4] [--agents 4,8,16] [--runs 3] [--secure]
-                          [--json]
+                          [--agent-loop thread|asyncio|asyncio-queue] [--json]
 
 1. The grid scenario (default paper-s2: the CIGRE MV feeder with four IIDG agents at a 1 ms control
    period): the swarm engine in lockstep (a plant server, a topology controller and one process per
@@ -16,6 +16,9 @@ of --runs rounds, and within a round the variants run one after the other, so th
 drifts hit all alike. The ratio swarm / bare is what voltswarm's shells, controller, plant model,
 validation and telemetry cost on top of the messages. --secure: the grid scenario also on the swarm with
 `--secure` (mutual TLS, access control), in the same rounds; the ratio secure / swarm is what they cost.
+Each run's agent CPU per step (µs, the mean over its agents; for the swarm from each agent's CPU share
+over the run after the start) is reported next to its speed. --agent-loop: how the bare exchange's agents
+wait for their messages (`bench.bare`), to price a receive style on the same exchange.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from voltswarm.bench.bare import AGENT_LOOPS
 from voltswarm.rtsched import NORMAL, Scheduling
 from voltswarm.runcmd import rt_priority_argument, scheduling_of
 
@@ -66,8 +70,9 @@ graph = "ring"
 
 
 def _engine_rtf(path: Path, seconds: float, engine: str, scheduling: Scheduling, secure: bool = False
-                ) -> tuple[float, float]:
-    """(rtf after the start, start in s) of one run (secure: the swarm with --secure)."""
+                ) -> tuple[float, float, float]:
+    """(rtf after the start, start in s, agent CPU per step in µs: 0 in process) of one run (secure: the swarm
+    with --secure)."""
     from voltswarm.engines import ENGINES, RunControl, swarm
     from voltswarm.plan import load_plan
 
@@ -76,7 +81,11 @@ def _engine_rtf(path: Path, seconds: float, engine: str, scheduling: Scheduling,
          else ENGINES[engine].run(plan, [], RunControl(), "lockstep"))
     if s.stop != "end":
         raise RuntimeError(f"bench swarm: the {engine} run of {path.name} stopped early ({s.stop}: {s.error})")
-    return s.sim_s / (s.wall_s - s.startup_s), s.startup_s
+    cpu = 0.0
+    if s.timing is not None and s.timing.steps:
+        shares = [v for c, v in s.timing.cpu_share.items() if c.startswith("agent")]
+        cpu = statistics.fmean(shares) * (s.wall_s - s.startup_s) / s.timing.steps * 1e6 if shares else 0.0
+    return s.sim_s / (s.wall_s - s.startup_s), s.startup_s, cpu
 
 
 def bare_priority(scheduling: Scheduling) -> list[str]:
@@ -84,49 +93,59 @@ def bare_priority(scheduling: Scheduling) -> list[str]:
     return ["--rt-priority", str(scheduling.base)] if scheduling.base is not None else []
 
 
-def _bare_rtf(n: int, steps: int, comm_every: int, dt: float, scheduling: Scheduling) -> float:
+def _bare_rtf(n: int, steps: int, comm_every: int, dt: float, scheduling: Scheduling, agent_loop: str = "thread"
+              ) -> tuple[float, float]:
+    """(rtf, agent CPU per step in µs) of one bare exchange."""
     from voltswarm.engines.swarm import free_port
 
     out = subprocess.run([sys.executable, "-m", "voltswarm.bench.bare", "plant", "--agents", str(n), "--steps",
                           str(steps), "--comm-every", str(comm_every), "--port", str(free_port()),
-                          *bare_priority(scheduling)],
+                          "--agent-loop", agent_loop, *bare_priority(scheduling)],
                          capture_output=True, text=True, timeout=600, check=True)
-    rate: float = json.loads(out.stdout.strip().splitlines()[-1])["steps_per_s"]
-    return rate * dt
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    return float(r["steps_per_s"]) * dt, float(r["agent_cpu_us_per_step"])
 
 
 def run(scenario: Path, seconds: float = 4.0, agents: tuple[int, ...] = (4, 8, 16), runs: int = 3,
-        di_seconds: float = 2.0, secure: bool = False, scheduling: Scheduling = NORMAL
+        di_seconds: float = 2.0, secure: bool = False, scheduling: Scheduling = NORMAL, agent_loop: str = "thread"
         ) -> dict[str, Any]:
     from voltswarm.plan import load_plan
 
     plan = load_plan(scenario, [f"scenario.duration_s={seconds}", "expect=[]"])
     n, dt, comm = len(plan.ids), plan.dt, plan.channel.comm_period
     rows: dict[str, dict[str, list[float]]] = {"grid": {"swarm": [], "start": [], "inprocess": [], "bare": [],
+                                                        "swarm_cpu_us": [], "bare_cpu_us": [],
                                                         **({"secure": [], "secure_start": []} if secure else {})}}
     for a in agents:
-        rows[f"di-{a}"] = {"swarm": [], "start": [], "bare": []}
+        rows[f"di-{a}"] = {"swarm": [], "start": [], "bare": [], "swarm_cpu_us": [], "bare_cpu_us": []}
     with tempfile.TemporaryDirectory(prefix="voltswarm-bench-") as tmp:
         di = {a: di_scenario(a, di_seconds, Path(tmp)) for a in agents}
         for _ in range(runs):
             g = rows["grid"]
-            rtf, start = _engine_rtf(scenario, seconds, "swarm", scheduling)
+            rtf, start, cpu = _engine_rtf(scenario, seconds, "swarm", scheduling)
             g["swarm"].append(rtf)
             g["start"].append(start)
+            g["swarm_cpu_us"].append(cpu)
             g["inprocess"].append(_engine_rtf(scenario, seconds, "inprocess", scheduling)[0])
             if secure:
-                rtf, start = _engine_rtf(scenario, seconds, "swarm", scheduling, secure=True)
+                rtf, start, _ = _engine_rtf(scenario, seconds, "swarm", scheduling, secure=True)
                 g["secure"].append(rtf)
                 g["secure_start"].append(start)
-            g["bare"].append(_bare_rtf(n, round(seconds / dt), comm, dt, scheduling))
+            rtf, cpu = _bare_rtf(n, round(seconds / dt), comm, dt, scheduling, agent_loop)
+            g["bare"].append(rtf)
+            g["bare_cpu_us"].append(cpu)
             for a, path in di.items():
                 r = rows[f"di-{a}"]
-                rtf, start = _engine_rtf(path, di_seconds, "swarm", scheduling)
+                rtf, start, cpu = _engine_rtf(path, di_seconds, "swarm", scheduling)
                 r["swarm"].append(rtf)
                 r["start"].append(start)
-                r["bare"].append(_bare_rtf(a, round(di_seconds / DI_DT), DI_COMM_EVERY, DI_DT, scheduling))
+                r["swarm_cpu_us"].append(cpu)
+                rtf, cpu = _bare_rtf(a, round(di_seconds / DI_DT), DI_COMM_EVERY, DI_DT, scheduling, agent_loop)
+                r["bare"].append(rtf)
+                r["bare_cpu_us"].append(cpu)
     res: dict[str, Any] = {"scenario": str(scenario), "agents": n, "dt_s": dt, "comm_every": comm, "seconds": seconds,
-                           "runs": runs, "di_seconds": di_seconds, "scheduling": scheduling.describe()}
+                           "runs": runs, "di_seconds": di_seconds, "scheduling": scheduling.describe(),
+                           "bare_agent_loop": agent_loop}
     for name, r in rows.items():
         med = {k: statistics.median(v) for k, v in r.items()}
         med["swarm_over_bare"] = med["swarm"] / med["bare"]
@@ -146,6 +165,8 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--di-seconds", type=float, default=2.0, help="simulated seconds per double-integrator run (default 2)")
     p.add_argument("--runs", type=int, default=3, help="rounds; the median is reported (default 3)")
     p.add_argument("--secure", action="store_true", help="the grid scenario also with --secure, in the same rounds")
+    p.add_argument("--agent-loop", choices=AGENT_LOOPS, default="thread",
+                   help="how the bare exchange's agents wait for their messages (default thread; bench.bare)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     rt_priority_argument(p, "the swarm and the bare exchange alike: ")
     return p
@@ -171,24 +192,26 @@ def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) 
         print(f"error: --scenario {args.scenario}: no such file (give a grid scenario file)", file=sys.stderr)
         return 2
     scheduling = scheduling_of(args, realtime=False)
-    res = run(args.scenario, args.seconds, agents, args.runs, args.di_seconds, args.secure, scheduling)
+    res = run(args.scenario, args.seconds, agents, args.runs, args.di_seconds, args.secure, scheduling, args.agent_loop)
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
     g = res["grid"]
     print(f"lockstep swarm on this host, medians of {res['runs']} rounds; rtf = simulated s / wall s after the start;\n"
-          f"scheduling: {res['scheduling']}")
+          f"scheduling: {res['scheduling']}; the bare agents' loop: {res['bare_agent_loop']}")
     print(f"{res['scenario']}: {res['agents']} agents, dt {res['dt_s'] * 1e3:g} ms, states every {res['comm_every']} steps")
-    print(f"  swarm       rtf {g['swarm']:6.2f}   (start {g['start']:.1f} s)")
+    print(f"  swarm       rtf {g['swarm']:6.2f}   agent CPU {g['swarm_cpu_us']:5.0f} µs/step   (start {g['start']:.1f} s)")
     if "secure" in g:
         print(f"  secure      rtf {g['secure']:6.2f}   (start {g['secure_start']:.1f} s)   secure / swarm "
               f"{g['secure_over_swarm']:.2f}")
     print(f"  in-process  rtf {g['inprocess']:6.2f}")
-    print(f"  bare        rtf {g['bare']:6.2f}   swarm / bare {g['swarm_over_bare']:.2f}")
+    print(f"  bare        rtf {g['bare']:6.2f}   agent CPU {g['bare_cpu_us']:5.0f} µs/step   swarm / bare "
+          f"{g['swarm_over_bare']:.2f}")
     for a in agents:
         r = res[f"di-{a}"]
-        print(f"double integrators, ring of {a:>2}, dt 1 ms: swarm rtf {r['swarm']:6.2f} (start {r['start']:.1f} s)   "
-              f"bare rtf {r['bare']:6.2f}   swarm / bare {r['swarm_over_bare']:.2f}")
+        print(f"double integrators, ring of {a:>2}, dt 1 ms: swarm rtf {r['swarm']:6.2f} (start {r['start']:.1f} s, agent "
+              f"CPU {r['swarm_cpu_us']:.0f} µs/step)   bare rtf {r['bare']:6.2f} (agent CPU {r['bare_cpu_us']:.0f} µs/step)"
+              f"   swarm / bare {r['swarm_over_bare']:.2f}")
     return 0
 
 
