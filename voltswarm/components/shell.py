@@ -6,16 +6,16 @@ run's coordinator, declares what it receives and publishes, waits until each pub
 subscribers (so that no message is published into the void), and only then announces itself with a
 liveliness token: the coordinator starts the run once every token is there.
 
-It runs its loop in a worker thread while the main thread runs asyncio. SIGINT, SIGTERM, the coordinator's
-token disappearing and the parent process dying (Linux: PR_SET_PDEATHSIG, turned into SIGTERM) all
-put a `quit` message into the loop's mailboxes, so the loop ends at once and the session is closed on
-every path.
+It runs its loop in a worker thread on blocking receives, the cheapest hand-over from Zenoh measured, while the
+main thread waits and takes the signals (an asyncio loop cost the agents more CPU per step:
+docs/decisions.md, 1). SIGINT, SIGTERM, the coordinator's token disappearing and the parent process dying (Linux:
+PR_SET_PDEATHSIG, turned into SIGTERM) all put a `quit` message into the loop's mailboxes, so the loop ends at once
+and the session is closed on every path.
 """
 
 from __future__ import annotations
 
 import argparse
-import asyncio
 import contextlib
 import faulthandler
 import gc
@@ -198,8 +198,9 @@ def wait_for_go(name: str) -> bool:
 
 
 def serve(work: Callable[[Bus, Stopper], int], args: ShellArgs, name: str) -> int:
-    """Run `work(bus, stopper)` in a worker thread under asyncio, with the session always closed and SIGINT and
-    SIGTERM turned into a stop; the exit status is work's, 1 for a bus error."""
+    """Run `work(bus, stopper)` in a worker thread, with the session always closed and SIGINT and SIGTERM turned into
+    a stop; the exit status is work's, 1 for a bus error. The main thread only waits and takes the signals: the
+    worker may be blocked inside Zenoh, where no Python signal handler can run (docs/decisions.md, 1)."""
     die_with_parent()
     if args.standby and not wait_for_go(name):
         return 0
@@ -207,30 +208,34 @@ def serve(work: Callable[[Bus, Stopper], int], args: ShellArgs, name: str) -> in
         rtsched.apply(args.priority)
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # the launcher's last word to a process that hangs
     stopper = Stopper()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda s, _frame: stopper.stop(signal.Signals(s).name))
+    try:
+        with opened(args.bus) as bus:
+            stopper.attach(bus)
+            outcome: list[int | BaseException] = []
 
-    async def main() -> int:
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stopper.stop, signal.Signals(sig).name)
-        try:
-            with opened(args.bus) as bus:
-                stopper.attach(bus)
-                async with asyncio.TaskGroup() as tg:
-                    task = tg.create_task(asyncio.to_thread(work, bus, stopper), name=name)
-                return task.result()
-        except ExceptionGroup as group:  # what the task raised
-            exc = group.exceptions[0]
-            if isinstance(exc, BusClosed):
-                return 0
-            if not isinstance(exc, BusError):
-                raise exc from None  # a bug: its traceback, exit status 1
-            print(f"error: {name}: {exc}", file=sys.stderr)
-            return 1
-        except BusError as exc:  # opening the session
-            print(f"error: {name}: {exc}", file=sys.stderr)
-            return 1
+            def loop() -> None:
+                try:
+                    outcome.append(work(bus, stopper))
+                except BaseException as exc:  # handed to the main thread
+                    outcome.append(exc)
 
-    return asyncio.run(main())
+            worker = threading.Thread(target=loop, name=name)
+            worker.start()
+            worker.join()  # a signal interrupts the wait, runs its handler, and the wait goes on
+    except BusError as exc:  # opening the session
+        print(f"error: {name}: {exc}", file=sys.stderr)
+        return 1
+    result = outcome[0]
+    if isinstance(result, BusClosed):
+        return 0
+    if isinstance(result, BusError):
+        print(f"error: {name}: {result}", file=sys.stderr)
+        return 1
+    if isinstance(result, BaseException):
+        raise result  # a bug: its traceback
+    return result
 
 
 class Component:
