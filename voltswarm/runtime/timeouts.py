@@ -64,3 +64,5 @@ GONE_GRACE_S = 2.0
 """A component that left may still have its last report on the way for this long."""
 LATE_RESTART_S = 5.0
 """After the plant's final report, how long a restarted agent that has sent no trace row yet is awaited."""
+STOP_GRACE_S = 3.0
+"""The launcher's SIGTERM to a component, then this long for it to close its session and exit before SIGKILL."""

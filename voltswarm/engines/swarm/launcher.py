@@ -21,6 +21,7 @@ from typing import IO
 
 from voltswarm.errors import RunError
 from voltswarm.runtime import rtsched
+from voltswarm.runtime.timeouts import STOP_GRACE_S
 
 TAIL_LINES = 12
 
@@ -109,7 +110,7 @@ class Children:
     def all_exited(self) -> bool:
         return all(c.proc.poll() is not None for c in self.children)
 
-    def stop_all(self, grace_s: float = 3.0, wait: Callable[[float], None] = time.sleep) -> None:
+    def stop_all(self, grace_s: float = STOP_GRACE_S, wait: Callable[[float], None] = time.sleep) -> None:
         """SIGTERM (and SIGCONT, for one a fault paused) to every process group still running, SIGKILL after
         grace_s; waits for all. `wait(s)` passes the time meanwhile (the coordinator records what still comes)."""
         for c in self.children:
