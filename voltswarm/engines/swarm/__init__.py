@@ -131,9 +131,11 @@ def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock
             children.start(name, argv)
 
         def check() -> None:
-            children.check()
+            # the stop first: a Ctrl-C reaches the terminal's whole process group, and a component forked but not yet
+            # in its own session dies of it (its handlers are the defaults until it runs): that is the interrupt too
             if control.stop is not None:
                 raise _Interrupted
+            children.check()
 
         coord.wait_ready(startup_timeout_s, check)
         coord.go()
