@@ -70,3 +70,19 @@ def not_held(calibration: dict[str, float], what: str) -> str:
     return (f"{what}: not judged: the machine could not hold the period now; its bare exchange missed "
             f"{calibration['miss_pct']:.1f} % of its deadlines (more than {CALIBRATION_MISS_PCT:g} %), set point p99 "
             f"{calibration['sp_p99_us']:.0f} µs")
+
+
+CPU_BUDGET = 2.25  # an agent's CPU per step at most this many times a bare-exchange agent's (about 1.7 when calm)
+
+
+def agent_cpu_us(summary: dict, dt: float) -> float:
+    """A real-time run's CPU per step of its agents' processes (mean over the agents, µs): each one's CPU share of
+    the wall clock over its loop times the control period."""
+    shares = [v for k, v in summary["timing"]["cpu_share"].items() if k.startswith("agent-")]
+    return sum(shares) / len(shares) * dt * 1e6
+
+
+def within_budget(summary: dict, dt: float, calibration: dict[str, float]) -> tuple[bool, str]:
+    """Whether the run's agents cost at most CPU_BUDGET times the calibration's bare agents per step, and the figures."""
+    ours, bare = agent_cpu_us(summary, dt), calibration["agent_cpu_us_per_step"]
+    return ours <= CPU_BUDGET * bare, f"agents {ours:.0f} µs a step against the bare exchange's {bare:.0f} µs"

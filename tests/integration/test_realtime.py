@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 import pytest
-from support import calibrate, cli, held, not_held
+from support import CPU_BUDGET, calibrate, cli, held, not_held, within_budget
 
 from voltswarm.results.summary import OVERLOADED_PCT
 from voltswarm.runtime import rtsched
@@ -30,7 +30,8 @@ ROOT = Path(__file__).resolve().parents[2]
                                               for n in ("paper-s3", "paper-s4"))])
 def test_paper_scenarios_hold_in_real_time_and_account_for_every_set_point(name: str, tmp_path: Path):
     """Judged if the calibration held its period: the swarm then keeps the run in real time (at most
-    OVERLOADED_PCT of its deadlines missed) and every expectation holds."""
+    OVERLOADED_PCT of its deadlines missed), its agents cost at most CPU_BUDGET times the bare exchange's agents per
+    step, and every expectation holds."""
     scenario = ROOT / "scenarios" / f"{name}.toml"
     plan = load_plan(scenario)
     floor = calibrate(len(plan.ids), plan.dt, plan.channel.comm_period)
@@ -40,6 +41,8 @@ def test_paper_scenarios_hold_in_real_time_and_account_for_every_set_point(name:
     s = json.loads((tmp_path / "summary.json").read_text())
     _check_accounting(plan, s)  # whatever the machine did
     assert s["timing"]["deadline_miss_pct"] <= OVERLOADED_PCT, (s["timing"]["deadline_miss_pct"], floor)
+    cheap, figures = within_budget(s, plan.dt, floor)
+    assert cheap, f"the swarm's agents cost more than {CPU_BUDGET:g} times the bare exchange's: {figures}"
     assert out.returncode == 0, (out.stderr[-2000:], [e for e in s["expect"] if not e["passed"]], s["timing"])
     # however many steps a slow moment of the machine made it miss (bench realtime measures how many), some set
     # points were on time and the expectations above held
