@@ -298,8 +298,11 @@ def test_an_interrupted_soak_leaves_what_it_recorded_and_no_process(sig: signal.
             for line in p.stderr:  # the progress lines
                 if line.startswith("window 1/"):
                     break
-        else:
-            time.sleep(4.0)
+        else:  # readiness: the soak's run has written its first rows
+            deadline = time.monotonic() + 120
+            while not (out / "trace.csv").exists() or len((out / "trace.csv").read_text().splitlines()) < 2:
+                assert p.poll() is None and time.monotonic() < deadline, p.communicate(timeout=5)
+                time.sleep(0.05)
         p.send_signal(sig)
         stdout, stderr = p.communicate(timeout=30)
     finally:
