@@ -222,10 +222,11 @@ class SafeguardedLaw(_LawBase):
     rho_cap_c: float = 0.5
     deadzone: float = 0.05
     damping: float | None = None
+    substep_s: float = 0.001
 
     def __post_init__(self) -> None:
         _check_gain(self.gain)
-        _check_nonneg(rho0=self.rho0, deadzone=self.deadzone)
+        _check_nonneg(rho0=self.rho0, deadzone=self.deadzone, substep_s=self.substep_s)
         _check_pos(rho_cap_c=self.rho_cap_c)
         if self.damping is not None:
             _check_nonneg(damping=self.damping)
@@ -238,11 +239,35 @@ class SafeguardedLaw(_LawBase):
         """Local damping gain when isolated, s⁻¹."""
         return self.gain[1] if self.damping is None else self.damping
 
+    def substeps(self, dt: float) -> int:
+        """How many steps of the reference model one control period dt (s) holds: ceil(dt/substep_s) (1 if
+        substep_s is 0), so that the law's own step h = dt/n never exceeds substep_s."""
+        if self.substep_s <= 0.0 or dt <= self.substep_s:
+            return 1
+        return int(math.ceil(dt / self.substep_s - 1e-9))
+
     def rho_max(self, dt: float) -> float:
-        """The cap on ρ at control period dt (s): rho_cap_c/(k2·dt)."""
-        return self.rho_cap_c / (self.gain[1] * check_dt(dt))
+        """The cap on ρ at control period dt (s): rho_cap_c/(k2·h), h = dt/substeps(dt) the law's own step."""
+        dt = check_dt(dt)
+        return self.rho_cap_c / (self.gain[1] * (dt / self.substeps(dt)))
 
     def _update(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
+        n = self.substeps(dt)
+        if n == 1:
+            return self._update1(x1, x2, rho, t, dt, ops)
+        # the neighbours' samples and the reference are held over the control period (they are, by the channel):
+        # only the agent's own state moves between sub-steps, so ζ̄ moves by s·(x − x_start)
+        h = dt / n
+        z1, z2 = t.n1 + t.p1, t.n2 + t.p2
+        a1, a2 = x1, x2
+        u_sum = 0.0
+        for _ in range(n):
+            sub = Terms(z1 + t.s * (x1 - a1), z2 + t.s * (x2 - a2), 0.0, 0.0, t.s)
+            x1, x2, rho, u = self._update1(x1, x2, rho, sub, h, ops)
+            u_sum = u_sum + u
+        return x1, x2, rho, u_sum / n
+
+    def _update1(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
         k1, k2 = self.gain
         cap = self.rho_cap_c / (k2 * dt)  # rho_max(dt), dt checked by the caller
         linked = t.s > 0.0
@@ -256,9 +281,10 @@ class SafeguardedLaw(_LawBase):
 
     def check(self, dt: float) -> list[str]:
         problems = []
-        if self.k_d * dt >= 2.0:
+        h = dt / self.substeps(dt)
+        if self.k_d * h >= 2.0:
             problems.append(
-                f"damping k_d·dt = {self.k_d * dt:g} ≥ 2: an isolated agent's x2 would diverge; "
+                f"damping k_d·h = {self.k_d * h:g} ≥ 2: an isolated agent's x2 would diverge; "
                 "lower damping or dt"
             )
         if self.rho0 > self.rho_max(dt):

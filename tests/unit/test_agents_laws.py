@@ -220,7 +220,7 @@ def test_paper_law_diverges_under_fast_switching_where_safeguarded_survives(seed
 
 def test_checks_and_validation():
     assert SafeguardedLaw().check(DT) == []
-    assert any("damping" in p for p in SafeguardedLaw().check(0.2))
+    assert any("damping" in p for p in SafeguardedLaw(substep_s=0.0).check(0.2))
     assert any("capped" in p for p in SafeguardedLaw(rho0=100.0).check(DT))
     assert FixedGainLaw(k=100.0).check(DT)
     with pytest.raises(ValueError, match="k2² > 2·k1"):

@@ -88,6 +88,8 @@ CONTROLLER_FIELDS = (
     Field("deadzone", float, "pu/s²", "safeguarded: adaptation dead-zone on |BᵀPζ̄|", default=0.05, lo=0),
     Field("damping", float, "1/s", "safeguarded: k_d of u = −k_d·x2 when isolated; if absent, k2", default=None,
           lo=0),
+    Field("substep_s", float, "s", "safeguarded: the law's own step h ≤ this (the reference model is stepped "
+          "ceil(dt/substep_s) times per control period, neighbours' samples held); 0: h = dt", default=0.001, lo=0),
     Field("k_fixed", float, "", "fixed: the constant gain k of u = −k·BᵀPζ̄", default=20.0, **_pos()),
     Field("normalize", bool, "", "fixed: divide ζ̄ by the local weight sum", default=True),
     Field("dapi_ka", float, "1/s", "dapi: consensus gain", default=20.0, **_pos()),

@@ -103,7 +103,7 @@ Gain = tuple[float, float]
 LAW_BUILDERS: dict[str, Callable[[Mapping[str, Any], Gain, dict[str, float]], Law]] = {
     "paper": lambda c, gain, rho0: PaperLaw(gain, **rho0),
     "safeguarded": lambda c, gain, rho0: SafeguardedLaw(gain, rho_cap_c=c["rho_cap_c"], deadzone=c["deadzone"],
-                                                        damping=c["damping"], **rho0),
+                                                        damping=c["damping"], substep_s=c["substep_s"], **rho0),
     "fixed": lambda c, gain, rho0: FixedGainLaw(gain, k=c["k_fixed"], normalize=c["normalize"]),
     "dapi": lambda c, gain, rho0: DapiLaw(k_a=c["dapi_ka"], k_p=c["dapi_kp"]),
     "droop": lambda c, gain, rho0: DroopOnly(),

@@ -20,6 +20,7 @@ finite terms starting at +0.0 is the same either way.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any, TypeVar, cast
 
@@ -49,7 +50,7 @@ def law_params(law: Law) -> tuple[int, F64]:
         p[:2] = law.gain
         return PAPER, p
     if isinstance(law, SafeguardedLaw):
-        p[:5] = (*law.gain, law.rho_cap_c, law.deadzone, law.k_d)
+        p[:6] = (*law.gain, law.rho_cap_c, law.deadzone, law.k_d, law.substep_s)
         return SAFEGUARDED, p
     if isinstance(law, FixedGainLaw):
         p[:4] = (*law.gain, law.k, 1.0 if law.normalize else 0.0)
@@ -91,6 +92,21 @@ def _maximum(a: float, b: float) -> float:
 
 
 @njit
+def _safeguarded(p: F64, x1: float, x2: float, rho: float, z1: float, z2: float, s: float,
+                 dt: float) -> tuple[float, float, float]:
+    """SafeguardedLaw._update1 on floats, from z = ζ̄ (neighbour plus pinning term)."""
+    cap = p[2] / (p[1] * dt)
+    linked = s > 0.0
+    sn = s if linked else 1.0
+    v = z1 / sn * p[0] + z2 / sn * p[1]
+    r = _minimum(rho, cap)
+    u = -r * v if linked else -p[4] * x2
+    d = _maximum(0.0, abs(v) - p[3])
+    rho_dot = d * d if linked else 0.0
+    return x1 + dt * x2 + 0.5 * dt * dt * u, x2 + dt * u, _minimum(r + dt * rho_dot, cap)
+
+
+@njit
 def _law(code: int, p: F64, x1: float, x2: float, rho: float, n1: float, n2: float, p1: float, p2: float, s: float,
          dt: float) -> tuple[float, float, float]:
     """(x1, x2, ρ) after one step: each law's `_update` on floats, operation for operation."""
@@ -99,15 +115,15 @@ def _law(code: int, p: F64, x1: float, x2: float, rho: float, n1: float, n2: flo
         u = -rho * v
         rho_new = rho + dt * v * v
     elif code == SAFEGUARDED:
-        cap = p[2] / (p[1] * dt)
-        linked = s > 0.0
-        sn = s if linked else 1.0
-        v = (n1 + p1) / sn * p[0] + (n2 + p2) / sn * p[1]
-        r = _minimum(rho, cap)
-        u = -r * v if linked else -p[4] * x2
-        d = _maximum(0.0, abs(v) - p[3])
-        rho_dot = d * d if linked else 0.0
-        rho_new = _minimum(r + dt * rho_dot, cap)
+        n = 1 if (p[5] <= 0.0 or dt <= p[5]) else int(math.ceil(dt / p[5] - 1e-9))  # SafeguardedLaw.substeps
+        if n == 1:
+            return _safeguarded(p, x1, x2, rho, n1 + p1, n2 + p2, s, dt)
+        h = dt / n
+        z1, z2 = n1 + p1, n2 + p2
+        a1, a2 = x1, x2
+        for _ in range(n):
+            x1, x2, rho = _safeguarded(p, x1, x2, rho, z1 + s * (x1 - a1) + 0.0, z2 + s * (x2 - a2) + 0.0, s, h)
+        return x1, x2, rho
     elif code == FIXED:
         z1, z2 = n1 + p1, n2 + p2
         if p[3] != 0.0:
