@@ -213,7 +213,12 @@ class SafeguardedLaw(_LawBase):
     4. An agent with s_i = 0 (no live link, not pinned) applies u = −k_d·x2 (k_d = `damping`,
        default k2 = 12 s⁻¹, a time constant of 1/k2 ≈ 83 ms) and holds ρ. With u = 0 it would drift
        on its last velocity, with u frozen it would run away.
-    rho0 defaults to 10 (docs/adaptive-law.md §3): fast from the first step, and below ρ_max for dt ≤ 4 ms.
+    5. Sampled data: within a control period dt the law steps its own reference model n = ceil(dt/substep_s)
+       times at h = dt/n (exact zero-order-hold steps of the double integrator, the neighbours' samples and the
+       reference held as the channel holds them), and the cap, the damping check and ρ's update use h. A 20 ms
+       controller then has the internal dynamics of a 1 ms one and only hears and acts at dt; the cap no longer
+       shrinks as 1/dt (docs/adaptive-law.md, "Control periods"). At dt ≤ substep_s it is the one-step law.
+    rho0 defaults to 10 (docs/adaptive-law.md §3): fast from the first step, and below ρ_max = 41.7 at h = 1 ms.
     """
 
     name: ClassVar[str] = "safeguarded"

@@ -11,7 +11,8 @@ Per directed link l (sender j → receiver i, see `links.LinkIndex`), at control
 - Link state: a packet is dropped if its link is down at its arrival step (a link outage also loses
   the packets in flight on it). The up state comes from `schedule.LinkCursor` (or from link commands).
 - Loss: a packet that arrives on an up link is lost with probability p, decided by a counter-based draw
-  keyed on (seed, sender, receiver, send step): the same packet has the same fate in every engine.
+  keyed on (seed, sender, receiver, send time in µs): the same packet has the same fate in every engine,
+  and a packet sent at the same time has it whatever the control period.
 - Sample and hold: the receiver keeps the last delivered sample of each neighbour and its send step.
   A packet older than the held one (possible only in real time) is counted but does not replace it.
 - Weight: a_ij(k) = 1 + ε_ij(k) if link l is up at k and its held sample is fresh, else 0 (the paper's
@@ -19,8 +20,8 @@ Per directed link l (sender j → receiver i, see `links.LinkIndex`), at control
   step it arrived, not the sender's stamp), or ever delivered if hold_steps is None. A link that comes
   back after an outage thus counts only from its first new packet on, not with the sample it held from
   before (which, after a graph redraw, can be seconds old). ε is uniform in [−x, x) (x = `noise`, a fraction: 0.1 = ±10 %),
-  redrawn every control step and keyed on (seed, undirected pair, k), so a_ij(k) = a_ji(k) whenever
-  both directions are up, and a_ij ≥ 0 because x ≤ 1. With hold_steps None the held sample survives an
+  redrawn every communication period and keyed on (seed, undirected pair, the period's start time in µs),
+  so the noise is the same process at every control period, a_ij(k) = a_ji(k) whenever both directions are up, and a_ij ≥ 0 because x ≤ 1. With hold_steps None the held sample survives an
   outage: when the link comes back, the old sample is used (with its send step) until a new one arrives.
 - Counters per directed link: sent (packets that reached their arrival step), delivered, dropped_loss,
   dropped_down, rejected (malformed messages, per-agent path only), late (arrived after their arrival
@@ -153,8 +154,14 @@ class ChannelPlan:
     hold_steps: int | None = None  # a delivered sample counts for this many steps after it arrived (None: forever)
     max_delay: int = field(init=False)
     uniform_delay: int | None = field(init=False)  # the common delay if all links share one
+    dt_us: int = field(init=False)  # dt in whole µs: the time counter of the loss and noise draws
 
     def __post_init__(self) -> None:
+        dt_us = round(self.dt * 1e6)
+        if dt_us < 1 or abs(self.dt * 1e6 - dt_us) > 1e-6:
+            raise ChannelError([f"dt = {self.dt!r} s must be a whole number of microseconds (the channel's draws are "
+                                "keyed on time in µs)"])
+        object.__setattr__(self, "dt_us", dt_us)
         d = np.array(self.delay_steps, dtype=np.int64)
         d.setflags(write=False)
         object.__setattr__(self, "delay_steps", d)
@@ -222,13 +229,19 @@ class ChannelPlan:
         """Loss decisions of packets (agent indices sender → receiver, send step): True = lost."""
         if self.loss_probability <= 0.0:
             return np.zeros(np.broadcast_shapes(np.shape(sender), np.shape(sent_step)), dtype=bool)
-        return draws.uniform(self.key, draws.LOSS, draws.pair(sender, receiver), sent_step) < self.loss_probability
+        t_us = np.asarray(sent_step, dtype=np.int64) * self.dt_us
+        return draws.uniform(self.key, draws.LOSS, draws.pair(sender, receiver), t_us) < self.loss_probability
+
+    def noise_time(self, k: int) -> int:
+        """The counter of step k's weight noise: the start of its communication period, in µs."""
+        return (k - k % self.comm_period) * self.dt_us
 
     def weights(self, sender: IntArray, receiver: IntArray, k: int) -> FloatArray:
         """a_ij(k) = 1 + ε for links that are up and have delivered; ε symmetric in (i, j)."""
         if self.noise <= 0.0:
             return np.ones(np.shape(sender))
-        u = draws.uniform(self.key, draws.NOISE, draws.pair(np.minimum(sender, receiver), np.maximum(sender, receiver)), k)
+        u = draws.uniform(self.key, draws.NOISE, draws.pair(np.minimum(sender, receiver), np.maximum(sender, receiver)),
+                          self.noise_time(k))
         return 1.0 + self.noise * (2.0 * u - 1.0)
 
     def weight_one(self, sender: int, receiver: int, k: int) -> float:
@@ -236,7 +249,7 @@ class ChannelPlan:
         if self.noise <= 0.0:
             return 1.0
         lo, hi = min(sender, receiver), max(sender, receiver)
-        u = draws.uniform_one(self.key, draws.NOISE, (lo << 32) | hi, k)
+        u = draws.uniform_one(self.key, draws.NOISE, (lo << 32) | hi, self.noise_time(k))
         return 1.0 + self.noise * (2.0 * u - 1.0)
 
 

@@ -12,7 +12,10 @@ Times are in seconds and take effect at the first step k with k·dt ≥ t (`volt
 are half-open: a link "down at t1, up at t2" is down for the steps k1 ≤ k < k2. Every event is
 compiled once for a run of `n_steps` steps; `LinkCursor.advance(k)` then costs nothing at steps where
 nothing changes and O(changes) otherwise. Random events draw from counter-based hashes (`draws`)
-keyed on (seed, event, link, count), so a schedule is a pure function of its inputs.
+keyed on (seed, event, link, count), so a schedule is a pure function of its inputs. Random dwells are drawn in
+seconds, not in steps: the switching is a process of the network, and every control period samples the same one
+(each switch takes effect at the first step at or after it; a dwell shorter than dt is seen only if it is the last
+in its step).
 
 Events:
 - `PeriodicToggle`: from start_s the link's state flips every period_s (50 % duty, cycle 2·period_s),
@@ -24,11 +27,10 @@ Events:
   transmitter ("send") or receiver ("receive"); includes links that only `RandomGraphSwitching` uses.
 - `RandomLinkSwitching`: each chosen link (default: every edge of the base graph) independently up
   for a dwell uniform in dwell_s, then down for a dwell uniform in down_dwell_s (default dwell_s), and
-  so on, starting up at start_s; up from stop_s. Dwell times are whole steps, uniform over the steps
-  k with min ≤ k·dt ≤ max, so the bounds hold exactly.
+  so on, starting up at start_s; up from stop_s.
 - `RandomGraphSwitching`: the switched graph of the paper's Theorem 2: a family of `family_size`
   random connected graphs over all agents (mean degree `mean_degree`) is drawn once; from start_s the
-  up links are those of one member, and after each dwell (uniform in dwell_s, whole steps) another
+  up links are those of one member, and after each dwell (uniform in dwell_s) another
   member, uniform among the others, takes over; the base graph is back from stop_s. Links of the
   family that are not in the base graph exist only during the switching interval. Two such events
   must not overlap in time.
@@ -45,7 +47,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from voltswarm.timebase import check_dt, check_time, step_at, steps_at, steps_ceil, steps_floor
+from voltswarm.timebase import check_dt, check_time, step_at, steps_at, steps_floor
 
 from . import draws
 from .errors import TopologyError
@@ -252,16 +254,27 @@ def _interval(start_s: float, stop_s: float | None, dt: float, n_steps: int) -> 
     return k0, max(k0, min(step_at(stop_s, dt), n_steps))  # nothing after the run is compiled
 
 
-def _dwell_steps(dwell: tuple[float, float], dt: float, what: str) -> tuple[int, int]:
+MAX_DWELLS = 10**8  # random dwells one event may draw: (its duration / its shortest dwell), per link
+
+
+def _dwell_s(dwell: tuple[float, float], what: str, span_s: float) -> tuple[float, float]:
+    """(min, max) of a dwell in seconds, checked; a dwell may be shorter than dt (several switches then fall in one
+    control step, and the step sees the last)."""
     if not (isinstance(dwell, tuple | list) and len(dwell) == 2):
         raise ValueError(f"{what} must be a pair (min, max) of seconds; got {dwell!r}")
     lo_s, hi_s = (check_time(v, what) for v in dwell)
     if not 0.0 < lo_s <= hi_s:
         raise ValueError(f"{what} = {tuple(dwell)!r} must satisfy 0 < min ≤ max")
-    lo, hi = max(1, steps_ceil(lo_s, dt)), steps_floor(hi_s, dt)
-    if hi < lo:
-        raise ValueError(f"{what} = {tuple(dwell)!r} s contains no whole number of control steps of dt = {dt!r} s")
-    return lo, hi
+    if span_s / lo_s > MAX_DWELLS:
+        raise ValueError(f"{what} = {tuple(dwell)!r}: a minimum of {lo_s!r} s would draw more than {MAX_DWELLS:.0e} "
+                         f"dwells over the event's {span_s:g} s; lengthen the minimum or shorten the event")
+    return lo_s, hi_s
+
+
+def _switch_steps(t0_s: float, dwells_s: NDArray[np.float64], dt: float) -> IntArray:
+    """The control steps at which switches happen: t0_s plus the running sum of the dwells (s, along the last
+    axis), each at the first step k with k·dt ≥ t."""
+    return steps_at(t0_s + np.cumsum(dwells_s, axis=-1), dt)
 
 
 def _check_link(link: object) -> tuple[str, str]:
@@ -430,9 +443,10 @@ def _agent_outage(ev: AgentOutage, links: LinkIndex, dt: float, acc: _Acc) -> No
 def _random_links(
     ev: RandomLinkSwitching, links: LinkIndex, in_base: BoolArray, key: int, dt: float, n_steps: int, acc: _Acc
 ) -> None:
-    up_lo, up_hi = _dwell_steps(ev.dwell_s, dt, "dwell_s")
-    dn_lo, dn_hi = _dwell_steps(ev.down_dwell_s or ev.dwell_s, dt, "down_dwell_s")
     k0, k1 = _interval(ev.start_s, ev.stop_s, dt, n_steps)
+    span_s = max(0.0, (k1 - k0) * dt)
+    up_lo, up_hi = _dwell_s(ev.dwell_s, "dwell_s", span_s)
+    dn_lo, dn_hi = _dwell_s(ev.down_dwell_s or ev.dwell_s, "down_dwell_s", span_s)
     if ev.links is None:
         edges = np.flatnonzero(in_base)
     else:
@@ -443,30 +457,30 @@ def _random_links(
         return
     n = links.n_agents
     link_keys = links.edges[edges, 0] * n + links.edges[edges, 1]
-    span = k1 - k0
     mean = (up_lo + up_hi + dn_lo + dn_hi) / 4.0
-    width = int(min(span / mean * 1.25 + 8, span // min(up_lo, dn_lo) + 2))
+    width = int(min(span_s / mean * 1.25 + 8, span_s / min(up_lo, dn_lo) + 2))
     width += width % 2  # even, so that every chunk of columns starts with an up dwell
     block = max(1, 2_000_000 // width)
     lo = np.where(np.arange(width) % 2 == 0, up_lo, dn_lo)
-    rng = np.where(np.arange(width) % 2 == 0, up_hi - up_lo + 1, dn_hi - dn_lo + 1)
+    rng = np.where(np.arange(width) % 2 == 0, up_hi - up_lo, dn_hi - dn_lo)
     sign = np.where(np.arange(width) % 2 == 0, 1, -1)  # even toggles go down, odd ones up
+    t_start = max(float(ev.start_s), 0.0)
     for b0 in range(0, edges.size, block):
         sel = np.arange(b0, min(edges.size, b0 + block))
-        start = np.full(sel.size, k0, dtype=np.int64)
+        start = np.full(sel.size, t_start)
         flips = np.zeros(sel.size, dtype=np.int64)
         col0 = 0
         while sel.size:
             cols = np.arange(col0, col0 + width)
             u = draws.uniform(key, draws.DWELL, link_keys[sel][:, None], cols[None, :])
-            d = lo + np.minimum(np.floor(u * rng).astype(np.int64), rng - 1)
-            t = start[:, None] + np.cumsum(d, axis=1)
+            t_s = start[:, None] + np.cumsum(lo + u * rng, axis=1)  # switch times (s), whatever dt
+            t = steps_at(t_s, dt)
             valid = t < k1
             rows = np.broadcast_to(sel[:, None], t.shape)
             acc.add(t[valid], edges[rows[valid]], np.broadcast_to(sign, t.shape)[valid])
             flips[sel - b0] += valid.sum(axis=1)
             more = t[:, -1] < k1
-            start, sel = t[more, -1], sel[more]
+            start, sel = t_s[more, -1], sel[more]
             col0 += width  # width is even, so parity of the columns is preserved
         down = np.flatnonzero(flips % 2 == 1) + b0
         acc.add(k1, edges[down], -1)
@@ -494,15 +508,15 @@ def _random_graph(
     n_steps: int,
     acc: _Acc,
 ) -> tuple[int, int]:
-    lo, hi = _dwell_steps(ev.dwell_s, dt, "dwell_s")
     k0, k1 = _interval(ev.start_s, ev.stop_s, dt, n_steps)
+    lo, hi = _dwell_s(ev.dwell_s, "dwell_s", max(0.0, (k1 - k0) * dt))
     if k1 <= k0:
         return k0, k1
     f = len(family)
     member = np.stack([np.isin(all_keys, fk) for fk in family])  # (F, E)
-    count = (k1 - k0) // lo + 1
-    dwell = draws.integers(key, draws.DWELL, lo, hi, np.arange(count))
-    starts = k0 + np.concatenate([[0], np.cumsum(dwell)])
+    count = int((k1 - k0) * dt / lo) + 2
+    dwell = lo + (hi - lo) * draws.uniform(key, draws.DWELL, np.arange(count))  # s, whatever dt
+    starts = np.concatenate([[k0], _switch_steps(max(float(ev.start_s), 0.0), dwell, dt)])
     starts = starts[starts < k1]
     m0 = int(draws.integers(key, draws.PICK, 0, f - 1, 0))
     if f > 1:

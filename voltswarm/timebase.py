@@ -64,6 +64,12 @@ def is_multiple(duration: float, dt: float) -> bool:
     return k >= 1 and abs(duration / dt - k) <= TOL_STEPS
 
 
+def steps_at_least(duration: float, dt: float) -> int:
+    """The fewest whole steps dt (≥ 1) that last at least `duration` (s): a default period that is a multiple of
+    dt (the trace's and the neighbour messages' 10 ms at dt ≤ 10 ms, one step at dt = 20 ms)."""
+    return max(1, steps_ceil(duration, dt))
+
+
 def steps_exact(duration: float, dt: float, what: str) -> int:
     """A duration (s) that must be a whole multiple (≥ 1) of dt, as steps; ValueError naming `what`."""
     if not is_multiple(duration, dt):

@@ -175,7 +175,7 @@ def test_validation_names_every_bad_event() -> None:
         S.PeriodicToggle(("1", "2"), 0.0005),  # shorter than dt
         S.AgentOutage("9", 0.1),
         S.LinkOutage(("1", "2"), 0.5, up_s=0.4),
-        S.RandomLinkSwitching((0.0012, 0.0018)),  # no whole step inside
+        S.RandomLinkSwitching((0.0018, 0.0012)),  # min above max
     ]
     with pytest.raises(S.ScheduleError) as info:
         S.compile_schedule(G.ring(4), evs, dt=DT, n_steps=1000)
@@ -185,7 +185,7 @@ def test_validation_names_every_bad_event() -> None:
     assert "shorter than one control step" in msgs[1]
     assert "unknown agent '9'" in msgs[2]
     assert "up_s = 0.4 must be later than down_s = 0.5" in msgs[3]
-    assert "contains no whole number of control steps" in msgs[4]
+    assert "must satisfy 0 < min ≤ max" in msgs[4]
 
 
 def test_graph_switching_intervals_must_not_overlap() -> None:
@@ -195,6 +195,20 @@ def test_graph_switching_intervals_must_not_overlap() -> None:
     ]
     with pytest.raises(S.ScheduleError, match=r"events\[1\] \(RandomGraphSwitching\) overlaps events\[0\]"):
         S.compile_schedule(G.ring(6), evs, dt=DT, n_steps=1000)
+
+
+@pytest.mark.parametrize("event", [S.RandomLinkSwitching((0.003, 0.03), down_dwell_s=(0.002, 0.02), start_s=0.105),
+                                   S.RandomGraphSwitching((0.005, 0.05), mean_degree=3, start_s=0.105, stop_s=1.7)])
+def test_random_switching_is_one_process_whatever_the_control_period(event: S.LinkEvent) -> None:
+    """Dwells are drawn in seconds: the links up at 10 ms and at 20 ms steps are those of the 1 ms run at the
+    same instants (dwells shorter than a step are seen only when they are the last in it), and at dt = 20 ms the
+    dwells of 2-3 ms still switch the links (they once had to hold a whole step)."""
+    g = G.random_connected(12, seed=4, mean_degree=3)
+    fine = S.compile_schedule(g, [event], dt=0.001, n_steps=2000, seed=5).up_series(0, 2000)
+    for m in (10, 20):
+        coarse = S.compile_schedule(g, [event], dt=m * 0.001, n_steps=2000 // m, seed=5).up_series(0, 2000 // m)
+        assert np.array_equal(coarse, fine[::m]), m
+        assert np.any(coarse[1:] != coarse[:-1])
 
 
 def test_random_switching_of_a_large_graph_keeps_every_dwell_within_its_bounds() -> None:

@@ -30,6 +30,7 @@ if TYPE_CHECKING:
     from voltswarm.plant.case import Case
 
 LAWS = tuple(laws.LAWS)
+PERIOD_FLOOR_S = 0.01  # an absent trace or communication period: the shortest multiple of dt at least this long
 GRID_EVENT_KINDS = ("load_step", "load_off", "line_trip", "line_reclose", "iidg_trip")
 LINK_EVENT_KINDS = ("toggle", "link_down", "agent_down", "random_links", "random_graph")
 EXPECT_KINDS = ("band", "ratio", "spread", "rho_bounded", "excluded", "metric", "diverged", "rejoin")
@@ -47,8 +48,8 @@ SCENARIO_FIELDS = (
     Field("duration_s", float, "s", "simulated duration", **_pos()),
     Field("seed", int, "", "seed of every random choice (graph, switching, loss, noise, delays)", default=0, lo=0,
           hi=2**64 - 1),
-    Field("trace_period_s", float, "s", "period of trace.csv rows (a multiple of the control period)",
-          default=0.01, **_pos()),
+    Field("trace_period_s", float, "s", "period of trace.csv rows (a multiple of the control period); if absent, "
+          "the shortest multiple of control_period_s that is at least 10 ms", default=None, **_pos()),
     Field("band_pct", float, "%", "settling band of the pilot voltage around V_ref (the settling_s metric)",
           default=0.5, **_pos()),
 )
@@ -97,7 +98,7 @@ CONTROLLER_FIELDS = (
     Field("control_period_s", float, "s", "local loop period dt (plant exchange, law step); every time in the "
           "scenario takes effect at the first step k with k·dt ≥ t", default=0.001, lo=MIN_CONTROL_PERIOD_S),
     Field("comm_period_s", float, "s", "period of neighbour messages (a multiple of dt; the receiver holds the "
-          "last sample)", default=0.01, **_pos()),
+          "last sample); if absent, the shortest multiple of dt that is at least 10 ms", default=None, **_pos()),
     Field("stale_after_s", float, "s", "a neighbour's sample counts this long after it arrived (then a_ij = 0 until "
           "the next one); if absent, 3 communication periods; 0: until the next one, however old", default=None, lo=0),
     Field("pin_weight", float, "", "ι_i of a pinned agent: the weight of the reference in its ζ̄ (eq. 26), against "

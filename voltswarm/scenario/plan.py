@@ -28,9 +28,9 @@ from voltswarm.plant.events import GridEvent, IidgTrip, LineSwitch, LoadStep
 from voltswarm.results.metrics import Expectation, MetricSpec
 from voltswarm.scenario import network as netp
 from voltswarm.scenario.faults import Fault
-from voltswarm.scenario.file import Scenario, load_scenario
+from voltswarm.scenario.file import PERIOD_FLOOR_S, Scenario, load_scenario
 from voltswarm.schema import Problem
-from voltswarm.timebase import VAR_PER_MVAR, step_at, steps_ceil, steps_exact, steps_floor
+from voltswarm.timebase import VAR_PER_MVAR, step_at, steps_at_least, steps_ceil, steps_exact, steps_floor
 from voltswarm.topology.channel import ChannelPlan
 from voltswarm.topology.links import LinkIndex
 from voltswarm.topology.schedule import LinkEvent, LinkSchedule, compile_schedule
@@ -204,7 +204,8 @@ def build_plan(sc: Scenario) -> RunPlan:
     events = [netp.link_event(ev) for ev in sc.link_events]
     schedule = _core(src, "network.events", lambda: compile_schedule(graph, events, dt=dt, n_steps=n_steps + 1,
                                                                          seed=seed))
-    config = netp.channel_config(sc.network, sc.link_delays, ctrl["comm_period_s"], ctrl["stale_after_s"])
+    comm_s = ctrl["comm_period_s"] if ctrl["comm_period_s"] is not None else steps_at_least(PERIOD_FLOOR_S, dt) * dt
+    config = netp.channel_config(sc.network, sc.link_delays, comm_s, ctrl["stale_after_s"])
     channel = _core(src, "network", lambda: ChannelPlan.build(schedule.links, config, dt=dt, seed=seed))
     disturbance = _disturbance_s(sc, law)
     k_dist = step_at(disturbance, dt)
@@ -215,7 +216,8 @@ def build_plan(sc: Scenario) -> RunPlan:
                       tail_steps=steps_floor(0.2, dt))
     return RunPlan(
         scenario=sc.name, source=src, seed=seed, dt=dt, n_steps=n_steps,
-        trace_every=steps_exact(meta["trace_period_s"], dt, "scenario.trace_period_s"), law=law, agents=agents,
+        trace_every=(steps_exact(meta["trace_period_s"], dt, "scenario.trace_period_s") if meta["trace_period_s"] is not None
+                     else steps_at_least(PERIOD_FLOOR_S, dt)), law=law, agents=agents,
         grid=grid, reference=sc.reference, link_events=tuple(events), schedule=schedule, channel=channel, metrics=spec,
         expect=_expectations(sc.expect, dt), warnings=tuple(law.check(dt)), faults=_faults(sc.faults, dt))
 

@@ -179,18 +179,19 @@ def _rebuild(up: NDArray[np.bool_], m_old: int, links: Any, xt: F64, arrived: ND
 
 
 @njit
-def _receive(k: int, x: F64, comm: int, loss: float, noise: float, hold: int, heads: NDArray[np.uint64], ring: F64,
-             counts: NDArray[np.int64], cur: Any, m: int, z: F64) -> None:
+def _receive(k: int, x: F64, comm: int, dt_us: int, loss: float, noise: float, hold: int, heads: NDArray[np.uint64],
+             ring: F64, counts: NDArray[np.int64], cur: Any, m: int, z: F64) -> None:
     """NetworkChannel.advance and the neighbour sums on the m links up (the compact arrays `cur`, in increasing
     link order): z[i] = (ζ_i,1, ζ_i,2, Σ_j a_ij)."""
     _, c_send, c_recv, c_delay, c_phase, c_xt, c_arr = cur
     depth = ring.shape[0]
     z[:, :] = 0.0
     kc = k % comm
+    t_noise = (k - kc) * dt_us  # ChannelPlan.noise_time
     for q in range(m):
         s = k - c_delay[q]
         if c_phase[q] == kc and s >= 0:  # s is a publishing step: s ≡ 0 (mod comm)
-            if loss > 0.0 and _uniform2(heads[0], (c_send[q] << 32) | c_recv[q], s) < loss:
+            if loss > 0.0 and _uniform2(heads[0], (c_send[q] << 32) | c_recv[q], s * dt_us) < loss:
                 counts[1] += 1
             else:
                 counts[0] += 1
@@ -203,7 +204,7 @@ def _receive(k: int, x: F64, comm: int, loss: float, noise: float, hold: int, he
             if noise > 0.0:
                 a, b = c_send[q], c_recv[q]
                 lo, hi = (a, b) if a < b else (b, a)
-                w = 1.0 + noise * (2.0 * _uniform2(heads[1], (lo << 32) | hi, k) - 1.0)
+                w = 1.0 + noise * (2.0 * _uniform2(heads[1], (lo << 32) | hi, t_noise) - 1.0)
             i = c_recv[q]
             z[i, 0] += w * (x[i, 0] - c_xt[q, 0])
             z[i, 1] += w * (x[i, 1] - c_xt[q, 1])
@@ -222,7 +223,7 @@ def _diverged(x: F64) -> bool:
 @njit
 def _steps(k0: int, k1: int, ints: NDArray[np.int64], x: F64, rho: F64, x1_ref: F64, refs: F64,
            agents: Any, law: int, lp: F64, dt: float, k_act: int, active_law: bool, links: Any, comm: int,
-           loss: float, noise: float, hold: int, heads: NDArray[np.uint64], ring: F64, xt: F64,
+           dt_us: int, loss: float, noise: float, hold: int, heads: NDArray[np.uint64], ring: F64, xt: F64,
            arrived: NDArray[np.int64], counts: NDArray[np.int64], up: NDArray[np.bool_], cur: Any,
            sched: Any, z: F64) -> int:
     """Steps k0 ≤ k < k1; the number done (fewer if the states diverged: |x| > 1e6 or not finite)."""
@@ -236,7 +237,7 @@ def _steps(k0: int, k1: int, ints: NDArray[np.int64], x: F64, rho: F64, x1_ref: 
             ints[1] = _rebuild(up, max(ints[1], 0), links, xt, arrived, cur)
         if k % comm == 0:
             ring[k & (depth - 1)] = x
-        _receive(k, x, comm, loss, noise, hold, heads, ring, counts, cur, ints[1], z)
+        _receive(k, x, comm, dt_us, loss, noise, hold, heads, ring, counts, cur, ints[1], z)
         if active_law and k >= k_act:
             for i in range(n):
                 if has_ref[i]:
@@ -301,7 +302,7 @@ class Compiled:
         ch = self.plan.channel
         done = _steps(k0, k1, self.ints, self.x, self.rho, self.x1_ref, refs, (self.has_ref, self.iota), self.law,
                       self.lp, self.dt, self.k_act, self.active_law, (self.sender, self.receiver, self.delay, self.phase),
-                      ch.comm_period, ch.loss_probability, ch.noise, -1 if ch.hold_steps is None else ch.hold_steps,
+                      ch.comm_period, ch.dt_us, ch.loss_probability, ch.noise, -1 if ch.hold_steps is None else ch.hold_steps,
                       self.heads, self.ring, self.xt, self.arrived, self.counts, self.up, self.cur, self.sched, self.z)
         self.k += done
         return done
