@@ -3,13 +3,17 @@
 Every law is a frozen config with the same interface (`Law`): `step_all` advances N agents at once
 from a `SwarmView` (numpy arrays), `step` advances one agent from a `NeighbourView` (Python floats: for
 one agent numpy's per-call overhead would cost more than the arithmetic). Both run the law's one
-`_update`, written with arithmetic operators and the three functions of `Ops` only, on arrays or on
+`_update1`, written with arithmetic operators and the three functions of `Ops` only, on arrays or on
 floats: IEEE double arithmetic is the same in numpy and in Python, and the neighbour sums are taken in
 the same order (increasing sender), so both paths give the same bits.
 
-Discretization (all laws on the double integrator): u is computed from the state at the start of
-the step and held over dt; x is propagated exactly, x1 += dt·x2 + dt²/2·u, x2 += dt·u; ρ is
-integrated by forward Euler, ρ += dt·ρ̇, *after* u was computed with the old ρ.
+Discretization (all laws on the double integrator): a control period dt holds n = ceil(dt/substep_s)
+steps of the law's own reference model, h = dt/n (n = 1 at dt ≤ substep_s, the default 1 ms), on the
+neighbours' samples and the reference as the channel holds them over the period; in each, u is computed from
+the state at its start and held over h, x is propagated exactly, x1 += h·x2 + h²/2·u, x2 += h·u, and ρ is
+integrated by forward Euler, ρ += h·ρ̇, *after* u was computed with the old ρ. So every gain that bounds the
+sampled loop (the safeguarded cap, the fixed gain's stability product) is a bound on h, not on dt: a 20 ms
+controller keeps the internal dynamics of a 1 ms one and only hears and acts every dt.
 
 Signals: v_i = BᵀPζ̄_i = k1·ζ̄_i,1 + k2·ζ̄_i,2 in pu/s² (K = BᵀP = [k1, k2]); ρ is dimensionless,
 so ρ̇ = v² is in pu²/s⁴ per s: the adaptation speed depends on the units of x (docs/adaptive-law.md).
@@ -37,6 +41,8 @@ from .consensus import (
     weight_sum,
 )
 from .riccati import DEFAULT_GAIN, M_from_gain
+
+DEFAULT_SUBSTEP_S = 0.001  # s: the longest step of a double-integrator law's own model (scenario: controller.substep_s)
 
 
 class Ops:
@@ -106,10 +112,11 @@ class Law(Protocol):
     def step(self, state: AgentState, view: NeighbourView, dt: float) -> AgentState: ...
     def step_one(self, x1: float, x2: float, rho: float, t: Terms, dt: float) -> tuple[float, float, float, float]: ...
     def check(self, dt: float) -> list[str]: ...
+    def substeps(self, dt: float) -> int: ...
 
 
 class _LawBase:
-    """Both paths and the defaults shared by every law; a law defines `_update`."""
+    """Both paths and the defaults shared by every law; a law defines `_update1` (one step of its model)."""
 
     name: ClassVar[str]
     secondary: ClassVar[bool] = True
@@ -124,8 +131,37 @@ class _LawBase:
     def init_agent(self) -> AgentState:
         return AgentState(np.zeros(2), self._rho0(), 0.0)
 
+    def _substep_s(self) -> float:
+        """The longest step of the law's own model (s); 0: one step per control period (first-order laws)."""
+        return 0.0
+
+    def substeps(self, dt: float) -> int:
+        """How many steps of its model the law takes in one control period dt (s): ceil(dt/substep_s), at least 1."""
+        sub = self._substep_s()
+        if sub <= 0.0 or dt <= sub:
+            return 1
+        return math.ceil(dt / sub - 1e-9)
+
     def _update(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
-        """(x1, x2, ρ, u) after one step of dt (s), on arrays or floats (see the module docstring)."""
+        """(x1, x2, ρ, u) after a control period dt (s), on arrays or floats: `substeps(dt)` steps of `_update1`,
+        u their mean (see the module docstring)."""
+        n = self.substeps(dt)
+        if n == 1:
+            return self._update1(x1, x2, rho, t, dt, ops)
+        # the neighbours' samples and the reference are held over the period: only the agent's own state moves,
+        # so ζ̄ = ζ̄(start) + s·(x − x(start)), s the local weight sum with the pinning
+        h = dt / n
+        z1, z2 = t.n1 + t.p1, t.n2 + t.p2
+        a1, a2 = x1, x2
+        u_sum: Num = 0.0
+        for _ in range(n):
+            sub = Terms(z1 + t.s * (x1 - a1), z2 + t.s * (x2 - a2), 0.0, 0.0, t.s)
+            x1, x2, rho, u = self._update1(x1, x2, rho, sub, h, ops)
+            u_sum = u_sum + u
+        return x1, x2, rho, u_sum / n
+
+    def _update1(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
+        """(x1, x2, ρ, u) after one step of the law's model of dt (s), on arrays or floats."""
         raise NotImplementedError
 
     def step_all(self, state: SwarmState, view: SwarmView, dt: float) -> SwarmState:
@@ -181,15 +217,19 @@ class PaperLaw(_LawBase):
     name: ClassVar[str] = "paper"
     gain: tuple[float, float] = DEFAULT_GAIN
     rho0: float = 1.0
+    substep_s: float = DEFAULT_SUBSTEP_S
 
     def __post_init__(self) -> None:
         _check_gain(self.gain)
-        _check_nonneg(rho0=self.rho0)
+        _check_nonneg(rho0=self.rho0, substep_s=self.substep_s)
 
     def _rho0(self) -> float:
         return self.rho0
 
-    def _update(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
+    def _substep_s(self) -> float:
+        return self.substep_s
+
+    def _update1(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
         k1, k2 = self.gain
         v = (t.n1 + t.p1) * k1 + (t.n2 + t.p2) * k2
         u = -rho * v
@@ -227,7 +267,7 @@ class SafeguardedLaw(_LawBase):
     rho_cap_c: float = 0.5
     deadzone: float = 0.05
     damping: float | None = None
-    substep_s: float = 0.001
+    substep_s: float = DEFAULT_SUBSTEP_S
 
     def __post_init__(self) -> None:
         _check_gain(self.gain)
@@ -244,33 +284,13 @@ class SafeguardedLaw(_LawBase):
         """Local damping gain when isolated, s⁻¹."""
         return self.gain[1] if self.damping is None else self.damping
 
-    def substeps(self, dt: float) -> int:
-        """How many steps of the reference model one control period dt (s) holds: ceil(dt/substep_s) (1 if
-        substep_s is 0), so that the law's own step h = dt/n never exceeds substep_s."""
-        if self.substep_s <= 0.0 or dt <= self.substep_s:
-            return 1
-        return int(math.ceil(dt / self.substep_s - 1e-9))
+    def _substep_s(self) -> float:
+        return self.substep_s
 
     def rho_max(self, dt: float) -> float:
         """The cap on ρ at control period dt (s): rho_cap_c/(k2·h), h = dt/substeps(dt) the law's own step."""
         dt = check_dt(dt)
         return self.rho_cap_c / (self.gain[1] * (dt / self.substeps(dt)))
-
-    def _update(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
-        n = self.substeps(dt)
-        if n == 1:
-            return self._update1(x1, x2, rho, t, dt, ops)
-        # the neighbours' samples and the reference are held over the control period (they are, by the channel):
-        # only the agent's own state moves between sub-steps, so ζ̄ moves by s·(x − x_start)
-        h = dt / n
-        z1, z2 = t.n1 + t.p1, t.n2 + t.p2
-        a1, a2 = x1, x2
-        u_sum = 0.0
-        for _ in range(n):
-            sub = Terms(z1 + t.s * (x1 - a1), z2 + t.s * (x2 - a2), 0.0, 0.0, t.s)
-            x1, x2, rho, u = self._update1(x1, x2, rho, sub, h, ops)
-            u_sum = u_sum + u
-        return x1, x2, rho, u_sum / n
 
     def _update1(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
         k1, k2 = self.gain
@@ -304,22 +324,26 @@ class FixedGainLaw(_LawBase):
     With `normalize` (default) ζ̄ is divided by the local weight sum like the safeguarded law, and an
     agent with no link and no pinning gets u = 0. The state's ρ reports k.
     Default k = 20: on the paper's ring with one leader the slowest normalized mode (λ ≈ 0.087) gets
-    c = kλ ≈ 1.7, about critically damped for K = [60, 12]; k·2·k2·dt = 0.48 at dt = 1 ms.
+    c = kλ ≈ 1.7, about critically damped for K = [60, 12]; k·2·k2·h = 0.48 at h = 1 ms.
     """
 
     name: ClassVar[str] = "fixed"
     gain: tuple[float, float] = DEFAULT_GAIN
     k: float = 20.0
     normalize: bool = True
+    substep_s: float = DEFAULT_SUBSTEP_S
 
     def __post_init__(self) -> None:
         _check_gain(self.gain)
-        _check_nonneg(k=self.k)
+        _check_nonneg(k=self.k, substep_s=self.substep_s)
 
     def _rho0(self) -> float:
         return self.k
 
-    def _update(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
+    def _substep_s(self) -> float:
+        return self.substep_s
+
+    def _update1(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
         k1, k2 = self.gain
         z1, z2 = t.n1 + t.p1, t.n2 + t.p2
         if self.normalize:
@@ -329,9 +353,11 @@ class FixedGainLaw(_LawBase):
         return (*propagate(x1, x2, u, dt), ops.full(x1, self.k), u)
 
     def check(self, dt: float) -> list[str]:
-        if self.normalize and 2.0 * self.k * self.gain[1] * dt >= 2.0:
-            product = 2.0 * self.k * self.gain[1] * dt
-            return [f"k·λmax·k2·dt = {product:g} ≥ 2 (λmax = 2): may be unstable; lower k or dt"]
+        h = dt / self.substeps(dt)
+        if self.normalize and 2.0 * self.k * self.gain[1] * h >= 2.0:
+            product = 2.0 * self.k * self.gain[1] * h
+            return [f"k·λmax·k2·h = {product:g} ≥ 2 (λmax = 2, h = {h:g} s the law's step): may be unstable; lower k, "
+                    "controller.substep_s or dt"]
         return []
 
 
@@ -360,7 +386,7 @@ class DapiLaw(_LawBase):
     def __post_init__(self) -> None:
         _check_nonneg(k_a=self.k_a, k_p=self.k_p)
 
-    def _update(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
+    def _update1(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
         r = -self.k_a * t.n1 - self.k_p * t.p1
         return x1 + dt * r, r, ops.full(x1, 0.0), ops.full(x1, 0.0)
 
@@ -372,7 +398,7 @@ class DroopOnly(_LawBase):
     name: ClassVar[str] = "droop"
     secondary: ClassVar[bool] = False
 
-    def _update(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
+    def _update1(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
         zero = ops.full(x1, 0.0)
         return zero, zero, zero, zero
 

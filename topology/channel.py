@@ -19,9 +19,10 @@ Per directed link l (sender j → receiver i, see `links.LinkIndex`), at control
   time-varying graph). Fresh: delivered at most `hold_steps` steps ago (the receiver's own clock: the
   step it arrived, not the sender's stamp), or ever delivered if hold_steps is None. A link that comes
   back after an outage thus counts only from its first new packet on, not with the sample it held from
-  before (which, after a graph redraw, can be seconds old). ε is uniform in [−x, x) (x = `noise`, a fraction: 0.1 = ±10 %),
-  redrawn every communication period and keyed on (seed, undirected pair, the period's start time in µs),
-  so the noise is the same process at every control period, a_ij(k) = a_ji(k) whenever both directions are up, and a_ij ≥ 0 because x ≤ 1. With hold_steps None the held sample survives an
+  before (which, after a graph redraw, can be seconds old). ε is uniform in [−x, x) (x = `noise`, a
+  fraction: 0.1 = ±10 %), redrawn every communication period and keyed on (seed, undirected pair, the
+  period's start time in µs), so the noise is the same process at every control period; a_ij(k) = a_ji(k)
+  whenever both directions are up, and a_ij ≥ 0 because x ≤ 1. With hold_steps None the held sample survives an
   outage: when the link comes back, the old sample is used (with its send step) until a new one arrives.
 - Counters per directed link: sent (packets that reached their arrival step), delivered, dropped_loss,
   dropped_down, rejected (malformed messages, per-agent path only), late (arrived after their arrival

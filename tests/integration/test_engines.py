@@ -48,20 +48,22 @@ def _both_paths(plan, tmp_path: Path):  # type: ignore[no-untyped-def]
         out[per_agent] = inprocess.run(plan, [RunRecorder(d)], RunControl(), per_agent=per_agent)
     assert (tmp_path / "False/trace.csv").read_bytes() == (tmp_path / "True/trace.csv").read_bytes()
     a, b = out[False], out[True]
-    assert a.metrics == b.metrics and a.comm == b.comm and a.agents == b.agents
+    assert repr(a.metrics) == repr(b.metrics) and a.comm == b.comm and repr(a.agents) == repr(b.agents)  # nan: a divergence
     return a, b
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("law", ["safeguarded", "paper", "fixed", "dapi", "droop"])
-def test_the_compiled_path_gives_the_per_agent_trace_with_every_law_and_channel_effect(law: str, tmp_path: Path):
+@pytest.mark.parametrize(("dt", "comm"), [(0.001, 0.003), (0.01, 0.02)])  # at 10 ms the laws take 10 steps a period
+def test_the_compiled_path_gives_the_per_agent_trace_with_every_law_and_channel_effect(law: str, dt: float, comm: float,
+                                                                                       tmp_path: Path):
     """The double integrator runs on the compiled path; here under random-graph switching with per-link
-    delays of 2-30 ms, a 3 ms communication period, 20 % loss, ±10 % weight noise and samples expiring
-    after 6 ms, against the per-agent path: the same trace, metrics and packet counts."""
+    delays of 2-30 ms, 20 % loss, ±10 % weight noise and samples expiring after two communication periods,
+    against the per-agent path: the same trace, metrics and packet counts."""
     plan = load_plan(ROOT / "scenarios/scale/random-16.toml", [
         "scenario.duration_s=1.5", f"controller.law={law}", "network.delay_s=0.002", "network.delay_max_s=0.03",
-        "controller.comm_period_s=0.003", "network.loss=0.2", "network.weight_noise_pct=10",
-        "controller.stale_after_s=0.006", "controller.activation_s=0.05"])
+        f"controller.control_period_s={dt}", f"controller.comm_period_s={comm}", "network.loss=0.2",
+        "network.weight_noise_pct=10", f"controller.stale_after_s={2 * comm}", "controller.activation_s=0.05"])
     a, _ = _both_paths(plan, tmp_path)
     assert a.comm.dropped > 0 and a.comm.delivered > 0
 

@@ -110,29 +110,30 @@ def _check_realtime_accounting(summary: dict, rows: list[dict[str, str]]) -> Non
     """The laws of a real-time fault run that hold however late the machine ran it."""
     assert summary["clock"] == "realtime" and summary["completed"], summary["stop"]
     _check_fault_results(summary, realtime=True)
-    t = summary["timing"]
+    t, dt = summary["timing"], summary["control_period_s"]
     # every agent's set point of every step was timed on arrival, a miss, or not awaited because a fault had its
     # process dead (agent 3: 1.5 s, and its restart) or paused (agent 4: 2 s, until it answered the plant again)
-    assert t["steps"] == 10_000
+    assert t["steps"] == round(10.0 / dt)
     assert t["latency_us"]["sp"]["n"] + t["deadline_misses"] + sum(t["absent_steps"].values()) == 4 * t["steps"]
     assert t["absent_steps"]["1"] == t["absent_steps"]["2"] == 0
     assert any(r["x1_3"] == "" for r in _between(rows, 3.0, 4.5))
-    # agent 3 is absent from its kill (step 3000) at least until its restart; agent 4 for its pause (step 6000)
-    assert t["absent_steps"]["3"] >= 1500 and t["absent_steps"]["4"] >= 2000
+    # agent 3 is absent from its kill (3 s) at least until its restart; agent 4 for its pause (from 6 s)
+    assert t["absent_steps"]["3"] >= round(1.5 / dt) and t["absent_steps"]["4"] >= round(2.0 / dt)
 
 
 def _check_realtime_timing(summary: dict, rows: list[dict[str, str]]) -> None:
     """What a real-time fault run shows when the machine kept its time: the expectations held, and the restarted
     and the resumed agent were awaited again as soon as they answered the plant."""
     assert all(e["passed"] for e in summary["expect"]), [e for e in summary["expect"] if not e["passed"]]
-    t = summary["timing"]
-    # agent 3 is absent from its kill (step 3000) until its restarted process answered the plant, just before its
-    # controller's first step (its first row with a state, rows every 10 steps; a fresh process's first steps are
+    t, dt = summary["timing"], summary["control_period_s"]
+    # agent 3 is absent from its kill (3 s) until its restarted process answered the plant, just before its
+    # controller's first step (its first row with a state, a row every 10 ms; a fresh process's first steps are
     # slow: up to 60 ms were seen), however long its start took
-    back = next(round(float(r["t"]) / 1e-3) for r in _between(rows, 4.5, 10.01) if r["x1_3"] != "")
-    assert back - 3000 - 200 <= t["absent_steps"]["3"] <= back - 3000 + 10, (back, t["deadline_miss_pct"])
-    # agent 4 from its pause (step 6000) until it answered again, within the launcher's grace for a resumed process
-    assert t["absent_steps"]["4"] <= 2000 + RESUME_GRACE_S / 1e-3, t["deadline_miss_pct"]
+    back = next(round(float(r["t"]) / dt) for r in _between(rows, 4.5, 10.01) if r["x1_3"] != "")
+    kill, row = round(3.0 / dt), max(1, round(0.01 / dt))
+    assert back - kill - round(0.2 / dt) <= t["absent_steps"]["3"] <= back - kill + row, (back, t["deadline_miss_pct"])
+    # agent 4 from its pause (6 s) until it answered again, within the launcher's grace for a resumed process
+    assert t["absent_steps"]["4"] <= round((2.0 + RESUME_GRACE_S) / dt), t["deadline_miss_pct"]
 
 
 @pytest.mark.realtime
@@ -162,7 +163,7 @@ def test_killing_the_plant_server_ends_the_run_with_exit_3_naming_it_within_5_s(
     took = time.monotonic() - t_kill
     assert proc.returncode == 3, err
     assert took < 5.0, f"the launcher took {took:.1f} s after the plant's kill to exit"
-    assert "plant" in err and "killed by the scenario's fault at step 2000" in err, err
+    assert "plant" in err and "killed by the scenario's fault at step" in err and "(t = 2 s)" in err, err
     assert not set(kids.values()) & run_ids(), "a process of the run survived the launcher"
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["stop"] == "error" and not summary["completed"] and "plant" in summary["error"]

@@ -146,8 +146,8 @@ def test_paper_s2_across_two_hosts_gives_the_one_host_trace(two_hosts: tuple[str
     assert [p.returncode for p in hosts.procs] == [0] * len(hosts.procs), results
     assert "PASS" in results[0][0], results[0]
     _assert_one_host_trace(out, tmp_path)
-    # 4 s of 1 ms steps: host B's agents received thousands of measurements and states over the veth
-    assert _rx_bytes(b, f"{b}a") - rx0 > 1_000_000
+    # 4 s of 10 ms steps: host B's agents received hundreds of measurements and states over the veth
+    assert _rx_bytes(b, f"{b}a") - rx0 > 200_000
 
 
 @pytest.fixture
@@ -202,4 +202,4 @@ def test_a_router_joins_hosts_that_cannot_reach_each_other(routed_hosts: tuple[s
     assert router.returncode == 0, router_out
     assert "PASS" in results[0][0], results[0]
     _assert_one_host_trace(out, tmp_path)
-    assert _rx_bytes(b, f"{b}r") - rx0 > 1_000_000  # B's only link is to the router
+    assert _rx_bytes(b, f"{b}r") - rx0 > 200_000  # B's only link is to the router

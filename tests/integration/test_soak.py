@@ -175,9 +175,9 @@ def _check_churn_against_the_faults_and_the_trace(out: Path, soak: dict, summary
         assert rj["first_step_s"] == pytest.approx(first, abs=1e-9), (rj, first)
         assert rj["ok"] is True and rj["rejoin_s"] is not None and 0 <= rj["rejoin_s"] <= 1.0, json.dumps(rj)
     links = [e for e in soak["churn"]["events"] if e["kind"] == "link"]
-    for e in links:  # a link outage is the link's column at 0 over its steps
+    for e in links:  # a link outage is the link's column at 0 over its steps; the row at t shows the step before it
         col = f"link_{e['target'].replace('-', '_')}"
-        assert all(r[col] == "0" for r in rows if e["t_s"] <= float(r["t"]) < e["until_s"] - 1e-9), e
+        assert all(r[col] == "0" for r in rows if e["t_s"] + 1e-9 < float(r["t"]) <= e["until_s"] + 1e-9), e
 
 
 def _check_processes(soak: dict, launcher: int, seen: dict[int, str],

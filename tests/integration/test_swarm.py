@@ -130,6 +130,8 @@ def test_a_rogue_peer_changes_nothing_and_every_message_it_sends_is_counted(tmp_
     path = ROOT / "scenarios/paper-s2.toml"
     seconds = 3.0  # past activation (0.55 s) and the first expectation's start (2.55 s)
     ref = _reference(path, seconds, tmp_path / "inprocess")
+    plan = load_plan(path, [f"scenario.duration_s={seconds}"])
+    well_in = round(1.0 / plan.dt)  # 1 s into the run: every component is up and subscribed
     run_id, port = f"rogue-{os.getpid()}", swarm_engine.free_port()
     monkeypatch.setattr(swarm_engine, "new_run_id", lambda: run_id)
     monkeypatch.setattr(swarm_engine, "free_port", lambda: port)
@@ -151,7 +153,7 @@ def test_a_rogue_peer_changes_nothing_and_every_message_it_sends_is_counted(tmp_
             with Bus(BusConfig(connect=(f"tcp/127.0.0.1:{port}",))) as bus:
                 clock = bus.mailbox(root + "meas")
                 k = -1
-                while k < 300:  # well into the run: every component is up and subscribed
+                while k < well_in:
                     m, _ = wire.decode(clock.recv()[1], (wire.Meas, wire.Stop, wire.Hello))
                     if not isinstance(m, wire.Hello):  # the plant's start handshake
                         k = m.k if isinstance(m, wire.Meas) else 10**6
@@ -168,7 +170,6 @@ def test_a_rogue_peer_changes_nothing_and_every_message_it_sends_is_counted(tmp_
     t.start()
     out = tmp_path / "swarm"
     out.mkdir()
-    plan = load_plan(path, [f"scenario.duration_s={seconds}"])
     summary = swarm_engine.run(plan, [RunRecorder(out)], RunControl())
     t.join(30)
     assert not rogue_error, rogue_error

@@ -229,3 +229,29 @@ def test_checks_and_validation():
         PaperLaw(rho0=-1.0)
     with pytest.raises(ValueError, match="dt"):
         PaperLaw().step(AgentState(), NeighbourView(), 0.0)
+
+
+@pytest.mark.parametrize("dt", [0.005, 0.02])
+def test_a_long_control_period_keeps_the_continuous_time_loop(dt):
+    """An agent pinned to a held reference, the fixed gain k = 20 (unstable as one step of 20 ms: k·2·k2·dt = 9.6):
+    with the law's own steps of at most 1 ms, its x1 over 1 s is the continuous-time closed loop ẍ = −k(k1(x1 − r) +
+    k2·ẋ1) (scipy's matrix exponential, an independent reference) to within 1 % of the step, at every period."""
+    from scipy.linalg import expm
+
+    law, r = FixedGainLaw(k=20.0), 1.0
+    k1, k2 = law.gain
+    a = np.array([[0.0, 1.0], [-law.k * k1, -law.k * k2]])  # ι = 1, s = 1: the normalization divides by 1
+    view = NeighbourView(np.zeros((0, 2)), [], iota=1.0, x_ref=[r, 0.0])
+    state = law.init_agent()
+    worst = 0.0
+    for k in range(1, round(1.0 / dt) + 1):
+        state = law.step(state, view, dt)
+        exact = r + (expm(a * k * dt) @ np.array([-r, 0.0]))[0]
+        worst = max(worst, abs(float(state.x[0]) - exact))
+    assert worst < 0.01 * r
+    one_step = FixedGainLaw(k=20.0, substep_s=0.0)
+    state = one_step.init_agent()
+    for _ in range(round(1.0 / dt)):
+        state = one_step.step(state, view, dt)
+    assert dt < 0.01 or not abs(float(state.x[0]) - r) < 1.0  # as one 20 ms step the same gain runs away
+    assert FixedGainLaw().check(0.02) == [] and one_step.check(0.02)

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
+import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -139,7 +141,8 @@ def test_a_real_time_run_that_missed_more_than_half_its_deadlines_says_so(missed
         assert s.warnings == ()
     assert s.timing is not None and s.timing.deadline_misses == missed
     text = report(s, tmp_path)
-    assert f"deadline misses      {100 * missed / 4000:.2f} % ({missed} of 4000 agent-steps)" in text
+    assert f"deadline misses      {100 * missed / 4000:.2f} % ({missed} of 4000 agent-steps at dt 1 ms)" in text
+    assert re.search(rf"; machine load \d+\.\d \(1-minute average\) on {os.cpu_count()} cores", text), text
     assert ("warning: " in text) == (missed > 2000)
     assert "deadline misses" not in report(replace(s, clock="lockstep"), tmp_path)
 

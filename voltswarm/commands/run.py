@@ -311,15 +311,19 @@ def _run_and_report(args: argparse.Namespace, control: RunControl, engine: Engin
     return 0 if summary.passed else 1
 
 
-def deadlines(t: TimingSummary) -> str:
-    """A real-time run's deadline misses and set-point latency, as a person reads them (the plant server counts the
-    misses of every agent of the run: none counted means its report never came)."""
+def deadlines(t: TimingSummary, dt: float) -> str:
+    """A real-time run's deadline misses at its control period dt (s), its set-point latency and the machine's load,
+    as a person reads them (the plant server counts the misses of every agent of the run: none counted means its
+    report never came)."""
     if not t.misses_by_agent:
         return "not known: the plant server's report did not come"
-    text = f"{t.deadline_miss_pct:.2f} % ({t.deadline_misses} of {t.steps * len(t.misses_by_agent)} agent-steps)"
+    text = (f"{t.deadline_miss_pct:.2f} % ({t.deadline_misses} of {t.steps * len(t.misses_by_agent)} agent-steps at "
+            f"dt {dt * 1e3:g} ms)")
     sp = t.latency_us.get("sp")
     if sp is not None and sp.median_us is not None and sp.p99_us is not None:
         text += f", set points in {sp.median_us:.0f} µs median, {sp.p99_us:.0f} µs p99"
+    if t.load_avg:
+        text += f"; machine load {t.load_avg[0]:.1f} (1-minute average) on {t.cpus} cores"
     return text
 
 
@@ -330,8 +334,8 @@ def report(s: Summary, out: Path, verbose: bool = True) -> str:
         files = f"{out / 'summary.json'}, {out / 'trace.csv'} and {out / RECORDING}"
     lines = []
     if verbose:
-        lines.append(f"{s.scenario}: {s.sim_s:.3f} s simulated in {s.wall_s:.2f} s ({s.engine}, {s.clock}, seed "
-                     f"{s.seed}, law {s.law})")
+        lines.append(f"{s.scenario}: {s.sim_s:.3f} s simulated in {s.wall_s:.2f} s ({s.engine}, {s.clock}, dt "
+                     f"{s.control_period_s * 1e3:g} ms, seed {s.seed}, law {s.law})")
         for key, label in LABELS.items():
             v = getattr(s.metrics, key)
             if v is not None:
@@ -339,7 +343,7 @@ def report(s: Summary, out: Path, verbose: bool = True) -> str:
         if s.metrics.diverged:
             lines.append("  the run DIVERGED")
         if s.timing is not None and s.clock == REALTIME:
-            lines.append(f"  {'deadline misses':<20} {deadlines(s.timing)}")
+            lines.append(f"  {'deadline misses':<20} {deadlines(s.timing, s.control_period_s)}")
         lines += [f"  warning: {w}" for w in s.warnings]
         tag = {"passed": "pass", "failed": "FAIL", "not judged": "not judged"}
         lines += [f"  [{tag[r.status]}] {r.name}: {r.text}" for r in s.expect]

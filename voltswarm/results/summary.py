@@ -148,6 +148,9 @@ class TimingSummary:
     memory_mib: dict[str, float] = doc("per component: the peak resident memory of its process", "MiB")
     scheduling: str = doc("how the components were scheduled: SCHED_FIFO and their real-time priorities, or normal "
                           "and why (run --rt-priority; docs/swarm.md, Real-time scheduling)", default="")
+    load_avg: tuple[float, ...] = doc("the machine's load averages over 1, 5 and 15 minutes at the end of the run (the "
+                                      "runnable processes, this run's included; compare with cpus)", default=())
+    cpus: int = doc("the processors this machine has", default=0)
 
     @property
     def overloaded(self) -> bool:
@@ -190,6 +193,7 @@ class Summary:
     clock: str = doc("lockstep (simulated time) or realtime")
     seed: int = doc("the seed of every random choice")
     law: str = doc("the secondary-control law")
+    control_period_s: float = doc("the control period dt: the local loop's, and the plant exchange's", "s")
     sim_s: float = doc("simulated time reached", "s")
     planned_s: float = doc("simulated time the scenario asked for (duration_s rounded up to whole control periods)", "s")
     wall_s: float = doc("wall-clock time of the run, including its start", "s")

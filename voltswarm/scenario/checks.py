@@ -197,6 +197,9 @@ def _controller(p: Parsed, add: Add) -> None:
     dt, duration = ctrl.get("control_period_s"), meta.get("duration_s")
     if dt is None or duration is None:
         return
+    if abs(dt * 1e6 - round(dt * 1e6)) > 1e-6:
+        add("controller.control_period_s", f"must be a whole number of microseconds (the network's random draws are "
+            f"keyed on time in µs); got {dt!r} s, use for example {round(dt * 1e6) / 1e6:g}")
     for key, period in (("controller.comm_period_s", ctrl.get("comm_period_s")),
                         ("scenario.trace_period_s", meta.get("trace_period_s"))):
         if period is not None and not is_multiple(period, dt):

@@ -25,12 +25,15 @@ from voltswarm.scenario import faults
 from voltswarm.scenario.checks import Parsed, check
 from voltswarm.scenario.limits import MAX_AGENTS, MAX_DELAY_S, MIN_CONTROL_PERIOD_S
 from voltswarm.schema import Field, Problem, check_table, join, table_list
+from voltswarm.timebase import steps_at_least
 
 if TYPE_CHECKING:
     from voltswarm.plant.case import Case
 
 LAWS = tuple(laws.LAWS)
 PERIOD_FLOOR_S = 0.01  # an absent trace or communication period: the shortest multiple of dt at least this long
+# an absent control period, per plant model (docs/adaptive-law.md, "Control periods": why these)
+DEFAULT_CONTROL_PERIOD_S = {"grid": 0.01, "double-integrator": 0.001}
 GRID_EVENT_KINDS = ("load_step", "load_off", "line_trip", "line_reclose", "iidg_trip")
 LINK_EVENT_KINDS = ("toggle", "link_down", "agent_down", "random_links", "random_graph")
 EXPECT_KINDS = ("band", "ratio", "spread", "rho_bounded", "excluded", "metric", "diverged", "rejoin")
@@ -89,14 +92,17 @@ CONTROLLER_FIELDS = (
     Field("deadzone", float, "pu/s²", "safeguarded: adaptation dead-zone on |BᵀPζ̄|", default=0.05, lo=0),
     Field("damping", float, "1/s", "safeguarded: k_d of u = −k_d·x2 when isolated; if absent, k2", default=None,
           lo=0),
-    Field("substep_s", float, "s", "safeguarded: the law's own step h ≤ this (the reference model is stepped "
-          "ceil(dt/substep_s) times per control period, neighbours' samples held); 0: h = dt", default=0.001, lo=0),
+    Field("substep_s", float, "s", "paper, safeguarded, fixed: the longest step h of the law's own reference model "
+          "(it steps ceil(dt/substep_s) times per control period on the neighbours' samples as held); 0: h = dt",
+          default=laws.DEFAULT_SUBSTEP_S, lo=0),
     Field("k_fixed", float, "", "fixed: the constant gain k of u = −k·BᵀPζ̄", default=20.0, **_pos()),
     Field("normalize", bool, "", "fixed: divide ζ̄ by the local weight sum", default=True),
     Field("dapi_ka", float, "1/s", "dapi: consensus gain", default=20.0, **_pos()),
     Field("dapi_kp", float, "1/s", "dapi: pinning gain", default=20.0, **_pos()),
-    Field("control_period_s", float, "s", "local loop period dt (plant exchange, law step); every time in the "
-          "scenario takes effect at the first step k with k·dt ≥ t", default=0.001, lo=MIN_CONTROL_PERIOD_S),
+    Field("control_period_s", float, "s", "local loop period dt (plant exchange, law step; a whole number of µs); "
+          "every time in the scenario takes effect at the first step k with k·dt ≥ t; if absent, "
+          f"{DEFAULT_CONTROL_PERIOD_S['grid']:g} s on the grid, {DEFAULT_CONTROL_PERIOD_S['double-integrator']:g} s "
+          "on the double integrator", default=None, lo=MIN_CONTROL_PERIOD_S),
     Field("comm_period_s", float, "s", "period of neighbour messages (a multiple of dt; the receiver holds the "
           "last sample); if absent, the shortest multiple of dt that is at least 10 ms", default=None, **_pos()),
     Field("stale_after_s", float, "s", "a neighbour's sample counts this long after it arrived (then a_ij = 0 until "
@@ -369,12 +375,16 @@ def _parse(data: Mapping[str, Any], problems: list[Problem]) -> Parsed:
     ctrl_raw = sub(data, "controller", "controller")
     net_raw = sub(data, "network", "network")
     ref_raw = sub(plant_raw, "reference", "plant.reference") if "reference" in plant_raw else None
+    meta = table(sub(data, "scenario", "scenario", required=True), SCENARIO_FIELDS, "scenario")
+    plant = table(plant_raw, PLANT_FIELDS, "plant", ("reference",))
+    controller = table(ctrl_raw, CONTROLLER_FIELDS, "controller", ("leader", "tracker"))
+    _resolve_periods(meta, plant, controller)
     return Parsed(
-        meta=table(sub(data, "scenario", "scenario", required=True), SCENARIO_FIELDS, "scenario"),
-        plant=table(plant_raw, PLANT_FIELDS, "plant", ("reference",)),
+        meta=meta,
+        plant=plant,
         reference=table(ref_raw, REFERENCE_FIELDS, "plant.reference") if ref_raw is not None else None,
         grid_events=rows(data.get("grid_events"), GRID_EVENT_FIELDS, "grid_events"),
-        controller=table(ctrl_raw, CONTROLLER_FIELDS, "controller", ("leader", "tracker")),
+        controller=controller,
         leader=table(sub(ctrl_raw, "leader", "controller.leader"), LEADER_FIELDS, "controller.leader"),
         tracker=table(sub(ctrl_raw, "tracker", "controller.tracker"), TRACKER_FIELDS, "controller.tracker"),
         agent_rows=rows(data.get("agents"), AGENT_FIELDS, "agents"),
@@ -384,6 +394,18 @@ def _parse(data: Mapping[str, Any], problems: list[Problem]) -> Parsed:
         expect=rows(data.get("expect"), EXPECT_FIELDS, "expect"),
         faults=rows(data.get("faults"), FAULT_FIELDS, "faults"),
     )
+
+
+def _resolve_periods(meta: dict[str, Any], plant: dict[str, Any], ctrl: dict[str, Any]) -> None:
+    """Fill the absent periods: dt from the plant model, the trace's and the neighbour messages' from dt."""
+    if ctrl.get("control_period_s", 0) is None:
+        ctrl["control_period_s"] = DEFAULT_CONTROL_PERIOD_S.get(str(plant.get("model")), DEFAULT_CONTROL_PERIOD_S["grid"])
+    dt = ctrl.get("control_period_s")
+    if not (isinstance(dt, float) and dt >= MIN_CONTROL_PERIOD_S):
+        return  # reported by the field's check
+    for row, key in ((meta, "trace_period_s"), (ctrl, "comm_period_s")):
+        if key in row and row[key] is None:
+            row[key] = steps_at_least(PERIOD_FLOOR_S, dt) * dt
 
 
 def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir: Path | None = None,

@@ -28,9 +28,9 @@ from voltswarm.plant.events import GridEvent, IidgTrip, LineSwitch, LoadStep
 from voltswarm.results.metrics import Expectation, MetricSpec
 from voltswarm.scenario import network as netp
 from voltswarm.scenario.faults import Fault
-from voltswarm.scenario.file import PERIOD_FLOOR_S, Scenario, load_scenario
+from voltswarm.scenario.file import Scenario, load_scenario
 from voltswarm.schema import Problem
-from voltswarm.timebase import VAR_PER_MVAR, step_at, steps_at_least, steps_ceil, steps_exact, steps_floor
+from voltswarm.timebase import VAR_PER_MVAR, step_at, steps_ceil, steps_exact, steps_floor
 from voltswarm.topology.channel import ChannelPlan
 from voltswarm.topology.links import LinkIndex
 from voltswarm.topology.schedule import LinkEvent, LinkSchedule, compile_schedule
@@ -101,10 +101,11 @@ class RunPlan:
 
 Gain = tuple[float, float]
 LAW_BUILDERS: dict[str, Callable[[Mapping[str, Any], Gain, dict[str, float]], Law]] = {
-    "paper": lambda c, gain, rho0: PaperLaw(gain, **rho0),
+    "paper": lambda c, gain, rho0: PaperLaw(gain, substep_s=c["substep_s"], **rho0),
     "safeguarded": lambda c, gain, rho0: SafeguardedLaw(gain, rho_cap_c=c["rho_cap_c"], deadzone=c["deadzone"],
                                                         damping=c["damping"], substep_s=c["substep_s"], **rho0),
-    "fixed": lambda c, gain, rho0: FixedGainLaw(gain, k=c["k_fixed"], normalize=c["normalize"]),
+    "fixed": lambda c, gain, rho0: FixedGainLaw(gain, k=c["k_fixed"], normalize=c["normalize"],
+                                                substep_s=c["substep_s"]),
     "dapi": lambda c, gain, rho0: DapiLaw(k_a=c["dapi_ka"], k_p=c["dapi_kp"]),
     "droop": lambda c, gain, rho0: DroopOnly(),
 }
@@ -204,8 +205,7 @@ def build_plan(sc: Scenario) -> RunPlan:
     events = [netp.link_event(ev) for ev in sc.link_events]
     schedule = _core(src, "network.events", lambda: compile_schedule(graph, events, dt=dt, n_steps=n_steps + 1,
                                                                          seed=seed))
-    comm_s = ctrl["comm_period_s"] if ctrl["comm_period_s"] is not None else steps_at_least(PERIOD_FLOOR_S, dt) * dt
-    config = netp.channel_config(sc.network, sc.link_delays, comm_s, ctrl["stale_after_s"])
+    config = netp.channel_config(sc.network, sc.link_delays, ctrl["comm_period_s"], ctrl["stale_after_s"])
     channel = _core(src, "network", lambda: ChannelPlan.build(schedule.links, config, dt=dt, seed=seed))
     disturbance = _disturbance_s(sc, law)
     k_dist = step_at(disturbance, dt)
@@ -216,8 +216,7 @@ def build_plan(sc: Scenario) -> RunPlan:
                       tail_steps=steps_floor(0.2, dt))
     return RunPlan(
         scenario=sc.name, source=src, seed=seed, dt=dt, n_steps=n_steps,
-        trace_every=(steps_exact(meta["trace_period_s"], dt, "scenario.trace_period_s") if meta["trace_period_s"] is not None
-                     else steps_at_least(PERIOD_FLOOR_S, dt)), law=law, agents=agents,
+        trace_every=steps_exact(meta["trace_period_s"], dt, "scenario.trace_period_s"), law=law, agents=agents,
         grid=grid, reference=sc.reference, link_events=tuple(events), schedule=schedule, channel=channel, metrics=spec,
         expect=_expectations(sc.expect, dt), warnings=tuple(law.check(dt)), faults=_faults(sc.faults, dt))
 

@@ -20,7 +20,6 @@ finite terms starting at +0.0 is the same either way.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from typing import Any, TypeVar, cast
 
@@ -50,7 +49,7 @@ def law_params(law: Law) -> tuple[int, F64]:
         p[:2] = law.gain
         return PAPER, p
     if isinstance(law, SafeguardedLaw):
-        p[:6] = (*law.gain, law.rho_cap_c, law.deadzone, law.k_d, law.substep_s)
+        p[:5] = (*law.gain, law.rho_cap_c, law.deadzone, law.k_d)
         return SAFEGUARDED, p
     if isinstance(law, FixedGainLaw):
         p[:4] = (*law.gain, law.k, 1.0 if law.normalize else 0.0)
@@ -92,38 +91,23 @@ def _maximum(a: float, b: float) -> float:
 
 
 @njit
-def _safeguarded(p: F64, x1: float, x2: float, rho: float, z1: float, z2: float, s: float,
-                 dt: float) -> tuple[float, float, float]:
-    """SafeguardedLaw._update1 on floats, from z = ζ̄ (neighbour plus pinning term)."""
-    cap = p[2] / (p[1] * dt)
-    linked = s > 0.0
-    sn = s if linked else 1.0
-    v = z1 / sn * p[0] + z2 / sn * p[1]
-    r = _minimum(rho, cap)
-    u = -r * v if linked else -p[4] * x2
-    d = _maximum(0.0, abs(v) - p[3])
-    rho_dot = d * d if linked else 0.0
-    return x1 + dt * x2 + 0.5 * dt * dt * u, x2 + dt * u, _minimum(r + dt * rho_dot, cap)
-
-
-@njit
-def _law(code: int, p: F64, x1: float, x2: float, rho: float, n1: float, n2: float, p1: float, p2: float, s: float,
-         dt: float) -> tuple[float, float, float]:
-    """(x1, x2, ρ) after one step: each law's `_update` on floats, operation for operation."""
+def _law1(code: int, p: F64, x1: float, x2: float, rho: float, n1: float, n2: float, p1: float, p2: float, s: float,
+          dt: float) -> tuple[float, float, float]:
+    """(x1, x2, ρ) after one step of the law's model: each law's `_update1` on floats, operation for operation."""
     if code == PAPER:
         v = (n1 + p1) * p[0] + (n2 + p2) * p[1]
         u = -rho * v
         rho_new = rho + dt * v * v
     elif code == SAFEGUARDED:
-        n = 1 if (p[5] <= 0.0 or dt <= p[5]) else int(math.ceil(dt / p[5] - 1e-9))  # SafeguardedLaw.substeps
-        if n == 1:
-            return _safeguarded(p, x1, x2, rho, n1 + p1, n2 + p2, s, dt)
-        h = dt / n
-        z1, z2 = n1 + p1, n2 + p2
-        a1, a2 = x1, x2
-        for _ in range(n):
-            x1, x2, rho = _safeguarded(p, x1, x2, rho, z1 + s * (x1 - a1) + 0.0, z2 + s * (x2 - a2) + 0.0, s, h)
-        return x1, x2, rho
+        cap = p[2] / (p[1] * dt)
+        linked = s > 0.0
+        sn = s if linked else 1.0
+        v = (n1 + p1) / sn * p[0] + (n2 + p2) / sn * p[1]
+        r = _minimum(rho, cap)
+        u = -r * v if linked else -p[4] * x2
+        d = _maximum(0.0, abs(v) - p[3])
+        rho_dot = d * d if linked else 0.0
+        rho_new = _minimum(r + dt * rho_dot, cap)
     elif code == FIXED:
         z1, z2 = n1 + p1, n2 + p2
         if p[3] != 0.0:
@@ -135,6 +119,20 @@ def _law(code: int, p: F64, x1: float, x2: float, rho: float, n1: float, n2: flo
         r = -p[0] * n1 - p[1] * p1
         return x1 + dt * r, r, 0.0
     return x1 + dt * x2 + 0.5 * dt * dt * u, x2 + dt * u, rho_new
+
+
+@njit
+def _law(code: int, p: F64, x1: float, x2: float, rho: float, n1: float, n2: float, p1: float, p2: float, s: float,
+         dt: float, nsub: int) -> tuple[float, float, float]:
+    """(x1, x2, ρ) after a control period: `_LawBase._update`, nsub = law.substeps(dt) steps of `_law1`."""
+    if nsub == 1:
+        return _law1(code, p, x1, x2, rho, n1, n2, p1, p2, s, dt)
+    h = dt / nsub
+    z1, z2 = n1 + p1, n2 + p2
+    a1, a2 = x1, x2
+    for _ in range(nsub):
+        x1, x2, rho = _law1(code, p, x1, x2, rho, z1 + s * (x1 - a1), z2 + s * (x2 - a2), 0.0, 0.0, s, h)
+    return x1, x2, rho
 
 
 @njit
@@ -222,7 +220,7 @@ def _diverged(x: F64) -> bool:
 
 @njit
 def _steps(k0: int, k1: int, ints: NDArray[np.int64], x: F64, rho: F64, x1_ref: F64, refs: F64,
-           agents: Any, law: int, lp: F64, dt: float, k_act: int, active_law: bool, links: Any, comm: int,
+           agents: Any, law: int, lp: F64, dt: float, nsub: int, k_act: int, active_law: bool, links: Any, comm: int,
            dt_us: int, loss: float, noise: float, hold: int, heads: NDArray[np.uint64], ring: F64, xt: F64,
            arrived: NDArray[np.int64], counts: NDArray[np.int64], up: NDArray[np.bool_], cur: Any,
            sched: Any, z: F64) -> int:
@@ -245,7 +243,8 @@ def _steps(k0: int, k1: int, ints: NDArray[np.int64], x: F64, rho: F64, x1_ref: 
                 x1, x2 = x[i, 0], x[i, 1]
                 p1 = iota[i] * (x1 - x1_ref[i])
                 p2 = iota[i] * (x2 - 0.0)
-                x[i, 0], x[i, 1], rho[i] = _law(law, lp, x1, x2, rho[i], z[i, 0], z[i, 1], p1, p2, z[i, 2] + iota[i], dt)
+                x[i, 0], x[i, 1], rho[i] = _law(law, lp, x1, x2, rho[i], z[i, 0], z[i, 1], p1, p2, z[i, 2] + iota[i], dt,
+                                                nsub)
         if _diverged(x):
             return k - k0 + 1
     return k1 - k0
@@ -266,6 +265,7 @@ class Compiled:
         ch, sch, links = plan.channel, plan.schedule, plan.schedule.links
         self.plan, self.dt, n = plan, plan.dt, len(cfgs)
         self.law, self.lp = law_params(first.law)
+        self.nsub = first.law.substeps(plan.dt)
         self.k_act, self.active_law = first.k_activation, first.law.secondary
         self.has_ref = np.array([c.reference is not None for c in cfgs])
         self.iota = np.array([c.iota for c in cfgs])
@@ -301,8 +301,10 @@ class Compiled:
         refs = np.array([prof.at_step(k, self.dt) for k in range(k0, k1)]) if prof is not None else np.zeros(m)
         ch = self.plan.channel
         done = _steps(k0, k1, self.ints, self.x, self.rho, self.x1_ref, refs, (self.has_ref, self.iota), self.law,
-                      self.lp, self.dt, self.k_act, self.active_law, (self.sender, self.receiver, self.delay, self.phase),
-                      ch.comm_period, ch.dt_us, ch.loss_probability, ch.noise, -1 if ch.hold_steps is None else ch.hold_steps,
+                      self.lp, self.dt, self.nsub, self.k_act, self.active_law,
+                      (self.sender, self.receiver, self.delay, self.phase),
+                      ch.comm_period, ch.dt_us, ch.loss_probability, ch.noise,
+                      -1 if ch.hold_steps is None else ch.hold_steps,
                       self.heads, self.ring, self.xt, self.arrived, self.counts, self.up, self.cur, self.sched, self.z)
         self.k += done
         return done

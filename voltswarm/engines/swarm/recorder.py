@@ -19,6 +19,7 @@ Everything is validated; what is not a report this recorder expects is dropped a
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
 from dataclasses import replace
 from typing import NamedTuple
@@ -453,7 +454,8 @@ class Recorder:
             skipped_steps=skipped, lost_rows=dict(self.lost), late_states=sum(r.late for r in self.reports.values()),
             latency_us=lat,
             cpu_share={c: p.cpu_s / p.wall_s if p.wall_s > 0 else 0.0 for c, p in sorted(self.procs.items())},
-            memory_mib={c: p.rss_mib for c, p in sorted(self.procs.items())})
+            memory_mib={c: p.rss_mib for c, p in sorted(self.procs.items())},
+            load_avg=tuple(round(v, 2) for v in os.getloadavg()), cpus=os.cpu_count() or 0)
 
     def comm(self) -> CommSummary:
         by: dict[str, int] = dict(self.rejected)
