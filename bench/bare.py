@@ -12,9 +12,10 @@ step (k a multiple of comm_every), sends its state to its two ring neighbours an
 then answers with a set point; the plant waits for every answer. No controller, no plant model, no
 validation, no telemetry: what is left is the messages, so the swarm's steps per second over these
 are the price of everything voltswarm does on top. The plant prints one JSON line:
-{"steps_per_s": ..., "agents": N, "steps": ..., "agent_cpu_us_per_step": ..., "agent_cpu_us_per_step_each": [...]},
-the agents' CPU being their process's (`time.process_time`, Zenoh's threads included) from their first
-measurement to the plant's stop, over the plant's steps.
+{"steps_per_s": ..., "agents": N, "steps": ..., "agent_cpu_us_per_step": ..., "agent_cpu_us_per_step_each": [...],
+"plant_cpu_us_per_step": ..., "cpu_cores": ...}, the agents' CPU being their process's (`time.process_time`, Zenoh's
+threads included) from their first measurement to the plant's stop, over the plant's steps; cpu_cores: every
+process's CPU together over the wall time of the steps.
 
 --agent-loop: how an agent waits for its messages, to price an asyncio agent against today's thread on
 the same exchange. `thread` (default): blocking FIFO receives, as voltswarm's agents do. `asyncio`: the
@@ -90,18 +91,20 @@ def plant(n: int, steps: int, comm_every: int, port: int, period_s: float = 0.0,
         ready: set[bytes] = set()
         while len(ready) < n:  # every agent's publishers are matched: it says so once
             ready.add(bytes(box.recv().payload.to_bytes()))
+        t0, cpu0 = time.perf_counter(), time.process_time()
         if period_s > 0:
             out: dict[str, Any] = _paced(s, box, meas, root, n, steps, period_s)
+            own = time.process_time() - cpu0, time.perf_counter() - t0
             meas.put(msgpack.packb([-1]))
-            return {**out, **_agents_cpu(kids, steps, 30), "agent_loop": agent_loop}
-        t0 = time.perf_counter()
+            return {**out, **_cpu(kids, steps, 30, *own), "agent_loop": agent_loop}
         for k in range(steps):
             meas.put(msgpack.packb([k, [1e5] * n, [2e4] * n, [2e4] * n, 1.0]))
             for _ in range(n):
                 msgpack.unpackb(box.recv().payload.to_bytes())
-        rate = steps / (time.perf_counter() - t0)
+        own = time.process_time() - cpu0, time.perf_counter() - t0
+        rate = steps / own[1]
         meas.put(msgpack.packb([-1]))
-        cpu = _agents_cpu(kids, steps, 10)
+        cpu = _cpu(kids, steps, 10, *own)
     finally:
         for kid in kids:
             if kid.poll() is None:
@@ -111,13 +114,17 @@ def plant(n: int, steps: int, comm_every: int, port: int, period_s: float = 0.0,
     return {"steps_per_s": rate, "agents": n, "steps": steps, **cpu, "agent_loop": agent_loop}
 
 
-def _agents_cpu(kids: list[subprocess.Popen[bytes]], steps: int, timeout_s: float) -> dict[str, Any]:
-    """Wait for the agents to exit; their CPU per plant step in µs (each agent prints its CPU time as its last line)."""
+def _cpu(kids: list[subprocess.Popen[bytes]], steps: int, timeout_s: float, plant_cpu_s: float, wall_s: float
+         ) -> dict[str, Any]:
+    """Wait for the agents to exit; their CPU per plant step in µs (each agent prints its CPU time as its last line),
+    the plant's, and every process's together over the wall time of the steps, in cores."""
     each = []
     for kid in kids:
         out, _ = kid.communicate(timeout=timeout_s)
         each.append(json.loads(out.decode().strip().splitlines()[-1])["cpu_s"] * 1e6 / steps)
-    return {"agent_cpu_us_per_step": sum(each) / len(each), "agent_cpu_us_per_step_each": each}
+    total_s = (sum(each) * steps / 1e6 + plant_cpu_s)
+    return {"agent_cpu_us_per_step": sum(each) / len(each), "agent_cpu_us_per_step_each": each,
+            "plant_cpu_us_per_step": plant_cpu_s * 1e6 / steps, "cpu_cores": total_s / wall_s if wall_s > 0 else 0.0}
 
 
 def _paced(s: zenoh.Session, box: Any, meas: zenoh.Publisher, root: str, n: int, steps: int,

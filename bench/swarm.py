@@ -1,12 +1,13 @@
 """Lockstep swarm speed next to the in-process engine and a bare exchange of the same shape, in the same call.
 
-    voltswarm bench swarm [--scenario scenarios/paper-s2.toml] [--seconds 4] [--agents 4,8,16] [--runs 3] [--secure]
-                          [--agent-loop thread|asyncio|asyncio-queue] [--json]
+    voltswarm bench swarm [--scenario scenarios/paper-s2.toml] [--periods default,0.001] [--seconds 4]
+                          [--agents 4,8,16] [--runs 3] [--secure] [--agent-loop thread|asyncio|asyncio-queue] [--json]
 
-1. The grid scenario (default paper-s2: the CIGRE MV feeder with four IIDG agents at a 1 ms control
-   period): the swarm engine in lockstep (a plant server, a topology controller and one process per
-   agent on this host), the in-process engine, and the bare exchange (`bench.bare`: the same messages
-   per step on raw zenoh-python, no work) with as many agents and the same communication period.
+1. The grid scenario (default paper-s2: the CIGRE MV feeder with four IIDG agents) at each control period of
+   --periods (`default`: the scenario's own, 10 ms on the grid): the swarm engine in lockstep (a plant server, a
+   topology controller and one process per agent on this host), the in-process engine, and the bare exchange
+   (`bench.bare`: the same messages per step on raw zenoh-python, no work) with as many agents and the same
+   communication period.
 2. Double integrators on a ring of N agents (one leader, a unit step, 1 ms control period, states
    every 10 ms), for each N of --agents: the swarm and the bare exchange of the same shape.
 
@@ -69,14 +70,15 @@ graph = "ring"
     return path
 
 
-def _engine_rtf(path: Path, seconds: float, engine: str, scheduling: Scheduling, secure: bool = False
-                ) -> tuple[float, float, float]:
+def _engine_rtf(path: Path, seconds: float, engine: str, scheduling: Scheduling, secure: bool = False,
+                dt: float | None = None) -> tuple[float, float, float]:
     """(rtf after the start, start in s, agent CPU per step in µs: 0 in process) of one run (secure: the swarm
-    with --secure)."""
+    with --secure; dt: at this control period, None: the scenario's own)."""
     from voltswarm.engines import ENGINES, RunControl, swarm
     from voltswarm.scenario.plan import load_plan
 
-    plan = load_plan(path, [f"scenario.duration_s={seconds}", "expect=[]"])  # speed only: any duration will do
+    plan = load_plan(path, [f"scenario.duration_s={seconds}", "expect=[]",  # speed only: any duration will do
+                            *([f"controller.control_period_s={dt!r}"] if dt is not None else [])])
     s = (swarm.run(plan, [], RunControl(), "lockstep", secure=secure, scheduling=scheduling) if engine == "swarm"
          else ENGINES[engine].run(plan, [], RunControl(), "lockstep"))
     if s.stop != "end":
@@ -107,33 +109,37 @@ def _bare_rtf(n: int, steps: int, comm_every: int, dt: float, scheduling: Schedu
 
 
 def run(scenario: Path, seconds: float = 4.0, agents: tuple[int, ...] = (4, 8, 16), runs: int = 3,
-        di_seconds: float = 2.0, secure: bool = False, scheduling: Scheduling = NORMAL, agent_loop: str = "thread"
-        ) -> dict[str, Any]:
+        di_seconds: float = 2.0, secure: bool = False, scheduling: Scheduling = NORMAL, agent_loop: str = "thread",
+        periods: tuple[float | None, ...] = (None, 1e-3)) -> dict[str, Any]:
     from voltswarm.scenario.plan import load_plan
 
-    plan = load_plan(scenario, [f"scenario.duration_s={seconds}", "expect=[]"])
-    n, dt, comm = len(plan.ids), plan.dt, plan.channel.comm_period
-    rows: dict[str, dict[str, list[float]]] = {"grid": {"swarm": [], "start": [], "inprocess": [], "bare": [],
-                                                        "swarm_cpu_us": [], "bare_cpu_us": [],
-                                                        **({"secure": [], "secure_start": []} if secure else {})}}
+    shapes = []
+    for dt in periods:
+        plan = load_plan(scenario, [f"scenario.duration_s={seconds}", "expect=[]",
+                                    *([f"controller.control_period_s={dt!r}"] if dt is not None else [])])
+        shapes.append((dt, len(plan.ids), plan.dt, plan.channel.comm_period))
+    grid_keys = ("swarm", "start", "inprocess", "bare", "swarm_cpu_us", "bare_cpu_us",
+                 *(("secure", "secure_start") if secure else ()))
+    grids: list[dict[str, list[float]]] = [{k: [] for k in grid_keys} for _ in shapes]
+    rows: dict[str, dict[str, list[float]]] = {}
     for a in agents:
         rows[f"di-{a}"] = {"swarm": [], "start": [], "bare": [], "swarm_cpu_us": [], "bare_cpu_us": []}
     with tempfile.TemporaryDirectory(prefix="voltswarm-bench-") as tmp:
         di = {a: di_scenario(a, di_seconds, Path(tmp)) for a in agents}
         for _ in range(runs):
-            g = rows["grid"]
-            rtf, start, cpu = _engine_rtf(scenario, seconds, "swarm", scheduling)
-            g["swarm"].append(rtf)
-            g["start"].append(start)
-            g["swarm_cpu_us"].append(cpu)
-            g["inprocess"].append(_engine_rtf(scenario, seconds, "inprocess", scheduling)[0])
-            if secure:
-                rtf, start, _ = _engine_rtf(scenario, seconds, "swarm", scheduling, secure=True)
-                g["secure"].append(rtf)
-                g["secure_start"].append(start)
-            rtf, cpu = _bare_rtf(n, round(seconds / dt), comm, dt, scheduling, agent_loop)
-            g["bare"].append(rtf)
-            g["bare_cpu_us"].append(cpu)
+            for (dt, n, step, comm), g in zip(shapes, grids, strict=True):
+                rtf, start, cpu = _engine_rtf(scenario, seconds, "swarm", scheduling, dt=dt)
+                g["swarm"].append(rtf)
+                g["start"].append(start)
+                g["swarm_cpu_us"].append(cpu)
+                g["inprocess"].append(_engine_rtf(scenario, seconds, "inprocess", scheduling, dt=dt)[0])
+                if secure:
+                    rtf, start, _ = _engine_rtf(scenario, seconds, "swarm", scheduling, secure=True, dt=dt)
+                    g["secure"].append(rtf)
+                    g["secure_start"].append(start)
+                rtf, cpu = _bare_rtf(n, round(seconds / step), comm, step, scheduling, agent_loop)
+                g["bare"].append(rtf)
+                g["bare_cpu_us"].append(cpu)
             for a, path in di.items():
                 r = rows[f"di-{a}"]
                 rtf, start, cpu = _engine_rtf(path, di_seconds, "swarm", scheduling)
@@ -143,16 +149,21 @@ def run(scenario: Path, seconds: float = 4.0, agents: tuple[int, ...] = (4, 8, 1
                 rtf, cpu = _bare_rtf(a, round(di_seconds / DI_DT), DI_COMM_EVERY, DI_DT, scheduling, agent_loop)
                 r["bare"].append(rtf)
                 r["bare_cpu_us"].append(cpu)
-    res: dict[str, Any] = {"scenario": str(scenario), "agents": n, "dt_s": dt, "comm_every": comm, "seconds": seconds,
-                           "runs": runs, "di_seconds": di_seconds, "scheduling": scheduling.describe(),
-                           "bare_agent_loop": agent_loop}
+    res: dict[str, Any] = {"scenario": str(scenario), "seconds": seconds, "runs": runs, "di_seconds": di_seconds,
+                           "scheduling": scheduling.describe(), "bare_agent_loop": agent_loop, "grid": []}
+    for (_, n, step, comm), g in zip(shapes, grids, strict=True):
+        res["grid"].append({"agents": n, "dt_s": step, "comm_every": comm, **_medians(g)})
     for name, r in rows.items():
-        med = {k: statistics.median(v) for k, v in r.items()}
-        med["swarm_over_bare"] = med["swarm"] / med["bare"]
-        if "secure" in med:
-            med["secure_over_swarm"] = med["secure"] / med["swarm"]
-        res[name] = {**med, "runs": r}
+        res[name] = _medians(r)
     return res
+
+
+def _medians(r: dict[str, list[float]]) -> dict[str, Any]:
+    med: dict[str, Any] = {k: statistics.median(v) for k, v in r.items()}
+    med["swarm_over_bare"] = med["swarm"] / med["bare"]
+    if "secure" in med:
+        med["secure_over_swarm"] = med["secure"] / med["swarm"]
+    return {**med, "runs": r}
 
 
 def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
@@ -160,6 +171,8 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
                                           formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", type=Path, default=REPO_SCENARIOS / "paper-s2.toml",
                    help="the grid scenario (default scenarios/paper-s2.toml of this clone)")
+    p.add_argument("--periods", default="default,0.001",
+                   help="control periods (s) of the grid scenario's runs; default: the scenario's own (default,0.001)")
     p.add_argument("--seconds", type=float, default=4.0, help="simulated seconds per grid run (default 4)")
     p.add_argument("--agents", default="4,8,16", help="ring sizes of the double-integrator runs (default 4,8,16)")
     p.add_argument("--di-seconds", type=float, default=2.0, help="simulated seconds per double-integrator run (default 2)")
@@ -191,22 +204,32 @@ def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) 
     if not args.scenario.is_file():
         print(f"error: --scenario {args.scenario}: no such file (give a grid scenario file)", file=sys.stderr)
         return 2
+    from voltswarm.bench.realtime import periods_of
+
+    try:
+        periods = periods_of(args.periods)
+    except ValueError as exc:
+        print(f"error: --periods takes periods in seconds like default,0.001; got {exc}", file=sys.stderr)
+        return 2
     scheduling = scheduling_of(args, realtime=False)
-    res = run(args.scenario, args.seconds, agents, args.runs, args.di_seconds, args.secure, scheduling, args.agent_loop)
+    res = run(args.scenario, args.seconds, agents, args.runs, args.di_seconds, args.secure, scheduling, args.agent_loop,
+              periods)
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
-    g = res["grid"]
     print(f"lockstep swarm on this host, medians of {res['runs']} rounds; rtf = simulated s / wall s after the start;\n"
           f"scheduling: {res['scheduling']}; the bare agents' loop: {res['bare_agent_loop']}")
-    print(f"{res['scenario']}: {res['agents']} agents, dt {res['dt_s'] * 1e3:g} ms, states every {res['comm_every']} steps")
-    print(f"  swarm       rtf {g['swarm']:6.2f}   agent CPU {g['swarm_cpu_us']:5.0f} µs/step   (start {g['start']:.1f} s)")
-    if "secure" in g:
-        print(f"  secure      rtf {g['secure']:6.2f}   (start {g['secure_start']:.1f} s)   secure / swarm "
-              f"{g['secure_over_swarm']:.2f}")
-    print(f"  in-process  rtf {g['inprocess']:6.2f}")
-    print(f"  bare        rtf {g['bare']:6.2f}   agent CPU {g['bare_cpu_us']:5.0f} µs/step   swarm / bare "
-          f"{g['swarm_over_bare']:.2f}")
+    for g in res["grid"]:
+        print(f"{res['scenario']}: {g['agents']} agents, dt {g['dt_s'] * 1e3:g} ms, states every {g['comm_every']} "
+              "steps")
+        print(f"  swarm       rtf {g['swarm']:6.2f}   agent CPU {g['swarm_cpu_us']:5.0f} µs/step   (start {g['start']:.1f} "
+              "s)")
+        if "secure" in g:
+            print(f"  secure      rtf {g['secure']:6.2f}   (start {g['secure_start']:.1f} s)   secure / swarm "
+                  f"{g['secure_over_swarm']:.2f}")
+        print(f"  in-process  rtf {g['inprocess']:6.2f}")
+        print(f"  bare        rtf {g['bare']:6.2f}   agent CPU {g['bare_cpu_us']:5.0f} µs/step   swarm / bare "
+              f"{g['swarm_over_bare']:.2f}")
     for a in agents:
         r = res[f"di-{a}"]
         print(f"double integrators, ring of {a:>2}, dt 1 ms: swarm rtf {r['swarm']:6.2f} (start {r['start']:.1f} s, agent "

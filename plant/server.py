@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import copy
 import sys
 import time
 
@@ -109,10 +108,9 @@ class Server(shell.Component):
         self._handshake(timeout_s, set(self.ids))
 
     def _warm_up(self, plant: Plant) -> None:
-        """Real time: one step of a copy of the plant, so that the run's first step does not pay for the model's
-        first call, many times a later step's (docs/swarm.md, Real-time scheduling)."""
-        twin = copy.deepcopy(plant)
-        twin.advance(self.cfg.dt, v_n=twin.u[:, 0].copy())
+        """Real time: every kind of step once on a copy of the plant, so that no step of the run pays for the model's
+        first call of a code path, many times a later step's (docs/swarm.md, Real-time scheduling)."""
+        plant.rehearse(self.cfg.dt)
 
     def _handshake(self, timeout_s: float, agents: set[str]) -> None:
         """Say Hello on the measurement key until every agent of `agents` has answered Ready: a publisher counts

@@ -15,9 +15,10 @@ inputs give the same trajectory bit for bit. Simulated time only; real-time paci
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -293,6 +294,18 @@ class Plant:
                          self._scratch, self._meas, self._vbus, self.pilot)
         return Measurements(t=self.t, iidg=self._meas.copy(), v_bus_reim=self._vbus.copy(), alive=self.alive.copy(),
                             pilot=self.pilot, v_pilot_pu=vp)
+
+    def rehearse(self, dt: float) -> None:
+        """Run, on a copy, every code path a step of dt (s) can take: a plain step, a step that crosses an event
+        and each of the events; the first call of each costs many times a later one (11-15 ms against 2 ms for
+        a step with a load step on cigre-mv), which a real-time step must not pay. This plant is not changed."""
+        twin = copy.deepcopy(self)
+        twin.advance(dt, v_n=twin.u[:, 0].copy())
+        for at in (0.5, 1.0):  # an event within the step (integrate, apply, advance) and at its end (apply, measure)
+            twin.events, twin._next = [replace(ev, t=twin.t + at * dt) for ev in self.events[:1]], 0
+            twin.advance(dt)
+        for ev in self.events[1:]:
+            twin.apply(ev)
 
     def _substeps(self, span: float) -> tuple[float, int]:
         """(h, n): n equal RK4 steps covering span, h ≤ the chosen step."""

@@ -69,9 +69,10 @@ def _check_accounting(plan: RunPlan, s: dict) -> None:
     for topic in ("meas", "sp", "state"):
         lat = t["latency_us"][topic]
         assert 1 <= lat["median_us"] <= lat["p99_us"] <= lat["max_us"] < 1e6, (topic, lat)
-    assert set(t["cpu_share"]) == {"plant", "topology", *(f"agent-{a}" for a in plan.ids)}
+    components = {"plant", "topology", *(f"agent-{a}" for a in plan.ids)}
+    assert set(t["cpu_share"]) == {*components, "launcher"}
     assert all(0 < c < 2.5 for c in t["cpu_share"].values())
-    assert set(t["memory_mib"]) == set(t["cpu_share"]) and all(20 < m < 2000 for m in t["memory_mib"].values())
+    assert set(t["memory_mib"]) == components and all(20 < m < 2000 for m in t["memory_mib"].values())
     assert t["scheduling"].startswith("SCHED_FIFO 20" if rtsched.refusal(21) is None else "normal"), t["scheduling"]
 
 

@@ -144,7 +144,8 @@ class TimingSummary:
                                                 "(agent → agent)")
     cpu_share: dict[str, float] = doc("per component (plant, topology, agent-<id>): CPU time of its process "
                                       "(Zenoh's threads included) over wall time, from its first step to its "
-                                      "end (1 = one core)")
+                                      "end (1 = one core); `launcher`: the coordinator's own process, the recorder "
+                                      "and the sinks included, from the go to the stop")
     memory_mib: dict[str, float] = doc("per component: the peak resident memory of its process", "MiB")
     scheduling: str = doc("how the components were scheduled: SCHED_FIFO and their real-time priorities, or normal "
                           "and why (run --rt-priority; docs/swarm.md, Real-time scheduling)", default="")

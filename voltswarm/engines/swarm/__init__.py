@@ -36,6 +36,8 @@ from voltswarm.runtime.security import Identity
 from voltswarm.runtime.timeouts import GONE_GRACE_S, HALT_WAIT_S, LATE_RESTART_S, STALL_S, STARTUP_S
 from voltswarm.scenario.plan import RunPlan
 
+LAUNCHER = "launcher"  # timing.cpu_share's key of the coordinator's (and recorder's) own process
+
 
 class _Interrupted(Exception):
     pass
@@ -122,6 +124,7 @@ def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock
     faults: injector.Injector | None = None
     stop, error = "end", None
     started = 0.0
+    own: tuple[float, float] | None = None  # this process's CPU (s) and wall time (s) from the go to the stop
     failure: BaseException | None = None
     try:
         coord = Coordinator(plan, sinks, run_id, BusConfig(listen=listen, identity=identity, run_id=run_id), clock)
@@ -140,7 +143,9 @@ def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock
         coord.wait_ready(startup_timeout_s, check)
         coord.go()
         started = time.perf_counter() - wall0
+        cpu0 = time.process_time()
         stop = _record(plan, coord, faults, children, control)
+        own = (time.process_time() - cpu0, time.perf_counter() - wall0 - started)
     except (KeyboardInterrupt, _Interrupted):
         stop = "interrupted"
     except (RunError, BusError) as exc:
@@ -154,6 +159,7 @@ def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock
     summary = replace(recorder.summary(start, stop, error, time.perf_counter() - wall0), startup_s=started,
                       faults=faults.results() if faults is not None else ())
     summary = _with_scheduling(summary, scheduling.describe() if spawn else "set by each component (--rt-priority)")
+    summary = _with_launcher_cpu(summary, own)
     if coord is not None:
         coord.close()
     for s in sinks:
@@ -163,6 +169,14 @@ def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock
     if failure is not None:
         raise failure
     return summary
+
+
+def _with_launcher_cpu(summary: Summary, own: tuple[float, float] | None) -> Summary:
+    """timing.cpu_share with this process's share, from (its CPU s, wall s) over the run (None: it did not run)."""
+    if own is None or own[1] <= 0 or summary.timing is None:
+        return summary
+    shares = {**summary.timing.cpu_share, LAUNCHER: own[0] / own[1]}
+    return replace(summary, timing=replace(summary.timing, cpu_share=shares))
 
 
 def _with_scheduling(summary: Summary, scheduling: str) -> Summary:
