@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from voltswarm.bench.bare import AGENT_LOOPS
-from voltswarm.bench.swarm import REPO_SCENARIOS, bare_priority, di_scenario, ring_sizes
+from voltswarm.bench.swarm import REPO_SCENARIOS, bare_priority, di_scenario, periods_of, ring_sizes
 from voltswarm.commands.run import rt_priority_argument, scheduling_of
 from voltswarm.runtime.rtsched import NORMAL, Scheduling
 
@@ -151,23 +151,6 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     rt_priority_argument(p, "the swarm and the bare exchange alike: ")
     return p
-
-
-def periods_of(text: str) -> tuple[float | None, ...]:
-    """The periods of a --periods option like default,0.001 (None: the scenario's own); ValueError if one is not a
-    positive number of seconds."""
-    out: list[float | None] = []
-    for part in (x.strip() for x in text.split(",") if x.strip()):
-        if part == "default":
-            out.append(None)
-            continue
-        v = float(part)
-        if not 0 < v < 10:
-            raise ValueError(part)
-        out.append(v)
-    if not out:
-        raise ValueError(text)
-    return tuple(out)
 
 
 def _ms(dt: float) -> str:

@@ -193,6 +193,23 @@ def ring_sizes(text: str) -> tuple[int, ...]:
         return ()
 
 
+def periods_of(text: str) -> tuple[float | None, ...]:
+    """The periods of a --periods option like default,0.001 (None: the scenario's own); ValueError if one is not a
+    positive number of seconds."""
+    out: list[float | None] = []
+    for part in (x.strip() for x in text.split(",") if x.strip()):
+        if part == "default":
+            out.append(None)
+            continue
+        v = float(part)
+        if not 0 < v < 10:
+            raise ValueError(part)
+        out.append(v)
+    if not out:
+        raise ValueError(text)
+    return tuple(out)
+
+
 def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) -> int:
     if args is None:
         args = build_parser().parse_args(argv)
@@ -204,8 +221,6 @@ def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) 
     if not args.scenario.is_file():
         print(f"error: --scenario {args.scenario}: no such file (give a grid scenario file)", file=sys.stderr)
         return 2
-    from voltswarm.bench.realtime import periods_of
-
     try:
         periods = periods_of(args.periods)
     except ValueError as exc:

@@ -330,7 +330,7 @@ def test_bench_realtime_reports_each_period_with_the_cpu_of_every_process_next_t
         assert not sw["failed"] and 0 <= sw["miss_pct"] <= 100 and 0 <= bare["miss_pct"] <= 100
         assert 0 < bare["cpu_cores"] < sw["cpu_cores"] < 2.5  # the swarm does the bare exchange's work and more
     ring = res["rings"][0]
-    assert ring["dt_s"] == 0.02 and [x["agents"] for x in ring["sizes"]][0] == 3
+    assert ring["dt_s"] == 0.02 and ring["sizes"][0]["agents"] == 3
     held = [x["agents"] for x in ring["sizes"] if not x["swarm"]["failed"] and x["swarm"]["miss_pct"] <= 1.0]
     assert ring["largest_held"] == (held[-1] if held else None)
     text = cli("bench", "realtime", "--seconds", "0.5", "--periods", "0.001", "--rings", "3", "--ring-periods",
