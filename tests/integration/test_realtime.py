@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 import pytest
-from support import CPU_BUDGET, calibrate, cli, held, not_held, within_budget
+from support import BUDGET_DT, CPU_BUDGET, calibrate, cli, held, not_held, within_budget
 
 from voltswarm.results.summary import OVERLOADED_PCT
 from voltswarm.runtime import rtsched
@@ -26,23 +26,29 @@ from voltswarm.scenario.plan import RunPlan, load_plan
 ROOT = Path(__file__).resolve().parents[2]
 
 
-@pytest.mark.parametrize("name", ["paper-s2", *(pytest.param(n, marks=pytest.mark.realtime)
-                                              for n in ("paper-s3", "paper-s4"))])
-def test_paper_scenarios_hold_in_real_time_and_account_for_every_set_point(name: str, tmp_path: Path):
+@pytest.mark.parametrize(("name", "dt"), [("paper-s2", None), ("paper-s2", BUDGET_DT),
+                                         *(pytest.param(n, None, marks=pytest.mark.realtime)
+                                           for n in ("paper-s3", "paper-s4"))],
+                         ids=["paper-s2", "paper-s2-1ms", "paper-s3", "paper-s4"])
+def test_paper_scenarios_hold_in_real_time_and_account_for_every_set_point(name: str, dt: float | None,
+                                                                           tmp_path: Path):
     """Judged if the calibration held its period: the swarm then keeps the run in real time (at most
-    OVERLOADED_PCT of its deadlines missed), its agents cost at most CPU_BUDGET times the bare exchange's agents per
-    step, and every expectation holds."""
+    OVERLOADED_PCT of its deadlines missed) and every expectation holds, at the scenario's own period (dt None)
+    or at dt; at BUDGET_DT its agents also cost at most CPU_BUDGET times the bare exchange's agents per step."""
     scenario = ROOT / "scenarios" / f"{name}.toml"
-    plan = load_plan(scenario)
+    period = [f"controller.control_period_s={dt!r}"] if dt is not None else []
+    plan = load_plan(scenario, period)
     floor = calibrate(len(plan.ids), plan.dt, plan.channel.comm_period)
     if not held(floor):
         pytest.skip(not_held(floor, f"{name} in real time"))
-    out = cli("run", str(scenario), "--clock", "realtime", "--out", str(tmp_path), "-q")
+    out = cli("run", str(scenario), "--clock", "realtime", "--out", str(tmp_path), "-q",
+              *(a for p in period for a in ("--set", p)))
     s = json.loads((tmp_path / "summary.json").read_text())
     _check_accounting(plan, s)  # whatever the machine did
     assert s["timing"]["deadline_miss_pct"] <= OVERLOADED_PCT, (s["timing"]["deadline_miss_pct"], floor)
-    cheap, figures = within_budget(s, plan.dt, floor)
-    assert cheap, f"the swarm's agents cost more than {CPU_BUDGET:g} times the bare exchange's: {figures}"
+    if plan.dt == BUDGET_DT:
+        cheap, figures = within_budget(s, plan.dt, floor)
+        assert cheap, f"the swarm's agents cost more than {CPU_BUDGET:g} times the bare exchange's: {figures}"
     assert out.returncode == 0, (out.stderr[-2000:], [e for e in s["expect"] if not e["passed"]], s["timing"])
     # however many steps a slow moment of the machine made it miss (bench realtime measures how many), some set
     # points were on time and the expectations above held
@@ -135,19 +141,28 @@ def test_the_inprocess_engine_refuses_real_time_and_says_what_runs_it(tmp_path: 
 
 
 @pytest.mark.realtime
-def test_bench_realtime_reports_the_swarm_next_to_the_bare_exchange():
-    out = cli("bench", "realtime", "--agents", "3", "--seconds", "1", "--json")
-    assert out.returncode == 0, out.stderr[-2000:]
+def test_bench_realtime_reports_each_period_with_the_cpu_of_every_process_next_to_the_bare_exchange():
+    out = cli("bench", "realtime", "--seconds", "1", "--periods", "default,0.001", "--rings", "3,4",
+              "--ring-periods", "0.02", "--rt-priority", "off", "--json")
+    assert out.returncode == 0, out.stderr
     res = json.loads(out.stdout)
-    for name, n in (("grid", 4), ("di-3", 3)):
-        r = res[name]
-        assert r["agents"] == n and not r["swarm"]["failed"]
-        for side in ("swarm", "bare"):
-            assert 0 <= r[side]["miss_pct"] <= 100 and 0 < r[side]["sp_p50_us"] <= r[side]["sp_p99_us"], (name, side, r)
-        assert r["swarm"]["rss_mib_max"] > 20 and r["swarm"]["cpu_cores"] > 0
+    assert [g["dt_s"] for g in res["grid"]] == [0.01, 0.001]
+    for g in res["grid"]:
+        sw, bare = g["swarm"], g["bare"]
+        assert not sw["failed"] and 0 <= sw["miss_pct"] <= 100 and 0 <= bare["miss_pct"] <= 100
+        assert 0 < bare["cpu_cores"] < sw["cpu_cores"] < 2.5  # the swarm does the bare exchange's work and more
+    ring = res["rings"][0]
+    assert ring["dt_s"] == 0.02 and ring["sizes"][0]["agents"] == 3
+    held = [x["agents"] for x in ring["sizes"] if not x["swarm"]["failed"] and x["swarm"]["miss_pct"] <= 1.0]
+    assert ring["largest_held"] == (held[-1] if held else None)
+    text = cli("bench", "realtime", "--seconds", "0.5", "--periods", "0.001", "--rings", "3", "--ring-periods",
+               "0.02", "--rt-priority", "off")
+    assert text.returncode == 0 and "dt 1 ms" in text.stdout and "CPU" in text.stdout, text.stdout
 
 
-@pytest.mark.parametrize("args", [["--agents", "2"], ["--runs", "0"], ["--seconds", "-1"], ["--agents", "x"]])
-def test_bench_realtime_options_out_of_range_exit_2(args: list[str]):
+@pytest.mark.parametrize(("args", "word"), [(["--rings", "2"], "--rings"), (["--runs", "0"], "--runs"),
+                                           (["--seconds", "-1"], "--seconds"), (["--rings", "x"], "--rings"),
+                                           (["--periods", "0"], "--periods"), (["--scenario", "nope.toml"], "--scenario")])
+def test_bench_realtime_options_out_of_range_exit_2(args: list[str], word: str):
     out = cli("bench", "realtime", *args)
-    assert out.returncode == 2 and "error:" in out.stderr
+    assert out.returncode == 2 and "error:" in out.stderr and word in out.stderr, out.stderr

@@ -318,33 +318,10 @@ def test_bench_swarm_reports_the_swarm_next_to_the_inprocess_engine_and_the_bare
     assert all(g["inprocess"] > 0 and g["comm_every"] == round(0.01 / g["dt_s"]) for g in res["grid"])
 
 
-@pytest.mark.slow
-def test_bench_realtime_reports_each_period_with_the_cpu_of_every_process_next_to_the_bare_exchange():
-    out = cli("bench", "realtime", "--seconds", "1", "--periods", "default,0.001", "--rings", "3,4",
-              "--ring-periods", "0.02", "--rt-priority", "off", "--json")
-    assert out.returncode == 0, out.stderr
-    res = json.loads(out.stdout)
-    assert [g["dt_s"] for g in res["grid"]] == [0.01, 0.001]
-    for g in res["grid"]:
-        sw, bare = g["swarm"], g["bare"]
-        assert not sw["failed"] and 0 <= sw["miss_pct"] <= 100 and 0 <= bare["miss_pct"] <= 100
-        assert 0 < bare["cpu_cores"] < sw["cpu_cores"] < 2.5  # the swarm does the bare exchange's work and more
-    ring = res["rings"][0]
-    assert ring["dt_s"] == 0.02 and ring["sizes"][0]["agents"] == 3
-    held = [x["agents"] for x in ring["sizes"] if not x["swarm"]["failed"] and x["swarm"]["miss_pct"] <= 1.0]
-    assert ring["largest_held"] == (held[-1] if held else None)
-    text = cli("bench", "realtime", "--seconds", "0.5", "--periods", "0.001", "--rings", "3", "--ring-periods",
-               "0.02", "--rt-priority", "off")
-    assert text.returncode == 0 and "dt 1 ms" in text.stdout and "CPU" in text.stdout, text.stdout
-
-
 @pytest.mark.parametrize("args, words", [(["bus", "--rounds", "0"], "--rounds"),
                                          (["swarm", "--agents", "1"], "--agents"),
                                          (["swarm", "--scenario", "nope.toml"], "--scenario"),
-                                         (["swarm", "--periods", "fast"], "--periods"),
-                                         (["realtime", "--periods", "0"], "--periods"),
-                                         (["realtime", "--scenario", "nope.toml"], "--scenario"),
-                                         (["realtime", "--rings", "2"], "--rings")])
+                                         (["swarm", "--periods", "fast"], "--periods")])
 def test_bench_options_out_of_range_exit_2_naming_them(args: list[str], words: str):
     out = cli("bench", *args)
     assert out.returncode == 2 and words in out.stderr, out.stderr
