@@ -52,7 +52,8 @@ SCENARIO_FIELDS = (
     Field("seed", int, "", "seed of every random choice (graph, switching, loss, noise, delays)", default=0, lo=0,
           hi=2**64 - 1),
     Field("trace_period_s", float, "s", "period of trace.csv rows (a multiple of the control period); if absent, "
-          "the shortest multiple of control_period_s that is at least 10 ms", default=None, **_pos()),
+          f"the shortest multiple of control_period_s that is at least {PERIOD_FLOOR_S * 1e3:g} ms", default=None,
+          **_pos()),
     Field("band_pct", float, "%", "settling band of the pilot voltage around V_ref (the settling_s metric)",
           default=0.5, **_pos()),
 )
@@ -104,7 +105,8 @@ CONTROLLER_FIELDS = (
           f"{DEFAULT_CONTROL_PERIOD_S['grid']:g} s on the grid, {DEFAULT_CONTROL_PERIOD_S['double-integrator']:g} s "
           "on the double integrator", default=None, lo=MIN_CONTROL_PERIOD_S),
     Field("comm_period_s", float, "s", "period of neighbour messages (a multiple of dt; the receiver holds the "
-          "last sample); if absent, the shortest multiple of dt that is at least 10 ms", default=None, **_pos()),
+          f"last sample); if absent, the shortest multiple of dt that is at least {PERIOD_FLOOR_S * 1e3:g} ms",
+          default=None, **_pos()),
     Field("stale_after_s", float, "s", "a neighbour's sample counts this long after it arrived (then a_ij = 0 until "
           "the next one); if absent, 3 communication periods; 0: until the next one, however old", default=None, lo=0),
     Field("pin_weight", float, "", "ι_i of a pinned agent: the weight of the reference in its ζ̄ (eq. 26), against "
