@@ -155,7 +155,7 @@ def test_bench_realtime_reports_each_period_with_the_cpu_of_every_process_next_t
     assert ring["dt_s"] == 0.02 and ring["sizes"][0]["agents"] == 3
     held = [x["agents"] for x in ring["sizes"] if not x["swarm"]["failed"] and x["swarm"]["miss_pct"] <= 1.0]
     assert ring["largest_held"] == (held[-1] if held else None)
-    text = cli("bench", "realtime", "--seconds", "0.5", "--periods", "0.001", "--rings", "3", "--ring-periods",
+    text = cli("bench", "realtime", "--seconds", "1", "--periods", "0.001", "--rings", "3", "--ring-periods",
                "0.02", "--rt-priority", "off")
     assert text.returncode == 0 and "dt 1 ms" in text.stdout and "CPU" in text.stdout, text.stdout
 
