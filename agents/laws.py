@@ -132,8 +132,9 @@ class _LawBase:
         return AgentState(np.zeros(2), self._rho0(), 0.0)
 
     def _substep_s(self) -> float:
-        """The longest step of the law's own model (s); 0: one step per control period (first-order laws)."""
-        return 0.0
+        """The longest step of the law's own model (s): its `substep_s` field; 0 (none, the first-order laws): one
+        step per control period."""
+        return float(getattr(self, "substep_s", 0.0))
 
     def substeps(self, dt: float) -> int:
         """How many steps of its model the law takes in one control period dt (s): ceil(dt/substep_s), at least 1."""
@@ -226,9 +227,6 @@ class PaperLaw(_LawBase):
     def _rho0(self) -> float:
         return self.rho0
 
-    def _substep_s(self) -> float:
-        return self.substep_s
-
     def _update1(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
         k1, k2 = self.gain
         v = (t.n1 + t.p1) * k1 + (t.n2 + t.p2) * k2
@@ -284,9 +282,6 @@ class SafeguardedLaw(_LawBase):
         """Local damping gain when isolated, s⁻¹."""
         return self.gain[1] if self.damping is None else self.damping
 
-    def _substep_s(self) -> float:
-        return self.substep_s
-
     def rho_max(self, dt: float) -> float:
         """The cap on ρ at control period dt (s): rho_cap_c/(k2·h), h = dt/substeps(dt) the law's own step."""
         dt = check_dt(dt)
@@ -339,9 +334,6 @@ class FixedGainLaw(_LawBase):
 
     def _rho0(self) -> float:
         return self.k
-
-    def _substep_s(self) -> float:
-        return self.substep_s
 
     def _update1(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
         k1, k2 = self.gain

@@ -103,14 +103,9 @@ class Server(shell.Component):
         self.timeout_s = timeout_s
         self.last_meas = b""  # the last measurement message, sent again if the step stalls (lockstep)
         self.waiting_sp = False  # lockstep: collecting set points
-        if self.plant is not None and self.realtime:
-            self._warm_up(self.plant)
+        if self.plant is not None and self.realtime:  # no step of the run pays a code path's first call
+            self.plant.rehearse(self.cfg.dt)
         self._handshake(timeout_s, set(self.ids))
-
-    def _warm_up(self, plant: Plant) -> None:
-        """Real time: every kind of step once on a copy of the plant, so that no step of the run pays for the model's
-        first call of a code path, many times a later step's (docs/swarm.md, Real-time scheduling)."""
-        plant.rehearse(self.cfg.dt)
 
     def _handshake(self, timeout_s: float, agents: set[str]) -> None:
         """Say Hello on the measurement key until every agent of `agents` has answered Ready: a publisher counts

@@ -271,12 +271,6 @@ def _dwell_s(dwell: tuple[float, float], what: str, span_s: float) -> tuple[floa
     return lo_s, hi_s
 
 
-def _switch_steps(t0_s: float, dwells_s: NDArray[np.float64], dt: float) -> IntArray:
-    """The control steps at which switches happen: t0_s plus the running sum of the dwells (s, along the last
-    axis), each at the first step k with k·dt ≥ t."""
-    return steps_at(t0_s + np.cumsum(dwells_s, axis=-1), dt)
-
-
 def _check_link(link: object) -> tuple[str, str]:
     if not (isinstance(link, tuple | list) and len(link) == 2 and all(isinstance(a, str) for a in link)):
         raise ValueError(f"a link is a pair of agent ids such as ('2', '3'); got {link!r}")
@@ -516,7 +510,7 @@ def _random_graph(
     member = np.stack([np.isin(all_keys, fk) for fk in family])  # (F, E)
     count = int((k1 - k0) * dt / lo) + 2
     dwell = lo + (hi - lo) * draws.uniform(key, draws.DWELL, np.arange(count))  # s, whatever dt
-    starts = np.concatenate([[k0], _switch_steps(max(float(ev.start_s), 0.0), dwell, dt)])
+    starts = np.concatenate([[k0], steps_at(max(float(ev.start_s), 0.0) + np.cumsum(dwell), dt)])
     starts = starts[starts < k1]
     m0 = int(draws.integers(key, draws.PICK, 0, f - 1, 0))
     if f > 1:

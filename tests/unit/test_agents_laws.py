@@ -249,9 +249,14 @@ def test_a_long_control_period_keeps_the_continuous_time_loop(dt):
         exact = r + (expm(a * k * dt) @ np.array([-r, 0.0]))[0]
         worst = max(worst, abs(float(state.x[0]) - exact))
     assert worst < 0.01 * r
-    one_step = FixedGainLaw(k=20.0, substep_s=0.0)
+    assert FixedGainLaw().check(dt) == []
+
+
+def test_as_one_20ms_step_the_same_gain_runs_away():
+    """What the law's own steps prevent: k = 20 as one step of 20 ms (substep_s = 0) diverges, and check says so."""
+    one_step, r = FixedGainLaw(k=20.0, substep_s=0.0), 1.0
+    view = NeighbourView(np.zeros((0, 2)), [], iota=1.0, x_ref=[r, 0.0])
     state = one_step.init_agent()
-    for _ in range(round(1.0 / dt)):
-        state = one_step.step(state, view, dt)
-    assert dt < 0.01 or not abs(float(state.x[0]) - r) < 1.0  # as one 20 ms step the same gain runs away
-    assert FixedGainLaw().check(0.02) == [] and one_step.check(0.02)
+    for _ in range(50):
+        state = one_step.step(state, view, 0.02)
+    assert not abs(float(state.x[0]) - r) < 1.0 and one_step.check(0.02)
