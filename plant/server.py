@@ -98,7 +98,8 @@ class Server(shell.Component):
         self.collecting = -1  # real time: the step whose set points are awaited, -1 between
         self.passed = False  # the deadline of that step has passed
         self.absent: set[str] = set()  # agents killed or paused by a fault: their set points are not awaited
-        self.returning: set[str] = set()  # real time: agents restarted or resumed that have not answered Hello yet
+        self.returning: dict[str, int] = {}  # real time: agents restarted or resumed (at step k) that sent no set point
+        # of a step from then on yet
         self.done: set[tuple[int, str, str]] = set()  # the launcher's answers to fault requests
         self.timeout_s = timeout_s
         self.last_meas = b""  # the last measurement message, sent again if the step stalls (lockstep)
@@ -180,10 +181,13 @@ class Server(shell.Component):
     def _setpoint(self, raw: bytes, agent: str) -> None:
         sp, why = wire.decode(raw, wire.SetPoint, sender=agent)
         if why == wire.WRONG_TYPE and wire.decode(raw, wire.Ready, sender=agent)[0] is not None:
-            if agent in self.returning:  # an answer to Hello: at the start, or an agent back after a fault
-                self.returning.discard(agent)
-                self.absent.discard(agent)
-        elif sp is None:
+            return  # an answer to Hello: `_handshake` takes those it awaits
+        if sp is not None and agent in self.returning and self.go and sp.k >= self.returning[agent]:
+            # real time: back after a fault and stepping again, its set points are awaited from now on (the steps
+            # until its first one were its fault's: a resumed process first rejoins its peers, `RealtimeNode._rejoin`)
+            del self.returning[agent]
+            self.absent.discard(agent)
+        if sp is None:
             self._reject(why or wire.MALFORMED)
         elif not self.go:
             self._reject(wire.FUTURE)
@@ -252,8 +256,8 @@ class Server(shell.Component):
 
     def _collect(self, k: int) -> None:
         """Take the set points of step k: in lockstep all of them, in real time those in by its deadline."""
-        n = len(self.ids) - len(self.absent)
         if not self.realtime:
+            n = len(self.ids) - len(self.absent)
             self.waiting_sp = True
             while len(self.vn) < n:
                 self._take()
@@ -266,10 +270,11 @@ class Server(shell.Component):
         self.collecting = k  # first: the deadline timer fires from now on (see clock.DeadlineTimer)
         if time.monotonic() >= self.pacer.deadline(k):  # this step began too late to wait for anything
             self.passed = True
-        while len(self.vn) < n and not self.passed and self.halt is None:
+        # a returning agent's first set point ends its absence (`_setpoint`): the count awaited can grow meanwhile
+        while len(self.vn) < len(self.ids) - len(self.absent) and not self.passed and self.halt is None:
             self._take()
         self.collecting = -1
-        while len(self.vn) < n and (got := self.box.try_recv()) is not None:  # what came with the deadline
+        while len(self.vn) < len(self.ids) - len(self.absent) and (got := self.box.try_recv()) is not None:
             self._file(*got)
         for a in self.ids:  # each agent's slot of this step: its set point is in, or it was absent, or it missed
             if a in self.vn:
@@ -318,16 +323,14 @@ class Server(shell.Component):
             self.box.wake("deadline", str(k).encode())
 
     def _faults_at(self, k: int) -> None:
-        """The fault operations due at the start of step k; real time: a Hello for the agents that came back."""
+        """The fault operations due at the start of step k."""
         for op in self.ops.get(k, ()):
             self._fault(op)
-        if self.returning:  # they answer it, and are awaited again from then on
-            self.meas.put(wire.encode(wire.Hello()))
 
     def _fault(self, op: flt.Operation) -> None:
         """Ask the launcher for a fault's operation at the start of its step. Lockstep: wait until it is done, and
         until an agent that comes back answers Hello, so every run gives the same trace; real time: go on, and
-        await the agent's set points again once it answers."""
+        await the agent's set points again from its first one for a step from now on (`_setpoint`)."""
         assert self.launcher is not None
         self.launcher.put(wire.encode(wire.FaultRequest(op.k, op.target, op.op)))
         agent = flt.agent_of(op.target)
@@ -348,7 +351,7 @@ class Server(shell.Component):
                 self._handshake(self.timeout_s, {agent})
                 self.absent.discard(agent)
         elif agent is not None and back:
-            self.returning.add(agent)
+            self.returning[agent] = op.k
         if op.target == flt.TOPOLOGY and back and self.sync is not None:  # it sends every agent its links from here
             self.sync.put(wire.encode(wire.Clock(op.k)))
 
