@@ -321,7 +321,9 @@ def test_bench_swarm_reports_the_swarm_next_to_the_inprocess_engine_and_the_bare
 @pytest.mark.parametrize("args, words", [(["bus", "--rounds", "0"], "--rounds"),
                                          (["swarm", "--agents", "1"], "--agents"),
                                          (["swarm", "--scenario", "nope.toml"], "--scenario"),
-                                         (["swarm", "--periods", "fast"], "--periods")])
+                                         (["swarm", "--periods", "fast"], "--periods"),
+                                         (["threads", "--window", "0"], "--window"),
+                                         (["threads", "--period", "fast"], "--period")])
 def test_bench_options_out_of_range_exit_2_naming_them(args: list[str], words: str):
     out = cli("bench", *args)
     assert out.returncode == 2 and words in out.stderr, out.stderr
@@ -568,3 +570,21 @@ def test_memory_held_for_a_backlog_of_unread_messages_goes_back_once_they_are_re
     grew = r["backlog"] - r["before"]
     assert grew > 20, f"the backlog should hold > 20 MiB (8.5 KiB a message): {r}"
     assert r["after"] - r["before"] <= 0.25 * grew, r
+
+
+@pytest.mark.slow
+def test_bench_threads_gives_each_process_cpu_per_step_within_what_the_cores_can_give():
+    """Per step and process, the interpreter's and Zenoh's threads, for the swarm and the bare exchange of its
+    shape; a law that must hold: all of it together, over a second, is no more CPU than the machine's cores."""
+    out = cli("bench", "threads", "--window", "2", "--json")
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout)
+    assert res["agents"] == 4 and res["swarm"]["dt_s"] == 0.01
+    for run, roles in (("swarm", {"plant", "agent", "topology", "launcher"}), ("bare", {"plant", "agent"})):
+        r = res[run]
+        assert roles <= set(r["by_role"]), r["by_role"]
+        assert r["by_role"]["agent"]["processes"] == 4 and r["by_role"]["plant"]["processes"] == 1
+        assert all(r["by_role"][k]["python_us"] > 0 and r["by_role"][k]["zenoh_us"] > 0 for k in ("plant", "agent"))
+        cores = sum((d["python_us"] + d["zenoh_us"]) * d["processes"] for d in r["by_role"].values()) \
+            * r["steps_per_s"] / 1e6
+        assert 0 < cores <= (os.cpu_count() or 1) * 1.1, (run, cores)  # 10 %: the two ends of a window are not exact
