@@ -5,7 +5,9 @@ from a `SwarmView` (numpy arrays), `step` advances one agent from a `NeighbourVi
 one agent numpy's per-call overhead would cost more than the arithmetic). Both run the law's one
 `_update1`, written with arithmetic operators and the three functions of `Ops` only, on arrays or on
 floats: IEEE double arithmetic is the same in numpy and in Python, and the neighbour sums are taken in
-the same order (increasing sender), so both paths give the same bits.
+the same order (increasing sender), so both paths give the same bits. On floats, a law's steps of its
+model within one control period are also written out (`_substeps_float`, the same operations: a
+swarm agent runs ten of them every 10 ms period).
 
 Discretization (all laws on the double integrator): a control period dt holds n = ceil(dt/substep_s)
 steps of the law's own reference model, h = dt/n (n = 1 at dt ≤ substep_s, the default 1 ms), on the
@@ -153,6 +155,8 @@ class _LawBase:
         # so ζ̄ = ζ̄(start) + s·(x − x(start)), s the local weight sum with the pinning
         h = dt / n
         z1, z2 = t.n1 + t.p1, t.n2 + t.p2
+        if not ops.vector and (flat := self._substeps_float(x1, x2, rho, z1, z2, t.s, h, n)) is not None:
+            return flat
         a1, a2 = x1, x2
         u_sum: Num = 0.0
         for _ in range(n):
@@ -164,6 +168,14 @@ class _LawBase:
     def _update1(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
         """(x1, x2, ρ, u) after one step of the law's model of dt (s), on arrays or floats."""
         raise NotImplementedError
+
+    def _substeps_float(self, x1: float, x2: float, rho: float, z1: float, z2: float, s: float, h: float, n: int
+                        ) -> tuple[float, float, float, float] | None:
+        """`_update`'s n steps of h (s) for one agent on floats, written out: the per-step path of a swarm agent at
+        a long control period runs them every period, where `_update1`'s Terms and `Ops` calls cost several times
+        the arithmetic. The same operations in the same order, so the same bits (tests/unit/test_agents_laws.py);
+        None: the law has none, and `_update1` runs n times."""
+        return None
 
     def step_all(self, state: SwarmState, view: SwarmView, dt: float) -> SwarmState:
         dt = check_dt(dt)
@@ -233,6 +245,18 @@ class PaperLaw(_LawBase):
         u = -rho * v
         return (*propagate(x1, x2, u, dt), rho + dt * v * v, u)
 
+    def _substeps_float(self, x1: float, x2: float, rho: float, z1: float, z2: float, s: float, h: float, n: int
+                        ) -> tuple[float, float, float, float]:
+        k1, k2 = self.gain
+        a1, a2 = x1, x2
+        u_sum = 0.0
+        for _ in range(n):
+            v = (z1 + s * (x1 - a1) + 0.0) * k1 + (z2 + s * (x2 - a2) + 0.0) * k2
+            u = -rho * v
+            x1, x2, rho = x1 + h * x2 + 0.5 * h * h * u, x2 + h * u, rho + h * v * v
+            u_sum = u_sum + u
+        return x1, x2, rho, u_sum / n
+
 
 @dataclass(frozen=True)
 class SafeguardedLaw(_LawBase):
@@ -299,6 +323,32 @@ class SafeguardedLaw(_LawBase):
         rho_dot = ops.where(linked, d * d, 0.0)
         return (*propagate(x1, x2, u, dt), ops.minimum(r + dt * rho_dot, cap), u)
 
+    def _substeps_float(self, x1: float, x2: float, rho: float, z1: float, z2: float, s: float, h: float, n: int
+                        ) -> tuple[float, float, float, float]:
+        k1, k2 = self.gain
+        cap = self.rho_cap_c / (k2 * h)
+        linked = s > 0.0
+        sn = s if linked else 1.0
+        k_d, dz = self.k_d, self.deadzone
+        a1, a2 = x1, x2
+        u_sum = 0.0
+        for _ in range(n):
+            v = (z1 + s * (x1 - a1) + 0.0) / sn * k1 + (z2 + s * (x2 - a2) + 0.0) / sn * k2
+            r = rho if (rho <= cap or rho != rho) else cap  # Ops.minimum: NaN propagates
+            if linked:
+                u = -r * v
+                d = abs(v) - dz
+                d = 0.0 if d <= 0.0 else d  # Ops.maximum(0.0, d): NaN stays
+                rho_dot = d * d
+            else:
+                u = -k_d * x2
+                rho_dot = 0.0
+            x1, x2 = x1 + h * x2 + 0.5 * h * h * u, x2 + h * u
+            rho = r + h * rho_dot
+            rho = rho if (rho <= cap or rho != rho) else cap
+            u_sum = u_sum + u
+        return x1, x2, rho, u_sum / n
+
     def check(self, dt: float) -> list[str]:
         problems = []
         h = dt / self.substeps(dt)
@@ -343,6 +393,21 @@ class FixedGainLaw(_LawBase):
             z1, z2 = z1 / sn, z2 / sn
         u = -self.k * (z1 * k1 + z2 * k2)
         return (*propagate(x1, x2, u, dt), ops.full(x1, self.k), u)
+
+    def _substeps_float(self, x1: float, x2: float, rho: float, z1: float, z2: float, s: float, h: float, n: int
+                        ) -> tuple[float, float, float, float]:
+        k1, k2 = self.gain
+        sn = (s if s > 0.0 else 1.0) if self.normalize else None
+        a1, a2 = x1, x2
+        u_sum = 0.0
+        for _ in range(n):
+            w1, w2 = z1 + s * (x1 - a1) + 0.0, z2 + s * (x2 - a2) + 0.0
+            if sn is not None:
+                w1, w2 = w1 / sn, w2 / sn
+            u = -self.k * (w1 * k1 + w2 * k2)
+            x1, x2 = x1 + h * x2 + 0.5 * h * h * u, x2 + h * u
+            u_sum = u_sum + u
+        return x1, x2, self.k, u_sum / n
 
     def check(self, dt: float) -> list[str]:
         h = dt / self.substeps(dt)

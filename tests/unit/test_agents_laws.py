@@ -44,23 +44,29 @@ def test_paper_law_one_step_is_eq29_with_exact_hold_and_euler():
     assert state.rho == 2.0  # the input state is untouched
 
 
-def test_every_law_steps_one_agent_exactly_like_the_vectorized_path():
+@pytest.mark.parametrize("dt", [DT, 0.01, 0.02])  # one step of the law's model; 10 and 20 (its float loop)
+def test_every_law_steps_one_agent_exactly_like_the_vectorized_path(dt):
     rng = np.random.default_rng(11)
     n = 9
     W = rng.uniform(0.5, 2.0, (n, n)) * (rng.uniform(size=(n, n)) < 0.3)
     np.fill_diagonal(W, 0.0)
     W[3, :] = 0.0  # agent 3 hears nobody and is not pinned
+    W[7, :], W[7, 8] = 0.0, 1.0  # agent 7 hears agent 8 only, which sends agent 7's own state: inside the dead zone
     iota = np.zeros(n)
     iota[[0, 5]] = 1.0
-    sent = rng.normal(size=(n, 2))
+    scale = DT / dt  # states small enough that the paper's law stays finite over a long period's steps
+    sent = scale * rng.normal(size=(n, 2))
     for cls in LAWS.values():
         law = cls()
         state = law.init_state(n)
-        state = type(state)(rng.normal(size=(n, 2)), state.rho + rng.uniform(0, 1, n), state.u)
-        out = law.step_all(state, SwarmView.from_dense(W, sent, iota, [0.4, 0.0]), DT)
+        x = scale * rng.normal(size=(n, 2))
+        sent[8] = x[7]
+        state = type(state)(x, state.rho + rng.uniform(0, 50, n), state.u)  # ρ above the safeguarded cap for some
+        out = law.step_all(state, SwarmView.from_dense(W, sent, iota, [0.4, 0.0]), dt)
+        assert np.isfinite(out.x).all() and np.isfinite(out.rho).all(), law.name
         for i in range(n):
             nb = np.nonzero(W[i])[0]
-            one = law.step(state.agent(i), NeighbourView(sent[nb], W[i, nb], iota[i], [0.4, 0.0]), DT)
+            one = law.step(state.agent(i), NeighbourView(sent[nb], W[i, nb], iota[i], [0.4, 0.0]), dt)
             # bit for bit: one agent on floats, N agents on arrays, the same arithmetic in the same order
             assert one.x.tolist() == out.x[i].tolist(), law.name
             assert one.rho == out.rho[i] and one.u == out.u[i], law.name
