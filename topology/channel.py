@@ -233,6 +233,13 @@ class ChannelPlan:
         t_us = np.asarray(sent_step, dtype=np.int64) * self.dt_us
         return draws.uniform(self.key, draws.LOSS, draws.pair(sender, receiver), t_us) < self.loss_probability
 
+    def lost_one(self, sender: int, receiver: int, sent_step: int) -> bool:
+        """`lost` of one packet (agent indices), in pure Python: the same decision."""
+        if self.loss_probability <= 0.0:
+            return False
+        u = draws.uniform_one(self.key, draws.LOSS, (sender << 32) | receiver, sent_step * self.dt_us)
+        return u < self.loss_probability
+
     def noise_time(self, k: int) -> int:
         """The counter of step k's weight noise: the start of its communication period, in µs."""
         return (k - k % self.comm_period) * self.dt_us
@@ -455,8 +462,7 @@ class Receiver:
         self._me = links.agent(agent)
         self.links = links.incoming(self._me)
         self._links_l = [int(lk) for lk in self.links]
-        self._snd = links.sender[self.links]  # for the loss draws
-        self._snd_l = [int(j) for j in self._snd]
+        self._snd_l = [int(j) for j in links.sender[self.links]]  # for the loss and noise draws
         self.senders = tuple(links.ids[j] for j in self._snd_l)
         self._pos = {a: p for p, a in enumerate(self.senders)}
         self._delay_l = [int(d) for d in plan.delay_steps[self.links]]
@@ -567,7 +573,7 @@ class Receiver:
         if k < self._quiet_until and raw == self._up_raw and self._w is not None:
             self._k = k  # nothing changed since the last step (most steps)
             return self._w
-        w = self._step_full(k, up)
+        w = self._step_full(k, up, raw is not None and raw == self._up_raw and self._k is not None)
         self._up_raw = raw if raw is not None else b""
         self._quiet_until = self._next_change(k) if raw is not None and self.plan.noise == 0.0 else -1
         return w
@@ -580,22 +586,28 @@ class Receiver:
         held = [a for a in self._arrived if a >= 0 and a + hold >= k]  # those that still count at k
         return min(self._next_due, min(held) + hold + 1 if held else FOREVER)
 
-    def _step_full(self, k: int, up: ArrayLike) -> list[float]:
-        m, n_links = len(self._links_l), self.plan.links.n_links
-        ua = np.asarray(up, dtype=bool)
-        if ua.shape != (m,) and ua.shape == (n_links,):
-            every = ua.tolist()
-            self._ua = [every[lk] for lk in self._links_l]
-        elif ua.shape == (m,):
-            self._ua = ua.tolist()
-        else:
-            raise ValueError(f"up must have shape ({m},) or ({n_links},); got {ua.shape}")
+    def _step_full(self, k: int, up: ArrayLike, same_up: bool = False) -> list[float]:
+        """`_step` when something may have changed; `same_up`: the link states are the last step's (`_ua` holds)."""
+        if not same_up:
+            m, n_links = len(self._links_l), self.plan.links.n_links
+            ua = np.asarray(up, dtype=bool)
+            if ua.shape != (m,) and ua.shape == (n_links,):
+                every = ua.tolist()
+                self._ua = [every[lk] for lk in self._links_l]
+            elif ua.shape == (m,):
+                self._ua = ua.tolist()
+            else:
+                raise ValueError(f"up must have shape ({m},) or ({n_links},); got {ua.shape}")
         if self._n_pending:
-            due = [(pos, s) for pos, pend in enumerate(self._pending) if pend
-                   for s in sorted(s for s in pend if s <= k - self._delay_l[pos])]
+            delay = self._delay_l
+            due = []
+            for pos, pend in enumerate(self._pending):
+                if pend:
+                    last = k - delay[pos]
+                    due += [(pos, s) for s in (sorted(pend) if len(pend) > 1 else pend) if s <= last]
             if due:
                 self._deliver(k, due, self._ua)
-            self._next_due = min((s + self._delay_l[pos] for pos, pend in enumerate(self._pending) for s in pend),
+            self._next_due = min((s + delay[pos] for pos, pend in enumerate(self._pending) for s in pend),
                                  default=FOREVER)
         self._k = k
         hold, arrived = self.plan.hold_steps, self._arrived
@@ -612,14 +624,11 @@ class Receiver:
 
     def _deliver(self, k: int, due: list[tuple[int, int]], up: list[bool]) -> None:
         """The packets due at k, in order of link and send step: counted, dropped or taken."""
-        lost = [False] * len(due)
-        if self.plan.loss_probability > 0.0:
-            pa = np.array([p for p, _ in due], dtype=np.int64)
-            sa = np.array([s for _, s in due], dtype=np.int64)
-            lost = self.plan.lost(self._snd[pa], np.full(pa.size, self._me), sa).tolist()
+        lossy, lost_one, snd, me = self.plan.loss_probability > 0.0, self.plan.lost_one, self._snd_l, self._me
         c = self._count
         self._n_pending -= len(due)
-        for (pos, s), ls in zip(due, lost, strict=True):
+        for pos, s in due:
+            ls = lossy and lost_one(snd[pos], me, s)
             xs = self._pending[pos].pop(s)
             c["sent"][pos] += 1
             if s + self._delay_l[pos] < k:
