@@ -138,21 +138,18 @@ class RunRecorder:
         self._flush()
 
     def on_sample(self, s: Sample) -> None:
-        n = s.x1.size
-        block = np.empty(3 + 6 * n)
-        block[:3] = (s.t, s.v_pilot_pu, s.dq_ref)
-        for c, arr in enumerate((s.x1, s.x2, s.rho, s.dq_mvar, s.vn_pu, s.vt_pu)):
-            block[3 + c::6] = arr
-        if self._row_fmt is None or self._row_fmt[0] != block.size:
-            self._row_fmt = (block.size, ",".join(["%.12g"] * block.size))
+        # agent by agent (x1, x2, ρ, ΔQ, V_n, V_t), in Python floats: numpy calls on a few numbers cost more than
+        # the row's formatting (the recorder of a 10 ms swarm writes one every step)
+        vals = [float(s.t), float(s.v_pilot_pu), float(s.dq_ref)]
+        for agent in zip(s.x1.tolist(), s.x2.tolist(), s.rho.tolist(), s.dq_mvar.tolist(), s.vn_pu.tolist(),
+                         s.vt_pu.tolist(), strict=True):
+            vals += agent
+        if self._row_fmt is None or self._row_fmt[0] != len(vals):
+            self._row_fmt = (len(vals), ",".join(["%.12g"] * len(vals)))
         # one C-level format for the row, %.12g per value, NaN as an empty field (no number's text contains "nan")
-        row = (self._row_fmt[1] % tuple(block.tolist())).replace("nan", "")
-        m = s.links_up.size
-        if m:
-            chars = np.full(2 * m, ord(","), dtype=np.uint8)
-            chars[1::2] = s.links_up.astype(np.uint8) + ord("0")
-            row += chars.tobytes().decode("ascii")
-        self._rows.append(row + "\n")
+        row = (self._row_fmt[1] % tuple(vals)).replace("nan", "")
+        links = "".join([",1" if u else ",0" for u in s.links_up.tolist()])
+        self._rows.append(row + links + "\n")
         self._t = s.t
         if s.t - self._flushed_t >= FLUSH_EVERY_S:
             self._flush()
