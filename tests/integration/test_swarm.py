@@ -475,8 +475,8 @@ def test_the_launcher_stands_the_next_process_by_at_the_kill_and_lets_it_go_at_t
 @pytest.mark.slow
 def test_a_restart_raises_the_process_standing_by_to_its_real_time_priority_whether_it_loaded_or_not(
         tmp_path: Path):
-    """`stand_by` starts the next process one real-time priority below the launcher (its loading must not take a
-    core from the swarm); `restart` raises every thread of it to the priority its command line asks for itself, so
+    """`stand_by` starts the next process at the normal policy (its loading must not take a core from the swarm);
+    `restart` raises every thread of it to the priority its command line asks for itself, so
     that a machine the swarm keeps busy cannot starve it: shown with the process stopped, so it cannot do it."""
     from voltswarm.engines.swarm.launcher import Children
     from voltswarm.runtime import rtsched
@@ -498,7 +498,7 @@ def test_a_restart_raises_the_process_standing_by_to_its_real_time_priority_whet
         c = kids.current("agent-1")
         time.sleep(0.3)  # some of its imports, and the threads they start
         os.killpg(c.proc.pid, signal.SIGSTOP)
-        assert priorities(c.proc.pid) == {(os.SCHED_FIFO, 20)}
+        assert priorities(c.proc.pid) == {(os.SCHED_OTHER, 0)}  # it loads on what the swarm leaves
         kids.restart("agent-1")
         assert priorities(c.proc.pid) == {(os.SCHED_FIFO, 21)}
         os.killpg(c.proc.pid, signal.SIGCONT)

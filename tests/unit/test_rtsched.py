@@ -83,13 +83,16 @@ def test_lifted_comes_back_to_the_old_policy() -> None:
 
 
 @pytest.mark.skipif(not LINUX or rtsched.refusal(21) is not None, reason="this user may not use SCHED_FIFO")
-def test_a_process_restarted_during_the_run_loads_one_priority_below_the_swarm() -> None:
-    """The launcher restarts a component inside children_below: the child begins at the launcher's priority − 1
-    (its imports must not hold a core from the running swarm), and the launcher stays at its own."""
+def test_a_process_restarted_during_the_run_loads_at_the_normal_policy() -> None:
+    """The launcher starts a component's next process inside children_at_normal: the child begins at the normal
+    policy (its imports must not hold a core from the running swarm), and the launcher stays at its own priority,
+    inside the block and after it."""
     probe = [sys.executable, "-c", "import os; print(os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)"]
     with rtsched.lifted(20):
-        with rtsched.children_below():
-            below = subprocess.run(probe, capture_output=True, text=True, check=True).stdout.split()
+        with rtsched.children_at_normal():
+            assert (os.sched_getscheduler(0) & ~os.SCHED_RESET_ON_FORK, os.sched_getparam(0).sched_priority) == (
+                os.SCHED_FIFO, 20)
+            normal = subprocess.run(probe, capture_output=True, text=True, check=True).stdout.split()
         assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == (os.SCHED_FIFO, 20)
         same = subprocess.run(probe, capture_output=True, text=True, check=True).stdout.split()
-    assert below == [str(os.SCHED_FIFO), "19"] and same == [str(os.SCHED_FIFO), "20"]
+    assert normal == [str(os.SCHED_OTHER), "0"] and same == [str(os.SCHED_FIFO), "20"]

@@ -15,10 +15,11 @@ priority it takes its turn whenever the running thread waits.
 A process asks for its policy from its main thread before its Zenoh session opens, so every thread it
 starts afterwards (Zenoh's, its worker) has it too. The components the launcher starts at the run's
 beginning inherit its priority while they load; the next process of one it kills to restart loads during
-the outage one priority below the swarm's (`children_below`, `--standby`): at the swarm's own priority its
-imports would hold a core from the running agents and the launcher (real-time threads of one priority do not
-share a core). The launcher raises it to the component's priority at the restart (`raise_process`): below a
-swarm that keeps the cores occupied, a process gets no CPU to finish loading or even to read its go. The
+the outage at the normal policy (`children_at_normal`, `--standby`), on the CPU the swarm leaves: at a real-time
+priority its imports would take a core from the running agents whenever they wait, cool their caches and count
+against the real-time throttling of that core (a real-time run's agents then missed a step at the kill). The
+launcher raises it to the component's priority at the restart (`raise_process`): below a swarm that keeps the
+cores occupied, a process gets no CPU to finish loading or even to read its go. The
 launcher goes back to its old policy after the run. Linux keeps 5 % of every core for normal processes
 whatever the real-time ones ask for (real-time throttling, kernel.sched_rt_runtime_us), so a run at
 real-time priority cannot lock the machine up.
@@ -127,19 +128,19 @@ def raise_process(pid: int, priority: int) -> None:
 
 
 @contextmanager
-def children_below() -> Iterator[None]:
-    """The processes the calling thread starts in the block begin one real-time priority below it (it stays where
-    it is after the block); nothing changes for a thread at normal priority or at priority 1."""
+def children_at_normal() -> Iterator[None]:
+    """The processes the calling thread starts in the block begin at the normal policy (SCHED_RESET_ON_FORK); the
+    thread keeps its own priority. Nothing changes for a thread at normal priority."""
     policy = os.sched_getscheduler(0) if hasattr(os, "sched_getscheduler") else None
-    old = os.sched_getparam(0).sched_priority if policy == os.SCHED_FIFO else 0
-    if old <= 1:
+    if policy != os.SCHED_FIFO:
         yield
         return
-    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(old - 1))  # lowering one's own priority is always allowed
+    param = os.sched_getparam(0)
+    os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, param)  # the same policy, for itself
     try:
         yield
     finally:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(old))
+        os.sched_setscheduler(0, os.SCHED_FIFO, param)
 
 
 @dataclass(frozen=True)

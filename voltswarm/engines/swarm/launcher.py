@@ -70,10 +70,10 @@ class Children:
 
     def stand_by(self, name: str) -> None:
         """Start the next process of a component just killed, with its command line and --standby: it loads
-        (interpreter and imports: docs/swarm.md, Process faults) during the outage, one real-time priority below the
-        launcher's (`rtsched.children_below`: its imports must not take a core from the running swarm), and
-        waits for `restart`, which raises it."""
-        with rtsched.children_below():
+        (interpreter and imports: docs/swarm.md, Process faults) during the outage, at the normal policy
+        (`rtsched.children_at_normal`: its imports must not take a core from the running swarm), and waits for
+        `restart`, which raises it."""
+        with rtsched.children_at_normal():
             self.start(name, self.current(name).argv, standby=True)
 
     def restart(self, name: str) -> None:
