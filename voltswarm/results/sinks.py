@@ -20,8 +20,6 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Protocol, TextIO
 
-import numpy as np
-
 from voltswarm.results.metrics import Sample
 from voltswarm.results.summary import Summary
 
