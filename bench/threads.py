@@ -18,6 +18,7 @@ Python has just used (docs/results-realtime.md).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import signal
@@ -104,6 +105,19 @@ def per_step(a: dict[tuple[int, int], tuple[str, bool, float, int]],
     return {r: {k: v / len(procs[r]) for k, v in d.items()} | {"processes": len(procs[r])} for r, d in sums.items()}
 
 
+def _reap(proc: subprocess.Popen[bytes], timeout_s: float = 60.0) -> bytes:
+    """Wait for a run started in its own session; SIGKILL its whole group if it has not ended within timeout_s (or
+    is still there after an error), so that no process of it outlives the bench. Its stderr, if piped."""
+    try:
+        _, err = proc.communicate(timeout=timeout_s)
+    except (subprocess.TimeoutExpired, ValueError):
+        err = b""
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGKILL)  # its children too, should any be left
+    proc.wait()
+    return err or b""
+
+
 def _window(root: int, window_s: float) -> tuple[dict[Any, Any], dict[Any, Any]]:
     a = snapshot(_children(root))
     time.sleep(window_s)
@@ -127,7 +141,7 @@ def swarm(scenario: Path, period: float | None, window_s: float) -> dict[str, An
         finally:
             stopped = time.monotonic()
             os.killpg(proc.pid, signal.SIGINT)  # an interrupted run still writes its summary
-            _, err = proc.communicate(timeout=60)
+            err = _reap(proc)
         try:
             s = json.loads((Path(tmp) / "summary.json").read_text())
         except (OSError, ValueError):
@@ -155,8 +169,7 @@ def bare(n: int, comm_every: int, steps_per_s_guess: float, window_s: float) -> 
         wall = time.monotonic() - t0
         out, _ = proc.communicate(timeout=600)
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
+        _reap(proc)
     r = json.loads(out.decode().strip().splitlines()[-1])
     if r["steps"] / r["steps_per_s"] < BARE_SETTLE_S + window_s:
         raise RuntimeError("bench threads: the bare exchange ended before its window did; raise --bare-rate")
