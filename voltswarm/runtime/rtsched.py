@@ -16,8 +16,8 @@ A process asks for its policy from its main thread before its Zenoh session open
 starts afterwards (Zenoh's, its worker) has it too. The components the launcher starts at the run's
 beginning inherit its priority while they load; the next process of one it kills to restart loads during
 the outage at the normal policy (`children_at_normal`, `--standby`), on the CPU the swarm leaves: at a real-time
-priority its imports would take a core from the running agents whenever they wait, cool their caches and count
-against the real-time throttling of that core (a real-time run's agents then missed a step at the kill). The
+priority its imports would take a core from the running agents whenever they wait and cool their caches (a
+real-time run's agents then missed a step at the kill more often). The
 launcher raises it to the component's priority at the restart (`raise_process`): below a swarm that keeps the
 cores occupied, a process gets no CPU to finish loading or even to read its go. The
 launcher goes back to its old policy after the run. Linux keeps 5 % of every core for normal processes
