@@ -124,13 +124,13 @@ def _window(root: int, window_s: float) -> tuple[dict[Any, Any], dict[Any, Any]]
     return a, snapshot(_children(root))
 
 
-def swarm(scenario: Path, period: float | None, window_s: float) -> dict[str, Any]:
-    """The lockstep swarm's figures per step over a window of its steady steps."""
+def swarm(scenario: Path, sets: list[str], window_s: float) -> dict[str, Any]:
+    """The lockstep swarm's figures per step over a window of its steady steps (`sets`: its --set options)."""
     with tempfile.TemporaryDirectory(prefix="voltswarm-bench-threads-") as tmp:
         seconds = 600.0  # ended by SIGINT after the window: long enough for any machine to reach it
         cmd = [sys.executable, "-m", "voltswarm", "run", str(scenario), "--engine", "swarm", "--clock", "lockstep",
                "--out", tmp, "--set", f"scenario.duration_s={seconds}", "--set", "expect=[]",
-               *(["--set", f"controller.control_period_s={period!r}"] if period is not None else [])]
+               *(a for kv in sets for a in ("--set", kv))]
         launched = time.monotonic()
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
         try:
@@ -172,15 +172,17 @@ def bare(n: int, comm_every: int, steps_per_s_guess: float, window_s: float) -> 
         _reap(proc)
     r = json.loads(out.decode().strip().splitlines()[-1])
     if r["steps"] / r["steps_per_s"] < BARE_SETTLE_S + window_s:
-        raise RuntimeError("bench threads: the bare exchange ended before its window did; raise --bare-rate")
+        raise RuntimeError(f"bench threads: the bare exchange ran at {r['steps_per_s']:.0f} steps/s and ended before "
+                           f"its window did: this bench sizes its run for at most {3 * steps_per_s_guess:.0f}")
     return {"steps_per_s": r["steps_per_s"], "by_role": per_step(a, b, r["steps_per_s"] * wall), "window_s": wall}
 
 
 def run(scenario: Path, period: float | None, window_s: float) -> dict[str, Any]:
     from voltswarm.scenario.plan import load_plan
 
-    plan = load_plan(scenario, [*([f"controller.control_period_s={period!r}"] if period is not None else [])])
-    sw = swarm(scenario, period, window_s)
+    sets = [f"controller.control_period_s={period!r}"] if period is not None else []
+    plan = load_plan(scenario, sets)
+    sw = swarm(scenario, sets, window_s)
     guess = 3000.0 if plan.channel.comm_period == 1 else 4000.0  # steps/s, generous: the window must end first
     return {"scenario": str(scenario), "agents": len(plan.ids), "comm_every": plan.channel.comm_period,
             "swarm": sw, "bare": bare(len(plan.ids), plan.channel.comm_period, guess, window_s)}
