@@ -20,10 +20,11 @@ must also wait with a timeout, uses an `Inbox` (a callback puts (tag, payload) i
 session is closed when its `Bus` closes (use it as a context manager): a Zenoh subscriber's thread would
 otherwise keep the process from exiting, and a loop blocked in `recv` returns with `BusClosed`.
 
-Zenoh's threads: one receiving thread per process, which also runs the acceptor's and the network's
-tasks (`ZENOH_RUNTIME`, unless the environment sets it): with the default runtimes (two receiving threads,
-and separate acceptor and network threads) every message wakes two or three threads, and a thread's wake-up
-is the dearest part of a message on a small virtual machine (docs/swarm.md, The bus; docs/notes.md, The bus).
+Zenoh's threads: two receiving threads per process, which also run the acceptor's and the network's tasks
+(`ZENOH_RUNTIME`, unless the environment sets it). With Zenoh's default runtimes (separate acceptor and network
+threads as well) every message wakes two or three threads, and a thread's wake-up is the dearest part of a
+message on a small virtual machine; with a single receiving thread, closing the transport to a peer whose lease
+expired (a hung process) holds every other peer's messages for 20-40 ms (docs/notes.md, The bus).
 
 Per topic, how a publisher sends (`Topic`):
 - LOCKSTEP (meas, set points, states, links, control): congestion control BLOCK, reliable, express. In
@@ -62,7 +63,7 @@ Publisher = zenoh.Publisher  # what `Bus.publisher` declares
 
 AUTOCONNECT = {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
 FIFO_CAPACITY = 1 << 16  # messages a mailbox keeps unread
-RUNTIME = "(rx: (worker_threads: 1), acc: (handover: rx), net: (handover: rx))"  # see the module docstring
+RUNTIME = "(rx: (worker_threads: 2), acc: (handover: rx), net: (handover: rx))"  # see the module docstring
 
 
 class Topic(Enum):
