@@ -166,3 +166,35 @@ def test_bench_realtime_reports_each_period_with_the_cpu_of_every_process_next_t
 def test_bench_realtime_options_out_of_range_exit_2(args: list[str], word: str):
     out = cli("bench", "realtime", *args)
     assert out.returncode == 2 and "error:" in out.stderr and word in out.stderr, out.stderr
+
+
+@pytest.mark.realtime
+def test_bench_holds_runs_each_scenario_under_each_condition_beside_its_bare_exchange_and_leaves_no_hog():
+    out = cli("bench", "holds", "--scenarios", "paper-s2", "--runs", "1", "--conditions", "hogs,off", "--hogs", "1",
+              "--json")
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout)
+    auto, _ = rtsched.resolve(rtsched.AUTO, realtime=True)
+    assert res["conditions"] == {"hogs": auto.describe(), "off": "normal (--rt-priority off)"}
+    for condition, rows in res["scenarios"]["paper-s2"].items():
+        assert len(rows) == 1, rows
+        sw = rows[0]["swarm"]
+        # the whole scenario ran as a user runs it, under the condition's scheduling, its expectations judged
+        assert sw["exit"] in (0, 1) and 0 <= sw["miss_pct"] <= 100 and 0 <= rows[0]["bare_miss_pct"] <= 100, sw
+        assert sw["scheduling"] == res["conditions"][condition], sw
+    hogs = [p for p in Path("/proc").iterdir() if p.name.isdigit() and b"voltswarm-bench-hog-" in _cmdline(p)]
+    assert not hogs, hogs
+
+
+def _cmdline(proc: Path) -> bytes:
+    try:
+        return (proc / "cmdline").read_bytes()
+    except OSError:
+        return b""
+
+
+@pytest.mark.parametrize(("args", "word"), [(["--conditions", "calm"], "--conditions"), (["--runs", "0"], "--runs"),
+                                           (["--hogs", "-1"], "--hogs"), (["--scenarios", "nope"], "--scenarios")])
+def test_bench_holds_bad_options_exit_2_naming_them(args: list[str], word: str):
+    out = cli("bench", "holds", *args)
+    assert out.returncode == 2 and "error:" in out.stderr and word in out.stderr, out.stderr

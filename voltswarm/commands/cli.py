@@ -80,6 +80,8 @@ BENCHES = {
     "realtime": ("voltswarm.bench.realtime", "real-time deadline misses and latencies vs a bare exchange"),
     "scale": ("voltswarm.bench.scale", "in-process speed against N on the agent model vs the per-agent path"),
     "viz": ("voltswarm.bench.viz", "CPU of the real-time swarm with the dashboard streaming vs without"),
+    "holds": ("voltswarm.bench.holds", "whole scenarios in real time, run after run, with and without other load, each "
+              "beside its bare exchange"),
     "threads": ("voltswarm.bench.threads", "a lockstep step's CPU by process and thread (Python, Zenoh) vs a bare "
                 "exchange"),
 }
