@@ -14,7 +14,8 @@ as many agents, the same period and message period, as long) under the same cond
 - off: `--rt-priority off`, both at the normal policy.
 
 Reported for every run: the swarm's deadline misses (% of agent-steps, a set point not at the plant before the next
-step begins), its exit status (0: every expectation held) and the machine's 1-minute load at its end, and the bare
+step begins), its exit status (0: every expectation held), the machine's 1-minute load at its end and, for a run
+that missed more than 0.1 %, when (the three worst batches of its summary's timing.missed_at), and the bare
 exchange's misses: a run that misses where its bare exchange also missed met the machine, not the swarm. The
 figures are the runs' own; nothing is judged here.
 """
@@ -37,6 +38,7 @@ from voltswarm.runtime import rtsched
 CONDITIONS = ("default", "hogs", "off")
 VIEWED = {"demo"}  # run as `voltswarm demo` runs them: with the dashboard saved
 RUN_TIMEOUT_S = 600.0
+SHOWN_PCT = 0.1  # a run that missed more: when (its summary's timing.missed_at, the three worst batches)
 
 
 def scenario_path(name: str) -> Path:
@@ -67,7 +69,8 @@ def _swarm_run(path: Path, condition: str, out: Path) -> dict[str, Any]:
         s = json.loads((out / "summary.json").read_text())
         t = s["timing"]
         return {"exit": p.returncode, "miss_pct": float(t["deadline_miss_pct"]), "misses": int(t["deadline_misses"]),
-                "load": float(t["load_avg"][0]) if t.get("load_avg") else None, "scheduling": t.get("scheduling")}
+                "load": float(t["load_avg"][0]) if t.get("load_avg") else None, "scheduling": t.get("scheduling"),
+                "missed_at": t.get("missed_at", [])}
     except (OSError, ValueError, KeyError, TypeError) as exc:
         return {"exit": p.returncode, "miss_pct": None, "error": f"no timing in its summary ({exc}); "
                 f"stderr: {p.stderr.strip()[-300:]}"}
@@ -155,9 +158,12 @@ def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) 
             bares = " ".join(_pct(x["bare_miss_pct"]) for x in rows)
             exits = ",".join(str(x["swarm"]["exit"]) for x in rows)
             print(f"  {name:<16} swarm {swarm}   bare {bares}   exit {exits}")
-            for x in rows:
+            for r, x in enumerate(rows, 1):
                 if "error" in x["swarm"]:
-                    print(f"    {x['swarm']['error']}")
+                    print(f"    run {r}: {x['swarm']['error']}")
+                elif x["swarm"]["miss_pct"] > SHOWN_PCT and x["swarm"]["missed_at"]:
+                    worst = sorted(x["swarm"]["missed_at"], key=lambda w: -w[2])[:3]
+                    print(f"    run {r}: most in " + ", ".join(f"t = {a:.2f}–{b:.2f} s ({n})" for a, b, n in worst))
     return 0
 
 

@@ -17,6 +17,7 @@ from voltswarm.engines import outcome
 from voltswarm.engines.swarm.recorder import Recorder
 from voltswarm.results.metrics import Sample
 from voltswarm.results.sinks import LatencyBatch, Timing, TimingBatch
+from voltswarm.results.summary import MISSED_AT_MAX
 from voltswarm.runtime import latency, wire
 from voltswarm.scenario.plan import load_plan
 
@@ -247,6 +248,28 @@ def test_the_plants_timing_batches_go_to_the_sinks_in_order_and_bad_ones_are_cou
                            TimingBatch(100, 200, 200 * plan.dt, 100 * n, 0, None, None),
                            TimingBatch(250, 300, 300 * plan.dt, 50 * n, 5, 300.0, 300.0)]
     assert rows.timing[0].miss_pct == pytest.approx(100 * 7 / (100 * n))
+
+
+def test_the_summary_says_when_the_deadlines_were_missed_and_keeps_the_worst_batches_in_time_order(tmp_path):
+    """timing.missed_at lists each accepted batch with a miss as [from s, to s, misses] in time order, never a
+    rejected one; past MISSED_AT_MAX batches it keeps those with the most misses; the report names the worst."""
+    plan = load_plan(ROOT / "scenarios/di-ring.toml")
+    rec = Recorder(plan, [Rows()])
+    dt = plan.dt
+    rec.plant_report(_plant(0, 100, 0, []))
+    rec.plant_report(_plant(100, 200, 3, [1.0, 2.0]))
+    rec.plant_report(_plant(200, 300, 4 * 100 + 1, [1.0, 2.0]))  # more misses than agent-steps: rejected
+    rec.plant_report(_plant(200, 300, 9, [1.0, 2.0]))
+    assert rec.timing().missed_at == ((100 * dt, 200 * dt, 3), (200 * dt, 300 * dt, 9))
+    for j in range(MISSED_AT_MAX):  # as many again, one miss each: the two above are the ones kept first
+        rec.plant_report(_plant(300 + 10 * j, 310 + 10 * j, 1, [1.0, 2.0]))
+    kept = rec.timing().missed_at
+    assert len(kept) == MISSED_AT_MAX and kept[:2] == ((100 * dt, 200 * dt, 3), (200 * dt, 300 * dt, 9))
+    assert [w[0] for w in kept] == sorted(w[0] for w in kept) and kept[-1][0] == pytest.approx((300 + 10 * 47) * dt)
+    rec.stop(wire.encode(wire.Stop(800, "end")))
+    rec.process_report("plant", _proc("plant", misses=dict.fromkeys(plan.ids, 1)))
+    text = report(rec.summary(outcome.head(plan, "swarm", "realtime"), "end", None, 5.0), tmp_path)
+    assert f"the most in t = {200 * dt:.2f}–{300 * dt:.2f} s (9; summary.json: timing.missed_at)" in text, text
 
 
 def test_the_plants_terminal_voltages_must_have_a_row_of_every_iidg():

@@ -322,6 +322,9 @@ def deadlines(t: TimingSummary, dt: float) -> str:
     sp = t.latency_us.get("sp")
     if sp is not None and sp.median_us is not None and sp.p99_us is not None:
         text += f", set points in {sp.median_us:.0f} µs median, {sp.p99_us:.0f} µs p99"
+    if t.missed_at:
+        a, b, n = max(t.missed_at, key=lambda w: w[2])
+        text += f"; the most in t = {a:.2f}–{b:.2f} s ({n}; summary.json: timing.missed_at)"
     if t.load_avg:
         text += f"; machine load {t.load_avg[0]:.1f} (1-minute average) on {t.cpus} cores"
     return text

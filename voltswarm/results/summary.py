@@ -20,6 +20,7 @@ STOP_REASONS = {
     "run killed outright leaves it so)",
 }
 OVERLOADED_PCT = 50.0  # a real-time run (or a soak's window) that missed more of its deadlines was not run in real time
+MISSED_AT_MAX = 50  # the batches with misses summary.json lists (`TimingSummary.missed_at`)
 
 
 def doc(text: str, unit: str = "", **default: Any) -> Any:
@@ -152,6 +153,10 @@ class TimingSummary:
     load_avg: tuple[float, ...] = doc("the machine's load averages over 1, 5 and 15 minutes at the end of the run (the "
                                       "runnable processes, this run's included; compare with cpus)", default=())
     cpus: int = doc("the processors this machine has", default=0)
+    missed_at: tuple[tuple[float, float, int], ...] = doc(
+        "when the deadlines were missed: [from, to, misses] for each telemetry batch of the plant server (trace rows "
+        f"sent together) with a miss, in time order; the {MISSED_AT_MAX} with the most misses if more", "s, s, count",
+        default=())
 
     @property
     def overloaded(self) -> bool:

@@ -31,7 +31,7 @@ from voltswarm.engines import outcome
 from voltswarm.engines.outcome import GridRefs
 from voltswarm.results.metrics import MetricsAccumulator, Sample
 from voltswarm.results.sinks import LatencyBatch, Sink, TimingBatch
-from voltswarm.results.summary import CommSummary, LatencySummary, Summary, TimingSummary
+from voltswarm.results.summary import MISSED_AT_MAX, CommSummary, LatencySummary, Summary, TimingSummary
 from voltswarm.runtime import latency, wire
 from voltswarm.scenario import faults
 from voltswarm.scenario.plan import RunPlan
@@ -92,6 +92,7 @@ class Recorder:
         self.lost: dict[str, int] = {}  # each agent's (and the plant's) trace rows lost on the way (see _lost_before)
         self.plant_seen = -plan.trace_every  # the plant's latest trace step in
         self.timing_to = 0  # the end of the steps of the plant's timing batches so far
+        self.missed_in: list[tuple[float, float, int]] = []  # (from s, to s, misses) of each batch with a miss
         # the agents' latency figures by the last trace row of their batch: [[meas], [state]] per agent's batch
         self.lat_pool: dict[int, list[tuple[list[float], list[float]]]] = {}
         self.lat_to = -1  # the row of the last LatencyBatch out
@@ -284,6 +285,8 @@ class Recorder:
             self._reject(wire.OUT_OF_RANGE)
         else:
             self.timing_to = m.k_to
+            if m.misses:
+                self.missed_in.append((m.k_from * self.plan.dt, m.k_to * self.plan.dt, m.misses))
             lat = m.sp_latency_us
             batch = TimingBatch(m.k_from, m.k_to, m.k_to * self.plan.dt, slots, m.misses, lat[0] if lat else None,
                                 lat[1] if lat else None)
@@ -455,7 +458,8 @@ class Recorder:
             latency_us=lat,
             cpu_share={c: p.cpu_s / p.wall_s if p.wall_s > 0 else 0.0 for c, p in sorted(self.procs.items())},
             memory_mib={c: p.rss_mib for c, p in sorted(self.procs.items())},
-            load_avg=tuple(round(v, 2) for v in os.getloadavg()), cpus=os.cpu_count() or 0)
+            load_avg=tuple(round(v, 2) for v in os.getloadavg()), cpus=os.cpu_count() or 0,
+            missed_at=tuple(sorted(sorted(self.missed_in, key=lambda w: -w[2])[:MISSED_AT_MAX])))
 
     def comm(self) -> CommSummary:
         by: dict[str, int] = dict(self.rejected)
