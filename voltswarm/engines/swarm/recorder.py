@@ -18,6 +18,7 @@ Everything is validated; what is not a report this recorder expects is dropped a
 
 from __future__ import annotations
 
+import heapq
 import math
 import os
 from collections.abc import Sequence
@@ -92,7 +93,9 @@ class Recorder:
         self.lost: dict[str, int] = {}  # each agent's (and the plant's) trace rows lost on the way (see _lost_before)
         self.plant_seen = -plan.trace_every  # the plant's latest trace step in
         self.timing_to = 0  # the end of the steps of the plant's timing batches so far
-        self.missed_in: list[tuple[float, float, int]] = []  # (from s, to s, misses) of each batch with a miss
+        # the MISSED_AT_MAX batches with the most misses so far, a min-heap of (misses, −arrival, from s, to s): bounded,
+        # so that hours of a soak keep no more; of batches with as many misses the earlier stay
+        self.missed_in: list[tuple[int, int, float, float]] = []
         # the agents' latency figures by the last trace row of their batch: [[meas], [state]] per agent's batch
         self.lat_pool: dict[int, list[tuple[list[float], list[float]]]] = {}
         self.lat_to = -1  # the row of the last LatencyBatch out
@@ -286,7 +289,11 @@ class Recorder:
         else:
             self.timing_to = m.k_to
             if m.misses:
-                self.missed_in.append((m.k_from * self.plan.dt, m.k_to * self.plan.dt, m.misses))
+                entry = (m.misses, -m.k_from, m.k_from * self.plan.dt, m.k_to * self.plan.dt)
+                if len(self.missed_in) < MISSED_AT_MAX:
+                    heapq.heappush(self.missed_in, entry)
+                elif entry > self.missed_in[0]:
+                    heapq.heapreplace(self.missed_in, entry)
             lat = m.sp_latency_us
             batch = TimingBatch(m.k_from, m.k_to, m.k_to * self.plan.dt, slots, m.misses, lat[0] if lat else None,
                                 lat[1] if lat else None)
@@ -459,7 +466,7 @@ class Recorder:
             cpu_share={c: p.cpu_s / p.wall_s if p.wall_s > 0 else 0.0 for c, p in sorted(self.procs.items())},
             memory_mib={c: p.rss_mib for c, p in sorted(self.procs.items())},
             load_avg=tuple(round(v, 2) for v in os.getloadavg()), cpus=os.cpu_count() or 0,
-            missed_at=tuple(sorted(sorted(self.missed_in, key=lambda w: -w[2])[:MISSED_AT_MAX])))
+            missed_at=tuple(sorted((a, b, n) for n, _, a, b in self.missed_in)))
 
     def comm(self) -> CommSummary:
         by: dict[str, int] = dict(self.rejected)
