@@ -20,9 +20,11 @@ priority its imports would take a core from the running agents whenever they wai
 real-time run's agents then missed a step at the kill more often). The
 launcher raises it to the component's priority at the restart (`raise_process`): below a swarm that keeps the
 cores occupied, a process gets no CPU to finish loading or even to read its go. The
-launcher goes back to its old policy after the run. Linux keeps 5 % of every core for normal processes
-whatever the real-time ones ask for (real-time throttling, kernel.sched_rt_runtime_us), so a run at
-real-time priority cannot lock the machine up.
+launcher goes back to its old policy after the run. By default Linux keeps 5 % of every core for normal
+processes whatever the real-time ones ask for (real-time throttling: kernel.sched_rt_runtime_us of
+kernel.sched_rt_period_us), so a run at real-time priority cannot lock the machine up; a kernel set to keep
+nothing back (sched_rt_runtime_us = -1 or the whole period, as on the project's development machine) relies on
+the components waiting every step, which they do.
 
 Who may: root, a process with CAP_SYS_NICE, or a user whose real-time priority limit (RLIMIT_RTPRIO:
 `ulimit -r`, or `rtprio` in /etc/security/limits.conf) is at least the priority asked for.
