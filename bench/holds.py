@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -64,7 +65,16 @@ def _swarm_run(path: Path, condition: str, out: Path) -> dict[str, Any]:
     """One real-time run of the scenario at `path` as a user starts it; its misses from its summary.json."""
     cmd = [sys.executable, "-m", "voltswarm", "run", str(path), "--clock", "realtime", "--out", str(out), "-q",
            *(["--viz", "save"] if path.stem in VIEWED else []), *(["--rt-priority", "off"] if condition == "off" else [])]
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        _, err = p.communicate(timeout=RUN_TIMEOUT_S)
+    except subprocess.TimeoutExpired:  # a run that hangs is interrupted: its launcher ends its components
+        p.send_signal(signal.SIGINT)
+        try:
+            _, err = p.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            _, err = p.communicate()
     try:
         s = json.loads((out / "summary.json").read_text())
         t = s["timing"]
@@ -73,7 +83,7 @@ def _swarm_run(path: Path, condition: str, out: Path) -> dict[str, Any]:
                 "missed_at": t.get("missed_at", [])}
     except (OSError, ValueError, KeyError, TypeError) as exc:
         return {"exit": p.returncode, "miss_pct": None, "error": f"no timing in its summary ({exc}); "
-                f"stderr: {p.stderr.strip()[-300:]}"}
+                f"stderr: {err.strip()[-300:]}"}
 
 
 def _shape(path: Path) -> tuple[int, float, int, float]:
