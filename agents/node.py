@@ -52,7 +52,7 @@ from voltswarm.components import config as cc
 from voltswarm.components import shell
 from voltswarm.errors import InputError
 from voltswarm.runtime import wire
-from voltswarm.runtime.bus import Bus, Topic
+from voltswarm.runtime.bus import FORGED, Bus, Topic
 from voltswarm.runtime.clock import REALTIME
 from voltswarm.runtime.latency import Histogram, batch_figures_us
 from voltswarm.runtime.timeouts import LEASE_MS, REJOIN_ASK_S, REJOIN_DROP_S, REJOIN_S
@@ -240,6 +240,9 @@ class Node(shell.Component):
         suffix, raw = got
         if suffix == shell.QUIT:
             raise shell.Quit(raw.decode(errors="replace"))
+        if suffix == FORGED:
+            self._reject(wire.ROLE)
+            return None
         m, why = wire.decode(raw, self.kinds)
         faults = self.faults
         if type(m) is self.kinds[0] and m.k == self.k and not faults.pauses and (  # most messages: this step's
@@ -249,6 +252,8 @@ class Node(shell.Component):
             self.sp.put(wire.encode(wire.Ready(self.cfg.id)))
         elif m is None or not isinstance(m, (wire.Meas, wire.Tick, wire.Stop)):
             self._reject(why or wire.MALFORMED)
+        elif isinstance(m, wire.Stop) and not wire.stop_fits(m, self.cfg.n_steps):
+            self._reject(wire.UNPLANNED)
         elif faults.pauses and not isinstance(m, wire.Stop) and faults.paused_at(m.k):
             return None  # lockstep: a measurement of this agent's pause (it hung), never to be run
         elif m.k == self.k - 1 and self.RESENDS and not isinstance(m, wire.Stop) and self.last_sp:
@@ -282,6 +287,8 @@ class Node(shell.Component):
             self._state(st) if st is not None else self._reject(why or wire.MALFORMED)
         elif kind == "links":
             self._links(raw)
+        elif kind == FORGED:
+            self._reject(wire.ROLE)
         elif kind != "ctl":
             self._reject(wire.UNKNOWN_SENDER)
 

@@ -40,11 +40,13 @@ from voltswarm.components import shell
 from voltswarm.plant import model as mdl
 from voltswarm.plant.simulator import Measurements, Plant
 from voltswarm.runtime import wire
-from voltswarm.runtime.bus import Bus, BusClosed, BusError, Topic
+from voltswarm.runtime.bus import FORGED, LOCAL, Bus, BusClosed, BusError, Topic
 from voltswarm.runtime.clock import REALTIME, DeadlineTimer, Pacer, Watchdog, precise_sleeps
 from voltswarm.runtime.latency import Histogram, batch_figures_us
 from voltswarm.runtime.timeouts import RESEND_S, START_LEAD_S
 from voltswarm.scenario import faults as flt
+
+RESEND, DEADLINE = LOCAL + "resend", LOCAL + "deadline"  # the server's own timers' signals (session-local)
 
 
 class Server(shell.Component):
@@ -142,10 +144,10 @@ class Server(shell.Component):
             self._setpoint(raw, agent)
         elif kind == shell.QUIT:
             raise shell.Quit(raw.decode(errors="replace"))
-        elif kind == "deadline":
+        elif kind == DEADLINE:
             if raw.isdigit() and int(raw) >= self.k:
                 self.passed = True
-        elif kind == "resend":
+        elif kind == RESEND:
             self._resend_now(raw)
         elif kind == "ctl":
             m, why = wire.decode(raw, (wire.Go, wire.Halt))
@@ -157,6 +159,8 @@ class Server(shell.Component):
                 self.halt = m.reason
         elif kind == "fault":
             self._fault_done(raw)
+        elif kind == FORGED:
+            self._reject(wire.ROLE)
         else:
             self._reject(wire.UNKNOWN_SENDER)
 
@@ -173,6 +177,8 @@ class Server(shell.Component):
         m, why = wire.decode(raw, wire.FaultDone)
         if m is None:
             self._reject(why or wire.MALFORMED)
+        elif not any((op.k, op.target, op.op) == (m.k, m.target, m.op) for op in self.ops.get(m.k, ())):
+            self._reject(wire.UNPLANNED)  # an answer to nothing this server asks
         elif m.error:
             raise shell.Quit(f"the launcher could not {m.op} {m.target}: {m.error}")
         else:
@@ -316,11 +322,11 @@ class Server(shell.Component):
 
     def _resend(self, k: int) -> None:
         with contextlib.suppress(BusClosed):
-            self.box.wake("resend", str(k).encode())
+            self.box.wake(RESEND, str(k).encode())
 
     def _deadline(self, k: int) -> None:
         with contextlib.suppress(BusClosed):  # closing: the loop ends by itself
-            self.box.wake("deadline", str(k).encode())
+            self.box.wake(DEADLINE, str(k).encode())
 
     def _faults_at(self, k: int) -> None:
         """The fault operations due at the start of step k."""

@@ -24,7 +24,7 @@ import numpy as np
 from voltswarm.components import config as cc
 from voltswarm.components import shell
 from voltswarm.runtime import wire
-from voltswarm.runtime.bus import Bus, Topic
+from voltswarm.runtime.bus import FORGED, Bus, Topic
 from voltswarm.topology.graphs import Graph
 from voltswarm.topology.schedule import LinkSchedule, compile_schedule
 
@@ -93,18 +93,17 @@ class Controller(shell.Component):
             raise shell.Quit(raw.decode(errors="replace"))
         if kind == "ctl":
             return False
-        if kind.startswith("join/"):  # a restarted agent asks for its link states
-            agent = self.index.get(kind.removeprefix("join/"))
-            if agent is None or wire.decode(raw, wire.Ready, sender=kind.removeprefix("join/"))[0] is None:
-                self._reject(wire.UNKNOWN_SENDER if agent is None else wire.MALFORMED)
-            elif self.k >= 0:
-                self._sync(self.k, [agent])
+        if kind == FORGED:
+            self._reject(wire.ROLE)
             return False
+        if kind.startswith("join/"):  # a restarted agent asks for its link states
+            self._join(kind.removeprefix("join/"), raw)
+            return False
+        if kind == "end":
+            return self._stop(raw)
         if kind not in ("clock", "sync"):
-            stop, why = wire.decode(raw, wire.Stop)
-            if stop is None:
-                self._reject(why or wire.MALFORMED)
-            return stop is not None
+            self._reject(wire.UNKNOWN_SENDER)
+            return False
         m, why = wire.decode(raw, wire.Clock)
         if m is None:
             self._reject(why or wire.MALFORMED)
@@ -116,6 +115,23 @@ class Controller(shell.Component):
             if self.horizon < self.schedule.n_steps and m.k >= self.horizon - self.cfg.window // 2:
                 self._send(self.horizon)
         return False
+
+    def _join(self, sender: str, raw: bytes) -> None:
+        agent = self.index.get(sender)
+        if agent is None or wire.decode(raw, wire.Ready, sender=sender)[0] is None:
+            self._reject(wire.UNKNOWN_SENDER if agent is None else wire.MALFORMED)
+        elif self.k >= 0:
+            self._sync(self.k, [agent])
+
+    def _stop(self, raw: bytes) -> bool:
+        """Whether the plant's Stop came: one that ends the run anywhere but at the plan's end is not its."""
+        stop, why = wire.decode(raw, wire.Stop)
+        run_steps = self.cfg.n_steps - 1  # the schedule has the stop's row too (`voltswarm.scenario.plan`)
+        if stop is None:
+            self._reject(why or wire.MALFORMED)
+        elif not wire.stop_fits(stop, run_steps):
+            self._reject(wire.UNPLANNED)
+        return stop is not None and wire.stop_fits(stop, run_steps)
 
     def steps(self) -> None:
         self.meter.start()

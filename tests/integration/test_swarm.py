@@ -91,12 +91,21 @@ def test_swarm_trace_is_the_inprocess_trace_byte_for_byte(name: str, tmp_path: P
 # -- 2. a rogue peer -------------------------------------------------------------------------------------------
 
 
-def _rogue_messages(k: int) -> list[tuple[str, bytes, str, int]]:
+def _rogue_messages(k: int, n_steps: int, trace_every: int) -> list[tuple[str, bytes, str, int]]:
     """(key under the run's root, payload, the reason it must be rejected for, how many receivers reject it).
-    None of them may be taken: each is invalid, or for a step long past or far ahead."""
+    None of them may be taken: each is invalid, for a step long past or far ahead, or asks for what the plan does
+    not have (a fault, a stop before the end, a component's own signals)."""
     bad_version = b"\x94\x63\xa2sp\xa11\x00"  # [99, "sp", "1", 0]: another schema version
     sp = "to/plant/sp/1"
     st = "to/agent-2/state/1"  # agent 1 is a neighbour of agent 2 on paper-s2's ring
+    ahead = [k - k % trace_every + trace_every * (j + 2) for j in range(31)]  # trace steps the run has not reached
+    n = len(ahead)
+    nan_rows = wire.AgentTelemetry("2", ahead, [math.nan] * n, [math.inf] * n, [10.0] * n, [0.0] * n, [20e3] * n,
+                                   [0.0] * n, False, [], [])
+    kv_rows = nan_rows._replace(x1=[0.1] * n, x2=[0.0] * n)  # finite, but V_n = 20 kV: outside agent 2's limits
+    big = 150_000  # about 10 MB of rows of step 0, long out: one message, counted once
+    flood = wire.AgentTelemetry("1", [0] * big, [0.0] * big, [0.0] * big, [10.0] * big, [0.0] * big, [630.0] * big,
+                                [0.0] * big, False, [], [])
     return [
         (sp, b"\xc1 garbage \xff", wire.MALFORMED, 1),
         (sp, bad_version, wire.WRONG_VERSION, 1),
@@ -118,6 +127,29 @@ def _rogue_messages(k: int) -> list[tuple[str, bytes, str, int]]:
         ("to/recorder/agent/1", b"not msgpack \xc1", wire.MALFORMED, 1),
         ("to/recorder/plant", wire.encode(wire.Stop(3, "end")), wire.WRONG_TYPE, 1),
         ("to/topology/clock", b"\xc1", wire.MALFORMED, 1),
+        # control messages that ask for what the plan does not have
+        ("to/launcher/fault", wire.encode(wire.FaultRequest(k + 50, "agent-3", "kill")), wire.UNPLANNED, 1),
+        ("to/launcher/fault", wire.encode(wire.FaultRequest(k + 50, "plant", "kill")), wire.UNPLANNED, 1),
+        ("to/plant/fault", wire.encode(wire.FaultDone(k + 50, "agent-3", "kill", "forged")), wire.UNPLANNED, 1),
+        ("to/recorder/end", wire.encode(wire.Stop(k + 10, "end")), wire.UNPLANNED, 1),  # an end before the end
+        ("to/topology/end", wire.encode(wire.Stop(k + 10, "end")), wire.UNPLANNED, 1),
+        ("meas/stop", wire.encode(wire.Stop(k + 10, "end")), wire.UNPLANNED, 4),
+        ("to/topology/other", wire.encode(wire.Stop(n_steps, "end")), wire.UNKNOWN_SENDER, 1),
+        # a component's own signals, from outside: the old keys name nothing now, the new ones need its token
+        ("to/plant/quit", b"forged", wire.UNKNOWN_SENDER, 1),
+        ("to/plant/resend", str(k + 1).encode(), wire.UNKNOWN_SENDER, 1),
+        ("to/plant/~quit", b"forged", wire.ROLE, 1),
+        ("to/plant/~resend", str(k + 1).encode(), wire.ROLE, 1),
+        ("to/plant/~deadline", str(k + 1).encode(), wire.ROLE, 1),
+        ("to/agent-3/quit", b"forged", wire.UNKNOWN_SENDER, 1),
+        ("to/agent-3/~quit", b"forged", wire.ROLE, 1),
+        ("to/topology/~quit", b"forged", wire.ROLE, 1),
+        ("meas/quit", b"forged", wire.MALFORMED, 4),
+        ("meas/~quit", b"forged", wire.ROLE, 4),
+        # trace rows no controller sends, under agent 2's key, for steps the run has not reached
+        ("to/recorder/agent/2", wire.encode(nan_rows), wire.NOT_FINITE, 1),
+        ("to/recorder/agent/2", wire.encode(kv_rows), wire.OUT_OF_RANGE, 1),
+        ("to/recorder/agent/1", wire.encode(flood), wire.STALE, 1),
     ]
 
 
@@ -125,8 +157,10 @@ def _rogue_messages(k: int) -> list[tuple[str, bytes, str, int]]:
 def test_a_rogue_peer_changes_nothing_and_every_message_it_sends_is_counted(tmp_path: Path,
                                                                            monkeypatch: pytest.MonkeyPatch):
     """A peer on the run's keys sends garbage, another version, the wrong type, NaN/inf and out-of-range
-    states and set points, states and set points under another agent's id, and stale and future steps: no
-    process crashes, the trace is the in-process engine's, and comm.rejected_by counts each by reason."""
+    states and set points, states and set points under another agent's id, and stale and future steps; faults, stops
+    and component signals the plan does not have; trace rows no controller sends, and a 10 MB message: no process
+    crashes or stops, the trace is the in-process engine's, comm.rejected_by counts each message once by reason, and
+    the summary warns."""
     path = ROOT / "scenarios/paper-s2.toml"
     seconds = 3.0  # past activation (0.55 s) and the first expectation's start (2.55 s)
     ref = _reference(path, seconds, tmp_path / "inprocess")
@@ -157,7 +191,7 @@ def test_a_rogue_peer_changes_nothing_and_every_message_it_sends_is_counted(tmp_
                     m, _ = wire.decode(clock.recv()[1], (wire.Meas, wire.Stop, wire.Hello))
                     if not isinstance(m, wire.Hello):  # the plant's start handshake
                         k = m.k if isinstance(m, wire.Meas) else 10**6
-                msgs = _rogue_messages(k)
+                msgs = _rogue_messages(k, plan.n_steps, plan.trace_every)
                 pubs = {key: bus.publisher(root + key) for key in {key for key, *_ in msgs}}
                 assert not bus.wait_matched(list(pubs.values()), 10.0)
                 for key, payload, reason, receivers in msgs:
@@ -177,6 +211,7 @@ def test_a_rogue_peer_changes_nothing_and_every_message_it_sends_is_counted(tmp_
     assert (out / "trace.csv").read_bytes() == ref
     assert summary.comm.rejected_by == dict(sent)
     assert summary.comm.rejected == sum(sent.values())
+    assert summary.comm.rejected_warning() in summary.warnings
 
 
 # -- 3. signals and failures -------------------------------------------------------------------------------------
@@ -519,7 +554,7 @@ def test_a_ring_mailbox_keeps_the_newest_messages_and_a_fifo_every_one():
         ring, fifo = bus.mailbox("test/ring", ring=4), bus.mailbox("test/fifo")
         for box in (ring, fifo):
             for i in range(10):
-                box.wake("m", str(i).encode())
+                box.wake("~m", str(i).encode())
         got = {name: [] for name in ("ring", "fifo")}
         for name, box in (("ring", ring), ("fifo", fifo)):
             while (m := box.poll(0.5)) is not None:

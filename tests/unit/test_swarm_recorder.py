@@ -44,10 +44,13 @@ class Rows:
     def on_end(self, *_: object) -> None: ...
 
 
+GRID_VN = 630.0  # V: inside paper-s2's agents' V_n limits (567-693 V); 0 on the double integrator
+
+
 def _tel(agent: str, ks: list[int], final: bool, meas: list[float] | None = None,
-         state: list[float] | None = None) -> bytes:
+         state: list[float] | None = None, vn: float = 0.0) -> bytes:
     n = len(ks)
-    return wire.encode(wire.AgentTelemetry(agent, ks, [0.0] * n, [0.0] * n, [1.0] * n, [0.0] * n, [0.0] * n,
+    return wire.encode(wire.AgentTelemetry(agent, ks, [0.0] * n, [0.0] * n, [1.0] * n, [0.0] * n, [vn] * n,
                                            [0.0] * n, final, meas or [], state or []))
 
 
@@ -86,13 +89,18 @@ def test_an_interrupted_run_keeps_its_last_row_whatever_order_the_reports_come_i
     assert rec.complete and rec.reason == "interrupted"
 
 
-def test_a_second_final_row_of_an_emitted_step_is_stale():
+def test_a_final_row_of_an_emitted_step_is_stale_and_a_second_one_a_duplicate():
     plan = load_plan(ROOT / "scenarios/di-ring.toml")
     rec = Recorder(plan, [Rows()])
     for a in plan.ids:
         rec.agent(a, _tel(a, [0, plan.trace_every], False))
+    rec.stop(wire.encode(wire.Stop(plan.trace_every, "interrupted")))
     rec.agent(plan.ids[0], _tel(plan.ids[0], [plan.trace_every], True))
     assert rec.rejected == {wire.STALE: 1}
+    other = Recorder(plan, [Rows()])
+    other.agent(plan.ids[0], _tel(plan.ids[0], [0, 3], True))
+    other.agent(plan.ids[0], _tel(plan.ids[0], [3], True))
+    assert other.rejected == {wire.DUPLICATE: 1}
 
 
 def test_timing_adds_up_what_the_components_report():
@@ -101,7 +109,7 @@ def test_timing_adds_up_what_the_components_report():
     plan = load_plan(ROOT / "scenarios/di-ring.toml")
     rec = Recorder(plan, [Rows()])
     ids = plan.ids
-    rec.stop(wire.encode(wire.Stop(1000, "end")))
+    rec.stop(wire.encode(wire.Stop(1000, "interrupted")))
     one_ms = [0] * latency.N_BINS
     one_ms[latency.bin_of(1_000_000)] = 3  # three messages of 1 ms
     rec.process_report("plant", _proc("plant", {"sp": one_ms}, {ids[0]: 10, ids[1]: 0}, {ids[0]: 4}, 2.0, 4.0))
@@ -128,7 +136,7 @@ def test_a_real_time_run_that_missed_more_than_half_its_deadlines_says_so(missed
     plan = load_plan(ROOT / "scenarios/di-ring.toml")
     ids = plan.ids
     rec = Recorder(plan, [Rows()])
-    rec.stop(wire.encode(wire.Stop(1000, "end")))
+    rec.stop(wire.encode(wire.Stop(1000, "interrupted")))
     per = [missed // len(ids) + (1 if i < missed % len(ids) else 0) for i in range(len(ids))]
     rec.process_report("plant", _proc("plant", misses=dict(zip(ids, per, strict=True))))
     assert len(ids) == 4  # 4000 agent-steps: half of them is 2000
@@ -215,7 +223,7 @@ def test_plant_rows_that_never_came_are_written_empty_counted_and_not_judged():
     k = first_after + 2
     ks = [j * every for j in range(k + 5)]
     for a in plan.ids:
-        rec.agent(a, _tel(a, ks, False))
+        rec.agent(a, _tel(a, ks, False, vn=GRID_VN))
     rec.plant_report(_plant(0, 0, 0, [], ks=ks[:k + 1], c=c))
     assert rows.ks == ks[:k + 1]
     rec.plant_report(_plant(0, ks[k + 4], 0, [], ks=ks[k + 4:], c=c))
@@ -266,7 +274,7 @@ def test_the_summary_says_when_the_deadlines_were_missed_and_keeps_the_worst_bat
     kept = rec.timing().missed_at
     assert len(kept) == MISSED_AT_MAX and kept[:2] == ((100 * dt, 200 * dt, 3), (200 * dt, 300 * dt, 9))
     assert [w[0] for w in kept] == sorted(w[0] for w in kept) and kept[-1][0] == pytest.approx((300 + 10 * 47) * dt)
-    rec.stop(wire.encode(wire.Stop(800, "end")))
+    rec.stop(wire.encode(wire.Stop(800, "interrupted")))
     rec.process_report("plant", _proc("plant", misses=dict.fromkeys(plan.ids, 1)))
     text = report(rec.summary(outcome.head(plan, "swarm", "realtime"), "end", None, 5.0), tmp_path)
     assert f"the most in t = {200 * dt:.2f}–{300 * dt:.2f} s (9; summary.json: timing.missed_at)" in text, text
@@ -309,8 +317,8 @@ def test_the_agents_latencies_go_to_the_sinks_pooled_by_the_row_their_batches_en
     assert rec.rejected == {wire.OUT_OF_RANGE: 1} and ids[0] in rec.agents[3 * e]
     rec.agent(ids[1], _tel(ids[1], [3 * e], False, [5.0], []))
     assert rec.rejected == {wire.OUT_OF_RANGE: 1, wire.MALFORMED: 1} and ids[1] not in rec.agents[3 * e]
-    rec.agent(ids[1], _tel(ids[1], [2 * e], False, [5.0, 6.0], []))  # its row, and its row's figures, are out
-    assert rec.rejected == {wire.OUT_OF_RANGE: 1, wire.MALFORMED: 1, wire.STALE: 2}
+    rec.agent(ids[1], _tel(ids[1], [2 * e], False, [5.0, 6.0], []))  # its row, and its row's figures, are out: one
+    assert rec.rejected == {wire.OUT_OF_RANGE: 1, wire.MALFORMED: 1, wire.STALE: 1}  # message, counted once
     for a in ids[1:]:
         rec.agent(a, _tel(a, [3 * e], False, [], []))  # nothing received: no figures, no batch
     assert rows.ks == [*first, 3 * e] and len(rows.timing) == 1
@@ -330,7 +338,7 @@ def test_rows_a_killed_agent_sent_that_come_after_its_kill_are_stale_so_its_outa
     rec.killed(f"agent-{hit}")  # rows 2·every.. of the hit agent are out (empty) from now on
     assert rows.ks == [j * every for j in range(4)]
     rec.agent(hit, _tel(hit, [2 * every, 3 * every, 4 * every], False))  # on their way when the process was killed
-    assert rec.rejected == {wire.STALE: 3}
+    assert rec.rejected == {wire.STALE: 1}  # one message
     rec.restarted(f"agent-{hit}", 9 * every)
     for a in others:
         rec.agent(a, _tel(a, [j * every for j in range(4, 11)], False))
@@ -338,7 +346,7 @@ def test_rows_a_killed_agent_sent_that_come_after_its_kill_are_stale_so_its_outa
     assert rows.ks == [j * every for j in range(11)]
     i = plan.ids.index(hit)
     assert [r[i] == 1.0 for r in rows.rho] == [True, True] + [False] * 7 + [True, True]
-    assert rec.rejected == {wire.STALE: 3} and rec.lost == {}
+    assert rec.rejected == {wire.STALE: 1} and rec.lost == {}
 
 
 def test_an_agent_restarted_too_late_to_run_a_step_is_not_awaited_once_the_run_is_over():
@@ -356,7 +364,7 @@ def test_an_agent_restarted_too_late_to_run_a_step_is_not_awaited_once_the_run_i
         rec.agent(a, _tel(a, [0, every, 2 * every], False))
         rec.agent(a, _tel(a, [k_stop], True))
         rec.agent(a, _report(a))
-    rec.stop(wire.encode(wire.Stop(k_stop, "end")))
+    rec.stop(wire.encode(wire.Stop(k_stop, "interrupted")))
     rec.plant_report(wire.encode(wire.PlantTelemetry([], [], [], [], [], 0, 0, 0, [], True, {})))
     rec.topology_report(wire.encode(wire.TopologyReport({})))
     for c in rec.components:

@@ -31,13 +31,13 @@ from typing import Any
 
 from voltswarm.errors import InputError
 from voltswarm.runtime import rtsched, security, wire
-from voltswarm.runtime.bus import Bus, BusClosed, BusConfig, BusError, Mailbox, Publisher, Topic, opened
+from voltswarm.runtime.bus import LOCAL, Bus, BusClosed, BusConfig, BusError, Mailbox, Publisher, Topic, opened
 from voltswarm.runtime.latency import Histogram
 from voltswarm.runtime.lifetime import die_with_parent
 from voltswarm.runtime.security import Identity
 from voltswarm.runtime.timeouts import COORDINATOR_GRACE_S, LINGER_S
 
-QUIT = "quit"
+QUIT = LOCAL + "quit"  # the stop signal in a component's mailboxes (session-local: no peer can send it)
 
 
 class Quit(Exception):

@@ -104,8 +104,15 @@ class CommSummary:
     dropped: int = doc("packets lost (loss draw) or arriving on a link that was down")
     rejected: int = doc("messages a receiver dropped because they were malformed, of another version or type, "
                         "from a sender that is not who the key says, not finite, out of range, stale, from the "
-                        "future or duplicated (swarm engine)")
+                        "future, duplicated, unplanned or not its sender's role to send (swarm engine)")
     rejected_by: dict[str, int] = doc("the same by reason: {reason: count}, the reasons listed in docs/swarm.md")
+
+    def rejected_warning(self) -> str:
+        """What summary.json's warnings say of a run in which messages were rejected."""
+        by = ", ".join(f"{n} {reason}" for reason, n in sorted(self.rejected_by.items()))
+        return (f"{self.rejected} message{'s were' if self.rejected != 1 else ' was'} rejected ({by}): something on the "
+                "bus sent what this run did not plan or a component cannot send; nothing of it was taken (summary.json "
+                "comm.rejected_by; docs/swarm.md, Keys and messages)")
 
 
 @dataclass(frozen=True)

@@ -14,8 +14,10 @@ per message, the cheapest path from Zenoh to Python. A reader that wants only th
 measurements in real time) uses a ring instead: an unread sample keeps its receive buffer resident, so a ring
 bounds what a reader that falls behind holds, and it receives as fast as the FIFO (docs/notes.md, The bus).
 Once a backlog is read, glibc keeps its pages until the process's trimming thread gives them back
-(`voltswarm.runtime.heap`, started with the first bus). `Mailbox.wake` puts a message into it from this
-session only (to stop the loop from another thread). The coordinator, which
+(`voltswarm.runtime.heap`, started with the first bus). `Mailbox.wake` puts a session-local signal into it
+(to stop the loop from another thread): its key suffix starts with `LOCAL` and it carries the mailbox's random
+token as attachment, which never leaves the session, so a peer's put on such a key reads as `FORGED` and acts on
+nothing. The coordinator, which
 must also wait with a timeout, uses an `Inbox` (a callback puts (tag, payload) into a queue). Every
 session is closed when its `Bus` closes (use it as a context manager): a Zenoh subscriber's thread would
 otherwise keep the process from exiting, and a loop blocked in `recv` returns with `BusClosed`.
@@ -44,6 +46,7 @@ from __future__ import annotations
 import json
 import os
 import queue
+import secrets
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -64,6 +67,8 @@ Publisher = zenoh.Publisher  # what `Bus.publisher` declares
 AUTOCONNECT = {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
 FIFO_CAPACITY = 1 << 16  # messages a mailbox keeps unread
 RUNTIME = "(rx: (worker_threads: 2), acc: (handover: rx), net: (handover: rx))"  # see the module docstring
+LOCAL = "~"  # the key suffixes of session-local signals (`Mailbox.wake`) start with it
+FORGED = "~forged"  # what a mailbox reads for a put on a session-local suffix that did not come from `wake`
 
 
 class Topic(Enum):
@@ -123,6 +128,13 @@ class Mailbox:
         handler: zenoh.handlers.RingChannel[zenoh.Sample] | zenoh.handlers.FifoChannel[zenoh.Sample] = (
             zenoh.handlers.RingChannel(ring) if ring else zenoh.handlers.FifoChannel(FIFO_CAPACITY))
         self._sub = session.declare_subscriber(f"{prefix}/**", handler)
+        self._token = secrets.token_bytes(16)  # proves that a signal came from `wake` (see the module docstring)
+
+    def _item(self, sample: zenoh.Sample) -> tuple[str, bytes]:
+        suffix = str(sample.key_expr)[self._cut:]
+        if suffix[:1] == LOCAL and (sample.attachment is None or sample.attachment.to_bytes() != self._token):
+            return FORGED, b""
+        return suffix, sample.payload.to_bytes()
 
     def recv(self) -> tuple[str, bytes]:
         """The next message (blocks); BusClosed once the session is closed."""
@@ -130,7 +142,7 @@ class Mailbox:
             sample = self._sub.recv()
         except zenoh.ZError as exc:
             raise BusClosed(str(exc)) from None
-        return str(sample.key_expr)[self._cut:], sample.payload.to_bytes()
+        return self._item(sample)
 
     def try_recv(self) -> tuple[str, bytes] | None:
         """The next message if one is there, else None (never blocks)."""
@@ -138,7 +150,7 @@ class Mailbox:
             sample = self._sub.try_recv()
         except zenoh.ZError as exc:
             raise BusClosed(str(exc)) from None
-        return None if sample is None else (str(sample.key_expr)[self._cut:], sample.payload.to_bytes())
+        return None if sample is None else self._item(sample)
 
     def poll(self, timeout_s: float) -> tuple[str, bytes] | None:
         """The next message within timeout_s, else None (polls every millisecond: for the end of a run only)."""
@@ -152,9 +164,11 @@ class Mailbox:
             time.sleep(0.001)
 
     def wake(self, suffix: str, payload: bytes = b"") -> None:
-        """Put a message into this mailbox from this session only (no other peer sees it)."""
+        """Put a session-local signal into this mailbox (no other peer sees it); `suffix` starts with LOCAL."""
+        assert suffix[:1] == LOCAL, suffix
         try:
-            self.session.put(f"{self.prefix}/{suffix}", payload, allowed_destination=zenoh.Locality.SESSION_LOCAL)
+            self.session.put(f"{self.prefix}/{suffix}", payload, attachment=self._token,
+                             allowed_destination=zenoh.Locality.SESSION_LOCAL)
         except zenoh.ZError as exc:
             raise BusClosed(str(exc)) from None
 

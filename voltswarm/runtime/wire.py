@@ -56,8 +56,10 @@ STALE = "stale"
 FUTURE = "future"
 DUPLICATE = "duplicate"
 UNKNOWN_SENDER = "unknown sender"
+UNPLANNED = "unplanned"  # a control message that asks for what the run plan does not have (a fault, a stop, link states)
+ROLE = "role"  # a message its sender's role does not send: a remote put on a session-local signal's key
 REASONS = (MALFORMED, WRONG_VERSION, WRONG_TYPE, WRONG_SENDER, NOT_FINITE, OUT_OF_RANGE, STALE, FUTURE, DUPLICATE,
-           UNKNOWN_SENDER)
+           UNKNOWN_SENDER, UNPLANNED, ROLE)
 
 NAME = re.compile(r"[A-Za-z0-9_.-]{1,64}\Z")  # agent ids and run ids (used with .match): safe as key-expression chunks
 MAX_STEP = 2**31 - 1
@@ -122,6 +124,15 @@ class Stop(NamedTuple):
 
     k: int
     reason: str
+
+
+STOP_REASONS = ("end", "diverged", "interrupted")
+
+
+def stop_fits(m: Stop, n_steps: int) -> bool:
+    """Whether a Stop can be the plant's in a run of n_steps: `end` only at the plan's end, the others (the run
+    cut short) at or before it. Whether a short stop really happened is for who can see it (the recorder)."""
+    return m.reason in STOP_REASONS and m.k <= n_steps and (m.reason != "end" or m.k == n_steps)
 
 
 class SetPoint(NamedTuple):

@@ -36,6 +36,7 @@ class Coordinator:
         self.configs = {name: wire.encode(wire.Config(name, cc.to_data(cfg))) for name, cfg in self.typed.items()}
         self.expected = set(self.configs)
         self.requests: list[wire.FaultRequest] = []  # the plant's fault requests, for the launcher
+        self.planned = {(op.k, op.target, op.op) for op in faults.operations(plan.faults)}  # the only ones it does
         self.go_at: float | None = None  # when the run was started (monotonic s)
         self.faulted: set[str] = set()  # components killed or paused by a fault: their tokens may go
         self.returning: dict[str, float] = {}  # resumed components: until when their token may be away (monotonic s)
@@ -120,9 +121,13 @@ class Coordinator:
             self._presence(tag[1], tag[2])
 
     def _fault_request(self, raw: bytes) -> None:
+        """A fault operation is done only if the plan has it (its step, target and operation), however often and by
+        whomever it is asked for."""
         m, why = wire.decode(raw, wire.FaultRequest)
-        if m is None or m.op not in faults.OPERATIONS or m.target not in self.configs:
+        if m is None:
             self.recorder.count_rejected(why or wire.MALFORMED)
+        elif (m.k, m.target, m.op) not in self.planned:
+            self.recorder.count_rejected(wire.UNPLANNED)
         else:
             self.requests.append(m)
 

@@ -13,7 +13,11 @@ latencies of its steps; they go to the sinks' `on_timing` as they come. Each age
 latencies of the measurements and states it received since its previous batch ([median, largest]); the
 batches that end at the same trace row are pooled (`LatencyBatch`: the median of the agents' medians and the
 largest of all) and go to `on_timing` when that row goes out: every agent's batch ending there is in by then.
-Everything is validated; what is not a report this recorder expects is dropped and counted by reason.
+Everything is validated; what is not a report this recorder expects is dropped and counted by reason, once per
+message. A row is taken only if it is one a running controller reports (finite, |x| within the divergence bound,
+ρ ≥ 0, V_n within the agent's limits); only an agent's final row, the row of the stop, may hold a diverged state,
+and only in a run that stopped because it diverged: final rows wait for the plant's `Stop`, which ends a run at
+the plan's end or, cut short, before it (`wire.stop_fits`). A step's row that is in already is never replaced.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from voltswarm.agents.consensus import DIVERGED
 from voltswarm.engines import outcome
 from voltswarm.engines.outcome import GridRefs
 from voltswarm.results.metrics import MetricsAccumulator, Sample
@@ -82,6 +87,9 @@ class Recorder:
         self.reason = "end"
         self.last: Sample | None = None
         self.final: dict[str, Row] = {}
+        self.final_in: dict[str, tuple[int, Row, float]] = {}  # final rows that came before the plant's Stop
+        self.vn_limits = {a.id: a.controller.tracker.vn_limits if a.controller.tracker is not None else (0.0, 0.0)
+                          for a in plan.agents}
         self.rejected: dict[str, int] = {}
         self.components = ("plant", "topology", *(wire.component_name("agent", a) for a in plan.ids))
         self.procs: dict[str, wire.ProcessReport] = {}
@@ -168,6 +176,17 @@ class Recorder:
             return wire.OUT_OF_RANGE
         return None
 
+    def _row_problem(self, agent: str, row: Row, u: float) -> str | None:
+        """Why a row is none a running controller reports (None if it is one): its state past the divergence bound
+        or not finite, ρ < 0, V_n outside the agent's limits."""
+        lo, hi = self.vn_limits[agent]
+        values = (row.x1, row.x2, row.rho, u, row.vn_v, row.x1_ref)
+        if not all(math.isfinite(v) for v in values):
+            return wire.NOT_FINITE
+        if abs(row.x1) > DIVERGED or abs(row.x2) > DIVERGED or row.rho < 0.0 or not lo <= row.vn_v <= hi:
+            return wire.OUT_OF_RANGE
+        return None
+
     def agent(self, agent: str, raw: bytes) -> None:
         m, why = wire.decode(raw, (wire.AgentTelemetry, wire.AgentReport), sender=agent)
         if m is None:
@@ -186,34 +205,60 @@ class Recorder:
                     or any(len(v) not in (0, 2) for v in lats)):
                 self._reject(wire.MALFORMED)
                 return
-            for i in range(n):
-                self._agent_row(agent, m.ks[i], Row(m.x1[i], m.x2[i], m.rho[i], m.vn_v[i], m.x1_ref[i]),
-                                m.final and i == n - 1)
+            rows = [Row(m.x1[i], m.x2[i], m.rho[i], m.vn_v[i], m.x1_ref[i]) for i in range(n)]
+            last = n - 1 if m.final else n  # a final row is judged with the stop (it may hold a diverged state)
+            if any(why := self._row_problem(agent, rows[i], m.u[i]) for i in range(last)):
+                self._reject(why or wire.OUT_OF_RANGE)  # none of it is taken: no controller sent it
+                return
+            reasons = [why for i in range(n) if (why := self._agent_row(agent, m.ks[i], rows[i], m.u[i], i == last))]
             if any(v and v[0] > v[1] for v in lats):
-                self._reject(wire.OUT_OF_RANGE)  # the rows are good; the figures do not add up
+                reasons.append(wire.OUT_OF_RANGE)  # the rows are good; the figures do not add up
             elif any(lats) and m.ks[-1] <= self.lat_to:
-                self._reject(wire.STALE)  # its row's figures went out already
+                reasons.append(wire.STALE)  # its row's figures went out already
             elif any(lats):
                 self.lat_pool.setdefault(m.ks[-1], []).append(lats)
+            if reasons:
+                self._reject(reasons[0])
         self._emit_ready()
 
-    def _agent_row(self, agent: str, k: int, row: Row, final: bool) -> None:
+    def _agent_row(self, agent: str, k: int, row: Row, u: float, final: bool) -> str | None:
+        """Take one row of an agent; why not, if it is not taken."""
         o = self.out.get(agent)
         if o is not None and o[1] is None and o[2] is not None and k >= o[2]:  # the first row of the restarted process
             o[1] = k
         if o is not None and k >= (o[0] or 0) and (o[2] is None or k < o[2]):
             # sent by the killed process before it died, come after the recorder took it out from row o[0] (real time:
             # the rows in between may be written empty already): its outage stays one run of empty rows
-            self._reject(wire.STALE)
-        elif (why := self._row_step(k, final)) is not None:
-            self._reject(why)
-        elif agent in self.agents.get(k, {}) and not final:
-            self._reject(wire.DUPLICATE)
-        else:
-            self._lost_before(agent, k)
-            self.agents.setdefault(k, {})[agent] = row
-            if final:
-                self.final[agent] = row
+            return wire.STALE
+        if final:
+            if agent in self.final or agent in self.final_in:
+                return wire.DUPLICATE
+            if self.k_done is None:  # judged when the plant's Stop comes
+                self.final_in[agent] = (k, row, u)
+                return None
+            return self._final_row(agent, k, row, u)
+        if (why := self._row_step(k, False)) is not None:
+            return why
+        if agent in self.agents.get(k, {}):
+            return wire.DUPLICATE
+        self._lost_before(agent, k)
+        self.agents.setdefault(k, {})[agent] = row
+        return None
+
+    def _final_row(self, agent: str, k: int, row: Row, u: float) -> str | None:
+        """An agent's final row, once the stop is known: the row of the stop step, which may hold a diverged state
+        only if the run stopped because it diverged; why not, if it is not taken."""
+        assert self.k_done is not None
+        if k != self.k_done:
+            return wire.STALE if k < self.k_done else wire.FUTURE
+        if (why := self._row_step(k, True)) is not None:
+            return why
+        if self.reason != "diverged" and (why := self._row_problem(agent, row, u)) is not None:
+            return why
+        self._lost_before(agent, k)
+        self.agents.setdefault(k, {})[agent] = row
+        self.final[agent] = row
+        return None
 
     def _not_out_between(self, seen: int, k: int) -> range:
         """The trace steps after `seen` and before k that have not gone to the sinks yet."""
@@ -246,20 +291,21 @@ class Recorder:
                 self._reject(wire.DUPLICATE if self.plant_final is not None else wire.MALFORMED)
                 return
             self.plant_final = m
-        self._timing(m)
+        reasons = [why] if (why := self._timing(m)) else []
         for i, k in enumerate(m.ks if self.grid else ()):
             final = m.final and i == n - 1
-            if not final and (why := self._row_step(k, False)) is not None:
-                self._reject(why)
+            if not final and (why := self._row_step(k, False) or (wire.DUPLICATE if k in self.plant else None)):
+                reasons.append(why)
                 continue
             self._plant_lost_before(k)
-            if k not in self.plant or final:
-                self.plant[k] = PlantRow(m.q_var[i * c:(i + 1) * c], m.v_term_v[i * c:(i + 1) * c], m.v_pilot_pu[i],
-                                         m.alive[i * c:(i + 1) * c])
-                if final:
-                    self.plant_last = self.plant[k]
+            self.plant[k] = PlantRow(m.q_var[i * c:(i + 1) * c], m.v_term_v[i * c:(i + 1) * c], m.v_pilot_pu[i],
+                                     m.alive[i * c:(i + 1) * c])
+            if final:
+                self.plant_last = self.plant[k]
             if self.refs is None and k == 0:
                 self.refs = GridRefs.of(self.plan, np.array(self.plant[k].q_var))
+        if reasons:
+            self._reject(reasons[0])  # one message, counted once
         self._emit_ready()
 
     def _plant_lost_before(self, k: int) -> None:
@@ -274,31 +320,32 @@ class Recorder:
                 self.lost["plant"] = self.lost.get("plant", 0) + 1
         self.plant_seen = max(k, self.plant_seen)
 
-    def _timing(self, m: wire.PlantTelemetry) -> None:
+    def _timing(self, m: wire.PlantTelemetry) -> str | None:
         """A batch's deadline misses and set-point latencies to the sinks, if it follows the previous batch (its
-        steps after the previous one's) and adds up (misses ≤ its agent-steps, median ≤ largest latency)."""
+        steps after the previous one's) and adds up (misses ≤ its agent-steps, median ≤ largest latency); why not,
+        if they do not."""
         if m.k_to <= m.k_from:
-            return  # no step in it (the first rows, a run stopped before its first step)
+            return None  # no step in it (the first rows, a run stopped before its first step)
         slots = (m.k_to - m.k_from) * len(self.plan.ids)
         if m.k_from < self.timing_to:
-            self._reject(wire.STALE)
-        elif m.k_to > self.plan.n_steps:
-            self._reject(wire.FUTURE)
-        elif m.misses > slots or (m.sp_latency_us and m.sp_latency_us[0] > m.sp_latency_us[1]):
-            self._reject(wire.OUT_OF_RANGE)
-        else:
-            self.timing_to = m.k_to
-            if m.misses:
-                entry = (m.misses, -m.k_from, m.k_from * self.plan.dt, m.k_to * self.plan.dt)
-                if len(self.missed_in) < MISSED_AT_MAX:
-                    heapq.heappush(self.missed_in, entry)
-                elif entry > self.missed_in[0]:
-                    heapq.heapreplace(self.missed_in, entry)
-            lat = m.sp_latency_us
-            batch = TimingBatch(m.k_from, m.k_to, m.k_to * self.plan.dt, slots, m.misses, lat[0] if lat else None,
-                                lat[1] if lat else None)
-            for sink in self.sinks:
-                sink.on_timing(batch)
+            return wire.STALE
+        if m.k_to > self.plan.n_steps:
+            return wire.FUTURE
+        if m.misses > slots or (m.sp_latency_us and m.sp_latency_us[0] > m.sp_latency_us[1]):
+            return wire.OUT_OF_RANGE
+        self.timing_to = m.k_to
+        if m.misses:
+            entry = (m.misses, -m.k_from, m.k_from * self.plan.dt, m.k_to * self.plan.dt)
+            if len(self.missed_in) < MISSED_AT_MAX:
+                heapq.heappush(self.missed_in, entry)
+            elif entry > self.missed_in[0]:
+                heapq.heapreplace(self.missed_in, entry)
+        lat = m.sp_latency_us
+        batch = TimingBatch(m.k_from, m.k_to, m.k_to * self.plan.dt, slots, m.misses, lat[0] if lat else None,
+                            lat[1] if lat else None)
+        for sink in self.sinks:
+            sink.on_timing(batch)
+        return None
 
     def topology_report(self, raw: bytes) -> None:
         m, why = wire.decode(raw, wire.TopologyReport)
@@ -332,14 +379,18 @@ class Recorder:
             self._reject(why or wire.MALFORMED)
         elif self.k_done is not None:
             self._reject(wire.DUPLICATE)
-        elif m.k > self.plan.n_steps:
-            self._reject(wire.OUT_OF_RANGE)
+        elif not wire.stop_fits(m, self.plan.n_steps):
+            self._reject(wire.UNPLANNED)  # an end before the plan's end, or after it
         else:
             self.k_done, self.reason = m.k, m.reason
             if self.last is not None and self.last.k >= m.k:  # the last row came before the stop did
                 self.next_row = m.k + 1
             else:  # the last row may lie between two trace steps
                 self.next_row = min(self.next_row, m.k)
+            pending, self.final_in = self.final_in, {}
+            for agent, (k, row, u) in pending.items():
+                if (why := self._final_row(agent, k, row, u)) is not None:
+                    self._reject(why)
         self._emit_ready()
 
     # -- rows ---------------------------------------------------------------------------------------
@@ -506,7 +557,8 @@ class Recorder:
                              self.alive(), self.comm(), self.refs)
         timing = self.timing()
         overloaded = (timing.overload_warning(),) if timing.overloaded else ()
-        return replace(out, timing=timing, warnings=out.warnings + overloaded)
+        rejected = (out.comm.rejected_warning(),) if out.comm is not None and out.comm.rejected else ()
+        return replace(out, timing=timing, warnings=out.warnings + overloaded + rejected)
 
 
 def _counts(v: object, ids: Sequence[str]) -> bool:
