@@ -37,6 +37,7 @@ voltswarm.topology.channel.
 from __future__ import annotations
 
 import argparse
+import bisect
 import copy
 import functools
 import math
@@ -64,9 +65,12 @@ MEAS_RING = 64  # real time: the measurements kept unread (older ones are never 
 
 
 class LinkLayer:
-    """The agent's receive path: the channel model, and the link states the topology controller commands."""
+    """The agent's receive path: the channel model, and the link states the topology controller commands. What it
+    commands must be the plan's (`planned`: the changes of this agent's incoming links, in step order): a window
+    or a sync that says otherwise is `unplanned` and changes nothing."""
 
-    def __init__(self, plan: ChannelPlan, me: str, frozen: tuple[flt.Outage, ...] = ()) -> None:
+    def __init__(self, plan: ChannelPlan, me: str, frozen: tuple[flt.Outage, ...] = (),
+                 planned: tuple[tuple[int, int, bool], ...] = ()) -> None:
         self.plan = plan
         self.receiver = Receiver(plan, me)
         self.up = np.ones(plan.links.n_links, dtype=bool)
@@ -74,6 +78,13 @@ class LinkLayer:
         self.changes: list[tuple[int, int, bool]] = []
         self.frozen = frozen  # lockstep: the topology controller's outages, through which the links hold their states
         self.synced = -1  # the step of the last LinkSync
+        self.planned = planned
+        self._planned_steps = [c[0] for c in planned]
+
+    def _planned(self, lo: int, hi: int) -> list[tuple[int, int, bool]]:
+        """The plan's changes of this agent's links with lo ≤ step < hi."""
+        steps = self._planned_steps
+        return sorted(self.planned[bisect.bisect_left(steps, lo):bisect.bisect_left(steps, hi)])
 
     def command(self, msg: wire.LinkChanges) -> str | None:
         """Take a window of link states; the reason if it is not valid."""
@@ -89,6 +100,8 @@ class LinkLayer:
             rows.append((int(k), int(link), bool(up)))
         if msg.horizon < self.horizon:
             return wire.STALE
+        if sorted(rows) != self._planned(self.horizon, msg.horizon):
+            return wire.UNPLANNED
         self.changes.extend(rows)
         self.changes.sort(key=lambda c: c[0])
         self.horizon = msg.horizon
@@ -102,9 +115,14 @@ class LinkLayer:
             return wire.MALFORMED
         if msg.horizon <= msg.k:
             return wire.OUT_OF_RANGE
+        state = dict.fromkeys(mine, True)
+        for _, link, up in self._planned(0, msg.k + 1):
+            state[link] = up
+        if set(msg.down) != {link for link, up in state.items() if not up}:
+            return wire.UNPLANNED
         old = self.changes, self.horizon
         keep = [c for c in self.changes if c[0] < msg.k]
-        self.changes, self.horizon = [], msg.k
+        self.changes, self.horizon = [], msg.k + 1  # its changes come after k (the states at k are `down`)
         if why := self.command(wire.LinkChanges(msg.horizon, msg.changes)):
             self.changes, self.horizon = old
             return why
@@ -320,8 +338,11 @@ class Node(shell.Component):
                 if m.plan != self.link_plan:  # a restarted topology controller sends the same plan again
                     self._reject(wire.DUPLICATE)
                 return
+            if self.cfg.channel is not None and m.plan != cc.channel_data(self.cfg.channel):
+                self._reject(wire.UNPLANNED)  # not the channel of this run's plan
+                return
             try:
-                self.link = LinkLayer(cc.channel_from_data(m.plan), self.cfg.id, self.faults.topo_out)
+                self.link = LinkLayer(cc.channel_from_data(m.plan), self.cfg.id, self.faults.topo_out, self.cfg.links)
                 self.link_plan = m.plan
             except (KeyError, TypeError, ValueError):
                 self._reject(wire.MALFORMED)
@@ -551,9 +572,12 @@ class RealtimeNode(Node):
         if paused:
             self._rejoin()
         self.t_step = now
+        if paused and k_meas > k:  # what its neighbours sent meanwhile is of the steps it missed: taken once at k_meas
+            k, st = self._skip(k, k_meas, st, meas, catch_up=False)
+            k_meas = k
         while (got := self.box.try_recv()) is not None:
             self._file(*got)
-        return self._skip(k, k_meas, st, meas, catch_up=not paused) if k_meas > k else (k, st)
+        return self._skip(k, k_meas, st, meas, catch_up=True) if k_meas > k else (k, st)
 
     def _presence(self, k: int) -> None:
         """A neighbour whose token went away is dropped from ζ̄; when it is back, it counts again from the first state

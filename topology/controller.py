@@ -17,7 +17,6 @@ Imports (a process shell): voltswarm.runtime, voltswarm.components.
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
 import numpy as np
 
@@ -26,24 +25,7 @@ from voltswarm.components import shell
 from voltswarm.runtime import wire
 from voltswarm.runtime.bus import FORGED, Bus, Topic
 from voltswarm.topology.graphs import Graph
-from voltswarm.topology.schedule import LinkSchedule, compile_schedule
-
-
-def windows(schedule: LinkSchedule, k0: int, size: int) -> tuple[list[list[Any]], int]:
-    """The link changes [step, directed link, up] with k0 ≤ step < k0 + size, and the horizon: the next step
-    at which a link changes after them (the schedule's end if none)."""
-    steps = schedule.change_steps
-    k1 = k0 + size
-    cursor = schedule.cursor()
-    before = cursor.advance(max(0, k0 - 1)).copy() if k0 > 0 else np.ones(schedule.links.n_links, dtype=bool)
-    changes: list[list[Any]] = []
-    for c in steps[(steps >= k0) & (steps < k1)].tolist():
-        after = cursor.advance(c)
-        for link in np.flatnonzero(after != before).tolist():
-            changes.append([c, link, bool(after[link])])
-        before = after.copy()
-    later = steps[steps >= k1]
-    return changes, int(later[0]) if later.size else schedule.n_steps
+from voltswarm.topology.schedule import compile_schedule
 
 
 class Controller(shell.Component):
@@ -66,8 +48,8 @@ class Controller(shell.Component):
         self.k = -1  # the plant's last clock; -1: none yet (a restarted controller syncs every agent at the first)
 
     def _send(self, k0: int) -> None:
-        changes, horizon = windows(self.schedule, k0, self.cfg.window)
-        per = [[] for _ in self.cfg.ids]  # type: list[list[list[Any]]]
+        changes, horizon = self.schedule.window(k0, self.cfg.window)
+        per = [[] for _ in self.cfg.ids]  # type: list[list[list[int | bool]]]
         for ch in changes:
             per[int(self.receiver[ch[1]])].append(ch)
         for p, mine in zip(self.pubs, per, strict=True):
@@ -78,9 +60,9 @@ class Controller(shell.Component):
         """Send agents their link states from step k on (a restarted agent; every agent after this controller
         restarted or resumed, when `self.horizon` is set anew)."""
         if k >= self.horizon:
-            _, self.horizon = windows(self.schedule, k + 1, self.cfg.window)
+            _, self.horizon = self.schedule.window(k + 1, self.cfg.window)
         up = self.schedule.cursor().advance(k)
-        changes, _ = windows(self.schedule, k + 1, max(0, self.horizon - k - 1))
+        changes, _ = self.schedule.window(k + 1, max(0, self.horizon - k - 1))
         for i in agents:  # each agent gets the states and changes of its incoming links
             down = [int(link) for link in np.flatnonzero((self.receiver == i) & ~up)]
             mine = [c for c in changes if int(self.receiver[c[1]]) == i]

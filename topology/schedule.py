@@ -156,6 +156,23 @@ class LinkSchedule:
         """The up state of every directed link (2E,) at step k (replays transitions up to k)."""
         return self.cursor().advance(k).copy()
 
+    def window(self, k0: int, size: int) -> tuple[list[list[int | bool]], int]:
+        """The link changes [step, directed link, up] with k0 ≤ step < k0 + size, in step and link order, and the
+        horizon: the next step at which a link changes after them (the schedule's end if none). What the topology
+        controller sends, and what an agent checks it against."""
+        steps = self.change_steps
+        k1 = k0 + size
+        cursor = self.cursor()
+        before = cursor.advance(max(0, k0 - 1)).copy() if k0 > 0 else np.ones(self.links.n_links, dtype=bool)
+        changes: list[list[int | bool]] = []
+        for c in steps[(steps >= k0) & (steps < k1)].tolist():
+            after = cursor.advance(c)
+            for link in np.flatnonzero(after != before).tolist():
+                changes.append([c, link, bool(after[link])])
+            before = after.copy()
+        later = steps[steps >= k1]
+        return changes, int(later[0]) if later.size else self.n_steps
+
     def up_series(self, k0: int, k1: int) -> BoolArray:
         """Up states (k1 − k0, 2E) of every directed link for steps k0 ≤ k < k1."""
         out = np.empty((max(0, k1 - k0), self.links.n_links), dtype=bool)

@@ -135,6 +135,9 @@ def _rogue_messages(k: int, n_steps: int, trace_every: int) -> list[tuple[str, b
         ("to/topology/end", wire.encode(wire.Stop(k + 10, "end")), wire.UNPLANNED, 1),
         ("meas/stop", wire.encode(wire.Stop(k + 10, "end")), wire.UNPLANNED, 4),
         ("to/topology/other", wire.encode(wire.Stop(n_steps, "end")), wire.UNKNOWN_SENDER, 1),
+        # a link down that the plan does not have (the whole schedule is out already: a window can start at its end)
+        ("to/agent-2/links", wire.encode(wire.LinkChanges(n_steps + 500, [[n_steps + 1, 0, False]])), wire.UNPLANNED,
+         1),
         # a component's own signals, from outside: the old keys name nothing now, the new ones need its token
         ("to/plant/quit", b"forged", wire.UNKNOWN_SENDER, 1),
         ("to/plant/resend", str(k + 1).encode(), wire.UNKNOWN_SENDER, 1),

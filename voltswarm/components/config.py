@@ -78,6 +78,10 @@ class AgentNodeConfig:
     faults: tuple[Fault, ...] = ()  # the run's process faults (in lockstep, the outages of its peers)
     start_k: int = 0  # a restarted agent: the step of its restart (it starts at the first measurement from then)
     q0_var: float | None = None  # a restarted agent: its IIDG's Q at step 0 (var), which it cannot measure now
+    # the plan's changes [step, directed link, up] of its incoming links and its channel model: what the topology
+    # controller sends it must be these (a link layer takes no link states the plan does not have)
+    links: tuple[tuple[int, int, bool], ...] = ()
+    channel: ChannelPlan | None = None
 
 
 @dataclass(frozen=True)
@@ -143,7 +147,9 @@ def to_data(cfg: PlantServerConfig | AgentNodeConfig | TopologyConfig) -> Data:
                 "senders": list(cfg.senders),
                 "receivers": list(cfg.receivers), "trace_every": cfg.trace_every,
                 "trace_batch": cfg.trace_batch, "n_steps": cfg.n_steps, "grid": cfg.grid, "clock": cfg.clock,
-                "faults": _plain(cfg.faults), "start_k": cfg.start_k, "q0_var": cfg.q0_var}
+                "faults": _plain(cfg.faults), "start_k": cfg.start_k, "q0_var": cfg.q0_var,
+                "links": [list(c) for c in cfg.links],
+                "channel": channel_data(cfg.channel) if cfg.channel is not None else None}
     return {"ids": list(cfg.ids), "edges": [list(e) for e in cfg.edges], "events": [_event(e) for e in cfg.events],
             "dt": cfg.dt, "n_steps": cfg.n_steps, "seed": cfg.seed, "channel": channel_data(cfg.channel),
             "window": cfg.window, "start_k": cfg.start_k}
@@ -217,7 +223,9 @@ def agent_from_data(d: Data) -> AgentNodeConfig:
                            receivers=tuple(d["receivers"]), trace_every=int(d["trace_every"]),
                            trace_batch=int(d["trace_batch"]), n_steps=int(d["n_steps"]), grid=bool(d["grid"]),
                            clock=_clock(d["clock"]), faults=_faults(d["faults"]), start_k=int(d["start_k"]),
-                           q0_var=float(d["q0_var"]) if d["q0_var"] is not None else None)
+                           q0_var=float(d["q0_var"]) if d["q0_var"] is not None else None,
+                           links=tuple((int(k), int(link), bool(up)) for k, link, up in d["links"]),
+                           channel=channel_from_data(d["channel"]) if d["channel"] is not None else None)
 
 
 def topology_from_data(d: Data) -> TopologyConfig:

@@ -32,13 +32,15 @@ def components(plan: RunPlan, clock: str = LOCKSTEP
         clock_every=CLOCK_EVERY, agents=tuple(agents),
         case=plan.grid.case if plan.grid is not None else None, events=plan.grid.events if plan.grid is not None else (),
         clock=clock, faults=plan.faults)
+    changes, _ = plan.schedule.window(0, plan.schedule.n_steps)
     for a in plan.agents:
+        mine = tuple((int(k), int(link), bool(up)) for k, link, up in changes if links.receiver[link] == a.index)
         senders = tuple(links.ids[j] for j in links.sender[links.incoming(a.index)])
         receivers = tuple(links.ids[j] for j in links.receiver[links.outgoing(a.index)])
         out[wire.component_name("agent", a.id)] = cc.AgentNodeConfig(
             id=a.id, index=a.index, n_agents=len(plan.ids), controller=a.controller, senders=senders,
             receivers=receivers, trace_every=plan.trace_every, trace_batch=trace_batch(plan), n_steps=plan.n_steps,
-            grid=plan.grid is not None, clock=clock, faults=plan.faults)
+            grid=plan.grid is not None, clock=clock, faults=plan.faults, links=mine, channel=plan.channel)
     base = plan.schedule.base
     out["topology"] = cc.TopologyConfig(
         ids=plan.ids, edges=tuple((int(i), int(j)) for i, j in base.edge_array.tolist()), events=plan.link_events,
