@@ -80,6 +80,8 @@ BAD = [
     (["--hours", "1", "--window", "0"], "--window", "must be > 0"),
     (["--hours", "1", "--warmup", "2"], "--warmup", "shorter than the scenario's own story"),
     (["--hours", "1", "--set", "scenario.duration_s=100"], "--set", "--hours"),
+    (["--hours", "0.02"], "--hours", "leaves no room for a kill after the"),  # 72 s: a kill every 60 s on average
+    (["--hours", "1", "--timeout", "inf"], "--timeout", "at most 3600"),
 ]
 
 

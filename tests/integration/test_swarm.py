@@ -367,9 +367,41 @@ def test_bench_options_out_of_range_exit_2_naming_them(args: list[str], words: s
     assert out.returncode == 2 and words in out.stderr, out.stderr
 
 
+@pytest.mark.parametrize("args,option", [
+    (["agent", "--id", "1", "--run-id", "r", "--timeout", "inf"], "--timeout"),
+    (["plant", "--run-id", "r", "--timeout", "1e308"], "--timeout"),
+    (["topology", "--run-id", "r", "--timeout", "0"], "--timeout"),
+    (["agent", "--id", "1", "--run-id", "r", "--connect", "tcp/127.0.0.1:99999"], "--connect"),
+    (["agent", "--id", "1", "--run-id", "r", "--connect", "tcp/127.0.0.1:-1"], "--connect"),
+    (["agent", "--id", "1", "--run-id", "r", "--connect", "tcp/127.0.0.1:0"], "--connect"),
+    (["plant", "--run-id", "r", "--connect", "udp/127.0.0.1:7447"], "--connect"),
+    (["plant", "--run-id", "r", "--listen", "quic/127.0.0.1:7447"], "--listen"),
+    (["topology", "--run-id", "r", "--connect", "127.0.0.1:7447"], "--connect"),
+    (["router", "--listen", "tcp/127.0.0.1"], "--listen"),
+    (["record", "scenarios/paper-s2.toml", "--run-id", "r", "--timeout", "inf"], "--timeout"),
+    (["record", "scenarios/paper-s2.toml", "--run-id", "r", "--listen", "tcp/127.0.0.1:70000"], "--listen"),
+    (["run", "scenarios/paper-s2.toml", "--timeout", "inf"], "--timeout"),
+    (["soak", "scenarios/paper-s2.toml", "--timeout", "nan"], "--timeout"),
+])
+def test_component_options_out_of_range_exit_2_naming_them(args: list[str], option: str):
+    """A wait that never ends, a port that does not exist, a protocol voltswarm does not speak: refused before
+    anything starts, naming the option (not, as before, accepted and then reported as no answer)."""
+    out = cli(*args, cwd=ROOT)
+    assert out.returncode == 2 and option in out.stderr, out.stderr
+
+
+def test_a_component_whose_coordinator_never_answers_exits_3_saying_so():
+    """Exit 1 means an expectation failed; a component that cannot join its run exits 3 with the cause."""
+    port = swarm_engine.free_port()  # nothing listens there
+    out = program("agent", "--id", "1", "--run-id", f"alone-{os.getpid()}", "--connect", f"tcp/127.0.0.1:{port}",
+                  "--timeout", "2", timeout=60)
+    assert out.returncode == 3, out.stderr
+    assert "no answer" in out.stderr and "coordinator" in out.stderr
+
+
 @pytest.mark.slow
 def test_a_component_with_an_id_the_run_does_not_have_is_told_which_ids_it_has(tmp_path: Path):
-    """A user's likely mistake in the several-shells setup: a wrong --id. The agent exits 1 at once with the
+    """A user's likely mistake in the several-shells setup: a wrong --id. The agent exits 2 at once with the
     run's components; the coordinator, which nobody joined, exits 3 at its timeout naming who is missing."""
     port, run_id = swarm_engine.free_port(), f"wrong-id-{os.getpid()}"
     rec = subprocess.Popen([sys.executable, "-m", "voltswarm", "record", str(ROOT / "scenarios/paper-s2.toml"),
@@ -379,7 +411,7 @@ def test_a_component_with_an_id_the_run_does_not_have_is_told_which_ids_it_has(t
         t0 = time.monotonic()
         out = program("agent", "--id", "9", "--run-id", run_id, "--connect", f"tcp/127.0.0.1:{port}", "--timeout",
                       "8", timeout=60)
-        assert out.returncode == 1, out.stderr
+        assert out.returncode == 2, out.stderr
         assert "has no component 'agent-9'" in out.stderr and "agent-1, agent-2, agent-3, agent-4" in out.stderr
         assert time.monotonic() - t0 < 8  # an answer, not the timeout
         _, err = rec.communicate(timeout=60)

@@ -34,3 +34,18 @@ def test_a_plant_row_lost_on_the_way_is_not_judged_as_a_pilot_voltage_off_its_ba
     assert w.judged == 3 and w.failures == [] and w.pilot_dev_max_pct == 0.0
     judge.on_sample(sample(4, 1.0 + 2 * j.band_pct / 100))
     assert w.judged == 4 and len(w.failures) == 1 and "pilot voltage" in w.failures[0]
+
+
+def test_a_window_that_missed_most_of_its_deadlines_is_not_judged_whatever_its_samples_say():
+    """A window in which the machine did not run the swarm in real time (more than half the deadlines missed) is
+    neither held nor failed: its samples judged set points that mostly came too late."""
+    from voltswarm.soak.windows import Window
+
+    w = Window(0, 0.0, 10.0, samples=100, judged=100, slots=1000, deadline_misses=10)
+    assert w.status == "pass" and not w.overloaded
+    w.failures.append("pilot voltage 3 % off V_ref at 5.000 s (limit ±0.5 %)")
+    assert w.status == "fail"
+    over = Window(1, 10.0, 20.0, samples=100, judged=100, slots=1000, deadline_misses=600)
+    assert over.overloaded and over.status == "not judged"
+    over.failures.append("pilot voltage 3 % off V_ref at 15.000 s (limit ±0.5 %)")
+    assert over.status == "not judged" and over.to_json()["status"] == "not judged"

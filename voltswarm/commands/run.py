@@ -135,13 +135,13 @@ def record_main(args: argparse.Namespace) -> int:
     from voltswarm.runtime import wire
     if not wire.NAME.match(args.run_id):
         raise InputError("--run-id", f"{args.run_id!r}: use 1–64 letters, digits, '_', '.' or '-'")
-    if not args.timeout > 0:
-        raise InputError("--timeout", "must be > 0 s")
-    from voltswarm.components.shell import check_endpoints, check_secure_options
+    from voltswarm.components.shell import check_endpoints, check_secure_options, check_timeout
+
+    check_timeout(args.timeout)
 
     check_secure_options(args.secure, args.certs, certs_required=True)  # the components elsewhere need the same CA
     listen = list(args.listen) or [RECORD_LISTEN.replace("tcp/", "tls/") if args.secure else RECORD_LISTEN]
-    check_endpoints(args.secure, listen)
+    check_endpoints(args.secure, listen=listen)
 
     def engine(plan: RunPlan, sinks: list[Sink], control: RunControl) -> Summary:
         from voltswarm.engines import swarm
@@ -183,13 +183,15 @@ def _available_mib() -> float | None:
 
 
 def _engine_of(args: argparse.Namespace) -> Engine:
+    from voltswarm.components.shell import check_secure_options, check_timeout
+
     timeout = STARTUP_S if args.timeout is None else args.timeout
-    if args.timeout is not None and (args.engine != "swarm" or not args.timeout > 0):
-        raise InputError("--timeout", "is for the swarm engine (--engine swarm) and must be > 0 s")
+    if args.timeout is not None and args.engine != "swarm":
+        raise InputError("--timeout", "is for the swarm engine (--engine swarm)")
+    check_timeout(timeout)
     if (args.secure or args.certs is not None) and args.engine != "swarm":
         raise InputError("--secure" if args.secure else "--certs", "is for the swarm engine (--engine swarm): the "
                          "in-process engine has no links to secure")
-    from voltswarm.components.shell import check_secure_options
 
     check_secure_options(args.secure, args.certs, certs_required=False)  # without --certs: a throwaway set
     priority = rtsched.parse(args.rt_priority)

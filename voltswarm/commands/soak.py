@@ -172,9 +172,13 @@ def _positive(args: argparse.Namespace) -> None:
         if not (math.isfinite(v) and v >= 0):
             raise InputError(opt, f"{v:g}: must be ≥ 0 s (0: none)")
     for opt, v in (("--warmup", args.warmup), ("--sample-every", args.sample_every),
-                   ("--trace-period", args.trace_period), ("--timeout", args.timeout)):
+                   ("--trace-period", args.trace_period)):
         if v is not None and not (math.isfinite(v) and v > 0):
             raise InputError(opt, f"{v:g}: must be > 0 s")
+    if args.timeout is not None:
+        from voltswarm.components.shell import check_timeout
+
+        check_timeout(args.timeout)
     for opt, (lo, hi) in (("--down", args.down), ("--pause-for", args.pause_for), ("--link-down", args.link_down)):
         if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
             raise InputError(opt, f"{lo:g},{hi:g}: give 0 < MIN ≤ MAX seconds")
@@ -257,6 +261,14 @@ def setup(args: argparse.Namespace) -> tuple[Setup, dict[str, Any], Any]:
         raise InputError(str(args.scenario), "kills the plant server, which ends the run: a soak cannot go on past it")
     events = churn.plan_churn(streams, agents=churned, links=links, start_s=warmup, end_s=duration - RESTART_ROOM_S,
                               grace_s=grace, dt=base.dt, seed=base.seed)
+    missing = [s for s in streams if s.active and not any(e.kind == s.kind for e in events)]
+    if missing:  # a soak that never kills (or pauses, or drops a link) cannot say that the swarm survives it
+        need = warmup + RESTART_ROOM_S + sum(1.5 * s.every_s + s.down_max_s + s.after_s + grace for s in streams
+                                             if s.active)
+        raise InputError("--hours", f"{args.hours:g} h leaves no room for a {missing[0].kind} after the {warmup:g} s "
+                         f"warm-up (one every {missing[0].every_s:g} s on average, seed {base.seed}): a soak judges "
+                         f"each active kind of disturbance at least once; give at least --hours {need / 3600:.3g} "
+                         f"({need:.0f} s), or 0 for its interval ({opts[missing[0].kind][0]} 0)")
     every = args.sample_every if args.sample_every is not None else max(DEFAULTS["sample_every"],
                                                                         duration / MAX_SAMPLES)
     su = Setup(args.scenario, base.scenario, duration, warmup, args.window, grace, args.rss_tol, every, base.seed,
@@ -365,8 +377,8 @@ class Outcome:
 
         su, j = self.su, self.judging
         ws = self.judge.windows
-        failed = [w for w in ws if w.failures]
-        judged = [w for w in ws if w.judged]
+        failed = [w for w in ws if w.status == "fail"]
+        judged = [w for w in ws if w.status != "not judged"]
         out = [{"name": "windows", "passed": not failed and bool(judged),
                 "text": f"{len(judged) - len(failed)} of {len(judged)} judged windows held"
                 + (f" (failed: {', '.join(str(w.index) for w in failed[:20])})" if failed else "")

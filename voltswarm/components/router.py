@@ -43,7 +43,7 @@ def main(args: argparse.Namespace) -> int:
     if args.run_id is not None and not wire.NAME.match(args.run_id):
         raise InputError("--run-id", f"{args.run_id!r}: use 1–64 letters, digits, '_', '.' or '-'")
     listen = tuple(args.listen) or (f"{'tls' if identity else 'tcp'}/{LISTEN}",)
-    shell.check_endpoints(identity is not None, listen, args.connect)
+    shell.check_endpoints(identity is not None, listen=listen, connect=args.connect)
     config = BusConfig(listen=listen, connect=tuple(args.connect), identity=identity, run_id=args.run_id or "",
                        mode="router")
     with opened(config):

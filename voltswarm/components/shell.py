@@ -19,6 +19,8 @@ import argparse
 import contextlib
 import faulthandler
 import gc
+import math
+import re
 import resource
 import signal
 import sys
@@ -31,11 +33,22 @@ from typing import Any
 
 from voltswarm.errors import InputError
 from voltswarm.runtime import rtsched, security, wire
-from voltswarm.runtime.bus import LOCAL, Bus, BusClosed, BusConfig, BusError, Mailbox, Publisher, Topic, opened
+from voltswarm.runtime.bus import (
+    LOCAL,
+    Bus,
+    BusClosed,
+    BusConfig,
+    BusError,
+    BusRefused,
+    Mailbox,
+    Publisher,
+    Topic,
+    opened,
+)
 from voltswarm.runtime.latency import Histogram
 from voltswarm.runtime.lifetime import die_with_parent
 from voltswarm.runtime.security import Identity
-from voltswarm.runtime.timeouts import COORDINATOR_GRACE_S, LINGER_S
+from voltswarm.runtime.timeouts import COORDINATOR_GRACE_S, LINGER_S, TIMEOUT_MAX_S
 
 QUIT = LOCAL + "quit"  # the stop signal in a component's mailboxes (session-local: no peer can send it)
 
@@ -58,13 +71,12 @@ def shell_args(args: argparse.Namespace, name: str) -> ShellArgs:
     """The bus arguments of component `name` (`voltswarm.commands.cli` declares them); InputError naming a bad one."""
     if not wire.NAME.match(args.run_id):
         raise InputError("--run-id", f"{args.run_id!r}: use 1–64 letters, digits, '_', '.' or '-'")
-    if not args.timeout > 0:
-        raise InputError("--timeout", "must be > 0 s")
+    check_timeout(args.timeout)
     identity = secure_identity(args.secure, args.certs, name, required=True)
     if args.client and (args.listen or not args.connect):
         raise InputError("--client", "joins through a router: give --connect the router's endpoint, and no --listen")
     listen = () if args.client else tuple(args.listen) or (f"{'tls' if identity else 'tcp'}/127.0.0.1:0",)
-    check_endpoints(identity is not None, listen, args.connect)
+    check_endpoints(identity is not None, listen=listen, connect=args.connect)
     if args.rt_priority is not None:
         rtsched.check(args.rt_priority)
     return ShellArgs(args.run_id, BusConfig(listen=listen, connect=tuple(args.connect), identity=identity,
@@ -88,13 +100,32 @@ def check_secure_options(secure: bool, certs: Path | None, certs_required: bool)
                          "makes them)")
 
 
-def check_endpoints(secure: bool, *endpoint_lists: Sequence[str]) -> None:
-    """A secure session has TLS endpoints only, any other none (InputError naming the first that is not)."""
-    for endpoints in endpoint_lists:
+def check_timeout(value: float, option: str = "--timeout") -> None:
+    """A wait in seconds: > 0 and at most TIMEOUT_MAX_S (InputError naming the option otherwise)."""
+    if not (math.isfinite(value) and 0 < value <= TIMEOUT_MAX_S):
+        raise InputError(option, f"{value:g}: give a number of seconds > 0 and at most {TIMEOUT_MAX_S:g}")
+
+
+ENDPOINT = re.compile(r"(?P<proto>[a-z0-9-]+)/(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):(?P<port>[0-9]{1,5})\Z")
+
+
+def check_endpoints(secure: bool, **by_option: Sequence[str]) -> None:
+    """Endpoints as tcp/HOST:PORT or tls/HOST:PORT (HOST a name, an IPv4 address or [an IPv6 address]; a port in
+    1-65535, or 0 for a listen endpoint: any free one); a secure session has TLS endpoints only, any other none.
+    by_option: {"listen": [...], "connect": [...]}; InputError naming the option and the first bad endpoint."""
+    for name, endpoints in by_option.items():
+        option = f"--{name}"
         for e in endpoints:
-            if secure != e.startswith("tls/"):
-                raise InputError(e, "a secure run (--secure) has TLS endpoints only (tls/ADDRESS:PORT)" if secure
-                                 else "a tls/ endpoint needs --secure and --certs DIR")
+            m = ENDPOINT.match(e)
+            if m is None or m["proto"] not in ("tcp", "tls"):
+                raise InputError(option, f"{e!r}: give tcp/HOST:PORT (tls/HOST:PORT with --secure), e.g. "
+                                 "tcp/127.0.0.1:7447")
+            low = 0 if name == "listen" else 1
+            if not low <= int(m["port"]) <= 65535:
+                raise InputError(option, f"{e!r}: the port must be in {low}-65535")
+            if secure != (m["proto"] == "tls"):
+                raise InputError(option, f"{e!r}: a secure run (--secure) has TLS endpoints only (tls/HOST:PORT)"
+                                 if secure else f"{e!r}: a tls/ endpoint needs --secure and --certs DIR")
 
 
 @dataclass
@@ -199,8 +230,9 @@ def wait_for_go(name: str) -> bool:
 
 def serve(work: Callable[[Bus, Stopper], int], args: ShellArgs, name: str) -> int:
     """Run `work(bus, stopper)` in a worker thread, with the session always closed and SIGINT and SIGTERM turned into
-    a stop; the exit status is work's, 1 for a bus error. The main thread only waits and takes the signals: the
-    worker may be blocked inside Zenoh, where no Python signal handler can run (docs/decisions.md, 1)."""
+    a stop; the exit status is work's, 2 when the coordinator refused it (a wrong --id or --run-id), 3 when it could
+    not join (no session, no coordinator, no peers). The main thread only waits and takes the signals: the worker
+    may be blocked inside Zenoh, where no Python signal handler can run (docs/decisions.md, 1)."""
     die_with_parent()
     if args.standby and not wait_for_go(name):
         return 0
@@ -226,13 +258,13 @@ def serve(work: Callable[[Bus, Stopper], int], args: ShellArgs, name: str) -> in
             worker.join()  # a signal interrupts the wait, runs its handler, and the wait goes on
     except BusError as exc:  # opening the session
         print(f"error: {name}: {exc}", file=sys.stderr)
-        return 1
+        return 3
     result = outcome[0]
     if isinstance(result, BusClosed):
         return 0
     if isinstance(result, BusError):
         print(f"error: {name}: {result}", file=sys.stderr)
-        return 1
+        return 2 if isinstance(result, BusRefused) else 3
     if isinstance(result, BaseException):
         raise result  # a bug: its traceback
     return result

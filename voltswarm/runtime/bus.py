@@ -117,6 +117,10 @@ class BusClosed(BusError):
     """The session was closed while a mailbox was being read."""
 
 
+class BusRefused(BusError):
+    """The peer that answers a query said no: the asker did something wrong (the text says what)."""
+
+
 class Mailbox:
     """Everything published under one key prefix, in arrival order: recv() → (key suffix, payload). `ring`: keep
     only the newest `ring` messages (the oldest unread one goes when a new one comes), for a reader that wants
@@ -289,7 +293,7 @@ class Bus:
                 if reply.ok is not None:
                     return bytes(reply.ok.payload.to_bytes())
                 if reply.err is not None and str(reply.err.encoding) == str(zenoh.Encoding.TEXT_PLAIN):
-                    raise BusError(reply.err.payload.to_bytes().decode(errors="replace"))
+                    raise BusRefused(reply.err.payload.to_bytes().decode(errors="replace"))
                 # any other error is Zenoh's (this attempt timed out on a busy machine): ask again
             time.sleep(0.05)
         raise BusError(f"no answer on {key} within {timeout_s:g} s: is the coordinator of this run up, reachable "

@@ -21,6 +21,8 @@ STARTUP_S = 60.0
 its coordinator and peers): an interpreter start, the imports and the mesh, with room for a loaded machine."""
 RECORD_STARTUP_S = 600.0
 """The same for `voltswarm record`, whose components a person starts by hand in other shells or on other hosts."""
+TIMEOUT_MAX_S = 3600.0
+"""The longest --timeout any command takes: an hour to start components by hand; a wait longer than that is a hang."""
 START_LEAD_S = 0.05
 """Real time: step 0 begins this long after the go, so that every agent is waiting for it when it comes."""
 VIEWER_START_S = 30.0

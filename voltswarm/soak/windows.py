@@ -207,6 +207,10 @@ class Window:
 
     @property
     def status(self) -> str:
+        """fail, pass, or not judged: no sample judged, or overloaded (its expectations would judge set points that
+        mostly came too late, whatever they say)."""
+        if self.overloaded:
+            return "not judged"
         if self.failures:
             return "fail"
         return "pass" if self.judged else "not judged"
@@ -423,10 +427,6 @@ class WindowJudge:
                 w.steps, w.slots, w.deadline_misses = int(t[0]), int(t[1]), int(t[2])
                 w.sp_latency_max_us = t[3] if t[3] >= 0 else None
 
-    # -- results ------------------------------------------------------------------------------------
-
-    def failed_windows(self) -> list[Window]:
-        return [w for w in self.windows if w.failures]
 
 
 def rejoin_summary(rejoins: Sequence[Rejoin]) -> dict[str, Any]:
