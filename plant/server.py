@@ -30,8 +30,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import sys
 import time
+from collections import deque
 
 import numpy as np
 
@@ -97,6 +99,13 @@ class Server(shell.Component):
         self.absent_steps = dict.fromkeys(self.ids, 0)  # steps an agent was dead or paused by a fault
         self.late = dict.fromkeys(self.ids, 0)  # set points that came after their step was over (real time)
         self.pacer: Pacer | None = None  # real time: when steps begin and end
+        # real time: agents' liveliness tokens that came or went, and the agents out of the run without a planned
+        # fault (their process died or hangs): their set points are not awaited, their steps count as absent
+        self.presence: deque[tuple[str, bool]] = deque()
+        self.unplanned_out: set[str] = set()
+        if self.realtime:
+            for a in self.ids:
+                bus.watch(keys.alive(wire.component_name("agent", a)), functools.partial(self._agent_seen, a))
         self.collecting = -1  # real time: the step whose set points are awaited, -1 between
         self.passed = False  # the deadline of that step has passed
         self.absent: set[str] = set()  # agents killed or paused by a fault: their set points are not awaited
@@ -260,8 +269,27 @@ class Server(shell.Component):
     def report(self) -> None:
         self.proc.put(self.meter.report("plant", {"sp": self.latency}, self.misses, self.late, self.absent_steps))
 
+    def _agent_seen(self, agent: str, _key: str, alive: bool) -> None:  # Zenoh's thread: the loop takes it
+        self.presence.append((agent, alive))
+
+    def _presence(self, k: int) -> None:
+        """Real time: an agent whose token went without a planned fault is out (absent) from step k; once its token
+        is back, its first set point from then on makes it awaited again."""
+        while self.presence:
+            a, alive = self.presence.popleft()
+            if not alive and a not in self.absent:
+                self.absent.add(a)
+                self.unplanned_out.add(a)
+                print(f"plant: agent {a} is gone at step {k} (liveliness): its set points are not awaited",
+                      file=sys.stderr, flush=True)
+            elif alive and a in self.unplanned_out:
+                self.unplanned_out.discard(a)
+                self.returning[a] = k
+
     def _collect(self, k: int) -> None:
         """Take the set points of step k: in lockstep all of them, in real time those in by its deadline."""
+        if self.presence:
+            self._presence(k)
         if not self.realtime:
             n = len(self.ids) - len(self.absent)
             self.waiting_sp = True

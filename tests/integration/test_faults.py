@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -192,3 +193,113 @@ def test_a_run_interrupted_before_its_faults_lists_them_as_not_done(tmp_path: Pa
     assert summary["stop"] == "interrupted"
     assert [(f["target"], f["done_s"], f["back_s"]) for f in summary["faults"]] == [
         ("topology", None, None), ("agent-3", None, None), ("agent-4", None, None)]
+
+
+def _agent_pid(launcher: int, agent: str, children_of: Callable[[int], dict[int, str]]) -> int | None:
+    for pid in children_of(launcher):
+        try:
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"agent" in argv and argv[argv.index(b"--id") + 1:argv.index(b"--id") + 2] == [agent.encode()]:
+            return pid
+    return None
+
+
+@pytest.mark.slow
+def test_an_agent_killed_from_outside_in_real_time_is_survived_to_the_end_then_named(tmp_path: Path, children_of):
+    """The paper's point, without a scripted fault: SIGKILL agent 3 of a real-time paper-s2 run from outside at
+    about 3 s. The run goes on to its planned end with the other three regulating (the pilot voltage within its
+    ±0.5 % band at the end), agent 3's rows are empty from its death on, summary.json lists the crash, and the
+    launcher exits 3 naming it (a harness still sees it)."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "voltswarm", "run", str(ROOT / "scenarios/paper-s2.toml"),
+                             "--clock", "realtime", "--set", "scenario.duration_s=8", "--out", str(out), "-q"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        victim = None
+        while time.monotonic() < deadline:
+            assert proc.poll() is None, proc.communicate()
+            victim = victim or _agent_pid(proc.pid, "3", children_of)
+            trace = out / "trace.csv"
+            rows = trace.read_text().count("\n") if trace.exists() else 0
+            if victim is not None and rows > 3.0 / 0.01:  # a row every 10 ms: past 3 s
+                break
+            time.sleep(0.05)
+        assert victim is not None
+        t_kill = time.monotonic()
+        os.kill(victim, signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 3, stdout + stderr
+    assert "agent-3" in stderr and "died during the run" in stderr, stderr
+    assert time.monotonic() - t_kill < 5.0 + 8.0  # it ran to the end (8 s of simulated time), not more
+    s = json.loads((out / "summary.json").read_text())
+    assert s["completed"] and s["stop"] == "end", s
+    assert [(c["component"], c["status"]) for c in s["crashes"]] == [("agent-3", -9)]
+    assert 2.5 < s["crashes"][0]["t_s"] < 8.0
+    assert abs(s["metrics"]["v_pilot_final_pu"] - 1.0) * 100 <= 0.5  # the three others still regulate
+    with (out / "trace.csv").open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert float(rows[-1]["t"]) == pytest.approx(8.0)
+    dead = [r for r in rows if float(r["t"]) > s["crashes"][0]["t_s"] + 1.0]
+    assert dead and all(r["x1_3"] == "" for r in dead)  # empty from its death on
+    assert all(r["x1_1"] != "" and r["x1_2"] != "" and r["x1_4"] != "" for r in rows)
+    assert any("died during the run" in w for w in s["warnings"])
+
+
+def _component_pid(launcher: int, component: str, children_of: Callable[[int], dict[int, str]]) -> int | None:
+    if component.startswith("agent-"):
+        return _agent_pid(launcher, component.removeprefix("agent-"), children_of)
+    for pid in children_of(launcher):
+        try:
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if len(argv) > 3 and argv[3] == component.encode():  # python -m voltswarm <component> ...
+            return pid
+    return None
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("component", ["topology", "agent-3"])
+def test_an_unscripted_pause_in_real_time_ends_as_a_run_not_as_a_hang(component: str, tmp_path: Path, children_of):
+    """SIGSTOP the topology controller, or an agent, of a real-time paper-s2 run for 3 s from outside (no fault in
+    the scenario): its peers drop it when its lease expires and it rejoins when it is back. The run ends within 5 s of
+    its planned end with exit 0 or 1 (its expectations), never 3 (a 60 s hang, or 'left the run')."""
+    out = tmp_path / "run"
+    seconds = 8.0
+    proc = subprocess.Popen([sys.executable, "-m", "voltswarm", "run", str(ROOT / "scenarios/paper-s2.toml"),
+                             "--clock", "realtime", "--set", f"scenario.duration_s={seconds}", "--out", str(out), "-q"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        pid = None
+        while time.monotonic() < deadline:
+            assert proc.poll() is None, proc.communicate()
+            pid = pid or _component_pid(proc.pid, component, children_of)
+            trace = out / "trace.csv"
+            rows = trace.read_text().count("\n") if trace.exists() else 0
+            if pid is not None and rows > 2.0 / 0.01:  # past 2 s
+                break
+            time.sleep(0.05)
+        assert pid is not None
+        t_rows = rows * 0.01  # simulated time then (a row every 10 ms; the trace lags the run a little)
+        t_stop = time.monotonic()
+        os.killpg(pid, signal.SIGSTOP)
+        time.sleep(3.0)
+        os.killpg(pid, signal.SIGCONT)
+        stdout, stderr = proc.communicate(timeout=120)
+        ended = time.monotonic()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode in (0, 1), stdout + stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["completed"] and s["stop"] == "end", s
+    assert ended <= t_stop + (seconds - t_rows) + 5.0, (ended - t_stop, seconds - t_rows, stderr)

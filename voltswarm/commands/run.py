@@ -65,6 +65,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "(voltswarm view DIR reopens it); none (default): no dashboard")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help=f"swarm: how long the processes may take to come up (default {STARTUP_S:g} s)")
+    p.add_argument("--on-crash", choices=("continue", "stop"), default=None,
+                   help="swarm in real time: when an agent or the topology controller dies without the scenario's "
+                   "faults saying so, continue (default): the others go on to the planned end as after a scripted "
+                   "kill, summary.json lists it under crashes, and the run exits 3 naming it; stop: the run ends at "
+                   "once, exit 3. The plant server's death, and any in lockstep, end the run at once")
     rt_priority_argument(p, "swarm: ")
     secure_arguments(p, "swarm with --secure: the run's certificates (`voltswarm certs DIR --agents ...`), with "
                      "every component's key; default: a throwaway set made for this run and deleted after it")
@@ -199,6 +204,9 @@ def _engine_of(args: argparse.Namespace) -> Engine:
         raise InputError("--rt-priority", "is for the swarm engine (--engine swarm): the in-process engine is this "
                          "one process (run it under chrt to give it a real-time priority)")
     scheduling = scheduling_of(args, realtime=args.clock == "realtime") if args.engine == "swarm" else rtsched.NORMAL
+    if args.on_crash is not None and (args.engine != "swarm" or args.clock != "realtime"):
+        raise InputError("--on-crash", "is for the swarm engine in real time (--clock realtime): in lockstep every "
+                         "step waits for every component, so any death ends the run")
     if args.clock not in ENGINES[args.engine].clocks:
         raise InputError("--clock", f"{args.clock}: the {args.engine} engine has only "
                          f"{', '.join(ENGINES[args.engine].clocks)}; the swarm engine (--engine swarm) runs in real time")
@@ -213,7 +221,7 @@ def _engine_of(args: argparse.Namespace) -> Engine:
                       "(docs/swarm.md, Speed); --engine inprocess runs the same plan in one process, with the "
                       "same trace", file=sys.stderr)
             return swarm.run(plan, sinks, control, args.clock, startup_timeout_s=timeout, secure=args.secure,
-                             certs=args.certs, scheduling=scheduling)
+                             certs=args.certs, scheduling=scheduling, on_crash=args.on_crash or "continue")
         return ENGINES[args.engine].run(plan, sinks, control, args.clock)
 
     return engine

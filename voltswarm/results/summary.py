@@ -197,6 +197,15 @@ class FaultResult:
 
 
 @dataclass(frozen=True)
+class Crash:
+    """A component of a swarm run whose process died without the plan having it (`voltswarm run --on-crash`)."""
+
+    component: str = doc("agent-<id> or topology")
+    t_s: float = doc("the simulated time of the last trace row recorded before the launcher saw it gone", "s")
+    status: int = doc("its exit status (negative: the signal that ended it; -9: SIGKILL)")
+
+
+@dataclass(frozen=True)
 class Summary:
     """summary.json."""
 
@@ -226,6 +235,8 @@ class Summary:
     faults: tuple[FaultResult, ...] = doc("swarm: each scripted process fault, as it was done (below); empty without "
                                           "faults", default=())
     events: tuple[EventRecord, ...] = doc("the scenario's planned events in time order (below)", default=())
+    crashes: tuple[Crash, ...] = doc("swarm, real time: each agent or topology controller that died unplanned while "
+                                     "the run went on without it (below); the run then exits 3", default=())
 
     @property
     def passed(self) -> bool:

@@ -66,5 +66,9 @@ GONE_GRACE_S = 2.0
 """A component that left may still have its last report on the way for this long."""
 LATE_RESTART_S = 5.0
 """After the plant's final report, how long a restarted agent that has sent no trace row yet is awaited."""
+FINAL_REPORTS_S = 5.0
+"""Once every trace row and the plant's final report are in, how long the others' final reports may keep the run
+waiting with none of them coming: a component that was paused or cut off may never send its own; the run then ends
+without it and its summary says whose are missing."""
 STOP_GRACE_S = 3.0
 """The launcher's SIGTERM to a component, then this long for it to close its session and exit before SIGKILL."""

@@ -43,6 +43,7 @@ class Coordinator:
         self.alive: set[str] = set()
         self.fetched: set[str] = set()  # components that asked for their configuration (so they started)
         self.gone: dict[str, float] = {}  # component -> when its token went away (monotonic s)
+        self.heard: dict[str, tuple[float, str]] = {}  # component -> (when, what) of the last message it sent the recorder
         self.recorder = Recorder(plan, sinks)
         self.inbox: Inbox = Inbox()
         self.bus = Bus(bus)
@@ -105,6 +106,8 @@ class Coordinator:
 
     def _take(self, tag: tuple[Any, ...], raw: bytes) -> None:
         kind, rec = tag[0], self.recorder
+        if (said := _sender(tag)) is not None:
+            self.heard[said[0]] = (time.monotonic(), said[1])
         if kind == "agent":
             rec.agent(tag[1], raw)
         elif kind == "plant":
@@ -139,6 +142,18 @@ class Coordinator:
         elif name in self.alive:
             self.alive.discard(name)
             self.gone[name] = time.monotonic()
+
+    def last_heard(self) -> str:
+        """When each component's last message to the recorder came, in words (for a stall)."""
+        now = time.monotonic()
+        parts = []
+        for name in sorted(self.expected):
+            when = self.heard.get(name)
+            said = f"{now - when[0]:.1f} s ago ({when[1]})" if when is not None else "never"
+            if name in self.gone:
+                said += f", its token gone {now - self.gone[name]:.1f} s ago"
+            parts.append(f"{name} {said}")
+        return "; ".join(parts)
 
     def wait_ready(self, timeout_s: float, check: Callable[[], None]) -> None:
         """Until every component's token is up; `check()` may raise (a component that died). RunError at the
@@ -190,3 +205,14 @@ class Coordinator:
 
     def halt(self, reason: str) -> None:
         self.ctl.put(wire.encode(wire.Halt(reason)))
+
+
+def _sender(tag: tuple[Any, ...]) -> tuple[str, str] | None:
+    """(the component, what it sent) of a message to the recorder or the launcher, by its inbox tag."""
+    kind = tag[0]
+    if kind == "agent":
+        return wire.component_name("agent", str(tag[1])), "trace rows or its report"
+    if kind == "process":
+        return str(tag[1]), "its process report"
+    return {"plant": ("plant", "trace rows or its report"), "end": ("plant", "its stop"),
+            "topology": ("topology", "its report"), "fault": ("plant", "a fault request")}.get(kind)

@@ -33,7 +33,7 @@ class Child:
     log: Path
     fh: IO[bytes]
     argv: list[str]
-    killed: bool = False  # by a scripted fault: its exit is not a failure
+    killed: bool = False  # by a scripted fault, or it died and the run goes on without it: its exit is not a failure
     standing_by: bool = False  # started with --standby: loaded, waiting for its go on stdin
 
 
@@ -100,12 +100,24 @@ class Children:
         lines = child.log.read_text(encoding="utf-8", errors="replace").splitlines()[-TAIL_LINES:]
         return "\n".join(f"    {ln}" for ln in lines) or "    (it printed nothing)"
 
-    def check(self) -> None:
-        """RunError naming the first component that exited with a failure, with its last lines."""
+    def check(self, survivable: Callable[[str], bool] = lambda name: False) -> list[Child]:
+        """RunError naming the first component that exited with a failure, with its last lines, unless
+        `survivable(its name)`: then it is taken as killed, and returned (the components that died so since the last
+        call)."""
+        died = []
         for c in self.children:
             code = c.proc.poll()
             if code is not None and code != 0 and not c.killed:
-                raise RunError(c.name, f"exited with status {code}; its last lines ({c.log}):\n{self.tail(c)}")
+                if not survivable(c.name):
+                    raise RunError(c.name, f"exited with status {code}; its last lines ({c.log}):\n{self.tail(c)}")
+                c.killed = True
+                died.append(c)
+        return died
+
+    def running(self, name: str) -> bool:
+        """Whether this launcher started a process for component `name` and its latest one has not exited (it may be
+        paused or hung: its liveliness token goes, its process stays)."""
+        return any(c.name == name for c in self.children) and self.current(name).proc.poll() is None
 
     def all_exited(self) -> bool:
         return all(c.proc.poll() is not None for c in self.children)

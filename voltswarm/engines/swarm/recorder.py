@@ -97,6 +97,7 @@ class Recorder:
         # rows (None: not known yet), the step of its restart (None: never restarted)]
         self.out: dict[str, list[int | None]] = {}
         self.gone_for_good: set[str] = set()  # components killed and not restarted: no final reports from them
+        self.unreported: list[str] = []  # components whose final reports did not come in time (`give_up_reports`)
         self.seen: dict[str, int] = {}  # each agent's latest trace step in
         self.lost: dict[str, int] = {}  # each agent's (and the plant's) trace rows lost on the way (see _lost_before)
         self.plant_seen = -plan.trace_every  # the plant's latest trace step in
@@ -148,6 +149,30 @@ class Recorder:
         self.gone_for_good.update(names)
         if names:
             self._emit_ready()
+        return names
+
+    @property
+    def rows_done(self) -> bool:
+        """Whether every trace row up to the stop has gone to the sinks."""
+        return self.k_done is not None and self.next_row > self.k_done
+
+    def missing_reports(self) -> list[str]:
+        """The components whose final reports are still awaited (their names, each once)."""
+        gone = self.gone_for_good | set(self.unreported)
+        out = [wire.component_name("agent", a) for a in self.plan.ids
+               if a not in self.reports and wire.component_name("agent", a) not in gone]
+        if self.plant_final is None:
+            out.append("plant")
+        if self.topology is None and "topology" not in gone:
+            out.append("topology")
+        out += [c for c in self.components if c not in self.procs and c not in gone]
+        return list(dict.fromkeys(out))
+
+    def give_up_reports(self) -> list[str]:
+        """Stop waiting for the final reports still missing (the rows are all in): the run completes without them,
+        and its summary says whose are missing. Their names."""
+        names = self.missing_reports()
+        self.unreported += names
         return names
 
     def _absent(self, agent: str, k: int) -> bool | None:
@@ -469,22 +494,11 @@ class Recorder:
             if self.k_done is None and not missing:
                 missing.append("the plant's stop")
             return f"the reports of step {k} from {', '.join(missing)}"
-        gone = self.gone_for_good
-        missing = [f"agent-{a}" for a in self.plan.ids if a not in self.reports and f"agent-{a}" not in gone]
-        if self.plant_final is None:
-            missing.append("the plant")
-        if self.topology is None:
-            missing.append("the topology controller")
-        missing += [f"{c} (its process report)" for c in self.components if c not in self.procs and c not in gone]
-        return f"the final reports of {', '.join(missing)}"
+        return f"the final reports of {', '.join(self.missing_reports())}"
 
     @property
     def complete(self) -> bool:
-        gone = self.gone_for_good
-        return (self.k_done is not None and self.next_row > self.k_done
-                and all(a in self.reports for a in self.plan.ids if wire.component_name("agent", a) not in gone)
-                and self.plant_final is not None and (self.topology is not None or "topology" in gone)
-                and all(c in self.procs for c in self.components if c not in gone))
+        return self.rows_done and not self.missing_reports()
 
     @property
     def reached(self) -> int:
@@ -558,7 +572,9 @@ class Recorder:
         timing = self.timing()
         overloaded = (timing.overload_warning(),) if timing.overloaded else ()
         rejected = (out.comm.rejected_warning(),) if out.comm is not None and out.comm.rejected else ()
-        return replace(out, timing=timing, warnings=out.warnings + overloaded + rejected)
+        unreported = (f"no final report came from {', '.join(self.unreported)}: the run ended without it (a process "
+                      "paused or cut off near the end); comm and timing lack its counts",) if self.unreported else ()
+        return replace(out, timing=timing, warnings=out.warnings + overloaded + rejected + unreported)
 
 
 def _counts(v: object, ids: Sequence[str]) -> bool:
