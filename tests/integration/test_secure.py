@@ -9,6 +9,7 @@ import os
 import socket
 import stat
 import subprocess
+import sys
 import threading
 import time
 from collections import Counter
@@ -111,7 +112,9 @@ def test_each_wrong_certificate_directory_is_named_with_what_to_do(certs: Path, 
 
 @pytest.mark.parametrize("args,words", [
     (["run", str(S2), "--secure", "--engine", "inprocess"], ["--secure", "swarm"]),
-    (["run", str(S2), "--certs", "x"], ["--certs", "add --secure"]),
+    (["run", str(S2), "--certs", "x"], ["x", "no such directory"]),  # secure by default: --certs alone will do
+    (["run", str(S2), "--insecure", "--certs", "x"], ["--insecure", "contradict"]),
+    (["run", str(S2), "--insecure", "--secure"], ["--insecure", "contradict"]),
     (["record", str(S2), "--run-id", "r", "--secure"], ["--secure", "needs --certs"]),
     (["plant", "--run-id", "r", "--secure"], ["--secure", "needs --certs"]),
     (["agent", "--id", "1", "--run-id", "r", "--certs", "x"], ["--certs", "add --secure"]),
@@ -320,3 +323,53 @@ def test_an_operators_own_ca_made_with_openssl_as_documented_runs_a_secure_swarm
     s = json.loads((tmp_path / "run/summary.json").read_text())
     assert s["completed"] and s["stop"] == "end", out.stderr[-2000:]
     assert s["sim_s"] == pytest.approx(1.0)
+
+
+def _key_files(root: Path) -> list[Path]:
+    """Files under root that hold a private key (PEM)."""
+    out = []
+    for p in root.rglob("*"):
+        try:
+            if p.is_file() and b"PRIVATE KEY" in p.read_bytes():
+                out.append(p)
+        except OSError:
+            pass
+    return out
+
+
+@pytest.mark.slow
+def test_a_sigkilled_launcher_of_a_default_run_leaves_no_process_and_no_key_on_disk(tmp_path: Path, children_of,
+                                                                                     run_ids):
+    """voltswarm run is secure by default, with a throwaway CA that only ever lives in memory: SIGKILL its launcher
+    mid-run, ten times, and every component is gone within 10 s (they die with their parent) and no private key was
+    ever written under the temporary directory the run had (TMPDIR) or its output directory."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmp)}
+    for i in range(10):
+        out = tmp_path / f"run{i}"
+        proc = subprocess.Popen([sys.executable, "-m", "voltswarm", "run", str(S2), "--set", "scenario.duration_s=60",
+                                 "--out", str(out), "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+        try:
+            kids: dict[int, str] = {}
+            deadline = time.monotonic() + 120
+            while time.monotonic() < deadline:
+                kids |= children_of(proc.pid)
+                trace = out / "trace.csv"
+                if len(kids) == 6 and trace.exists() and trace.read_text().count("\n") > 20:
+                    break
+                assert proc.poll() is None, proc.communicate()
+                time.sleep(0.05)
+            assert len(kids) == 6, kids
+            proc.kill()
+            proc.wait()
+            ours = set(kids.values())
+            gone_by = time.monotonic() + 10
+            while ours & run_ids() and time.monotonic() < gone_by:
+                time.sleep(0.1)
+            assert not ours & run_ids(), f"run {i}: components outlived their launcher"
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        assert _key_files(tmp) == [] and _key_files(out) == [], (i, _key_files(tmp), _key_files(out))

@@ -71,8 +71,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "kill, summary.json lists it under crashes, and the run exits 3 naming it; stop: the run ends at "
                    "once, exit 3. The plant server's death, and any in lockstep, end the run at once")
     rt_priority_argument(p, "swarm: ")
-    secure_arguments(p, "swarm with --secure: the run's certificates (`voltswarm certs DIR --agents ...`), with "
-                     "every component's key; default: a throwaway set made for this run and deleted after it")
+    secure_arguments(p, "swarm: the run's certificates (`voltswarm certs DIR --agents ...`), with every "
+                     "component's key; default: a throwaway set made for this run in memory, never written to disk",
+                     default_on=True)
+    p.add_argument("--insecure", action="store_true",
+                   help="swarm: plain TCP and no access control, instead of the default mutual TLS; any local process "
+                   "can then put on the run's keys, though never make it do what its plan does not have "
+                   "(docs/security.md)")
 
 
 def rt_priority_argument(p: argparse.ArgumentParser, prefix: str = "") -> None:
@@ -198,7 +203,10 @@ def _engine_of(args: argparse.Namespace) -> Engine:
         raise InputError("--secure" if args.secure else "--certs", "is for the swarm engine (--engine swarm): the "
                          "in-process engine has no links to secure")
 
-    check_secure_options(args.secure, args.certs, certs_required=False)  # without --certs: a throwaway set
+    if args.insecure and (args.secure or args.certs is not None):
+        raise InputError("--insecure", "and --secure or --certs contradict each other: give one")
+    secure = args.engine == "swarm" and not args.insecure  # a swarm run is secure unless the user says otherwise
+    check_secure_options(secure, args.certs, certs_required=False)  # without --certs: a throwaway set
     priority = rtsched.parse(args.rt_priority)
     if isinstance(priority, int) and args.engine != "swarm":
         raise InputError("--rt-priority", "is for the swarm engine (--engine swarm): the in-process engine is this "
@@ -220,7 +228,7 @@ def _engine_of(args: argparse.Namespace) -> Engine:
                 print(f"note: {len(plan.ids)} agent processes on {cores} cores run far slower than real time "
                       "(docs/swarm.md, Speed); --engine inprocess runs the same plan in one process, with the "
                       "same trace", file=sys.stderr)
-            return swarm.run(plan, sinks, control, args.clock, startup_timeout_s=timeout, secure=args.secure,
+            return swarm.run(plan, sinks, control, args.clock, startup_timeout_s=timeout, secure=secure,
                              certs=args.certs, scheduling=scheduling, on_crash=args.on_crash or "continue")
         return ENGINES[args.engine].run(plan, sinks, control, args.clock)
 
@@ -357,6 +365,8 @@ def report(s: Summary, out: Path, verbose: bool = True) -> str:
             lines.append("  the run DIVERGED")
         if s.timing is not None and s.clock == REALTIME:
             lines.append(f"  {'deadline misses':<20} {deadlines(s.timing, s.control_period_s)}")
+        if s.security is not None:
+            lines.append(f"  {'links':<20} {s.security}")
         lines += [f"  warning: {w}" for w in s.warnings]
         tag = {"passed": "pass", "failed": "FAIL", "not judged": "not judged"}
         lines += [f"  [{tag[r.status]}] {r.name}: {r.text}" for r in s.expect]

@@ -85,10 +85,15 @@ def shell_args(args: argparse.Namespace, name: str) -> ShellArgs:
 
 
 def secure_identity(secure: bool, certs: Path | None, name: str, *, required: bool) -> Identity | None:
-    """--secure and --certs DIR: the identity of component `name` (None when not secure). `required`: --secure
-    needs --certs (a component; `run` makes a throwaway set instead)."""
+    """--secure and --certs DIR: the identity of component `name` (None when not secure); `--certs -`: one line on
+    standard input, as the launcher hands a component its identity of a throwaway set (`security.Identity.to_line`).
+    `required`: --secure needs --certs (a component; `run` makes a throwaway set instead)."""
     check_secure_options(secure, certs, required)
-    return security.identity(certs, name) if secure and certs is not None else None
+    if not secure or certs is None:
+        return None
+    if str(certs) == "-":
+        return security.Identity.from_line(sys.stdin.buffer.readline(), name)
+    return security.identity(certs, name)
 
 
 def check_secure_options(secure: bool, certs: Path | None, certs_required: bool) -> None:

@@ -235,6 +235,10 @@ class Summary:
     faults: tuple[FaultResult, ...] = doc("swarm: each scripted process fault, as it was done (below); empty without "
                                           "faults", default=())
     events: tuple[EventRecord, ...] = doc("the scenario's planned events in time order (below)", default=())
+    security: str | None = doc("swarm: how its links were secured: mutual TLS with a throwaway CA held in memory (the "
+                               "default of voltswarm run), with the certificates of a directory, or plain TCP "
+                               "(--insecure, voltswarm record without --secure); null for the in-process engine",
+                               default=None)
     crashes: tuple[Crash, ...] = doc("swarm, real time: each agent or topology controller that died unplanned while "
                                      "the run went on without it (below); the run then exits 3", default=())
 

@@ -4,7 +4,10 @@ Identities: a CA signs one certificate per component, whose common name is the c
 (`coordinator`, `plant`, `topology`, `agent-<id>`). A certificate directory holds `ca.pem`, every
 component's `<name>.pem` (its roster: the components the access control knows) and the private keys
 `<name>.key` of the components that run on this host. `make_certs` writes a new set (`voltswarm certs`);
-`identity` checks a directory for one component and names what is wrong with it.
+`identity` checks a directory for one component and names what is wrong with it. A run's throwaway set
+(`make_set`) lives in memory only: the launcher hands each component its identity on its standard input
+(`Identity.to_line`, read with `--certs -`), and Zenoh takes the certificates and keys as base64 settings, so
+no key of a throwaway set is ever written to disk, whatever becomes of the launcher.
 
 Every Zenoh link is TLS with mutual authentication (a peer without a certificate of the CA is refused).
 The server name is not checked against the address (peers find each other by address, through gossip):
@@ -22,12 +25,14 @@ i: keep keys on their host.
 from __future__ import annotations
 
 import argparse
+import base64
 import datetime
+import json
 import os
 import re
 import stat
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -69,6 +74,19 @@ def _write(path: Path, data: bytes, mode: int) -> None:
 def make_certs(directory: Path, names: Sequence[str], *, days: int = DAYS, ca_name: str = "voltswarm run CA") -> None:
     """A new CA (ca.pem, ca.key) and one certificate and key per component name in `directory`, keys readable by
     their owner only (0600), the directory created 0700. InputError if it already holds a CA or one of the files."""
+    cert_set = make_set(names, days=days, ca_name=ca_name)
+    directory.mkdir(mode=0o700, parents=True, exist_ok=True)
+    taken = [f for f in cert_set if (directory / f).exists()]
+    if taken:
+        raise InputError(str(directory), f"already holds {', '.join(taken)}: make a new set in an empty directory "
+                         "(or delete the old one)")
+    for file, data in cert_set.items():
+        _write(directory / file, data, KEY_MODE if file.endswith(".key") else 0o644)
+
+
+def make_set(names: Sequence[str], *, days: int = DAYS, ca_name: str = "voltswarm run CA") -> dict[str, bytes]:
+    """A new CA and one certificate and key per component name, in memory: {file name: PEM bytes} as `make_certs`
+    writes them (ca.pem, ca.key, <name>.pem, <name>.key)."""
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
     from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
@@ -78,11 +96,7 @@ def make_certs(directory: Path, names: Sequence[str], *, days: int = DAYS, ca_na
     if bad:
         raise InputError("certs", f"component names {', '.join(map(repr, bad))}: expected coordinator, plant, topology "
                          "or agent-<id>")
-    directory.mkdir(mode=0o700, parents=True, exist_ok=True)
-    taken = [f for f in (CA_CERT, CA_KEY, *(f"{n}{s}" for n in names for s in (".pem", ".key"))) if (directory / f).exists()]
-    if taken:
-        raise InputError(str(directory), f"already holds {', '.join(taken)}: make a new set in an empty directory "
-                         "(or delete the old one)")
+    out: dict[str, bytes] = {}
     now = datetime.datetime.now(datetime.UTC)
     start, end = now - datetime.timedelta(minutes=5), now + datetime.timedelta(days=days)
 
@@ -99,8 +113,7 @@ def make_certs(directory: Path, names: Sequence[str], *, days: int = DAYS, ca_na
                                        content_commitment=False, key_encipherment=False, data_encipherment=False,
                                        key_agreement=False, encipher_only=False, decipher_only=False), critical=True)
           .sign(ca_key, hashes.SHA256()))
-    _write(directory / CA_KEY, pem_key(ca_key), KEY_MODE)
-    _write(directory / CA_CERT, ca.public_bytes(serialization.Encoding.PEM), 0o644)
+    out[CA_CERT], out[CA_KEY] = ca.public_bytes(serialization.Encoding.PEM), pem_key(ca_key)
     for name in names:
         key = ec.generate_private_key(ec.SECP256R1())
         cert = (x509.CertificateBuilder()
@@ -112,19 +125,46 @@ def make_certs(directory: Path, names: Sequence[str], *, days: int = DAYS, ca_na
                                critical=False)
                 .add_extension(x509.SubjectAlternativeName([x509.DNSName(name)]), critical=False)
                 .sign(ca_key, hashes.SHA256()))
-        _write(directory / f"{name}.key", pem_key(key), KEY_MODE)
-        _write(directory / f"{name}.pem", cert.public_bytes(serialization.Encoding.PEM), 0o644)
+        out[f"{name}.pem"], out[f"{name}.key"] = cert.public_bytes(serialization.Encoding.PEM), pem_key(key)
+    return out
 
 
 @dataclass(frozen=True)
 class Identity:
-    """One component's TLS files (paths) and the roster of its run (the component names with a certificate)."""
+    """One component's TLS material (PEM bytes: the run's CA certificate, its own certificate and private key), the
+    roster of its run (the component names with a certificate), and where it came from (for messages)."""
 
     name: str
-    ca: Path
-    cert: Path
-    key: Path
+    ca: bytes
+    cert: bytes
+    key: bytes = field(repr=False)
     roster: tuple[str, ...]
+    source: str = "the launcher"
+
+    def to_line(self) -> bytes:
+        """One line of JSON, for the component's standard input (`--certs -`, `from_line`)."""
+        return json.dumps({"name": self.name, "ca": self.ca.decode(), "cert": self.cert.decode(),
+                           "key": self.key.decode(), "roster": list(self.roster)}).encode() + b"\n"
+
+    @classmethod
+    def from_line(cls, line: bytes, name: str) -> Identity:
+        """The identity `to_line` wrote, for component `name` (InputError if it is not that)."""
+        try:
+            d = json.loads(line)
+            ident = cls(str(d["name"]), d["ca"].encode(), d["cert"].encode(), d["key"].encode(),
+                        tuple(str(r) for r in d["roster"]), "standard input")
+        except (ValueError, KeyError, TypeError, AttributeError):
+            raise InputError("--certs -", "standard input did not hold an identity (one JSON line, as `voltswarm run` "
+                             "hands it to its components): give --certs DIR instead") from None
+        if ident.name != name:
+            raise InputError("--certs -", f"standard input holds the identity of {ident.name}, not {name}")
+        return ident
+
+
+def set_identity(cert_set: dict[str, bytes], name: str) -> Identity:
+    """Component `name`'s identity in a set `make_set` made (its roster: every certificate of the set)."""
+    roster = tuple(sorted(f.removesuffix(".pem") for f in cert_set if f.endswith(".pem") and f != CA_CERT))
+    return Identity(name, cert_set[CA_CERT], cert_set[f"{name}.pem"], cert_set[f"{name}.key"], roster)
 
 
 def _load_cert(path: Path, what: str) -> Any:
@@ -196,7 +236,8 @@ def identity(directory: Path, name: str) -> Identity:
     cert = _load_cert(directory / f"{name}.pem", f"certificate of {name}")
     if key.public_key() != cert.public_key():
         raise InputError(str(key_path), f"does not belong to {directory / f'{name}.pem'}")
-    return Identity(name, directory / CA_CERT, directory / f"{name}.pem", key_path, tuple(roster))
+    return Identity(name, (directory / CA_CERT).read_bytes(), (directory / f"{name}.pem").read_bytes(),
+                    key_path.read_bytes(), tuple(roster), str(directory))
 
 
 def missing(identity_: Identity, names: Iterable[str]) -> list[str]:
@@ -256,16 +297,19 @@ def access_control(run_id: str, roster: Sequence[str]) -> dict[str, Any]:
 
 
 def tls_config(identity_: Identity) -> dict[str, Any]:
-    """Zenoh's transport/link settings for mutual TLS with this identity (TLS links only)."""
-    files = {"root_ca_certificate": identity_.ca, "listen_certificate": identity_.cert,
-             "listen_private_key": identity_.key, "connect_certificate": identity_.cert,
-             "connect_private_key": identity_.key}
-    return {"protocols": ["tls"], "tls": {**{k: str(v) for k, v in files.items()}, "enable_mtls": True,
-                                          "verify_name_on_connect": False}}
+    """Zenoh's transport/link settings for mutual TLS with this identity (TLS links only), the certificates and the
+    key given as base64 (no file is read, none need exist)."""
+    pems = {"root_ca_certificate": identity_.ca, "listen_certificate": identity_.cert,
+            "listen_private_key": identity_.key, "connect_certificate": identity_.cert,
+            "connect_private_key": identity_.key}
+    return {"protocols": ["tls"], "tls": {**{f"{k}_base64": base64.b64encode(v).decode() for k, v in pems.items()},
+                                          "enable_mtls": True, "verify_name_on_connect": False}}
 
 
-def secure_arguments(p: argparse.ArgumentParser, certs_help: str) -> None:
-    """--secure and --certs, for run, record, soak, the router and the component commands."""
+def secure_arguments(p: argparse.ArgumentParser, certs_help: str, default_on: bool = False) -> None:
+    """--secure and --certs, for run, record, soak, the router and the component commands (`default_on`: a command
+    that is secure unless told --insecure, where --secure stays accepted)."""
     p.add_argument("--secure", action="store_true", help="mutual TLS on every link (tls/ endpoints only) and access "
-                   "control: each component may put only on its own keys (docs/security.md)")
+                   "control: each component may put only on its own keys (docs/security.md)"
+                   + ("; the default, --insecure turns it off" if default_on else ""))
     p.add_argument("--certs", type=Path, default=None, metavar="DIR", help=certs_help)

@@ -17,7 +17,6 @@ at once.
 
 from __future__ import annotations
 
-import contextlib
 import secrets
 import shutil
 import socket
@@ -65,8 +64,8 @@ def new_run_id() -> str:
 
 def commands(plan: RunPlan, run_id: str, connect: str, certs: Path | None = None,
              scheduling: Scheduling = NORMAL) -> list[tuple[str, list[str]]]:
-    """(name, voltswarm command line) of every component of the run (secure with the certificates in `certs`, at
-    the real-time priorities of `scheduling`)."""
+    """(name, voltswarm command line) of every component of the run (secure with the certificates in `certs`, or
+    `-`: its identity on its standard input; at the real-time priorities of `scheduling`)."""
     common = ["--run-id", run_id, "--connect", connect, *(["--secure", "--certs", str(certs)] if certs else [])]
     out = [("plant", ["plant"]), ("topology", ["topology"])]
     out += [(wire.component_name("agent", a), ["agent", "--id", a]) for a in plan.ids]
@@ -95,20 +94,23 @@ def run(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str = 
         startup_timeout_s: float = STARTUP_S, secure: bool = False, certs: Path | None = None,
         scheduling: Scheduling = NORMAL, on_crash: str = "continue") -> Summary:
     """Run a plan on the swarm, all processes on this host (see the module docstring). `secure`: mutual TLS and
-    access control (`voltswarm.runtime.security`) with the certificates in `certs`, or a throwaway set made for the run.
-    `scheduling`: the components' real-time priorities (`voltswarm.runtime.rtsched`)."""
+    access control (`voltswarm.runtime.security`) with the certificates in `certs`, or a throwaway set made for the run
+    in memory, handed to each component on its standard input (never on disk). `scheduling`: the components'
+    real-time priorities (`voltswarm.runtime.rtsched`)."""
     port = free_port()
     run_id = new_run_id()
-    throwaway = tempfile.TemporaryDirectory(prefix=f"voltswarm-{run_id}-certs-") if secure and certs is None else None
-    with throwaway or contextlib.nullcontext():  # a throwaway set is gone with the run
-        if throwaway is not None:
-            certs = Path(throwaway.name)
-            security.make_certs(certs, security.component_names(plan.ids))
+    handover: dict[str, bytes] = {}
+    if secure and certs is None:
+        cert_set = security.make_set(security.component_names(plan.ids))
+        handover = {n: security.set_identity(cert_set, n).to_line() for n in security.component_names(plan.ids)}
+        identity: Identity | None = security.set_identity(cert_set, security.COORDINATOR)
+        del cert_set  # the CA's key with it: nobody signs anything more for this run
+    else:
         identity = check_certs(plan, certs, local=True) if secure and certs is not None else None
-        with rtsched.lifted(scheduling.priority("launcher")):
-            return _coordinate(plan, sinks, control, clock, run_id, (f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}",),
-                               startup_timeout_s, spawn=True, identity=identity, scheduling=scheduling,
-                               on_crash=on_crash)
+    with rtsched.lifted(scheduling.priority("launcher")):
+        return _coordinate(plan, sinks, control, clock, run_id, (f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}",),
+                           startup_timeout_s, spawn=True, identity=identity, scheduling=scheduling, on_crash=on_crash,
+                           certs=Path("-") if handover else certs, handover=handover)
 
 
 def record(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, *, run_id: str, listen: Sequence[str],
@@ -123,7 +125,8 @@ def record(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, *, run_id:
 
 def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str, run_id: str,
                 listen: tuple[str, ...], startup_timeout_s: float, *, spawn: bool, identity: Identity | None = None,
-                scheduling: Scheduling = NORMAL, on_crash: str = "continue") -> Summary:
+                scheduling: Scheduling = NORMAL, on_crash: str = "continue", certs: Path | None = None,
+                handover: dict[str, bytes] | None = None) -> Summary:
     wall0 = time.perf_counter()
     start = outcome.head(plan, "swarm", clock)
     for s in sinks:
@@ -140,9 +143,8 @@ def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock
     try:
         coord = Coordinator(plan, sinks, run_id, BusConfig(listen=listen, identity=identity, run_id=run_id), clock)
         faults = injector.Injector(plan, coord, children, clock, startup_timeout_s)
-        certs = identity.ca.parent if identity is not None else None
         for name, argv in commands(plan, run_id, listen[0], certs, scheduling) if spawn else ():
-            children.start(name, argv)
+            children.start(name, argv, stdin_line=(handover or {}).get(name, b""))
 
         def check() -> None:
             # the stop first: a Ctrl-C reaches the terminal's whole process group, and a component forked but not yet
@@ -170,6 +172,9 @@ def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock
     summary = replace(recorder.summary(start, stop, error, time.perf_counter() - wall0), startup_s=started,
                       faults=faults.results() if faults is not None else (), crashes=tuple(crashes))
     summary, failure = _with_crashes(summary, crashes, failure)
+    summary = replace(summary, security="plain TCP, no access control" if identity is None else
+                      "mutual TLS and access control, a throwaway CA held in memory" if str(certs) == "-" else
+                      f"mutual TLS and access control, the certificates of {identity.source}")
     summary = _with_scheduling(summary, scheduling.describe() if spawn else "set by each component (--rt-priority)")
     summary = _with_launcher_cpu(summary, own)
     if coord is not None:

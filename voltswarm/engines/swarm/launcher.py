@@ -35,6 +35,7 @@ class Child:
     argv: list[str]
     killed: bool = False  # by a scripted fault, or it died and the run goes on without it: its exit is not a failure
     standing_by: bool = False  # started with --standby: loaded, waiting for its go on stdin
+    stdin_line: bytes = b""  # its identity, written first to its standard input (`--certs -`)
 
 
 class Children:
@@ -45,16 +46,24 @@ class Children:
         self.log_dir = log_dir
         self.children: list[Child] = []
 
-    def start(self, name: str, argv: list[str], standby: bool = False) -> None:
-        """Start a component's process; `standby`: with --standby, to be let go by `restart`."""
+    def start(self, name: str, argv: list[str], standby: bool = False, stdin_line: bytes = b"") -> None:
+        """Start a component's process; `standby`: with --standby, to be let go by `restart`; `stdin_line`: written
+        to its standard input first (its identity: `--certs -`), through a pipe, so never to disk."""
         lives = sum(1 for c in self.children if c.name == name)
         log = self.log_dir / (f"{name}.log" if not lives else f"{name}.{lives + 1}.log")  # a restart: its own log
         fh = log.open("wb")
         env = {**os.environ, "VOLTSWARM_RUN_ID": self.run_id, "PYTHONUNBUFFERED": "1"}
         proc = subprocess.Popen([sys.executable, "-m", "voltswarm", *argv, *(["--standby"] if standby else [])],
-                                stdin=subprocess.PIPE if standby else subprocess.DEVNULL, stdout=fh,
+                                stdin=subprocess.PIPE if standby or stdin_line else subprocess.DEVNULL, stdout=fh,
                                 stderr=subprocess.STDOUT, env=env, start_new_session=True)
-        self.children.append(Child(name, proc, log, fh, argv, standing_by=standby))
+        self.children.append(Child(name, proc, log, fh, argv, standing_by=standby, stdin_line=stdin_line))
+        if stdin_line:
+            assert proc.stdin is not None
+            with contextlib.suppress(BrokenPipeError):  # it died at once: `check` names it
+                proc.stdin.write(stdin_line)
+                proc.stdin.flush()
+                if not standby:
+                    proc.stdin.close()
 
     def current(self, name: str) -> Child:
         """The latest process of a component (a restarted one has had several)."""
@@ -74,7 +83,7 @@ class Children:
         (`rtsched.children_at_normal`: its imports must not take a core from the running swarm), and waits for
         `restart`, which raises it."""
         with rtsched.children_at_normal():
-            self.start(name, self.current(name).argv, standby=True)
+            self.start(name, self.current(name).argv, standby=True, stdin_line=self.current(name).stdin_line)
 
     def restart(self, name: str) -> None:
         """Let a killed component's process standing by go (`stand_by`; one is stood by first if none is), at the
