@@ -51,9 +51,10 @@ READY_TIMEOUT_S = 60.0
 AGENT_LOOPS = ("thread", "asyncio", "asyncio-queue")
 
 
-def _session(listen: str, connect: str | None) -> zenoh.Session:
+def _session(listen: str, connect: str | None, period_s: float = 0.0) -> zenoh.Session:
+    """A session with voltswarm's transport settings: lockstep's, or real time's if period_s > 0."""
     os.environ.setdefault("ZENOH_RUNTIME", RUNTIME)
-    cfg = BusConfig(listen=(listen,), connect=(connect,) if connect else ())
+    cfg = BusConfig(listen=(listen,), connect=(connect,) if connect else (), lockstep=period_s <= 0)
     return zenoh.open(cfg.zenoh_config())
 
 
@@ -78,7 +79,7 @@ def plant(n: int, steps: int, comm_every: int, port: int, period_s: float = 0.0,
     if priority is not None:
         rtsched.apply(priority + 1)
     root = f"bare/{os.getpid()}"
-    s = _session(f"tcp/127.0.0.1:{port}", None)
+    s = _session(f"tcp/127.0.0.1:{port}", None, period_s)
     box = s.declare_subscriber(f"{root}/plant/**", zenoh.handlers.FifoChannel(1 << 16))
     meas = _publisher(s, f"{root}/meas")
     kids = [subprocess.Popen([sys.executable, "-m", "voltswarm.bench.bare", "agent", "--id", str(i), "--agents", str(n),
@@ -183,7 +184,7 @@ def agent(i: int, n: int, comm_every: int, port: int, root: str, period_s: float
 
 
 def _agent_thread(i: int, n: int, comm_every: int, port: int, root: str, period_s: float) -> float:
-    s = _session("tcp/127.0.0.1:0", f"tcp/127.0.0.1:{port}")
+    s = _session("tcp/127.0.0.1:0", f"tcp/127.0.0.1:{port}", period_s)
     clock = s.declare_subscriber(f"{root}/meas", zenoh.handlers.FifoChannel(1 << 16))
     states = s.declare_subscriber(f"{root}/agent/{i}/**", zenoh.handlers.FifoChannel(1 << 16))
     sp = _publisher(s, f"{root}/plant/sp/{i}")
@@ -274,7 +275,7 @@ def _wake(waiter: asyncio.Future[None]) -> None:
 async def _agent_async(i: int, n: int, comm_every: int, port: int, root: str, period_s: float, queue: bool) -> float:
     """The thread's loop as a coroutine, each receive awaited (see `_Wakeup`)."""
     loop = asyncio.get_running_loop()
-    s = _session("tcp/127.0.0.1:0", f"tcp/127.0.0.1:{port}")
+    s = _session("tcp/127.0.0.1:0", f"tcp/127.0.0.1:{port}", period_s)
     clock, states = _Wakeup(loop, queue), _Wakeup(loop, queue)
     subs = [s.declare_subscriber(f"{root}/meas", zenoh.handlers.Callback(clock, indirect=False)),
             s.declare_subscriber(f"{root}/agent/{i}/**", zenoh.handlers.Callback(states, indirect=False))]

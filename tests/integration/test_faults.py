@@ -303,3 +303,18 @@ def test_an_unscripted_pause_in_real_time_ends_as_a_run_not_as_a_hang(component:
     s = json.loads((out / "summary.json").read_text())
     assert s["completed"] and s["stop"] == "end", s
     assert ended <= t_stop + (seconds - t_rows) + 5.0, (ended - t_stop, seconds - t_rows, stderr)
+
+
+@pytest.mark.slow
+def test_bench_stress_lockstep_beside_hogs_with_an_agent_and_the_recorder_paused_keeps_the_inprocess_trace():
+    """`voltswarm bench stress`, small: paper-s2 cut to 20 s in lockstep beside a CPU hog, agent 2 and then the
+    launcher (coordinator and recorder) SIGSTOPped for 1.5 s mid-run, then a run in a row without pauses: each
+    completes with the in-process engine's trace byte for byte (with the real-time lease of 1 s in lockstep, such
+    pauses closed transports, lost queued messages and stalled the run)."""
+    out = cli("bench", "stress", "--scenarios", "paper-s2", "--runs", "1", "--hogs", "1", "--pause", "1.5",
+              "--seconds", "20", "--repeat", "1", "--json")
+    assert out.returncode == 0, out.stdout + out.stderr
+    res = json.loads(out.stdout)
+    (run,) = res["scenarios"]["paper-s2"]
+    assert run["identical"] and run["exit"] == 0 and run["paused"] == ["agent-2", "launcher"], run
+    assert [(x["exit"], x["identical"]) for x in res["repeat"]["results"]] == [(0, True)]

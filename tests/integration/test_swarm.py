@@ -361,6 +361,9 @@ def test_bench_swarm_reports_the_swarm_next_to_the_inprocess_engine_and_the_bare
                                          (["swarm", "--scenario", "nope.toml"], "--scenario"),
                                          (["swarm", "--periods", "fast"], "--periods"),
                                          (["threads", "--window", "0"], "--window"),
+                                         (["stress", "--runs", "-1"], "--runs"),
+                                         (["stress", "--seconds", "0"], "--seconds"),
+                                         (["stress", "--scenarios", "nope"], "no such scenario"),
                                          (["threads", "--period", "fast"], "--period")])
 def test_bench_options_out_of_range_exit_2_naming_them(args: list[str], words: str):
     out = cli("bench", *args)

@@ -82,6 +82,8 @@ BENCHES = {
     "viz": ("voltswarm.bench.viz", "CPU of the real-time swarm with the dashboard streaming vs without"),
     "holds": ("voltswarm.bench.holds", "whole scenarios in real time, run after run, with and without other load, each "
               "beside its bare exchange"),
+    "stress": ("voltswarm.bench.stress", "lockstep whole scenarios beside CPU hogs, the recorder and an agent paused "
+               "mid-run: each must give the in-process trace"),
     "threads": ("voltswarm.bench.threads", "a lockstep step's CPU by process and thread (Python, Zenoh) vs a bare "
                 "exchange"),
 }
@@ -121,6 +123,9 @@ def _bus_arguments(p: argparse.ArgumentParser) -> None:
                    "router`) as a Zenoh client: for a host the other peers cannot reach; it listens nowhere")
     p.add_argument("--timeout", type=float, default=STARTUP_S, metavar="S",
                    help=f"how long to wait for the coordinator and the peers at start (default {STARTUP_S:g} s)")
+    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
+                   help="the run's clock, which sets how long a silent peer is kept: lockstep (default) 30 s, "
+                   "realtime 1 s; it must be the run's (voltswarm run passes it)")
     p.add_argument("--standby", action="store_true",
                    help="load, then wait for a line on standard input before joining the run (what the launcher "
                    "does for a process it restarts: it starts the new one at the kill and sends the line at the "

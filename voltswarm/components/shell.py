@@ -65,6 +65,7 @@ class ShellArgs:
     timeout_s: float
     priority: int | None = None  # SCHED_FIFO, from before the session opens (`voltswarm.runtime.rtsched`); None: normal
     standby: bool = False  # loaded, wait for a line on stdin before anything else (`wait_for_go`)
+    clock: str = "lockstep"  # the run's, as --clock says: its session's transport timeouts; checked against its config
 
 
 def shell_args(args: argparse.Namespace, name: str) -> ShellArgs:
@@ -80,8 +81,9 @@ def shell_args(args: argparse.Namespace, name: str) -> ShellArgs:
     if args.rt_priority is not None:
         rtsched.check(args.rt_priority)
     return ShellArgs(args.run_id, BusConfig(listen=listen, connect=tuple(args.connect), identity=identity,
-                                            run_id=args.run_id, mode="client" if args.client else "peer"),
-                     args.timeout, args.rt_priority, args.standby)
+                                            run_id=args.run_id, mode="client" if args.client else "peer",
+                                            lockstep=args.clock == "lockstep"),
+                     args.timeout, args.rt_priority, args.standby, args.clock)
 
 
 def secure_identity(secure: bool, certs: Path | None, name: str, *, required: bool) -> Identity | None:
@@ -335,6 +337,10 @@ def start(args: ShellArgs, name: str, from_data: Callable[[Any], Any],
     def work(bus: Bus, stopper: Stopper) -> int:
         keys = wire.Keys(args.run_id)
         cfg = from_data(fetch_config(bus, keys, name, args.timeout_s).data)
+        clock = getattr(cfg, "clock", args.clock)
+        if clock != args.clock:
+            raise BusRefused(f"started with --clock {args.clock}, but run {args.run_id} is in {clock}: start it with "
+                             f"--clock {clock} (its transport timeouts must be the run's)")
         component = make(cfg, bus, keys, stopper, args.timeout_s)
         watch_coordinator(bus, keys, stopper)
         gc.collect()

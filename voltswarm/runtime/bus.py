@@ -4,8 +4,9 @@ Sessions are peers (no broker): they listen on 127.0.0.1 only unless told otherw
 the OS pick), multicast scouting is off, and they find each other by gossip from the endpoints given to
 `connect` (in a local swarm, the coordinator's). The gossip autoconnect strategy
 `{"peer": {"to_router": "always", "to_peer": "greater-zid"}}` makes the mesh complete (the default can leave
-pairs of a large mesh that never exchange data: docs/swarm.md, The bus). The transport lease is 1 s, so a hung
-peer is seen gone within about that.
+pairs of a large mesh that never exchange data: docs/swarm.md, The bus). The transport lease is 1 s in real time,
+so a hung peer is seen gone within about that, and 30 s in lockstep, whose steps wait for every peer anyway: there a
+peer starved of CPU or paused keeps its transports and loses no message (`voltswarm.runtime.timeouts`).
 
 Received samples never wait in Zenoh's threads. A component's loop reads a `Mailbox`: one subscription
 on a key prefix with a FIFO channel, so that a sample goes from Zenoh's receiving thread to the loop's
@@ -59,7 +60,7 @@ import zenoh
 
 from voltswarm.runtime import heap
 from voltswarm.runtime.security import Identity, access_control, tls_config
-from voltswarm.runtime.timeouts import BLOCK_CLOSE_US, LEASE_MS
+from voltswarm.runtime.timeouts import BLOCK_CLOSE_US, LEASE_MS, LOCKSTEP_BLOCK_CLOSE_US, LOCKSTEP_LEASE_MS
 
 Inbox = queue.SimpleQueue[tuple[Any, bytes]]  # (tag, payload bytes)
 Publisher = zenoh.Publisher  # what `Bus.publisher` declares
@@ -88,6 +89,12 @@ class BusConfig:
     identity: Identity | None = None  # secure: mutual TLS with these files and the access control of run_id
     run_id: str = ""
     mode: str = "peer"  # or router: forwards between peers that cannot reach each other (`voltswarm router`)
+    lockstep: bool = True  # the transport timeouts of a lockstep run (a silent peer is waited for), else real time's
+
+    @property
+    def timeouts(self) -> tuple[int, int]:
+        """(lease ms, BLOCK queue close µs) of this session (`voltswarm.runtime.timeouts`)."""
+        return (LOCKSTEP_LEASE_MS, LOCKSTEP_BLOCK_CLOSE_US) if self.lockstep else (LEASE_MS, BLOCK_CLOSE_US)
 
     def zenoh_config(self) -> zenoh.Config:
         c = zenoh.Config()
@@ -101,8 +108,8 @@ class BusConfig:
             ("scouting/multicast/enabled", False),
             ("scouting/gossip/enabled", True),
             ("scouting/gossip/autoconnect_strategy", AUTOCONNECT),
-            ("transport/link/tx/lease", LEASE_MS),
-            ("transport/link/tx/queue/congestion_control/block/wait_before_close", BLOCK_CLOSE_US),
+            ("transport/link/tx/lease", self.timeouts[0]),
+            ("transport/link/tx/queue/congestion_control/block/wait_before_close", self.timeouts[1]),
             *secure,
         ):
             c.insert_json5(key, json.dumps(value))

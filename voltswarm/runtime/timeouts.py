@@ -8,12 +8,19 @@ from __future__ import annotations
 
 # -- Zenoh transports (every session, `voltswarm.runtime.bus`) ------------------------------------------------
 LEASE_MS = 1000
-"""A peer that sends nothing (not even keep-alives) for this long is dropped: a hung process is seen gone within
-about a second, and a component back from a pause this long knows its peers dropped it."""
+"""Real time: a peer that sends nothing (not even keep-alives) for this long is dropped: a hung process is seen gone
+within about a second, and a component back from a pause this long knows its peers dropped it."""
 BLOCK_CLOSE_US = 500_000
-"""A BLOCK message that cannot be queued to a peer for this long (that peer stopped reading) closes the transport to
-it: Zenoh's default (5 s) holds up the sending thread, which also sends the keep-alives, long enough for the other
-peers' leases to expire (docs/swarm.md, Process faults: What Zenoh needed)."""
+"""Real time: a BLOCK message that cannot be queued to a peer for this long (that peer stopped reading) closes the
+transport to it: Zenoh's default (5 s) holds up the sending thread, which also sends the keep-alives, long enough for
+the other peers' leases to expire (docs/swarm.md, Process faults: What Zenoh needed)."""
+LOCKSTEP_LEASE_MS = 30_000
+"""Lockstep: every step waits for every component anyway, so a peer is dropped only after this long without a word:
+a process starved of CPU or paused for seconds keeps its transports and loses no message (with the real-time lease
+of 1 s, such a process lost queued messages, and the run waited 60 s for them). A process that dies is seen at once
+(its sockets close, and the launcher sees it exit)."""
+LOCKSTEP_BLOCK_CLOSE_US = 30_000_000
+"""Lockstep: as long as the lease, for the same reason: a reader that stops for a while is waited for."""
 
 # -- starting -------------------------------------------------------------------------------------------------
 STARTUP_S = 60.0

@@ -63,10 +63,11 @@ def new_run_id() -> str:
 
 
 def commands(plan: RunPlan, run_id: str, connect: str, certs: Path | None = None,
-             scheduling: Scheduling = NORMAL) -> list[tuple[str, list[str]]]:
+             scheduling: Scheduling = NORMAL, clock: str = LOCKSTEP) -> list[tuple[str, list[str]]]:
     """(name, voltswarm command line) of every component of the run (secure with the certificates in `certs`, or
     `-`: its identity on its standard input; at the real-time priorities of `scheduling`)."""
-    common = ["--run-id", run_id, "--connect", connect, *(["--secure", "--certs", str(certs)] if certs else [])]
+    common = ["--run-id", run_id, "--connect", connect, *(["--secure", "--certs", str(certs)] if certs else []),
+              "--clock", clock]
     out = [("plant", ["plant"]), ("topology", ["topology"])]
     out += [(wire.component_name("agent", a), ["agent", "--id", a]) for a in plan.ids]
     for name, argv in out:
@@ -141,9 +142,10 @@ def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock
     failure: BaseException | None = None
     crashes: list[Crash] = []
     try:
-        coord = Coordinator(plan, sinks, run_id, BusConfig(listen=listen, identity=identity, run_id=run_id), clock)
+        coord = Coordinator(plan, sinks, run_id, BusConfig(listen=listen, identity=identity, run_id=run_id,
+                                                           lockstep=clock == LOCKSTEP), clock)
         faults = injector.Injector(plan, coord, children, clock, startup_timeout_s)
-        for name, argv in commands(plan, run_id, listen[0], certs, scheduling) if spawn else ():
+        for name, argv in commands(plan, run_id, listen[0], certs, scheduling, clock) if spawn else ():
             children.start(name, argv, stdin_line=(handover or {}).get(name, b""))
 
         def check() -> None:
