@@ -94,6 +94,7 @@ class Server(shell.Component):
         self.batch_misses = 0  # deadline misses since then
         self.batch_latency: list[int] = []  # latencies of the set points timed since then (ns)
         self.flagged = False
+        self.q0: list[float] = []  # every IIDG's Q at step 0 (var), once measured
         self.latency = Histogram()  # of the set points
         self.misses = dict.fromkeys(self.ids, 0)  # deadline misses per agent (real time)
         self.absent_steps = dict.fromkeys(self.ids, 0)  # steps an agent was dead or paused by a fault
@@ -238,6 +239,8 @@ class Server(shell.Component):
         plant, the timing figures alone, as often)."""
         if m is not None:
             self.rows.append((k, m.q_var.tolist(), m.v_term.tolist(), m.v_pilot_pu, m.alive.tolist()))
+            if k == 0:
+                self.q0 = m.q_var.tolist()  # sent with every batch (`wire.PlantTelemetry`)
         self.batch_rows += 1
         if final or self.batch_rows >= self.cfg.trace_batch:
             self.flush(final)
@@ -251,7 +254,7 @@ class Server(shell.Component):
             self.tel.put(wire.encode(wire.PlantTelemetry(
                 [r[0] for r in rows], [q for r in rows for q in r[1]], [v for r in rows for v in r[2]],
                 [r[3] for r in rows], [a for r in rows for a in r[4]], self.batch_from, self.k, self.batch_misses,
-                figures, final, dict(self.rejected) if final else {})))
+                figures, final, dict(self.rejected) if final else {}, self.q0)))
             self.batch_from, self.batch_misses, self.batch_latency, self.batch_rows = self.k, 0, [], 0
 
     def steps(self) -> None:

@@ -217,6 +217,48 @@ def test_a_rogue_peer_changes_nothing_and_every_message_it_sends_is_counted(tmp_
     assert summary.comm.rejected_warning() in summary.warnings
 
 
+@pytest.mark.slow
+def test_in_the_default_secure_run_a_rogue_peer_delivers_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    """The same forgeries against a run secured as `voltswarm run` is by default (mutual TLS with a throwaway CA held
+    in memory): the rogue, without a certificate of the run's CA, never gets a link, so no component even sees them:
+    nothing rejected, no warning, the in-process trace."""
+    path = ROOT / "scenarios/paper-s2.toml"
+    seconds = 3.0
+    ref = _reference(path, seconds, tmp_path / "inprocess")
+    plan = load_plan(path, [f"scenario.duration_s={seconds}"])
+    run_id, port = f"rogue-tls-{os.getpid()}", swarm_engine.free_port()
+    monkeypatch.setattr(swarm_engine, "new_run_id", lambda: run_id)
+    monkeypatch.setattr(swarm_engine, "free_port", lambda: port)
+    root = f"voltswarm/{run_id}/"
+    tried: list[int] = []
+    done = threading.Event()
+
+    def rogue() -> None:
+        with contextlib.suppress(Exception), Bus(BusConfig(connect=(f"tcp/127.0.0.1:{port}",))) as bus:
+            msgs = _rogue_messages(100, plan.n_steps, plan.trace_every)
+            pubs = {key: bus.publisher(root + key) for key in {key for key, *_ in msgs}}
+            while not done.is_set():
+                for key, payload, *_ in msgs:
+                    pubs[key].put(payload)
+                tried.append(sum(1 for p in pubs.values() if getattr(p.matching_status, "matching", False)))
+                time.sleep(0.2)
+
+    t = threading.Thread(target=rogue, daemon=True)
+    t.start()
+    out = tmp_path / "swarm"
+    out.mkdir()
+    try:
+        summary = swarm_engine.run(plan, [RunRecorder(out)], RunControl(), secure=True)
+    finally:
+        done.set()
+        t.join(30)
+    assert len(tried) > 5 and max(tried) == 0, tried  # it kept trying, and never reached a subscriber
+    assert summary.completed and summary.stop == "end", summary.error
+    assert summary.security == "mutual TLS and access control, a throwaway CA held in memory"
+    assert (out / "trace.csv").read_bytes() == ref
+    assert summary.comm.rejected == 0 and summary.warnings == ()
+
+
 # -- 3. signals and failures -------------------------------------------------------------------------------------
 
 
@@ -447,6 +489,30 @@ def test_a_component_still_starting_ends_cleanly_on_a_signal(component: str, sig
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+@pytest.mark.slow
+def test_a_burst_of_signals_to_a_component_still_ends_it():
+    """SIGTERM after SIGTERM (its launcher's death and the launcher's own stop can come together): the stop runs
+    once, and a signal that comes while it runs does not re-enter it (a re-entered lock left a component hanging
+    for good after its launcher was SIGKILLed, seen in CI)."""
+    for attempt in range(5):
+        proc = subprocess.Popen([sys.executable, "-m", "voltswarm", "topology", "--run-id", f"burst-{os.getpid()}",
+                                 "--timeout", "30"], stderr=subprocess.PIPE, text=True)
+        try:
+            _until(lambda p=proc: _sockets(p.pid) > 0, proc)
+            t0 = time.monotonic()
+            for _ in range(200):
+                if proc.poll() is not None:
+                    break
+                proc.send_signal(signal.SIGTERM)
+            _, err = proc.communicate(timeout=20)
+            assert proc.returncode == 0 and "Traceback" not in err, (attempt, err)
+            assert time.monotonic() - t0 < 5.0
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
 
 
 def _until(ready: Callable[[], bool], proc: subprocess.Popen[str], within_s: float = 60.0) -> None:

@@ -78,7 +78,8 @@ def test_an_interrupted_run_keeps_its_last_row_whatever_order_the_reports_come_i
         "stop": lambda: rec.stop(wire.encode(wire.Stop(k_stop, "interrupted"))),
         "final-rows": lambda: [rec.agent(a, _tel(a, [k_stop], True)) for a in plan.ids],
         "reports": lambda: ([rec.agent(a, _report(a)) for a in plan.ids],
-                            rec.plant_report(wire.encode(wire.PlantTelemetry([], [], [], [], [], 0, 0, 0, [], True, {}))),
+                            rec.plant_report(wire.encode(
+                                wire.PlantTelemetry([], [], [], [], [], 0, 0, 0, [], True, {}, []))),
                             rec.topology_report(wire.encode(wire.TopologyReport({}))),
                             [rec.process_report(c, _proc(c)) for c in rec.components]),
     }
@@ -198,7 +199,25 @@ def _plant(k_from: int, k_to: int, misses: int, lat: list[float], ks: list[int] 
     ks = ks or []
     n = len(ks)
     return wire.encode(wire.PlantTelemetry(ks, [1e5] * n * c, vt if vt is not None else [20e3] * n * c, [1.0] * n,
-                                           [True] * n * c, k_from, k_to, misses, lat, False, {}))
+                                           [True] * n * c, k_from, k_to, misses, lat, False, {},
+                                           [1e5] * c if n else []))
+
+
+def test_the_rows_go_out_even_when_the_plants_first_batch_was_lost():
+    """Every plant batch carries the IIDGs' Q at step 0 (what turns the rows into ΔQ columns), so a lost first batch
+    costs its own rows (written empty, counted) and not the run: before, the recorder could emit no row at all and
+    the run stalled for 60 s with a header-only trace."""
+    plan = load_plan(ROOT / "scenarios/paper-s2.toml")
+    assert plan.grid is not None
+    every, c = plan.trace_every, len(plan.grid.case.iidgs)
+    rows = Rows()
+    rec = Recorder(plan, [rows])
+    ks = [j * every for j in range(6)]
+    for a in plan.ids:
+        rec.agent(a, _tel(a, ks, False, vn=GRID_VN))
+    rec.plant_report(_plant(0, ks[-1], 0, [], ks=ks[3:], c=c))  # the batch of rows 0-2 never came
+    assert rows.ks == ks and rec.lost == {"plant": 3} and rec.refs is not None
+    assert rec.refs.q0.tolist() == [1e5] * len(plan.ids)
 
 
 def test_plant_rows_that_never_came_are_written_empty_counted_and_not_judged():
@@ -365,7 +384,7 @@ def test_an_agent_restarted_too_late_to_run_a_step_is_not_awaited_once_the_run_i
         rec.agent(a, _tel(a, [k_stop], True))
         rec.agent(a, _report(a))
     rec.stop(wire.encode(wire.Stop(k_stop, "interrupted")))
-    rec.plant_report(wire.encode(wire.PlantTelemetry([], [], [], [], [], 0, 0, 0, [], True, {})))
+    rec.plant_report(wire.encode(wire.PlantTelemetry([], [], [], [], [], 0, 0, 0, [], True, {}, [])))
     rec.topology_report(wire.encode(wire.TopologyReport({})))
     for c in rec.components:
         if c != f"agent-{hit}":

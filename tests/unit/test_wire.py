@@ -250,7 +250,7 @@ def test_values_outside_their_physical_range_are_rejected():
     assert state(0.0, k=wire.MAX_STEP + 1) == (None, wire.OUT_OF_RANGE)
     assert state(0.0, k=wire.MAX_STEP)[1] is None
     assert wire.decode(wire.encode(wire.SetPoint("1", 0, -1.0, False)), wire.SetPoint) == (None, wire.OUT_OF_RANGE)
-    assert wire.decode(wire.encode(wire.PlantTelemetry([-1], [], [], [], [], 0, 0, 0, [], False, {})),
+    assert wire.decode(wire.encode(wire.PlantTelemetry([-1], [], [], [], [], 0, 0, 0, [], False, {}, [])),
                        wire.PlantTelemetry) == (None, wire.OUT_OF_RANGE)
     msg, reason = wire.decode(wire.encode(wire.AgentReport("1", -1, 0, 0, 0, 0, {})), wire.AgentReport)
     assert msg is None and reason in (wire.OUT_OF_RANGE, wire.MALFORMED)  # a negative count
@@ -259,7 +259,7 @@ def test_values_outside_their_physical_range_are_rejected():
 def _plant_tel(**change: Any) -> wire.PlantTelemetry:
     """A plant batch of two rows of two IIDGs, steps 0..20 with 3 misses and two latency figures."""
     base = wire.PlantTelemetry([0, 10], [1e5, 2e5, 1.1e5, 2.1e5], [400.0, 401.0, 399.5, 400.5], [1.0, 0.99],
-                               [True, True, True, False], 0, 20, 3, [210.0, 840.0], False, {})
+                               [True, True, True, False], 0, 20, 3, [210.0, 840.0], False, {}, [1e5, 2e5])
     return base._replace(**change)
 
 
@@ -286,13 +286,15 @@ def test_bad_terminal_voltages_or_timing_figures_are_rejected(change: dict[str, 
     assert wire.decode(wire.encode(_plant_tel(**change)), wire.PlantTelemetry) == (None, reason)
 
 
-def test_the_schema_version_is_5_and_older_reports_are_rejected():
-    """Version 5: AgentTelemetry carries the latencies of the measurements and states; a version-4 one (without
-    them) and a version-3 plant report say so."""
-    assert wire.VERSION == 5
+def test_the_schema_version_is_6_and_older_reports_are_rejected():
+    """Version 6: PlantTelemetry carries the IIDGs' Q at step 0 in every batch; a version-5 plant report (without
+    it), a version-4 agent report and a version-3 plant report say so."""
+    assert wire.VERSION == 6
     old = msgpack.packb([4, "at", "1", [0], [0.0], [0.0], [1.0], [0.0], [400.0], [1.0], False])
     assert wire.decode(old, wire.AgentTelemetry, sender="1") == (None, wire.WRONG_VERSION)
     old = msgpack.packb([3, "pt", [0], [1e5], [1.0], [True], False, {}])
+    assert wire.decode(old, wire.PlantTelemetry) == (None, wire.WRONG_VERSION)
+    old = msgpack.packb([5, "pt", [0], [1e5], [400.0], [1.0], [True], 0, 0, 0, [], False, {}])
     assert wire.decode(old, wire.PlantTelemetry) == (None, wire.WRONG_VERSION)
 
 

@@ -150,6 +150,11 @@ class Stopper:
             bus.interrupt()
 
     def stop(self, why: str) -> None:
+        """Stop the component (from a signal handler or any thread). Once only: a signal that comes while the first
+        stop runs (SIGTERM twice, the parent's death and a SIGTERM) would re-enter it, and a lock held by the
+        interrupted frame would then never be released (seen: a component left hanging after its launcher died)."""
+        if self.why is not None:
+            return
         self.why = why
         if self.bus is not None:
             self.bus.interrupt()

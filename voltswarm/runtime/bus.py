@@ -48,7 +48,6 @@ import json
 import os
 import queue
 import secrets
-import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -195,15 +194,16 @@ class Bus:
             raise BusError(f"cannot open a Zenoh session (listen {list(config.listen)}, connect "
                            f"{list(config.connect)}): {exc}") from None
         self._keep: list[Any] = []  # declared entities live as long as the bus
-        self._interrupted = threading.Event()
+        self._interrupted = False  # a plain flag: `interrupt` runs in signal handlers, where a lock could deadlock
         heap.keep_trimmed()  # what Zenoh's buffers held for unread messages goes back to the OS (voltswarm.runtime.heap)
 
     def interrupt(self) -> None:
-        """Make the start-up waits (`wait_matched`, `fetch`) give up at once, from any thread, with BusClosed."""
-        self._interrupted.set()
+        """Make the start-up waits (`wait_matched`, `fetch`) give up at once, from any thread or a signal handler, with
+        BusClosed."""
+        self._interrupted = True
 
     def _check_interrupted(self) -> None:
-        if self._interrupted.is_set():
+        if self._interrupted:
             raise BusClosed("stopped while starting")
 
     def close(self) -> None:

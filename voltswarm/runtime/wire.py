@@ -43,7 +43,7 @@ import msgpack
 
 from voltswarm.runtime.latency import HIGH_US
 
-VERSION = 5
+VERSION = 6
 
 # rejection reasons (stable strings: they are the keys of summary.json comm.rejected_by)
 MALFORMED = "malformed"
@@ -197,7 +197,8 @@ class PlantTelemetry(NamedTuple):
     `misses`, the agent-steps whose set point was not in by the deadline (at most (k_to − k_from) × agents),
     and `sp_latency_us`, [median, largest] of the latencies agent → plant of the set points it timed in them
     (µs; empty if none was). final: the last row is its last report, and rejected holds its rejections
-    {reason: count}."""
+    {reason: count}. q0_var: every IIDG's filtered Q at step 0 (var; empty without a grid), in every batch, so that
+    the recorder can turn the rows into trace columns even if the batch of row 0 was lost."""
 
     ks: list[int]
     q_var: list[float]
@@ -210,6 +211,7 @@ class PlantTelemetry(NamedTuple):
     sp_latency_us: list[float]
     final: bool
     rejected: dict[str, int]
+    q0_var: list[float]
 
 
 class ProcessReport(NamedTuple):
@@ -333,7 +335,7 @@ SCHEMA: dict[type[Any], tuple[str, tuple[tuple[Any, ...], ...]]] = {
                             reals(0.0, HIGH_US), reals(0.0, HIGH_US))),
     AgentReport: ("ar", (ID, COUNT, COUNT, COUNT, COUNT, COUNT, ANY)),
     PlantTelemetry: ("pt", (STEPS, reals(-1e12, 1e12), reals(0.0, 1e7), reals(0.0, 10.0), flags(), STEP, STEP, COUNT,
-                            reals(0.0, HIGH_US), FLAG, ANY)),
+                            reals(0.0, HIGH_US), FLAG, ANY, reals(-1e12, 1e12))),
     ProcessReport: ("pr", (TEXT, real(0.0, 1e9), real(0.0, 1e9), real(0.0, 1e9), ANY, ANY, ANY, ANY)),
     TopologyReport: ("tr", (ANY,)),
     LinkChanges: ("lk", (STEP, ANY)),

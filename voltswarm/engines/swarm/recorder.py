@@ -308,7 +308,7 @@ class Recorder:
             return
         n, c = len(m.ks), self.n_iidg
         rows_bad = len(m.v_pilot_pu) != n or any(len(v) != n * c for v in (m.q_var, m.v_term_v, m.alive))
-        if (self.grid and rows_bad) or len(m.sp_latency_us) not in (0, 2):
+        if (self.grid and (rows_bad or len(m.q0_var) not in (0, c))) or len(m.sp_latency_us) not in (0, 2):
             self._reject(wire.MALFORMED)
             return
         if m.final:
@@ -316,6 +316,8 @@ class Recorder:
                 self._reject(wire.DUPLICATE if self.plant_final is not None else wire.MALFORMED)
                 return
             self.plant_final = m
+        if self.refs is None and self.grid and m.q0_var:  # from any batch: the one of row 0 may have been lost
+            self.refs = GridRefs.of(self.plan, np.array(m.q0_var))
         reasons = [why] if (why := self._timing(m)) else []
         for i, k in enumerate(m.ks if self.grid else ()):
             final = m.final and i == n - 1
@@ -327,8 +329,6 @@ class Recorder:
                                      m.alive[i * c:(i + 1) * c])
             if final:
                 self.plant_last = self.plant[k]
-            if self.refs is None and k == 0:
-                self.refs = GridRefs.of(self.plan, np.array(self.plant[k].q_var))
         if reasons:
             self._reject(reasons[0])  # one message, counted once
         self._emit_ready()
