@@ -61,20 +61,26 @@ def _end(procs: list[subprocess.Popen[bytes]]) -> None:
         p.wait()
 
 
+def finish(p: subprocess.Popen[str], timeout_s: float) -> str:
+    """Wait for a `voltswarm run` to end, its stderr; one that outlasts timeout_s is interrupted (its launcher ends
+    its components), and killed if that does not end it within a minute."""
+    try:
+        return p.communicate(timeout=timeout_s)[1]
+    except subprocess.TimeoutExpired:
+        p.send_signal(signal.SIGINT)
+        try:
+            return p.communicate(timeout=60)[1]
+        except subprocess.TimeoutExpired:
+            p.kill()
+            return p.communicate()[1]
+
+
 def _swarm_run(path: Path, condition: str, out: Path) -> dict[str, Any]:
     """One real-time run of the scenario at `path` as a user starts it; its misses from its summary.json."""
     cmd = [sys.executable, "-m", "voltswarm", "run", str(path), "--clock", "realtime", "--out", str(out), "-q",
            *(["--viz", "save"] if path.stem in VIEWED else []), *(["--rt-priority", "off"] if condition == "off" else [])]
     p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    try:
-        _, err = p.communicate(timeout=RUN_TIMEOUT_S)
-    except subprocess.TimeoutExpired:  # a run that hangs is interrupted: its launcher ends its components
-        p.send_signal(signal.SIGINT)
-        try:
-            _, err = p.communicate(timeout=60)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            _, err = p.communicate()
+    err = finish(p, RUN_TIMEOUT_S)
     try:
         s = json.loads((out / "summary.json").read_text())
         t = s["timing"]

@@ -30,7 +30,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from voltswarm.bench.holds import _end, _hogs, scenario_path
+from voltswarm.bench.holds import _end, _hogs, finish, scenario_path
 from voltswarm.bench.swarm import REPO_SCENARIOS
 
 RUN_TIMEOUT_S = 1800.0
@@ -83,23 +83,15 @@ def _run(path: Path, out: Path, seconds: float | None, planned_rows: int, pause_
     p = subprocess.Popen([sys.executable, "-m", "voltswarm", "run", str(path), "--out", str(out), "-q",
                           *_overrides(seconds)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     paused: list[str] = []
-    try:
-        stages = [(planned_rows // 4, f"agent-{agent}"), (planned_rows // 2, "launcher")] if pause_s > 0 else []
-        while stages and p.poll() is None and time.monotonic() - t0 < RUN_TIMEOUT_S:
-            if _rows(out) >= stages[0][0]:
-                _, who = stages.pop(0)
-                pid = p.pid if who == "launcher" else _agent_pgid(p.pid, who.removeprefix("agent-"))
-                if pid is not None and _pause(pid, pause_s, group=who != "launcher"):
-                    paused.append(who)
-            time.sleep(0.02)
-        _, err = p.communicate(timeout=max(1.0, RUN_TIMEOUT_S - (time.monotonic() - t0)))
-    except subprocess.TimeoutExpired:  # a run that hangs is interrupted: its launcher ends its components
-        p.send_signal(signal.SIGINT)
-        try:
-            _, err = p.communicate(timeout=60)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            _, err = p.communicate()
+    stages = [(planned_rows // 4, f"agent-{agent}"), (planned_rows // 2, "launcher")] if pause_s > 0 else []
+    while stages and p.poll() is None and time.monotonic() - t0 < RUN_TIMEOUT_S:
+        if _rows(out) >= stages[0][0]:
+            _, who = stages.pop(0)
+            pid = p.pid if who == "launcher" else _agent_pgid(p.pid, who.removeprefix("agent-"))
+            if pid is not None and _pause(pid, pause_s, group=who != "launcher"):
+                paused.append(who)
+        time.sleep(0.02)
+    err = finish(p, max(1.0, RUN_TIMEOUT_S - (time.monotonic() - t0)))
     return {"exit": p.returncode, "wall_s": round(time.monotonic() - t0, 1), "paused": paused,
             "stderr": err.strip()[-400:] if p.returncode not in (0, 1) else ""}
 

@@ -195,6 +195,30 @@ def test_a_run_interrupted_before_its_faults_lists_them_as_not_done(tmp_path: Pa
         ("topology", None, None), ("agent-3", None, None), ("agent-4", None, None)]
 
 
+def _realtime_s2(seconds: float, out: Path) -> subprocess.Popen[str]:
+    """paper-s2 for `seconds` in real time, started as a user does."""
+    return subprocess.Popen([sys.executable, "-m", "voltswarm", "run", str(ROOT / "scenarios/paper-s2.toml"),
+                             "--clock", "realtime", "--set", f"scenario.duration_s={seconds}", "--out", str(out), "-q"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _when_past(proc: subprocess.Popen[str], out: Path, t_s: float, find: Callable[[], int | None]
+               ) -> tuple[int, float]:
+    """Wait until the run's trace is past t_s (a row every 10 ms; the trace lags the run a little) and find() has
+    found its process: (that pid, the simulated time the trace had reached)."""
+    deadline = time.monotonic() + 120
+    pid = None
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()
+        pid = pid or find()
+        trace = out / "trace.csv"
+        rows = trace.read_text().count("\n") if trace.exists() else 0
+        if pid is not None and rows > t_s / 0.01:
+            return pid, rows * 0.01
+        time.sleep(0.05)
+    raise AssertionError(f"the run did not reach {t_s:g} s with its process found within 120 s")
+
+
 def _agent_pid(launcher: int, agent: str, children_of: Callable[[int], dict[int, str]]) -> int | None:
     for pid in children_of(launcher):
         try:
@@ -213,21 +237,9 @@ def test_an_agent_killed_from_outside_in_real_time_is_survived_to_the_end_then_n
     ±0.5 % band at the end), agent 3's rows are empty from its death on, summary.json lists the crash, and the
     launcher exits 3 naming it (a harness still sees it)."""
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "voltswarm", "run", str(ROOT / "scenarios/paper-s2.toml"),
-                             "--clock", "realtime", "--set", "scenario.duration_s=8", "--out", str(out), "-q"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = _realtime_s2(8.0, out)
     try:
-        deadline = time.monotonic() + 120
-        victim = None
-        while time.monotonic() < deadline:
-            assert proc.poll() is None, proc.communicate()
-            victim = victim or _agent_pid(proc.pid, "3", children_of)
-            trace = out / "trace.csv"
-            rows = trace.read_text().count("\n") if trace.exists() else 0
-            if victim is not None and rows > 3.0 / 0.01:  # a row every 10 ms: past 3 s
-                break
-            time.sleep(0.05)
-        assert victim is not None
+        victim, _ = _when_past(proc, out, 3.0, lambda: _agent_pid(proc.pid, "3", children_of))
         t_kill = time.monotonic()
         os.kill(victim, signal.SIGKILL)
         stdout, stderr = proc.communicate(timeout=120)
@@ -273,22 +285,9 @@ def test_an_unscripted_pause_in_real_time_ends_as_a_run_not_as_a_hang(component:
     its planned end with exit 0 or 1 (its expectations), never 3 (a 60 s hang, or 'left the run')."""
     out = tmp_path / "run"
     seconds = 8.0
-    proc = subprocess.Popen([sys.executable, "-m", "voltswarm", "run", str(ROOT / "scenarios/paper-s2.toml"),
-                             "--clock", "realtime", "--set", f"scenario.duration_s={seconds}", "--out", str(out), "-q"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = _realtime_s2(seconds, out)
     try:
-        deadline = time.monotonic() + 120
-        pid = None
-        while time.monotonic() < deadline:
-            assert proc.poll() is None, proc.communicate()
-            pid = pid or _component_pid(proc.pid, component, children_of)
-            trace = out / "trace.csv"
-            rows = trace.read_text().count("\n") if trace.exists() else 0
-            if pid is not None and rows > 2.0 / 0.01:  # past 2 s
-                break
-            time.sleep(0.05)
-        assert pid is not None
-        t_rows = rows * 0.01  # simulated time then (a row every 10 ms; the trace lags the run a little)
+        pid, t_rows = _when_past(proc, out, 2.0, lambda: _component_pid(proc.pid, component, children_of))
         t_stop = time.monotonic()
         os.killpg(pid, signal.SIGSTOP)
         time.sleep(3.0)
