@@ -149,7 +149,7 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--runs", type=int, default=5, help="runs of each (default 5)")
     p.add_argument("--hogs", type=int, default=4, help="CPU-bound processes beside them (default 4)")
     p.add_argument("--pause", type=float, default=3.0, metavar="S",
-                   help="how long the launcher, then an agent, is SIGSTOPped in each run (default 3 s; 0: never)")
+                   help="how long an agent, then the launcher, is SIGSTOPped in each run (default 3 s; 0: never)")
     p.add_argument("--repeat", type=int, default=50, help="runs in a row of --repeat-scenario (default 50; 0: none)")
     p.add_argument("--repeat-scenario", default="paper-s2", help="the scenario run in a row (default paper-s2)")
     p.add_argument("--repeat-hogs", type=int, default=2, help="CPU-bound processes beside those (default 2)")
