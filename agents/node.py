@@ -342,7 +342,8 @@ class Node(shell.Component):
                 self._reject(wire.UNPLANNED)  # not the channel of this run's plan
                 return
             try:
-                self.link = LinkLayer(cc.channel_from_data(m.plan), self.cfg.id, self.faults.topo_out, self.cfg.links)
+                channel = self.cfg.channel if self.cfg.channel is not None else cc.channel_from_data(m.plan)
+                self.link = LinkLayer(channel, self.cfg.id, self.faults.topo_out, self.cfg.links)
                 self.link_plan = m.plan
             except (KeyError, TypeError, ValueError):
                 self._reject(wire.MALFORMED)

@@ -108,12 +108,13 @@ class Controller(shell.Component):
     def _stop(self, raw: bytes) -> bool:
         """Whether the plant's Stop came: one that ends the run anywhere but at the plan's end is not its."""
         stop, why = wire.decode(raw, wire.Stop)
-        run_steps = self.cfg.n_steps - 1  # the schedule has the stop's row too (`voltswarm.scenario.plan`)
         if stop is None:
             self._reject(why or wire.MALFORMED)
-        elif not wire.stop_fits(stop, run_steps):
+            return False
+        if not wire.stop_fits(stop, self.cfg.n_steps - 1):  # the schedule has the stop's row too (`scenario.plan`)
             self._reject(wire.UNPLANNED)
-        return stop is not None and wire.stop_fits(stop, run_steps)
+            return False
+        return True
 
     def steps(self) -> None:
         self.meter.start()

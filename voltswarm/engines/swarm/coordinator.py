@@ -214,5 +214,8 @@ def _sender(tag: tuple[Any, ...]) -> tuple[str, str] | None:
         return wire.component_name("agent", str(tag[1])), "trace rows or its report"
     if kind == "process":
         return str(tag[1]), "its process report"
-    return {"plant": ("plant", "trace rows or its report"), "end": ("plant", "its stop"),
-            "topology": ("topology", "its report"), "fault": ("plant", "a fault request")}.get(kind)
+    return _SENDERS.get(kind)
+
+
+_SENDERS = {"plant": ("plant", "trace rows or its report"), "end": ("plant", "its stop"),
+            "topology": ("topology", "its report"), "fault": ("plant", "a fault request")}
