@@ -305,6 +305,37 @@ def test_an_unscripted_pause_in_real_time_ends_as_a_run_not_as_a_hang(component:
 
 
 @pytest.mark.slow
+def test_rows_a_paused_launcher_missed_in_real_time_are_recovered_not_written_empty(tmp_path: Path):
+    """SIGSTOP the launcher (coordinator and recorder) of a default (secure) real-time paper-s2 run for 3 s: the
+    others keep running, their transports to it close when the lease (1 s) expires, and what they publish meanwhile
+    never reaches it. The recorder gets every trace row back from the publishers' caches once it is back (zenoh-ext
+    advanced publisher and subscriber): no row is lost, none is empty, and the components waited for their
+    coordinator. Before the recovery, the 300 rows of the pause were written empty and counted as lost."""
+    out = tmp_path / "run"
+    seconds = 8.0
+    proc = _realtime_s2(seconds, out)
+    try:
+        _when_past(proc, out, 2.0, lambda: proc.pid)
+        os.kill(proc.pid, signal.SIGSTOP)  # the launcher alone: its children go on
+        time.sleep(3.0)
+        os.kill(proc.pid, signal.SIGCONT)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode in (0, 1), stdout + stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["completed"] and s["stop"] == "end" and s["security"].startswith("mutual TLS"), s
+    assert s["timing"]["lost_rows"] == {}, s["timing"]
+    with (out / "trace.csv").open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == round(seconds / 0.01) + 1
+    cols = ["v_pilot_pu", *(f"x1_{a}" for a in "1234")]
+    assert all(r[c] not in ("", "nan") for r in rows for c in cols)
+
+
+@pytest.mark.slow
 def test_bench_stress_lockstep_beside_hogs_with_an_agent_and_the_recorder_paused_keeps_the_inprocess_trace():
     """`voltswarm bench stress`, small: paper-s2 cut to 20 s in lockstep beside a CPU hog, agent 2 and then the
     launcher (coordinator and recorder) SIGSTOPped for 1.5 s mid-run, then a run in a row without pauses: each

@@ -144,9 +144,9 @@ class TimingSummary:
                                         "measurement and caught up, its controller stepped on that one; frozen in "
                                         "them if its process was paused)")
     lost_rows: dict[str, int] = doc("per agent id, and `plant` for the plant's: trace rows that never reached the "
-                                    "recorder (a transport closed with them queued: a process paused or starved "
-                                    "past the lease just after sending them); written empty in trace.csv, and the "
-                                    "pilot-voltage expectations skip the plant's")
+                                    "recorder and could not be recovered from their publisher's cache (it holds "
+                                    "its last 1024 batches); written empty in trace.csv, and the pilot-voltage "
+                                    "expectations skip the plant's")
     late_states: int = doc("neighbour states that came after their arrival step (real time; delivered late)")
     latency_us: dict[str, LatencySummary] = doc("per topic: meas (plant → agents), sp (agent → plant), state "
                                                 "(agent → agent)")

@@ -39,7 +39,11 @@ Per topic, how a publisher sends (`Topic`):
 - TELEMETRY (to the recorder): BLOCK and reliable (every trace row must arrive), and express too: a
   non-express batch waits in its sender's queue, and one queued when its process is SIGSTOPped is lost with
   the transport when the lease expires (docs/swarm.md, The bus); the rows are already batched, 10 to a
-  message, so express costs one send per batch.
+  message, so express costs one send per batch. Its publishers are zenoh-ext's advanced ones
+  (`RecordedPublisher`): each keeps its last TELEMETRY_CACHE messages and numbers them, and the recorder's
+  subscriptions (`subscribe(..., recover=True)`) ask for those they missed, seen from a gap in the numbers or
+  from the publisher's heartbeat: rows lost with a transport that closed (a paused launcher, in real time) come
+  back in order instead of being written empty.
 """
 
 from __future__ import annotations
@@ -56,19 +60,21 @@ from enum import Enum
 from typing import Any
 
 import zenoh
+import zenoh.ext
 
 from voltswarm.runtime import heap
 from voltswarm.runtime.security import Identity, access_control, tls_config
 from voltswarm.runtime.timeouts import BLOCK_CLOSE_US, LEASE_MS, LOCKSTEP_BLOCK_CLOSE_US, LOCKSTEP_LEASE_MS
 
 Inbox = queue.SimpleQueue[tuple[Any, bytes]]  # (tag, payload bytes)
-Publisher = zenoh.Publisher  # what `Bus.publisher` declares
 
 AUTOCONNECT = {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
 FIFO_CAPACITY = 1 << 16  # messages a mailbox keeps unread
 RUNTIME = "(rx: (worker_threads: 2), acc: (handover: rx), net: (handover: rx))"  # see the module docstring
 LOCAL = "~"  # the key suffixes of session-local signals (`Mailbox.wake`) start with it
 FORGED = "~forged"  # what a mailbox reads for a put on a session-local suffix that did not come from `wake`
+TELEMETRY_CACHE = 1024  # messages a TELEMETRY publisher keeps for recovery: 10 trace rows each, 102 s at a row per 10 ms
+HEARTBEAT_S = 0.25  # a TELEMETRY publisher that sent since its last heartbeat says its last number this often
 
 
 class Topic(Enum):
@@ -113,6 +119,32 @@ class BusConfig:
         ):
             c.insert_json5(key, json.dumps(value))
         return c
+
+
+class RecordedPublisher:
+    """A TELEMETRY publisher: zenoh-ext's advanced publisher, whose cache and sequence numbers let the recorder
+    recover what a closed transport lost (module docstring), and a second, silent publisher on the same key for
+    the matching status the advanced one does not expose (`Bus.wait_matched`)."""
+
+    def __init__(self, session: zenoh.Session, key: str, topic: Topic) -> None:
+        cc, rel, express, _ = topic.value
+        replies = zenoh.ext.RepliesConfig(congestion_control=cc, express=express)
+        self.sender = zenoh.ext.declare_advanced_publisher(
+            session, key, congestion_control=cc, reliability=rel, express=express,
+            cache=zenoh.ext.CacheConfig(TELEMETRY_CACHE, replies_config=replies),
+            sample_miss_detection=zenoh.ext.MissDetectionConfig(heartbeat=None, sporadic_heartbeat=HEARTBEAT_S))
+        self.probe = session.declare_publisher(key)  # never puts
+        self.key_expr = self.probe.key_expr
+
+    def put(self, payload: bytes) -> None:
+        self.sender.put(payload)
+
+    @property
+    def matching_status(self) -> Any:
+        return self.probe.matching_status
+
+
+Publisher = zenoh.Publisher | RecordedPublisher  # what `Bus.publisher` declares
 
 
 class BusError(Exception):
@@ -219,6 +251,10 @@ class Bus:
     # -- data ---------------------------------------------------------------------------------------
 
     def publisher(self, key: str, topic: Topic = Topic.LOCKSTEP) -> Publisher:
+        if topic is Topic.TELEMETRY:
+            recorded = RecordedPublisher(self.session, key, topic)
+            self._keep.append(recorded)
+            return recorded
         cc, rel, express, _ = topic.value
         return self.session.declare_publisher(key, congestion_control=cc, reliability=rel, express=express)
 
@@ -229,15 +265,20 @@ class Bus:
         self._keep.append(box)
         return box
 
-    def subscribe(self, key: str, inbox: Inbox, tag: Any) -> None:
-        """Every sample on `key` goes into `inbox` as (tag, payload bytes)."""
+    def subscribe(self, key: str, inbox: Inbox, tag: Any, recover: bool = False) -> None:
+        """Every sample on `key` goes into `inbox` as (tag, payload bytes), per publisher in the order it sent them;
+        `recover`: from TELEMETRY publishers, with what was missed asked for again (module docstring)."""
 
         def hand_over(sample: zenoh.Sample) -> None:
             inbox.put((tag, sample.payload.to_bytes()))
 
-        self._keep.append(self.session.declare_subscriber(key, hand_over))
+        if recover:
+            recovery = zenoh.ext.RecoveryConfig(periodic_queries=None, heartbeat=True)
+            self._keep.append(zenoh.ext.declare_advanced_subscriber(self.session, key, hand_over, recovery=recovery))
+        else:
+            self._keep.append(self.session.declare_subscriber(key, hand_over))
 
-    def wait_matched(self, publishers: Sequence[zenoh.Publisher], timeout_s: float) -> list[str]:
+    def wait_matched(self, publishers: Sequence[Publisher], timeout_s: float) -> list[str]:
         """Wait until every publisher has a matching subscriber; the keys still unmatched at the timeout
         (BusClosed if interrupted)."""
         deadline = time.monotonic() + timeout_s
@@ -249,7 +290,7 @@ class Bus:
                 time.sleep(0.005)
         return [str(p.key_expr) for p in pending]
 
-    def wait_unmatched(self, publishers: Sequence[zenoh.Publisher], timeout_s: float) -> bool:
+    def wait_unmatched(self, publishers: Sequence[Publisher], timeout_s: float) -> bool:
         """Wait until one of the publishers has no matching subscriber any more; whether one lost them within
         timeout_s. A process back from a SIGSTOP longer than the lease still sees its peers until its session
         has read that they closed their transports: what it sends before then is lost."""
@@ -307,7 +348,7 @@ class Bus:
                        "(--connect) and started with the same --run-id?")
 
 
-def _matching(p: zenoh.Publisher) -> bool:
+def _matching(p: Publisher) -> bool:
     status: Any = p.matching_status  # a MatchingStatus (the type stubs say bool)
     return bool(getattr(status, "matching", status))
 

@@ -42,6 +42,7 @@ CA_CERT, CA_KEY = "ca.pem", "ca.key"
 COORDINATOR = "coordinator"
 FIXED = ("coordinator", "plant", "topology")
 ROUTER = "router"  # optional: a router between peers that cannot reach each other
+ADV = "@adv"  # the key chunk under which zenoh-ext's advanced publishers heartbeat and serve their caches
 NAME = re.compile(r"^(coordinator|plant|topology|router|agent-[A-Za-z0-9_.-]{1,64})$")
 DAYS = 30  # validity of a certificate made by `make_certs`
 KEY_MODE = 0o600
@@ -255,25 +256,34 @@ def _grants(root: str, name: str) -> dict[str, list[str]]:
     to, common = f"{root}/to", {"liveliness_token": [f"{root}/alive/{name}"],
                                 "declare_liveliness_subscriber": [f"{root}/alive/**"],
                                 "liveliness_query": [f"{root}/alive/**"]}
-    if name == COORDINATOR:
+    if name == COORDINATOR:  # the recorder's subscriptions also take the heartbeats of, and query, `recorded` caches
         return {**common, "put": [f"{to}/plant/fault", f"{to}/*/ctl"],
-                "declare_subscriber": [f"{to}/recorder/**", f"{to}/launcher/**"],
+                "declare_subscriber": [f"{to}/recorder/**", f"{to}/recorder/**/{ADV}/**", f"{to}/launcher/**"],
+                "query": [f"{to}/recorder/**/{ADV}/**"],
                 "declare_queryable": [f"{root}/config/**"], "reply": [f"{root}/config/**", f"{root}/alive/**"]}
     if name == "plant":
-        return {**common, "put": [f"{root}/meas", f"{root}/meas/stop", f"{to}/recorder/plant", f"{to}/recorder/end",
-                                  f"{to}/recorder/process/plant", f"{to}/topology/clock", f"{to}/topology/end",
-                                  f"{to}/topology/sync", f"{to}/launcher/fault"],
-                "declare_subscriber": [f"{to}/plant/**"], "query": [f"{root}/config/plant"],
-                "reply": [f"{root}/alive/**"]}
+        return _recorded({**common, "put": [f"{root}/meas", f"{root}/meas/stop", f"{to}/recorder/end",
+                                            f"{to}/topology/clock", f"{to}/topology/end", f"{to}/topology/sync",
+                                            f"{to}/launcher/fault"],
+                          "declare_subscriber": [f"{to}/plant/**"], "query": [f"{root}/config/plant"],
+                          "reply": [f"{root}/alive/**"]}, f"{to}/recorder/plant", f"{to}/recorder/process/plant")
     if name == "topology":
-        return {**common, "put": [f"{to}/*/links", f"{to}/recorder/topology", f"{to}/recorder/process/topology"],
-                "declare_subscriber": [f"{to}/topology/**"], "query": [f"{root}/config/topology"],
-                "reply": [f"{root}/alive/**"]}
+        return _recorded({**common, "put": [f"{to}/*/links"], "declare_subscriber": [f"{to}/topology/**"],
+                          "query": [f"{root}/config/topology"], "reply": [f"{root}/alive/**"]},
+                         f"{to}/recorder/topology", f"{to}/recorder/process/topology")
     agent = name.removeprefix("agent-")
-    return {**common, "put": [f"{to}/plant/sp/{agent}", f"{to}/*/state/{agent}", f"{to}/recorder/agent/{agent}",
-                              f"{to}/recorder/process/{name}", f"{to}/topology/join/{agent}"],
-            "declare_subscriber": [f"{root}/meas/**", f"{to}/{name}/**"], "query": [f"{root}/config/{name}"],
-            "reply": [f"{root}/alive/**"]}
+    return _recorded({**common, "put": [f"{to}/plant/sp/{agent}", f"{to}/*/state/{agent}", f"{to}/topology/join/{agent}"],
+                      "declare_subscriber": [f"{root}/meas/**", f"{to}/{name}/**"], "query": [f"{root}/config/{name}"],
+                      "reply": [f"{root}/alive/**"]}, f"{to}/recorder/agent/{agent}", f"{to}/recorder/process/{name}")
+
+
+def _recorded(grants: dict[str, list[str]], *keys: str) -> dict[str, list[str]]:
+    """`grants` with the keys of the component's TELEMETRY publishers (`voltswarm.runtime.bus.RecordedPublisher`):
+    it puts on them and heartbeats on their `ADV` keys, and answers the recorder's queries for its cache there with
+    the samples it cached, on the keys they were put on."""
+    adv = [f"{k}/{ADV}/**" for k in keys]
+    return {**grants, "put": [*grants["put"], *keys, *adv], "declare_queryable": adv,
+            "reply": [*grants["reply"], *keys, *adv]}
 
 
 def access_control(run_id: str, roster: Sequence[str]) -> dict[str, Any]:
@@ -282,7 +292,7 @@ def access_control(run_id: str, roster: Sequence[str]) -> dict[str, Any]:
     the run (the receiver's own rules decide what it takes)."""
     root = f"voltswarm/{run_id}"
     rules: list[dict[str, Any]] = [{"id": "out", "messages": _EVERYTHING, "flows": ["egress"], "permission": "allow",
-                                    "key_exprs": [f"{root}/**"]}]
+                                    "key_exprs": [f"{root}/**", f"{root}/**/{ADV}/**"]}]
     subjects: list[dict[str, Any]] = [{"id": "run", "cert_common_names": list(roster)}]
     policies: list[dict[str, Any]] = [{"rules": ["out"], "subjects": ["run"]}]
     for i, name in enumerate(roster):

@@ -50,9 +50,10 @@ REJOIN_DROP_S = 0.5
 transports that are closing)."""
 REJOIN_S = 5.0
 """... and then up to this long for them to have it back before it goes on regardless."""
-COORDINATOR_GRACE_S = 3.0
-"""A component whose coordinator's liveliness token has been gone this long stops: shorter than a pause the others
-survive, longer than the lease's reconnection after one."""
+COORDINATOR_GRACE_S = 10.0
+"""A component whose coordinator's liveliness token has been gone this long stops (the launcher's own children also
+die with it): longer than a pause of the launcher that the recorder recovers from (a real-time run keeps going; the
+rows it missed come from the publishers' caches, `voltswarm.runtime.bus`), short enough to leave no orphan behind."""
 
 # -- faults (the launcher performs them, `voltswarm.engines.swarm.injector`) ------------------------------------
 FAULT_WAIT_S = 10.0

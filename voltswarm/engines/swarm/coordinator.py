@@ -56,14 +56,14 @@ class Coordinator:
     def _declare(self) -> None:
         keys, bus, inbox = self.keys, self.bus, self.inbox
         for a in self.plan.ids:
-            bus.subscribe(keys.to("recorder", "agent", a), inbox, ("agent", a))
-        bus.subscribe(keys.to("recorder", "plant"), inbox, ("plant",))
+            bus.subscribe(keys.to("recorder", "agent", a), inbox, ("agent", a), recover=True)
+        bus.subscribe(keys.to("recorder", "plant"), inbox, ("plant",), recover=True)
         bus.subscribe(keys.to("recorder", "end"), inbox, ("end",))
-        bus.subscribe(keys.to("recorder", "topology"), inbox, ("topology",))
+        bus.subscribe(keys.to("recorder", "topology"), inbox, ("topology",), recover=True)
         bus.subscribe(keys.to("launcher", "fault"), inbox, ("fault",))
         self.fault_done = bus.publisher(keys.to("plant", "fault"))
         for name in self.recorder.components:
-            bus.subscribe(keys.to("recorder", "process", name), inbox, ("process", name))
+            bus.subscribe(keys.to("recorder", "process", name), inbox, ("process", name), recover=True)
         self.ctl = bus.publisher(keys.to("plant", "ctl"))
         self.byes = [bus.publisher(keys.to(c, "ctl")) for c in sorted(self.expected - {"plant"})]
         prefix = keys.alive("")

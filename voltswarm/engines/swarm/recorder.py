@@ -292,9 +292,10 @@ class Recorder:
         return range(first + -first % every, k, every)
 
     def _lost_before(self, agent: str, k: int) -> None:
-        """An agent's rows come in order (one publisher, a reliable transport), so the rows it has not sent before
-        row k, while its process was running, are lost: a transport closed with them queued (its process was
-        paused past the lease just after sending them). They are written empty and counted, not waited for."""
+        """An agent's rows come in order (one publisher, and what a closed transport lost is recovered from its
+        cache before later rows are handed on: `voltswarm.runtime.bus`), so the rows it has not sent before row
+        k, while its process was running, are lost for good (the cache no longer held them). They are written
+        empty and counted, not waited for."""
         for j in self._not_out_between(self.seen.get(agent, -self.plan.trace_every), k):
             if agent not in self.agents.get(j, {}) and self._absent(agent, j) is False:
                 self.agents.setdefault(j, {})[agent] = NOT_RUNNING
@@ -335,8 +336,7 @@ class Recorder:
 
     def _plant_lost_before(self, k: int) -> None:
         """The plant's rows come in order too (see _lost_before): the trace rows it has not sent before row k are
-        lost with a transport that closed (when the launcher's session misses the lease: docs/swarm.md, Process
-        faults), and waiting for them would stall the run. Written with the plant's values empty (nan), counted as the
+        lost for good, and waiting for them would stall the run. Written with the plant's values empty (nan), counted as the
         plant's lost rows; the windows and the expectations do not judge them."""
         for j in self._not_out_between(self.plant_seen, k):
             if j not in self.plant:
