@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .consensus import Array, SwarmState, SwarmView, check_dt, weight_sum
-from .laws import Law, terms_of_one
+from .laws import Law, checked_step, is_builtin, terms_of_one
 from .leader import LeaderPI, LeaderState, ReferenceProfile
 from .realization import TrackerConfig, TrackerOutput, TrackerState, apply_limit
 
@@ -141,9 +141,14 @@ def realize(cfg: ControllerConfig, tracker: TrackerState, x1: float, isolated: b
 
 @dataclass(frozen=True)
 class AgentController:
-    """One agent's controller (see the module docstring). Pure: `step` returns a new state."""
+    """One agent's controller (see the module docstring). Pure: `step` returns a new state. A plugin law's step
+    is checked (`laws.checked_step`: its failures are a `LawFailure`); a built-in one's is not."""
 
     cfg: ControllerConfig
+
+    @property
+    def builtin(self) -> bool:
+        return is_builtin(self.cfg.law)
 
     def start(self, meas: Measurement | None = None) -> ControllerState:
         """The state at step 0 from the first measurement (None on the double integrator)."""
@@ -181,7 +186,8 @@ class AgentController:
             tracker = activate_tracker(cfg, st.q0, st.vn, meas)
         x1_ref, leader = reference_x1(cfg, k, st.leader, x1, meas)
         t = terms_of_one(x1, x2, samples, weights, cfg.iota, x1_ref, 0.0)
-        x1, x2, rho, u = cfg.law.step_one(x1, x2, st.rho, t, cfg.dt)
+        x1, x2, rho, u = (cfg.law.step_one(x1, x2, st.rho, t, cfg.dt) if self.builtin
+                          else checked_step(cfg.law, x1, x2, st.rho, t, cfg.dt))
         vn = st.vn
         if tracker is not None and meas is not None:
             tracker, out = realize(cfg, tracker, x1, t.s == 0.0, meas)

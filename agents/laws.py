@@ -24,11 +24,13 @@ so ρ̇ = v² is in pu²/s⁴ per s: the adaptation speed depends on the units o
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import ClassVar, NamedTuple, Protocol
+from typing import Any, ClassVar, NamedTuple, Protocol
 
 import numpy as np
+
+from voltswarm.schema import Field
 
 from .consensus import (
     AgentState,
@@ -42,9 +44,39 @@ from .consensus import (
     propagate,
     weight_sum,
 )
-from .riccati import DEFAULT_GAIN, M_from_gain
+from .riccati import DEFAULT_GAIN, M_from_gain, gain_from_M
 
-DEFAULT_SUBSTEP_S = 0.001  # s: the longest step of a double-integrator law's own model (scenario: controller.substep_s)
+DEFAULT_SUBSTEP_S = 0.001  # s: the longest step of a double-integrator law's own model (controller.params.substep_s)
+
+
+class LawFailure(Exception):
+    """A law's method raised, or returned what is no state: a bug of that law, never of the run. `method` is the
+    law's method, `agent` the agent's index in the run (None where the caller knows it, and adds it)."""
+
+    def __init__(self, method: str, detail: str, agent: int | None = None) -> None:
+        super().__init__(f"{method} {detail}")
+        self.method, self.detail, self.agent = method, detail, agent
+
+
+def is_builtin(law: object) -> bool:
+    """Whether `law` is one of this module's laws (their steps are trusted: never a NaN from finite numbers)."""
+    return type(law).__module__ == __name__
+
+
+def checked_step(law: Law, x1: float, x2: float, rho: float, t: Terms, dt: float
+                 ) -> tuple[float, float, float, float]:
+    """A plugin's `step_one`, its failures as `LawFailure`: an exception, or other than four numbers, or a NaN from
+    finite numbers."""
+    try:
+        out = law.step_one(x1, x2, rho, t, dt)
+    except Exception as exc:
+        raise LawFailure("step_one", f"raised {type(exc).__name__}: {exc}") from exc
+    if not (isinstance(out, tuple | list) and len(out) == 4 and all(isinstance(v, float | int) for v in out)):
+        raise LawFailure("step_one", f"returned {out!r}: it must return (x1, x2, rho, u), four numbers")
+    if any(math.isnan(v) for v in out) and all(math.isfinite(v) for v in (x1, x2, rho, *t)):
+        raise LawFailure("step_one", f"returned NaN, {tuple(out)!r}, from finite numbers (x1 = {x1!r}, x2 = {x2!r}, "
+                         f"rho = {rho!r}, {t!r})")
+    return float(out[0]), float(out[1]), float(out[2]), float(out[3])
 
 
 class Ops:
@@ -102,12 +134,15 @@ def terms_of_one(x1: float, x2: float, samples: Sequence[Sequence[float]], weigh
 
 
 class Law(Protocol):
-    """What the engine needs from a law. `secondary` False means no secondary control at all: the
-    caller keeps V_n at its pre-activation value instead of running the realization."""
+    """What the engines need from a law (docs/your-own-law.md). `secondary` False means no secondary control at
+    all: the caller keeps V_n at its pre-activation value instead of running the realization. `PARAMS` declares
+    the parameters `from_params` takes (the scenario's `[controller.params]`, checked against them first)."""
 
-    name: ClassVar[str]
     secondary: ClassVar[bool]
+    PARAMS: ClassVar[tuple[Field, ...]]
 
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any]) -> Law: ...
     def init_state(self, n: int) -> SwarmState: ...
     def init_agent(self) -> AgentState: ...
     def step_all(self, state: SwarmState, view: SwarmView, dt: float) -> SwarmState: ...
@@ -117,14 +152,25 @@ class Law(Protocol):
     def substeps(self, dt: float) -> int: ...
 
 
-class _LawBase:
-    """Both paths and the defaults shared by every law; a law defines `_update1` (one step of its model)."""
+class LawBase:
+    """Everything of the protocol but a law's step, shared by every law. A built-in law defines `_update1` (one
+    step of its model, on arrays or floats: the vectorized and the per-agent paths give the same bits); a plugin
+    law may define `step_one` alone (floats), and then `step_all` steps the agents one by one through it, on the
+    same neighbour sums (`terms_of`), so both paths still give the same bits. A law class is a frozen dataclass
+    whose fields are its `PARAMS` (`from_params` builds it from them)."""
 
-    name: ClassVar[str]
     secondary: ClassVar[bool] = True
+    PARAMS: ClassVar[tuple[Field, ...]] = ()
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any]) -> Any:
+        """The law with these parameters (checked against `PARAMS`, defaults filled in); ValueError if they are not
+        usable together."""
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in params.items()})
 
     def _rho0(self) -> float:
-        return 0.0
+        """ρ at the start: the law's `rho0` if it has one, else 0."""
+        return float(getattr(self, "rho0", 0.0))
 
     def init_state(self, n: int) -> SwarmState:
         """N agents at rest (x = 0) with the law's initial ρ."""
@@ -178,18 +224,32 @@ class _LawBase:
         return None
 
     def step_all(self, state: SwarmState, view: SwarmView, dt: float) -> SwarmState:
+        """N agents, one control period dt (s): `_update` on arrays, or (a law with `step_one` only) `step_one`
+        agent by agent on the same sums."""
         dt = check_dt(dt)
         x = state.x
-        x1, x2, rho, u = self._update(x[:, 0], x[:, 1], state.rho, _vector_terms(x, view), dt, VECTOR)
-        return SwarmState(np.column_stack([x1, x2]), rho, u)
+        t = _vector_terms(x, view)
+        if type(self)._update1 is not LawBase._update1:
+            x1, x2, rho, u = self._update(x[:, 0], x[:, 1], state.rho, t, dt, VECTOR)
+            return SwarmState(np.column_stack([x1, x2]), rho, u)
+        cols = [c.tolist() for c in (x[:, 0], x[:, 1], state.rho, t.n1, t.n2, t.p1, t.p2, t.s)]
+        out = []
+        for i, (a, b, r, n1, n2, p1, p2, s) in enumerate(zip(*cols, strict=True)):
+            try:
+                out.append(checked_step(self, a, b, r, Terms(n1, n2, p1, p2, s), dt))
+            except LawFailure as exc:
+                exc.agent = i
+                raise
+        arr = np.array(out, dtype=float).reshape(len(out), 4)
+        return SwarmState(arr[:, :2].copy(), arr[:, 2].copy(), arr[:, 3].copy())
 
     def step(self, state: AgentState, view: NeighbourView, dt: float) -> AgentState:
-        """One agent, one step: the same `_update` on floats."""
+        """One agent, one step: `step_one` on its neighbourhood's sums."""
         dt = check_dt(dt)
         x1, x2 = state.x.tolist()
         xr1, xr2 = view.x_ref.tolist()
         t = terms_of_one(x1, x2, view.samples.tolist(), view.weights.tolist(), view.iota, xr1, xr2)
-        out = self._update(x1, x2, state.rho, t, dt, SCALAR)
+        out = self.step_one(x1, x2, state.rho, t, dt)
         return AgentState(np.array(out[:2]), out[2], out[3])
 
     def step_one(self, x1: float, x2: float, rho: float, t: Terms, dt: float) -> tuple[float, float, float, float]:
@@ -219,8 +279,38 @@ def _check_pos(**values: float) -> None:
             raise ValueError(f"{key} must be a finite number > 0; got {val!r}")
 
 
+_POS: dict[str, Any] = {"lo": 0, "lo_open": True}
+GAIN = Field("gain", "list[float]", "", "K = BᵀP = [k1, k2] (k2² > 2·k1); or give m", default=list(DEFAULT_GAIN))
+M = Field("m", "list[float]", "", "M of the Riccati equation (30) as [m11, m12, m22] (symmetric, > 0); overrides gain",
+          default=[])
+SUBSTEP = Field("substep_s", float, "s", "the longest step h of the law's own reference model (it steps "
+                "ceil(dt/substep_s) times per control period on the neighbours' samples as held); 0: h = dt",
+                default=DEFAULT_SUBSTEP_S, lo=0)
+
+
+def _rho0_field(default: float) -> Field:
+    return Field("rho0", float, "", "ρ(0) ≥ 0", default=default, lo=0)
+
+
+class _GainLaw(LawBase):
+    """A law on the LQR gain K of eq. (30): its parameters give K, or M (then K = BᵀP of M's Riccati solution)."""
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any]) -> Any:
+        p = dict(params)
+        m = p.pop("m", [])
+        if m:
+            if len(m) != 3:
+                raise ValueError(f"m: give M as [m11, m12, m22], got {len(m)} numbers")
+            k = gain_from_M([[m[0], m[1]], [m[1], m[2]]])
+            p["gain"] = (float(k[0]), float(k[1]))
+        elif len(p.get("gain", DEFAULT_GAIN)) != 2:
+            raise ValueError(f"gain: give K as [k1, k2], got {len(p['gain'])} numbers")
+        return super().from_params(p)
+
+
 @dataclass(frozen=True)
-class PaperLaw(_LawBase):
+class PaperLaw(_GainLaw):
     """Eq. (29) exactly: ρ̇ = (BᵀPζ̄)², u = −ρ·BᵀPζ̄, ρ(0) = rho0 ≥ 0. No safeguard of any kind.
 
     The reference a researcher reproduces. In discrete time it diverges under fast link switching
@@ -228,6 +318,7 @@ class PaperLaw(_LawBase):
     """
 
     name: ClassVar[str] = "paper"
+    PARAMS: ClassVar[tuple[Field, ...]] = (GAIN, M, _rho0_field(1.0), SUBSTEP)
     gain: tuple[float, float] = DEFAULT_GAIN
     rho0: float = 1.0
     substep_s: float = DEFAULT_SUBSTEP_S
@@ -235,9 +326,6 @@ class PaperLaw(_LawBase):
     def __post_init__(self) -> None:
         _check_gain(self.gain)
         _check_nonneg(rho0=self.rho0, substep_s=self.substep_s)
-
-    def _rho0(self) -> float:
-        return self.rho0
 
     def _update1(self, x1: Num, x2: Num, rho: Num, t: Terms, dt: float, ops: Ops) -> tuple[Num, Num, Num, Num]:
         k1, k2 = self.gain
@@ -259,7 +347,7 @@ class PaperLaw(_LawBase):
 
 
 @dataclass(frozen=True)
-class SafeguardedLaw(_LawBase):
+class SafeguardedLaw(_GainLaw):
     """Eq. (29) with four safeguards (docs/adaptive-law.md §3); the default law.
 
     1. ζ̄_i is divided by the local weight sum s_i = Σ_j a_ij + ι_i when s_i > 0, so the eigenvalues
@@ -284,6 +372,12 @@ class SafeguardedLaw(_LawBase):
     """
 
     name: ClassVar[str] = "safeguarded"
+    PARAMS: ClassVar[tuple[Field, ...]] = (
+        GAIN, M, _rho0_field(10.0),
+        Field("rho_cap_c", float, "", "ρ ≤ rho_cap_c/(k2·h), h the law's own step", default=0.5, **_POS),
+        Field("deadzone", float, "pu/s²", "adaptation dead-zone on |BᵀPζ̄|", default=0.05, lo=0),
+        Field("damping", float, "1/s", "k_d of u = −k_d·x2 when isolated; if absent, k2", default=None, lo=0),
+        SUBSTEP)
     gain: tuple[float, float] = DEFAULT_GAIN
     rho0: float = 10.0
     rho_cap_c: float = 0.5
@@ -297,9 +391,6 @@ class SafeguardedLaw(_LawBase):
         _check_pos(rho_cap_c=self.rho_cap_c)
         if self.damping is not None:
             _check_nonneg(damping=self.damping)
-
-    def _rho0(self) -> float:
-        return self.rho0
 
     @property
     def k_d(self) -> float:
@@ -363,7 +454,7 @@ class SafeguardedLaw(_LawBase):
 
 
 @dataclass(frozen=True)
-class FixedGainLaw(_LawBase):
+class FixedGainLaw(_GainLaw):
     """Linear consensus on the same information: u = −k·BᵀPζ̄ (k dimensionless, no adaptation).
 
     With `normalize` (default) ζ̄ is divided by the local weight sum like the safeguarded law, and an
@@ -373,6 +464,9 @@ class FixedGainLaw(_LawBase):
     """
 
     name: ClassVar[str] = "fixed"
+    PARAMS: ClassVar[tuple[Field, ...]] = (
+        GAIN, M, Field("k", float, "", "the constant gain k of u = −k·BᵀPζ̄", default=20.0, **_POS),
+        Field("normalize", bool, "", "divide ζ̄ by the local weight sum", default=True), SUBSTEP)
     gain: tuple[float, float] = DEFAULT_GAIN
     k: float = 20.0
     normalize: bool = True
@@ -414,12 +508,12 @@ class FixedGainLaw(_LawBase):
         if self.normalize and 2.0 * self.k * self.gain[1] * h >= 2.0:
             product = 2.0 * self.k * self.gain[1] * h
             return [f"k·λmax·k2·h = {product:g} ≥ 2 (λmax = 2, h = {h:g} s the law's step): may be unstable; lower k, "
-                    "controller.substep_s or dt"]
+                    "controller.params.substep_s or dt"]
         return []
 
 
 @dataclass(frozen=True)
-class DapiLaw(_LawBase):
+class DapiLaw(LawBase):
     """Distributed-averaging integral control after Simpson-Porco et al. 2015 (paper ref. [6]).
 
     Their voltage DAPI gives each unit one integrator driven by the disagreement of normalized
@@ -437,6 +531,9 @@ class DapiLaw(_LawBase):
     """
 
     name: ClassVar[str] = "dapi"
+    PARAMS: ClassVar[tuple[Field, ...]] = (
+        Field("k_a", float, "1/s", "consensus gain", default=20.0, **_POS),
+        Field("k_p", float, "1/s", "pinning gain", default=20.0, **_POS))
     k_a: float = 20.0
     k_p: float = 20.0
 
@@ -449,7 +546,7 @@ class DapiLaw(_LawBase):
 
 
 @dataclass(frozen=True)
-class DroopOnly(_LawBase):
+class DroopOnly(LawBase):
     """No secondary control: x stays 0, u = 0, ρ = 0; the caller keeps V_n at V_n0 (`secondary` False)."""
 
     name: ClassVar[str] = "droop"
@@ -460,7 +557,7 @@ class DroopOnly(_LawBase):
         return zero, zero, zero, zero
 
 
-LAWS: dict[str, type[_LawBase]] = {
+LAWS: dict[str, type[LawBase]] = {
     cls.name: cls for cls in (PaperLaw, SafeguardedLaw, FixedGainLaw, DapiLaw, DroopOnly)
 }
 """Every law by its scenario name: paper, safeguarded, fixed, dapi, droop."""

@@ -47,6 +47,7 @@ from collections import deque
 
 import numpy as np
 
+from voltswarm import lawplugins
 from voltswarm.agents.consensus import DIVERGED
 from voltswarm.agents.controller import AgentController, ControllerState, Measurement
 from voltswarm.components import config as cc
@@ -211,6 +212,7 @@ class Node(shell.Component):
         super().__init__(me, bus, keys, stopper, keys.to(me))  # neighbours' states, link commands, the bye
         self.cfg, self.keys, self.bus = cfg, keys, bus
         self.ctrl = AgentController(cfg.controller)
+        self.law_label = f"law {lawplugins.name_of(type(cfg.controller.law))!r}: "
         self.sp = bus.publisher(keys.to("plant", "sp", cfg.id), self.TOPIC)
         self.out = [bus.publisher(keys.to(wire.component_name("agent", r), "state", cfg.id), self.TOPIC)
                     for r in cfg.receivers]

@@ -90,3 +90,66 @@ def within_budget(summary: dict, dt: float, calibration: dict[str, float]) -> tu
     """Whether the run's agents cost at most CPU_BUDGET times the calibration's bare agents per step, and the figures."""
     ours, bare = agent_cpu_us(summary, dt), calibration["agent_cpu_us_per_step"]
     return ours <= CPU_BUDGET * bare, f"agents {ours:.0f} µs a step against the bare exchange's {bare:.0f} µs"
+
+
+# A law that is not in voltswarm: second-order consensus with a saturated input, written as a researcher would
+# (its step on floats only: the vectorized path steps it agent by agent).
+SATURATED = '''
+from dataclasses import dataclass
+from typing import ClassVar
+
+from voltswarm.agents.laws import LawBase
+from voltswarm.schema import Field
+
+
+@dataclass(frozen=True)
+class Saturated(LawBase):
+    """Second-order consensus with a saturated input: u = −sat(k1·ζ̄1 + k2·ζ̄2), |u| ≤ u_max."""
+
+    PARAMS: ClassVar = (Field("k1", float, "1/s²", "position gain", default=60.0, lo=0),
+                        Field("k2", float, "1/s", "velocity gain", default=12.0, lo=0),
+                        Field("u_max", float, "pu/s²", "bound of the input", default=5.0, lo=0, lo_open=True))
+    k1: float = 60.0
+    k2: float = 12.0
+    u_max: float = 5.0
+
+    def step_one(self, x1, x2, rho, t, dt):
+        s = t.s if t.s > 0.0 else 1.0
+        v = ((t.n1 + t.p1) * self.k1 + (t.n2 + t.p2) * self.k2) / s
+        u = -min(self.u_max, max(-self.u_max, v))
+        return x1 + dt * x2 + 0.5 * dt * dt * u, x2 + dt * u, 0.0, u
+'''
+
+
+def plugin_scenario(tmp_path: Path, scenario: str, source: str = SATURATED, module: str = "satlaw",
+                     params: str = "u_max = 2.0") -> Path:
+    """A copy of a shipped scenario in tmp_path, its law the class in module.py beside it."""
+    (tmp_path / f"{module}.py").write_text(source)
+    text = (Path(__file__).resolve().parents[1] / "scenarios" / scenario).read_text()
+    lines = [f'law = "{module}:Saturated"\nparams = {{ {params} }}' if ln.startswith("law =") else ln
+             for ln in text.splitlines() if not ln.startswith("params =")]
+    path = tmp_path / scenario
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+FAILING = SATURATED + '''
+
+@dataclass(frozen=True)
+class Raises(Saturated):
+    """Saturated, until its x1 passes 0.02 pu: then a bug."""
+
+    def step_one(self, x1, x2, rho, t, dt):
+        if abs(x1) > 0.02:
+            raise ZeroDivisionError("a bug of the law")
+        return super().step_one(x1, x2, rho, t, dt)
+
+
+@dataclass(frozen=True)
+class Nan(Saturated):
+    """Saturated, until its x1 passes 0.02 pu: then NaN."""
+
+    def step_one(self, x1, x2, rho, t, dt):
+        out = super().step_one(x1, x2, rho, t, dt)
+        return (float("nan"), *out[1:]) if abs(x1) > 0.02 else out
+'''

@@ -69,3 +69,7 @@ class RunError(VoltswarmError):
 
     def __reduce__(self) -> tuple[type, tuple[str, str]]:  # picklable: it crosses process pools
         return type(self), (self.component, self.message)
+
+
+EXIT_LAW_FAILED = 4  # a swarm component's exit status when its law failed: its launcher says so and exits 3
+LAW_FAILED = "its law failed:"  # how such a component's log says it, before the law's own words

@@ -83,7 +83,7 @@ def test_verdicts_agree_with_voltswarm_run(tmp_path: Path):
 
 
 @pytest.mark.parametrize(("args", "says"), [
-    (["--laws", "paper,pid"], "--laws: pid: not a law"),
+    (["--laws", "paper,pid"], "--laws: no law 'pid'; the laws are dapi, droop, fixed, paper, safeguarded"),
     (["--laws", "paper", "--vary", "controller.law=fixed"], "give the laws once"),
     (["--seeds", "0"], "--seeds: 0: give a number of seeds from 1"),
     (["--seeds", "2", "--set", "scenario.seed=3"], "give one of them"),

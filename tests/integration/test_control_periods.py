@@ -42,9 +42,9 @@ def test_a_longer_control_period_keeps_the_1ms_behaviour(name: str, dt: float) -
 
 
 def test_without_its_own_steps_the_law_does_not_keep_it() -> None:
-    """The same law as one step per control period (controller.substep_s = 0, the design before) at 20 ms:
+    """The same law as one step per control period (controller.params.substep_s = 0, the design before) at 20 ms:
     paper-s2's spread and band fail, as they did, so the test above measures the design and not the scenario."""
-    plan = load_plan(ROOT / "scenarios/paper-s2.toml", ["controller.control_period_s=0.02", "controller.substep_s=0",
+    plan = load_plan(ROOT / "scenarios/paper-s2.toml", ["controller.control_period_s=0.02", "controller.params.substep_s=0",
                                                         f"scenario.trace_period_s={TRACE_S}"])
     s = inprocess.run(plan, [], RunControl())
     assert not s.passed and s.metrics.sharing_spread_pct is not None and s.metrics.sharing_spread_pct > 10.0

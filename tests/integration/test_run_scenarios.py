@@ -101,12 +101,16 @@ BAD = [
     ("[scenario]\nname='x'\nduration_s='long'\n", "scenario.duration_s", "must be a number"),
     ("network.delay_s=-0.1", "network.delay_s", "must be ≥ 0"),
     ("network.loss=1.5", "network.loss", "must be"),
-    ("controller.law=magic", "controller.law", "must be one of"),
+    ("controller.law=safegarded", "controller.law", "no law 'safegarded' (did you mean 'safeguarded'?)"),
+    ("controller.deadzone=0.1", "controller.deadzone", "give it as controller.params.deadzone"),
+    ("controller.params.deadzone=-1", "controller.params.deadzone", "must be ≥ 0"),
+    ("controller.params.dedzone=0.1", "controller.params.dedzone", "did you mean 'deadzone'"),
+    ("controller.law=mylaws:Nothing", "controller.law", "module 'mylaws' does not import"),
     ("controller.comm_period_s=0.0015", "controller.comm_period_s", "whole multiple"),
     ("agents.1.iidg=IIDG9", "agents[1].iidg", "no IIDG 'IIDG9'"),
     ("grid_events.0.bus=Bus 99", "grid_events[0].bus", "no bus 'Bus 99'"),
     ("plant.case=no-such-case", "plant.case", "no such case file"),
-    ("controller.gain=[60.0, 5.0]", "controller.gain", "k2"),
+    ("controller.params.gain=[60.0, 5.0]", "controller.params", "k2"),
 ]
 
 
@@ -361,7 +365,7 @@ def test_memory_does_not_grow_with_the_duration(tmp_path: Path):
 def test_input_messages_read_as_a_person_would(tmp_path: Path):
     """A --set value is blamed on the --set, a directory is called a directory, validate --help has no %%."""
     res = run(str(ROOT / "scenarios/paper-s2.toml"), "--out", str(tmp_path), "--set", "controller.law=magic")
-    assert res.returncode == 2 and "--set controller.law=magic (controller.law): must be one of" in res.stderr
+    assert res.returncode == 2 and "--set controller.law=magic (controller.law): no law 'magic'" in res.stderr
     res = run(str(ROOT / "scenarios"), "--out", str(tmp_path))
     assert res.returncode == 2 and "is a directory" in res.stderr and "paper-s2.toml" in res.stderr
     res = cli("validate", "--help")

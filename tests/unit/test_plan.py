@@ -9,17 +9,17 @@ import pytest
 from voltswarm.agents.laws import LAWS, SafeguardedLaw
 from voltswarm.errors import ScenarioError
 from voltswarm.scenario.file import load_scenario
-from voltswarm.scenario.plan import LAW_BUILDERS, load_plan, make_law
+from voltswarm.scenario.plan import load_plan, make_law
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def test_every_law_has_a_builder_and_an_unknown_name_is_an_error():
-    assert set(LAW_BUILDERS) == set(LAWS)
+def test_every_built_in_law_is_found_by_its_name_and_an_unknown_name_says_which_there_are():
     ctrl = dict(load_scenario(ROOT / "scenarios/paper-s2.toml").controller)
-    for name in LAWS:
-        assert make_law({**ctrl, "law": name}).name == name
-    with pytest.raises(ValueError, match="no law 'magic'; the laws are paper, safeguarded"):
+    for name, cls in LAWS.items():
+        law = make_law({**ctrl, "law": name, "params": {}})
+        assert type(law) is cls and law == cls()  # every parameter at its declared default
+    with pytest.raises(ValueError, match="no law 'magic'; the laws are dapi, droop, fixed, paper, safeguarded"):
         make_law({**ctrl, "law": "magic"})
 
 

@@ -30,11 +30,11 @@ from typing import Any
 
 import numpy as np
 
+from voltswarm import lawplugins
 from voltswarm.analysis import workers
 from voltswarm.analysis.margin import combinations
 from voltswarm.errors import InputError, RunError, ScenarioError
 from voltswarm.results.summary import markdown_table
-from voltswarm.scenario.file import LAWS
 
 # (metric in summary.json, column heading); the error column takes v_pilot_error_pct on the grid
 COLUMNS = (("settling_s", "settling (s)"), ("error_pct", "error at the end (%)"),
@@ -313,7 +313,9 @@ def traces_figure(rows: list[Row], path: Path) -> None:
 
 def build_parser(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("scenarios", metavar="SCENARIO", type=Path, nargs="+", help="scenario .toml files")
-    p.add_argument("--laws", metavar="L1,L2", help=f"run each scenario under each of these laws ({', '.join(LAWS)})")
+    p.add_argument("--laws", metavar="L1,L2", help="run each scenario under each of these laws (names `voltswarm laws` "
+                   "lists, or package.module:Class; a law other than the scenario's gets only the parameters given "
+                   "by --set controller.params.KEY=V)")
     p.add_argument("--vary", action="append", default=[], metavar="KEY=V1,V2",
                    help="run each scenario with each of these values (repeatable: every combination)")
     p.add_argument("--seeds", type=int, default=None, metavar="N",
@@ -333,10 +335,15 @@ def _variants(args: argparse.Namespace) -> list[tuple[str, ...]]:
     vary = list(args.vary)
     if args.laws is not None:
         laws = [x.strip() for x in args.laws.split(",") if x.strip()]
-        bad = [x for x in laws if x not in LAWS]
-        if not laws or bad:
-            raise InputError("--laws", f"{', '.join(bad) or repr(args.laws)}: not a law; give some of "
-                                f"{', '.join(LAWS)}, separated by commas")
+        if not laws:
+            raise InputError("--laws", f"{args.laws!r}: give some of {', '.join(lawplugins.names())}, separated by "
+                             "commas")
+        for x in laws:
+            if not lawplugins.is_class_spec(x):  # a module:Class is found (or not) with its scenario's folder
+                try:
+                    lawplugins.find(x)
+                except lawplugins.PluginError as exc:
+                    raise InputError("--laws", str(exc)) from None
         if any(v.partition("=")[0].strip() == "controller.law" for v in vary):
             raise InputError("--laws", "--vary controller.law=... says the same: give the laws once")
         vary.insert(0, "controller.law=" + ",".join(laws))

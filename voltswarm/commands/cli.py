@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import signal
 import sys
 import traceback
@@ -46,6 +47,30 @@ def _cases(args: argparse.Namespace) -> int:
             print(f"  {case.description}")
             for note in case.notes:
                 print(f"  - {note}")
+    return EXIT_OK
+
+
+def _laws(args: argparse.Namespace) -> int:
+    from voltswarm import lawplugins
+    from voltswarm.errors import InputError
+    from voltswarm.schema import REQUIRED
+
+    try:
+        found = [lawplugins.find(n, os.getcwd()) for n in (args.law or lawplugins.names())]  # module:Class from here
+    except lawplugins.PluginError as exc:
+        raise InputError("laws", str(exc)) from None
+    for f in found:
+        doc = (f.cls.__doc__ or "").strip().splitlines()
+        print(f"{f.name}: {doc[0] if doc else f.cls.__qualname__}")
+        print(f"  from {f.origin}")
+        for p in f.cls.PARAMS:
+            default = "required" if p.default is REQUIRED else f"default {p.default!r}"
+            unit = f" {p.unit}" if p.unit else ""
+            rng = f", {p.range_text()}" if p.range_text() else ""
+            print(f"  params.{p.name} ({p.kind.__name__ if isinstance(p.kind, type) else p.kind}{unit}{rng}, "
+                  f"{default}): {p.doc}")
+        if not f.cls.PARAMS:
+            print("  (no parameters)")
     return EXIT_OK
 
 
@@ -215,6 +240,14 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p = sub.add_parser("cases", help="list the built-in cases", description="List the built-in cases.")
     p.add_argument("-v", "--verbose", action="store_true", help="also print each case's description and notes")
     p.set_defaults(func=_cases)
+
+    p = sub.add_parser("laws", help="list the control laws found (built-in and plugins) with their parameters",
+                       description="List every law a scenario can name as controller.law: the built-in ones and "
+                       "those installed packages register (entry-point group voltswarm.laws), where each comes from, "
+                       "and its parameters (the keys of [controller.params]). A law given as package.module:Class "
+                       "is listed when named: `voltswarm laws mypkg.laws:MyLaw` (docs/your-own-law.md).")
+    p.add_argument("law", nargs="*", metavar="LAW", help="only these (a name or package.module:Class)")
+    p.set_defaults(func=_laws)
 
     p = sub.add_parser("bench", help="benchmarks measured against a baseline in the same call",
                        description="Benchmarks: each prints our figure next to a baseline run side by side.")

@@ -9,6 +9,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from voltswarm.agents.laws import LAWS
 from voltswarm.schema import reference_markdown
 
 DOCS = Path(__file__).resolve().parents[2] / "docs"
@@ -64,6 +65,8 @@ def scenario_reference() -> str:
         reference_markdown("[plant.reference] (double-integrator only)", s.REFERENCE_FIELDS),
         reference_markdown("[[grid_events]] (grid only)", s.GRID_EVENT_FIELDS),
         reference_markdown("[controller]", s.CONTROLLER_FIELDS),
+        *(reference_markdown(f"[controller.params] of law = \"{name}\"", LAWS[name].PARAMS)
+          for name in ("safeguarded", "paper", "fixed", "dapi") if LAWS[name].PARAMS),
         reference_markdown("[controller.leader]", s.LEADER_FIELDS),
         reference_markdown("[controller.tracker] (grid only: the realization x1 → V_n)", s.TRACKER_FIELDS),
         reference_markdown("[[agents]] (grid only)", s.AGENT_FIELDS),

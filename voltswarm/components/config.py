@@ -14,8 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from voltswarm import lawplugins
 from voltswarm.agents.controller import ControllerConfig
-from voltswarm.agents.laws import LAWS, Law
+from voltswarm.agents.laws import Law
 from voltswarm.agents.leader import LeaderPI, ReferenceProfile
 from voltswarm.agents.realization import TrackerConfig
 from voltswarm.plant.case import Case, case_from_dict, case_to_dict
@@ -115,7 +116,10 @@ def _plain(obj: Any) -> Any:
 
 
 def _law(law: Law) -> Data:
-    return {"name": law.name, **_plain(law)}
+    """A law as its name, the folder its module imports from (for a module:Class), and its parameters: each agent
+    process finds it by that name (`voltswarm.lawplugins`) and builds it from them."""
+    cls = type(law)
+    return {"name": lawplugins.name_of(cls), "folder": lawplugins.folder_of(cls), "params": _plain(law)}
 
 
 def _event(ev: Any) -> Data:
@@ -160,7 +164,7 @@ def to_data(cfg: PlantServerConfig | AgentNodeConfig | TopologyConfig) -> Data:
 _GRID_EVENTS = {c.__name__: c for c in (LoadStep, LineSwitch, IidgTrip)}
 _LINK_EVENTS = {c.__name__: c for c in (sch.PeriodicToggle, sch.LinkOutage, sch.AgentOutage,
                                          sch.RandomLinkSwitching, sch.RandomGraphSwitching)}
-_TUPLES = {"link", "dwell_s", "down_dwell_s", "gain", "times_s", "values"}
+_TUPLES = {"link", "dwell_s", "down_dwell_s", "times_s", "values"}
 
 
 def _args(d: Data) -> Data:
@@ -182,8 +186,10 @@ def _clock(v: Any) -> str:
 
 
 def law_from_data(d: Data) -> Law:
-    cls = LAWS[d["name"]]
-    law: Law = cls(**_args({k: v for k, v in d.items() if k != "name"}))
+    """The law of `_law`'s data: found by name, built from the parameters it was built with (PluginError or
+    ValueError if this process cannot)."""
+    found = lawplugins.find(str(d["name"]), str(d.get("folder") or ""))
+    law: Law = found.cls.from_params(d["params"])
     return law
 
 

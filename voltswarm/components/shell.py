@@ -31,7 +31,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from voltswarm.errors import InputError
+from voltswarm.agents.laws import LawFailure
+from voltswarm.errors import EXIT_LAW_FAILED, LAW_FAILED, InputError
 from voltswarm.runtime import rtsched, security, wire
 from voltswarm.runtime.bus import (
     LOCAL,
@@ -296,6 +297,7 @@ class Component:
         self.proc = bus.publisher(keys.to("recorder", "process", name), Topic.TELEMETRY)
         self.rejected: dict[str, int] = {}
         self.meter = Meter()
+        self.law_label = ""  # an agent's: "law 'NAME': ", for the message of a LawFailure
 
     @staticmethod
     def wait_subscribed(bus: Bus, pubs: Sequence[Publisher], timeout_s: float, who: str) -> None:
@@ -330,6 +332,11 @@ class Component:
                 self.flush()
                 self.report()
             print(self.stopped(why), file=sys.stderr)
+        except LawFailure as exc:  # the law's bug: said as such (the launcher ends the run naming it), rows kept
+            with contextlib.suppress(BusError):
+                self.flush()
+            print(f"{self.name}: {LAW_FAILED} {self.law_label}{exc}", file=sys.stderr, flush=True)
+            return EXIT_LAW_FAILED
         return 0
 
 

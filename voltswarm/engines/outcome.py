@@ -14,6 +14,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from voltswarm import lawplugins
 from voltswarm.results.metrics import MetricsAccumulator, Sample
 from voltswarm.results.summary import AgentSummary, CommSummary, Metrics, Summary
 from voltswarm.scenario.plan import RunPlan
@@ -48,7 +49,8 @@ def head(plan: RunPlan, engine: str, clock: str) -> Summary:
     empty = Metrics(plan.metrics.v_ref_pu, None, None, None, None, None, None, None, False,
                     plan.metrics.settle_band_pct)
     return Summary(scenario=plan.scenario, source=plan.source, engine=engine, clock=clock, seed=plan.seed,
-                   law=plan.law.name, control_period_s=plan.dt, sim_s=0.0, planned_s=plan.planned_s, wall_s=0.0,
+                   law=lawplugins.name_of(type(plan.law)), control_period_s=plan.dt, sim_s=0.0,
+                   planned_s=plan.planned_s, wall_s=0.0,
                    startup_s=0.0, completed=False, stop="running",
                    error=None, metrics=empty, agents={}, expect=(), comm=CommSummary(0, 0, 0, 0, {}), timing=None,
                    warnings=plan.warnings, events=tuple(timeline(plan)))

@@ -189,7 +189,6 @@ def _agents(p: Parsed, add: Add) -> None:
 
 
 def _controller(p: Parsed, add: Add) -> None:
-    _gain(p.controller, add)
     lead = p.leader
     if {"out_min", "out_max"} <= set(lead) and lead["out_min"] >= lead["out_max"]:
         add("controller.leader.out_min", "must be smaller than out_max")
@@ -212,29 +211,6 @@ def _controller(p: Parsed, add: Add) -> None:
     if steps > limits.MAX_STEPS:
         add("scenario.duration_s", f"duration_s / control_period_s = {steps:.3g} control steps; one run holds at most "
             f"{limits.MAX_STEPS} (2³¹ − 1): shorten duration_s or lengthen controller.control_period_s")
-
-
-def _gain(ctrl: Row, add: Add) -> None:
-    """K or M must be an LQR design of the double integrator (eq. 30)."""
-    from voltswarm.agents.riccati import M_from_gain, solve_are
-
-    if ctrl.get("m"):
-        m = ctrl["m"]
-        if len(m) != 3:
-            add("controller.m", "give M as [m11, m12, m22]")
-            return
-        try:
-            solve_are([[m[0], m[1]], [m[1], m[2]]])
-        except ValueError as exc:
-            add("controller.m", f"not a valid M: {exc}")
-    elif "gain" in ctrl and "m" in ctrl:
-        if len(ctrl["gain"]) != 2:
-            add("controller.gain", "give K as [k1, k2]")
-            return
-        try:
-            M_from_gain(*ctrl["gain"])
-        except ValueError as exc:
-            add("controller.gain", str(exc))
 
 
 # -- network --------------------------------------------------------------------------------------

@@ -18,7 +18,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
 
-from voltswarm.agents import laws
+from voltswarm import lawplugins
 from voltswarm.agents.leader import ReferenceProfile
 from voltswarm.errors import ScenarioError
 from voltswarm.scenario import faults
@@ -30,7 +30,9 @@ from voltswarm.timebase import steps_at_least
 if TYPE_CHECKING:
     from voltswarm.plant.case import Case
 
-LAWS = tuple(laws.LAWS)
+MOVED_TO_PARAMS = {"gain": "gain", "m": "m", "rho0": "rho0", "rho_cap_c": "rho_cap_c", "deadzone": "deadzone",
+                   "damping": "damping", "substep_s": "substep_s", "k_fixed": "k", "normalize": "normalize",
+                   "dapi_ka": "k_a", "dapi_kp": "k_p"}  # [controller] keys of old scenario files: now the law's own
 PERIOD_FLOOR_S = 0.01  # an absent trace or communication period: the shortest multiple of dt at least this long
 # an absent control period, per plant model (docs/adaptive-law.md, "Control periods": why these)
 DEFAULT_CONTROL_PERIOD_S = {"grid": 0.01, "double-integrator": 0.001}
@@ -84,22 +86,11 @@ GRID_EVENT_FIELDS = (
     Field("iidg", str, "", "iidg_trip: IIDG name of the case", default=""),
 )
 CONTROLLER_FIELDS = (
-    Field("law", str, "", "secondary control law (docs/controllers.md)", default="safeguarded", choices=LAWS),
-    Field("gain", "list[float]", "", "K = BᵀP = [k1, k2] (k2² > 2·k1); or give m", default=[60.0, 12.0]),
-    Field("m", "list[float]", "", "M of the Riccati equation (30) as [m11, m12, m22] (symmetric, > 0); "
-          "overrides gain", default=[]),
-    Field("rho0", float, "", "ρ(0) ≥ 0; if absent, the law's own (paper 1, safeguarded 10)", default=None, lo=0),
-    Field("rho_cap_c", float, "", "safeguarded: ρ ≤ rho_cap_c/(k2·dt)", default=0.5, **_pos()),
-    Field("deadzone", float, "pu/s²", "safeguarded: adaptation dead-zone on |BᵀPζ̄|", default=0.05, lo=0),
-    Field("damping", float, "1/s", "safeguarded: k_d of u = −k_d·x2 when isolated; if absent, k2", default=None,
-          lo=0),
-    Field("substep_s", float, "s", "paper, safeguarded, fixed: the longest step h of the law's own reference model "
-          "(it steps ceil(dt/substep_s) times per control period on the neighbours' samples as held); 0: h = dt",
-          default=laws.DEFAULT_SUBSTEP_S, lo=0),
-    Field("k_fixed", float, "", "fixed: the constant gain k of u = −k·BᵀPζ̄", default=20.0, **_pos()),
-    Field("normalize", bool, "", "fixed: divide ζ̄ by the local weight sum", default=True),
-    Field("dapi_ka", float, "1/s", "dapi: consensus gain", default=20.0, **_pos()),
-    Field("dapi_kp", float, "1/s", "dapi: pinning gain", default=20.0, **_pos()),
+    Field("law", str, "", "secondary control law: a name `voltswarm laws` lists (paper, safeguarded, fixed, dapi, "
+          "droop and those of installed plugins) or a class as package.module:Class (docs/your-own-law.md)",
+          default="safeguarded"),
+    Field("params", "table", "", "the law's parameters, checked against those it declares (below for the built-in "
+          "laws; `voltswarm laws` lists every law's)", default={}),
     Field("control_period_s", float, "s", "local loop period dt (plant exchange, law step; a whole number of µs); "
           "every time in the scenario takes effect at the first step k with k·dt ≥ t; if absent, "
           f"{DEFAULT_CONTROL_PERIOD_S['grid']:g} s on the grid, {DEFAULT_CONTROL_PERIOD_S['double-integrator']:g} s "
@@ -272,7 +263,7 @@ def parse_override(item: str) -> tuple[list[str], Any]:
     key, text = item.split("=", 1)
     path = [p.strip() for p in key.strip().split(".")]
     if not key.strip() or any(not p for p in path):
-        raise ScenarioError("--set", [Problem(item, "the key must be a dotted path like controller.rho0")])
+        raise ScenarioError("--set", [Problem(item, "the key must be a dotted path like controller.params.rho0")])
     try:
         value = tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
@@ -345,11 +336,40 @@ def load_scenario(path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
         data = tomllib.loads(p.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ScenarioError(str(p), f"not valid TOML: {exc}") from None
+    ctrl = data.get("controller")
+    file_law = ctrl.get("law", "safeguarded") if isinstance(ctrl, dict) else None
     origins = apply_overrides(data, overrides)
+    ctrl = data.get("controller")
+    if isinstance(ctrl, dict) and ctrl.get("law", "safeguarded") != file_law and "params" in ctrl:
+        # the file's [controller.params] are its own law's: another law from --set takes only those given there
+        ctrl["params"] = {}
+        apply_overrides(data, [o for o in overrides if o.strip().startswith("controller.params.")])
     return scenario_from_dict(data, source=str(p), base_dir=p.parent, origins=origins)
 
 
-def _parse(data: Mapping[str, Any], problems: list[Problem]) -> Parsed:
+def _law_params(ctrl: dict[str, Any], base_dir: Path | None, problems: list[Problem]) -> None:
+    """Find the law (`voltswarm.lawplugins`) and check `params` against its declared parameters, in place."""
+    if "law" not in ctrl or "params" not in ctrl:
+        return  # reported by the fields' checks
+    try:
+        found = lawplugins.find(ctrl["law"], str(base_dir.resolve()) if base_dir is not None else "")
+    except lawplugins.PluginError as exc:
+        problems.append(Problem("controller.law", str(exc)))
+        del ctrl["params"]
+        return
+    before = len(problems)
+    ctrl["params"] = check_table(ctrl["params"], found.cls.PARAMS, "controller.params", problems)
+    if len(problems) == before:  # each value fits its declaration: whether they make a law together
+        try:
+            found.cls.from_params(ctrl["params"])
+        except ValueError as exc:
+            problems.append(Problem("controller.params", str(exc)))
+        except Exception as exc:  # a plugin's bug: named, never a traceback
+            problems.append(Problem("controller.params", f"law {found.name!r}: its from_params raised "
+                                    f"{type(exc).__name__}: {exc}"))
+
+
+def _parse(data: Mapping[str, Any], problems: list[Problem], base_dir: Path | None = None) -> Parsed:
     """Check every table against its declaration; bad keys are left out (and reported), good ones kept."""
     for key in data:
         if key not in SECTIONS:
@@ -379,7 +399,13 @@ def _parse(data: Mapping[str, Any], problems: list[Problem]) -> Parsed:
     ref_raw = sub(plant_raw, "reference", "plant.reference") if "reference" in plant_raw else None
     meta = table(sub(data, "scenario", "scenario", required=True), SCENARIO_FIELDS, "scenario")
     plant = table(plant_raw, PLANT_FIELDS, "plant", ("reference",))
-    controller = table(ctrl_raw, CONTROLLER_FIELDS, "controller", ("leader", "tracker"))
+    moved = [k for k in ctrl_raw if k in MOVED_TO_PARAMS]
+    for k in moved:
+        problems.append(Problem(join("controller", k), f"is a parameter of the law now: give it as "
+                                f"controller.params.{MOVED_TO_PARAMS[k]} (in a [controller.params] table)"))
+    controller = table({k: v for k, v in ctrl_raw.items() if k not in moved}, CONTROLLER_FIELDS, "controller",
+                       ("leader", "tracker"))
+    _law_params(controller, base_dir, problems)
     _resolve_periods(meta, plant, controller)
     return Parsed(
         meta=meta,
@@ -414,7 +440,7 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir
                        origins: Mapping[str, str] | None = None) -> Scenario:
     """Validate a parsed scenario in one pass (declarations, cross-references, limits) and build it."""
     problems: list[Problem] = []
-    parsed = _parse(data, problems)
+    parsed = _parse(data, problems, base_dir)
     more, case = check(parsed, base_dir)
     problems += more
     if problems:

@@ -17,11 +17,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
+from voltswarm import lawplugins
 from voltswarm.agents.controller import ControllerConfig
-from voltswarm.agents.laws import LAWS, DapiLaw, DroopOnly, FixedGainLaw, Law, PaperLaw, SafeguardedLaw
+from voltswarm.agents.laws import Law
 from voltswarm.agents.leader import LeaderPI, ReferenceProfile
 from voltswarm.agents.realization import TrackerConfig
-from voltswarm.agents.riccati import gain_from_M
 from voltswarm.errors import ScenarioError
 from voltswarm.plant.case import Case
 from voltswarm.plant.events import GridEvent, IidgTrip, LineSwitch, LoadStep
@@ -99,31 +99,32 @@ class RunPlan:
         return self.n_steps * self.dt
 
 
-Gain = tuple[float, float]
-LAW_BUILDERS: dict[str, Callable[[Mapping[str, Any], Gain, dict[str, float]], Law]] = {
-    "paper": lambda c, gain, rho0: PaperLaw(gain, substep_s=c["substep_s"], **rho0),
-    "safeguarded": lambda c, gain, rho0: SafeguardedLaw(gain, rho_cap_c=c["rho_cap_c"], deadzone=c["deadzone"],
-                                                        damping=c["damping"], substep_s=c["substep_s"], **rho0),
-    "fixed": lambda c, gain, rho0: FixedGainLaw(gain, k=c["k_fixed"], normalize=c["normalize"],
-                                                substep_s=c["substep_s"]),
-    "dapi": lambda c, gain, rho0: DapiLaw(k_a=c["dapi_ka"], k_p=c["dapi_kp"]),
-    "droop": lambda c, gain, rho0: DroopOnly(),
-}
-"""How each law of `agents.laws.LAWS` is built from the `[controller]` section (a test checks they agree)."""
+def make_law(ctrl: Mapping[str, Any], folder: str = "") -> Law:
+    """The `[controller]` section's law built from its checked `params` (`voltswarm.lawplugins` finds it by name;
+    `folder`: the scenario's, for a module:Class there); ValueError or PluginError if it cannot be built."""
+    try:
+        found = lawplugins.find(ctrl["law"], folder)
+    except lawplugins.PluginError as exc:
+        raise ValueError(str(exc)) from None
+    try:
+        law: Law = found.cls.from_params(ctrl["params"])
+    except ValueError:
+        raise
+    except Exception as exc:  # a plugin's bug: named, never a traceback
+        raise ValueError(f"law {found.name!r}: its from_params raised {type(exc).__name__}: {exc}") from None
+    return law
 
 
-def make_law(ctrl: Mapping[str, Any]) -> Law:
-    """The `[controller]` section's law with its parameters; ValueError for a name that is no law."""
-    name = ctrl["law"]
-    if name not in LAW_BUILDERS:
-        raise ValueError(f"no law {name!r}; the laws are {', '.join(LAWS)}")
-    if ctrl["m"]:
-        m = ctrl["m"]
-        k = gain_from_M([[m[0], m[1]], [m[1], m[2]]])
-        gain = (float(k[0]), float(k[1]))
-    else:
-        gain = (float(ctrl["gain"][0]), float(ctrl["gain"][1]))
-    return LAW_BUILDERS[name](ctrl, gain, {} if ctrl["rho0"] is None else {"rho0": ctrl["rho0"]})
+def _law_warnings(law: Law, dt: float) -> tuple[str, ...]:
+    """The law's own check at dt (s); ValueError naming the law if a plugin's check raises or returns no strings."""
+    name = lawplugins.name_of(type(law))
+    try:
+        out = law.check(dt)
+    except Exception as exc:
+        raise ValueError(f"law {name!r}: its check raised {type(exc).__name__}: {exc}") from None
+    if not isinstance(out, list | tuple) or not all(isinstance(w, str) for w in out):
+        raise ValueError(f"law {name!r}: its check must return a list of sentences (str), got {out!r}")
+    return tuple(out)
 
 
 def _core(source: str, key: str, make: Callable[[], T]) -> T:
@@ -184,12 +185,17 @@ def _expectations(rows: Sequence[Mapping[str, Any]], dt: float) -> tuple[Expecta
     return tuple(out)
 
 
+def _folder(source: str) -> str:
+    path = Path(source)
+    return str(path.parent.resolve()) if path.suffix == ".toml" else ""
+
+
 def build_plan(sc: Scenario) -> RunPlan:
     """The run plan of a validated scenario (see the module docstring)."""
     meta, ctrl, src = sc.meta, sc.controller, sc.source
     dt, seed = ctrl["control_period_s"], meta["seed"]
     n_steps = steps_ceil(meta["duration_s"], dt)
-    law = _core(src, "controller", lambda: make_law(ctrl))
+    law = _core(src, "controller.params", lambda: make_law(ctrl, _folder(src)))
     grid, trackers, columns = _grid(sc) if sc.grid else (None, [], [])
     k_act = step_at(ctrl["activation_s"], dt)
     lead = sc.leader
@@ -207,6 +213,7 @@ def build_plan(sc: Scenario) -> RunPlan:
                                                                          seed=seed))
     config = netp.channel_config(sc.network, sc.link_delays, ctrl["comm_period_s"], ctrl["stale_after_s"])
     channel = _core(src, "network", lambda: ChannelPlan.build(schedule.links, config, dt=dt, seed=seed))
+    warnings = _core(src, "controller.law", lambda: _law_warnings(law, dt))
     disturbance = _disturbance_s(sc, law)
     k_dist = step_at(disturbance, dt)
     ref = sc.reference
@@ -218,7 +225,7 @@ def build_plan(sc: Scenario) -> RunPlan:
         scenario=sc.name, source=src, seed=seed, dt=dt, n_steps=n_steps,
         trace_every=steps_exact(meta["trace_period_s"], dt, "scenario.trace_period_s"), law=law, agents=agents,
         grid=grid, reference=sc.reference, link_events=tuple(events), schedule=schedule, channel=channel, metrics=spec,
-        expect=_expectations(sc.expect, dt), warnings=tuple(law.check(dt)), faults=_faults(sc.faults, dt))
+        expect=_expectations(sc.expect, dt), warnings=warnings, faults=_faults(sc.faults, dt))
 
 
 def _faults(rows: Sequence[Mapping[str, Any]], dt: float) -> tuple[Fault, ...]:

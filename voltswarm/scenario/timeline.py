@@ -3,6 +3,7 @@ and summary.json `events` say (pure: reads the run plan only)."""
 
 from __future__ import annotations
 
+from voltswarm import lawplugins
 from voltswarm.plant.events import IidgTrip, LineSwitch, LoadStep
 from voltswarm.results.summary import EventRecord
 from voltswarm.scenario.plan import RunPlan
@@ -32,7 +33,7 @@ def timeline(plan: RunPlan) -> list[EventRecord]:
     """The scenario's events in time order (s of simulated time)."""
     out: list[EventRecord] = []
     k_act = plan.agents[0].controller.k_activation if plan.agents else 0
-    out.append(EventRecord(k_act * plan.dt, f"secondary control on ({plan.law.name})"))
+    out.append(EventRecord(k_act * plan.dt, f"secondary control on ({lawplugins.name_of(type(plan.law))})"))
     ref = plan.reference
     if ref is not None and ref.kind == "step":
         out.append(EventRecord(ref.t_s, f"the reference steps to {ref.value:g} pu", "WARN"))

@@ -26,11 +26,14 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
+from voltswarm import lawplugins
 from voltswarm.agents.consensus import diverged
 from voltswarm.agents.controller import AgentController, ControllerGroup, ControllerState, Measurement
+from voltswarm.agents.laws import LawFailure
 from voltswarm.engines import RunControl, outcome
-from voltswarm.engines.inprocess.compiled import Compiled
+from voltswarm.engines.inprocess.compiled import Compiled, compiled_law
 from voltswarm.engines.outcome import GridRefs
+from voltswarm.errors import RunError
 from voltswarm.plant.simulator import Plant
 from voltswarm.results.metrics import MetricsAccumulator, Sample
 from voltswarm.results.sinks import Sink, TraceLayout
@@ -81,7 +84,11 @@ class _PerAgent:
                     self.rx[i].receive(ids[j], k, (st.x1, st.x2))
         for i, c in enumerate(self.ctrl):
             samples, weights = self.rx[i].take(k, up)
-            self.states[i] = c.step(self.states[i], k, samples, weights, meas[i] if meas is not None else None)
+            try:
+                self.states[i] = c.step(self.states[i], k, samples, weights, meas[i] if meas is not None else None)
+            except LawFailure as exc:
+                exc.agent = i
+                raise
 
     def arrays(self) -> tuple[F64, F64, F64, F64]:
         s = self.states
@@ -114,7 +121,7 @@ class Simulation:
         self.agents: _PerAgent | _Vectorized | Compiled
         if per_agent:
             self.agents = _PerAgent(plan, meas)
-        elif self.plant is None:
+        elif self.plant is None and compiled_law(plan.law):
             self.agents = Compiled(plan)
         else:
             self.agents = _Vectorized(plan, meas)
@@ -197,7 +204,8 @@ def run(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str = 
             s.on_sample(sample)
 
     sim: Simulation | None = None
-    stop, error, failure = "end", None, None
+    stop, error = "end", None
+    failure: Exception | None = None
     startup = 0.0
     try:
         sim = Simulation(plan, per_agent)
@@ -206,6 +214,9 @@ def run(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str = 
         stop = _loop(plan, sim, control, emit, wall0)
     except KeyboardInterrupt:
         stop = "interrupted"
+    except LawFailure as exc:  # the law's bug, not the engine's: named, the rows so far kept
+        stop, failure = "error", law_failure(plan, exc, sim.k if sim is not None else 0)
+        error = str(failure)
     except Exception as exc:  # recorded in the summary, then raised again below with its traceback
         stop, error, failure = "error", f"{type(exc).__name__}: {exc}", exc
     if sim is not None and stop in ("interrupted", "diverged") and last is not None and last.k != sim.k:
@@ -216,6 +227,13 @@ def run(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock: str = 
     if failure is not None:
         raise failure
     return summary
+
+
+def law_failure(plan: RunPlan, exc: LawFailure, k: int) -> RunError:
+    """The RunError (exit 3) of a law that failed at step k: the law by its scenario name, the agent, the method."""
+    who = f"agent {plan.ids[exc.agent]}" if exc.agent is not None else "an agent"
+    return RunError(f"law {lawplugins.name_of(type(plan.law))!r}", f"{who}: its {exc} at t = {k * plan.dt:g} s; the run "
+                    "stopped there (the trace holds the rows before): fix the law (docs/your-own-law.md)")
 
 
 def _loop(plan: RunPlan, sim: Simulation, control: RunControl, emit: Callable[[Sample], None], wall0: float) -> str:

@@ -42,6 +42,11 @@ _M1, _M2, _G = np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB), np.
 _SCALE = 1.0 / 9007199254740992.0
 
 
+def compiled_law(law: Law) -> bool:
+    """Whether the kernel has this law (the built-in ones; a plugin's runs on the vectorized path)."""
+    return type(law) in (PaperLaw, SafeguardedLaw, FixedGainLaw, DapiLaw, DroopOnly)
+
+
 def law_params(law: Law) -> tuple[int, F64]:
     """The kernel's law code and its parameters (8 floats); ValueError for a law it does not know."""
     p = np.zeros(8)
@@ -59,7 +64,7 @@ def law_params(law: Law) -> tuple[int, F64]:
         return DAPI, p
     if isinstance(law, DroopOnly):  # never active: the kernel never calls it
         return -1, p
-    raise ValueError(f"the compiled path has no kernel for law {law.name!r}")
+    raise ValueError(f"the compiled path has no kernel for law {type(law).__qualname__}")
 
 
 @njit

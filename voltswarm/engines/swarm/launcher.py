@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
-from voltswarm.errors import RunError
+from voltswarm.errors import EXIT_LAW_FAILED, LAW_FAILED, RunError
 from voltswarm.runtime import rtsched
 from voltswarm.runtime.timeouts import STOP_GRACE_S
 
@@ -117,6 +117,11 @@ class Children:
         for c in self.children:
             code = c.proc.poll()
             if code is not None and code != 0 and not c.killed:
+                if code == EXIT_LAW_FAILED:  # not a crash: the law failed, and the run cannot go on with it
+                    said = next((ln for ln in reversed(self.tail(c).splitlines()) if LAW_FAILED in ln), "")
+                    raise RunError(c.name, f"{LAW_FAILED} {said.partition(LAW_FAILED)[2].strip()} (its log: {c.log}); "
+                                   "the run stopped there (the trace holds the rows before): fix the law "
+                                   "(docs/your-own-law.md)")
                 if not survivable(c.name):
                     raise RunError(c.name, f"exited with status {code}; its last lines ({c.log}):\n{self.tail(c)}")
                 c.killed = True

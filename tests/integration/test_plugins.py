@@ -1,0 +1,48 @@
+"""A law from outside the package on the swarm: each agent process finds it by the scenario's name for it and gives,
+in lockstep, the in-process engine's trace byte for byte."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+from support import FAILING, cli, plugin_scenario
+
+from voltswarm.engines import RunControl, inprocess
+from voltswarm.results.sinks import RunRecorder
+from voltswarm.scenario.plan import load_plan
+
+
+def test_a_module_class_law_in_the_scenarios_folder_runs_on_the_swarm_with_the_inprocess_trace(tmp_path: Path):
+    path = plugin_scenario(tmp_path, "paper-s2.toml", module="satlaw_swarm")
+    cut = ["scenario.duration_s=2", "expect=[]"]
+    ref = tmp_path / "inprocess"
+    ref.mkdir()
+    inprocess.run(load_plan(path, cut), [RunRecorder(ref)], RunControl())
+    out = cli("run", str(path), *(a for o in cut for a in ("--set", o)), "--out", str(tmp_path / "swarm"), "-q",
+              cwd=tmp_path.parent)  # not the scenario's folder: the agents find the module from its name and folder
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert (tmp_path / "swarm/trace.csv").read_bytes() == (ref / "trace.csv").read_bytes()
+    s = json.loads((tmp_path / "swarm/summary.json").read_text())
+    assert s["engine"] == "swarm" and s["law"] == "satlaw_swarm:Saturated" and s["completed"]
+
+
+@pytest.mark.parametrize("engine", ["swarm", "inprocess"])
+def test_a_law_that_raises_during_a_run_ends_it_with_exit_3_naming_the_agent_and_the_law(engine: str, tmp_path: Path):
+    """Not a crash of the swarm: the agent says its law failed, the launcher ends the run saying which agent's law
+    and how, and what was recorded before stays (trace and summary)."""
+    path = plugin_scenario(tmp_path, "paper-s2.toml", source=FAILING, module="satlaw_swarm_failing")
+    path.write_text(path.read_text().replace("satlaw_swarm_failing:Saturated", "satlaw_swarm_failing:Raises"))
+    out = cli("run", str(path), "--engine", engine, "--out", str(tmp_path / "run"), "-q")
+    assert out.returncode == 3, out.stdout + out.stderr
+    if engine == "swarm":
+        assert re.search(r"agent-\d: its law failed: law 'satlaw_swarm_failing:Raises': step_one raised "
+                         r"ZeroDivisionError: a bug of the law", out.stderr), out.stderr
+        assert "internal error" not in out.stderr and "Traceback" not in out.stderr
+    else:
+        assert "law 'satlaw_swarm_failing:Raises': agent 1: its step_one raised ZeroDivisionError" in out.stderr
+    s = json.loads((tmp_path / "run/summary.json").read_text())
+    assert s["stop"] == "error" and not s["completed"]
+    assert len((tmp_path / "run/trace.csv").read_text().splitlines()) > 50
