@@ -139,6 +139,13 @@ def check_protocol(name: str, cls: Any) -> None:
     if not isinstance(params, tuple) or not all(type(f).__name__ == "Field" for f in params):
         raise PluginError(f"law {name!r}: PARAMS must be a tuple of voltswarm.schema.Field (its parameters), got "
                           f"{type(params).__name__}")
+    if getattr(getattr(cls, "from_params", None), "__qualname__", "").startswith("LawBase."):  # from its fields
+        fields = {f.name for f in dataclasses.fields(cls) if f.init}
+        if (extra := [f.name for f in params if f.name not in fields]) or (
+                missing := sorted(fields - {f.name for f in params})):
+            raise PluginError(f"law {name!r}: PARAMS and the dataclass fields of {name} must name the same "
+                              f"parameters: " + (f"no field {extra[0]!r}" if extra else f"no PARAMS entry for field "
+                                                 f"{missing[0]!r}"))
     if not isinstance(getattr(cls, "secondary", None), bool):
         raise PluginError(f"law {name!r}: its class attribute `secondary` must be true or false (whether it is a "
                           "secondary control at all)")

@@ -127,6 +127,28 @@ def _value(f: Field, value: Any) -> tuple[Any, str | None]:
     return (None, msg) if msg else (value, None)
 
 
+KINDS = (float, int, bool, str, "list[float]", "list[str]", "table", "list")
+
+
+def declaration_problems(fields: Any) -> list[str]:
+    """What is wrong with a declaration of fields (a plugin's PARAMS): not a tuple of Field, an unknown kind, a name
+    twice, or a default that its own declaration refuses; empty if nothing."""
+    if not isinstance(fields, tuple) or not all(isinstance(f, Field) for f in fields):
+        return [f"must be a tuple of voltswarm.schema.Field, got {fields!r}"]
+    out, seen = [], set()
+    for f in fields:
+        if f.kind not in KINDS:
+            out.append(f"{f.name}: kind {f.kind!r} is none of float, int, bool, str, 'list[float]', 'list[str]', "
+                       "'table', 'list'")
+            continue
+        if not f.name.isidentifier() or f.name in seen:
+            out.append(f"{f.name!r}: " + ("declared twice" if f.name in seen else "is no Python identifier"))
+        seen.add(f.name)
+        if f.default is not REQUIRED and f.default is not None and (why := _value(f, f.default)[1]) is not None:
+            out.append(f"{f.name}: its default does not fit its own declaration: {why}")
+    return out
+
+
 def check_table(
     table: Mapping[str, Any], fields: Sequence[Field], path: str, problems: list[Problem]
 ) -> dict[str, Any]:

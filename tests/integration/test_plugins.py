@@ -46,3 +46,19 @@ def test_a_law_that_raises_during_a_run_ends_it_with_exit_3_naming_the_agent_and
     s = json.loads((tmp_path / "run/summary.json").read_text())
     assert s["stop"] == "error" and not s["completed"]
     assert len((tmp_path / "run/trace.csv").read_text().splitlines()) > 50
+
+
+def test_voltswarm_laws_lists_a_plugin_with_its_parameters_and_a_bad_one_is_exit_2_before_anything_runs(
+        tmp_path: Path):
+    plugin_scenario(tmp_path, "paper-s2.toml", module="satlaw_listed")
+    out = cli("laws", "satlaw_listed:Saturated", "safeguarded", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines()[0].startswith("satlaw_listed:Saturated: Second-order consensus with a saturated")
+    assert "params.u_max (float pu/s², > 0, default 5.0): bound of the input" in out.stdout
+    assert "safeguarded: " in out.stdout and "from entry point safeguarded of voltswarm" in out.stdout
+    assert "params.deadzone (float pu/s², ≥ 0, default 0.05)" in out.stdout
+    bad = plugin_scenario(tmp_path, "paper-s2.toml", module="satlaw_unloadable", source="import no_such_dependency\n")
+    out = cli("run", str(bad), "--out", str(tmp_path / "run"))
+    assert out.returncode == 2 and "controller.law: law 'satlaw_unloadable:Saturated': importing module " \
+        "'satlaw_unloadable' failed: ModuleNotFoundError" in out.stderr, out.stderr
+    assert not (tmp_path / "run").exists()  # nothing ran

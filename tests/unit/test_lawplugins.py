@@ -67,6 +67,8 @@ def test_the_files_parameters_belong_to_its_law_and_another_law_takes_only_those
         load_plan(path, ["controller.params.u_max=0"])
 
 
+_HEAD = ("from voltswarm.agents.laws import LawBase\nfrom voltswarm.schema import Field\n"
+         "from dataclasses import dataclass\n@dataclass(frozen=True)\nclass Saturated(LawBase):\n")
 BAD = [
     ("", "satlaw:Nope", "module 'satlaw' has no class 'Nope'"),
     ("import nonexistent_pkg_xyz\n", "satlaw:Saturated", "importing module 'satlaw' failed: ModuleNotFoundError"),
@@ -79,6 +81,14 @@ BAD = [
     ("from voltswarm.agents.laws import LawBase\nfrom dataclasses import dataclass\n@dataclass(frozen=True)\n"
      "class Saturated(LawBase):\n    PARAMS = ['k']\n    def step_one(self, *a):\n        return a[:4]\n",
      "satlaw:Saturated", "PARAMS must be a tuple of voltswarm.schema.Field"),
+    (_HEAD + "    k: float = 1.0\n    PARAMS = (Field('k', complex, '', 'gain', default=1.0),)\n"
+     "    def step_one(self, *a):\n        return a[:4]\n", "satlaw:Saturated", "k: kind <class 'complex'> is none of"),
+    (_HEAD + "    k: float = -1.0\n    PARAMS = (Field('k', float, '', 'gain', default=-1.0, lo=0),)\n"
+     "    def step_one(self, *a):\n        return a[:4]\n", "satlaw:Saturated", "k: its default does not fit its own "
+     "declaration: must be ≥ 0, got -1"),
+    (_HEAD + "    k: float = 1.0\n    PARAMS = (Field('kk', float, '', 'gain', default=1.0),)\n"
+     "    def step_one(self, *a):\n        return a[:4]\n", "satlaw:Saturated", "must name the same parameters: no "
+     "field 'kk'"),
 ]
 
 

@@ -25,7 +25,7 @@ NAN, INF = math.nan, math.inf
 
 def _floats(kind: tuple[Any, ...]) -> st.SearchStrategy[float]:
     """Floats in [lo, hi]; nan and ±inf too when the kind does not require finite values."""
-    _, lo, hi, finite = kind
+    _, lo, hi, finite, _unit = kind
     inside = st.floats(min_value=lo if math.isfinite(lo) else None, max_value=hi if math.isfinite(hi) else None,
                        allow_nan=False, allow_infinity=False)
     return inside if finite else inside | st.sampled_from([NAN, INF, -INF])
@@ -414,3 +414,16 @@ def test_two_runs_have_disjoint_key_spaces(a, b):
 def test_component_names():
     assert wire.component_name("agent", "3") == "agent-3" and wire.component_name("plant") == "plant"
     assert wire.counts([wire.STALE, wire.MALFORMED, wire.STALE]) == {wire.STALE: 2, wire.MALFORMED: 1}
+
+
+def test_the_protocol_page_covers_every_message_and_every_reason():
+    """docs/wire.md is generated from ROUTES, JOIN, SCHEMA and REASON_TEXT: every message type rides on a key it
+    names, every field has a unit where it is a physical number, and every rejection reason is explained."""
+    said = " ".join(what for _, _, what in wire.ROUTES)
+    assert [cls.__name__ for cls in wire.SCHEMA if f"`{cls.__name__}`" not in said] == []
+    assert set(wire.REASON_TEXT) == set(wire.REASONS)
+    for cls, (_, kinds) in wire.SCHEMA.items():
+        assert len(kinds) == len(cls._fields), cls
+        for field, kind in zip(cls._fields, kinds, strict=True):
+            if kind[0] in ("real", "reals") and field not in ("rho",):
+                assert kind[4], f"{cls.__name__}.{field} has no unit"

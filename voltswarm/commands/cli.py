@@ -53,13 +53,15 @@ def _cases(args: argparse.Namespace) -> int:
 def _laws(args: argparse.Namespace) -> int:
     from voltswarm import lawplugins
     from voltswarm.errors import InputError
-    from voltswarm.schema import REQUIRED
+    from voltswarm.schema import REQUIRED, declaration_problems
 
     try:
         found = [lawplugins.find(n, os.getcwd()) for n in (args.law or lawplugins.names())]  # module:Class from here
     except lawplugins.PluginError as exc:
         raise InputError("laws", str(exc)) from None
     for f in found:
+        if bad := declaration_problems(f.cls.PARAMS):
+            raise InputError("laws", f"law {f.name!r}: PARAMS: {'; '.join(bad)}")
         doc = (f.cls.__doc__ or "").strip().splitlines()
         print(f"{f.name}: {doc[0] if doc else f.cls.__qualname__}")
         print(f"  from {f.origin}")

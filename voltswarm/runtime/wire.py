@@ -11,25 +11,10 @@ the receiver's state (a stale, future or duplicate step) are the receiver's, wit
 
 Keys live under one namespace per run, `voltswarm/<run-id>/...` (`Keys`), so two runs on one host never
 see each other's traffic. A component reads what is addressed to it, `to/<component>/...`; the key
-names the sender where there is one, and the message must agree. Who publishes what:
-
-    meas                          plant → agents        Meas (grid) or Tick (no plant) of step k; Hello at the start,
-                                                        until every agent has answered; meas/stop: Stop at the end
-    to/plant/sp/<agent>           agent → plant         SetPoint of step k: V_n, and whether its state diverged;
-                                                        Ready, the answer to Hello
-    to/agent-<i>/state/<j>        agent j → agent i     State x(k) at the communication period
-    to/agent-<i>/links            topology → agent      LinkPlan (once), LinkChanges (windows of link states)
-    to/recorder/agent/<agent>     agent → recorder      AgentTelemetry at the trace period and at the end, with the
-                                                        latencies of the measurements and states it got; AgentReport
-    to/recorder/plant             plant → recorder      PlantTelemetry at the trace period and at the end, with the
-                                                        deadline misses and set-point latencies of its steps
-    to/recorder/topology          topology → recorder   TopologyReport at the end
-    to/recorder/process/<name>    every component       ProcessReport at the end (CPU, latencies, deadline misses)
-    to/recorder/end, to/topology/end   plant            Stop
-    to/topology/clock             plant → topology      Clock, every so many steps
-    to/plant/ctl                  coordinator → plant   Go, Halt;  to/<component>/ctl: Bye, everyone may leave
-    config/<component>            the coordinator's queryable: Config
-    alive/<component>             liveliness tokens (plant, topology, agent-<id>, coordinator)
+names the sender where there is one, and the message must agree. Who publishes what on which key is `ROUTES`,
+how a component joins a run `JOIN`, what each rejection reason means `REASON_TEXT`: docs/wire.md is generated
+from them and from `SCHEMA` (`python -m voltswarm.commands.docgen`), the protocol a component written in any
+language speaks.
 """
 
 from __future__ import annotations
@@ -60,6 +45,21 @@ UNPLANNED = "unplanned"  # a control message that asks for what the run plan doe
 ROLE = "role"  # a message its sender's role does not send: a remote put on a session-local signal's key
 REASONS = (MALFORMED, WRONG_VERSION, WRONG_TYPE, WRONG_SENDER, NOT_FINITE, OUT_OF_RANGE, STALE, FUTURE, DUPLICATE,
            UNKNOWN_SENDER, UNPLANNED, ROLE)
+REASON_TEXT = {
+    MALFORMED: "not msgpack, not an array, the wrong number or type of fields, a name that is not a safe id",
+    WRONG_VERSION: "another schema version",
+    WRONG_TYPE: "a message type this key does not carry",
+    WRONG_SENDER: "the message names someone other than its key does",
+    NOT_FINITE: "NaN or ±inf where a value must be finite",
+    OUT_OF_RANGE: "outside its physical range (a V_n outside the agent's limits, a step not on the trace grid, ...)",
+    STALE: "for a step before the one the receiver is at (the link's delay taken into account)",
+    FUTURE: "for a step after the one the receiver is at",
+    DUPLICATE: "a second message for the same step, or a second final report",
+    UNKNOWN_SENDER: "a key suffix that names no component of this run",
+    UNPLANNED: "a control message asking for what the run plan does not have (a fault, a stop before the end, link "
+               "states other than the plan's)",
+    ROLE: "a message its sender cannot send: a put from another process on a component's own signals",
+}
 
 NAME = re.compile(r"[A-Za-z0-9_.-]{1,64}\Z")  # agent ids and run ids (used with .match): safe as key-expression chunks
 MAX_STEP = 2**31 - 1
@@ -74,14 +74,14 @@ COUNT = ("count",)
 NS = ("ns",)  # a wall-clock time in integer nanoseconds since the Unix epoch (time.time_ns())
 
 
-def real(lo: float, hi: float, finite: bool = True) -> tuple[Any, ...]:
-    """A float field in [lo, hi] (finite unless finite=False)."""
-    return ("real", lo, hi, finite)
+def real(lo: float, hi: float, finite: bool = True, unit: str = "") -> tuple[Any, ...]:
+    """A float field in [lo, hi] (finite unless finite=False), in `unit` (docs/wire.md)."""
+    return ("real", lo, hi, finite, unit)
 
 
-def reals(lo: float, hi: float, finite: bool = True) -> tuple[Any, ...]:
-    """A list of floats, each in [lo, hi] (finite unless finite=False)."""
-    return ("reals", lo, hi, finite)
+def reals(lo: float, hi: float, finite: bool = True, unit: str = "") -> tuple[Any, ...]:
+    """A list of floats, each in [lo, hi] (finite unless finite=False), in `unit`."""
+    return ("reals", lo, hi, finite, unit)
 
 
 def flags() -> tuple[Any, ...]:
@@ -90,12 +90,14 @@ def flags() -> tuple[Any, ...]:
 
 ANY = ("any",)  # a plain msgpack value, checked by the receiver (configs, link tables)
 
-Q_VAR = real(-1e12, 1e12)  # var
-VOLT = real(0.0, 1e7)  # V, line to line RMS
-PU = real(0.0, 10.0)  # pu
-STATE = real(-1e12, 1e12)  # x1 (pu), x2 (pu/s); an agent whose |x| passes 1e6 has diverged and stops the run
-LOOSE = real(-math.inf, math.inf, finite=False)  # a diverged agent's last report may hold inf or nan
-LOOSES = reals(-math.inf, math.inf, finite=False)
+VOLT = real(0.0, 1e7, unit="V")  # line to line RMS
+PU = real(0.0, 10.0, unit="pu")
+Q_VARS, VOLTS, PUS = reals(-1e12, 1e12, unit="var"), reals(0.0, 1e7, unit="V"), reals(0.0, 10.0, unit="pu")
+LATENCIES = reals(0.0, HIGH_US, unit="µs")
+# x1 (pu), x2 (pu/s); an agent whose |x| passes 1e6 has diverged and stops the run
+STATE1, STATE2 = real(-1e12, 1e12, unit="pu"), real(-1e12, 1e12, unit="pu/s")
+def _loose(unit: str) -> tuple[Any, ...]:  # a diverged agent's last report may hold inf or nan
+    return reals(-math.inf, math.inf, finite=False, unit=unit)
 
 
 class Tick(NamedTuple):
@@ -327,16 +329,16 @@ Message = (Tick | Meas | Stop | SetPoint | State | AgentTelemetry | AgentReport 
 SCHEMA: dict[type[Any], tuple[str, tuple[tuple[Any, ...], ...]]] = {
     # class: (its name on the wire, its field kinds in order)
     Tick: ("tick", (STEP, NS)),
-    Meas: ("meas", (STEP, reals(-1e12, 1e12), reals(0.0, 1e7), reals(0.0, 1e7), PU, NS)),
+    Meas: ("meas", (STEP, Q_VARS, VOLTS, VOLTS, PU, NS)),
     Stop: ("stop", (STEP, TEXT)),
     SetPoint: ("sp", (ID, STEP, VOLT, FLAG, NS)),
-    State: ("st", (ID, STEP, STATE, STATE, NS)),
-    AgentTelemetry: ("at", (ID, STEPS, LOOSES, LOOSES, LOOSES, LOOSES, reals(0.0, 1e7), reals(-1e12, 1e12), FLAG,
-                            reals(0.0, HIGH_US), reals(0.0, HIGH_US))),
+    State: ("st", (ID, STEP, STATE1, STATE2, NS)),
+    AgentTelemetry: ("at", (ID, STEPS, _loose("pu"), _loose("pu/s"), _loose(""), _loose("pu/s²"), VOLTS,
+                            reals(-1e12, 1e12, unit="pu"), FLAG, LATENCIES, LATENCIES)),
     AgentReport: ("ar", (ID, COUNT, COUNT, COUNT, COUNT, COUNT, ANY)),
-    PlantTelemetry: ("pt", (STEPS, reals(-1e12, 1e12), reals(0.0, 1e7), reals(0.0, 10.0), flags(), STEP, STEP, COUNT,
-                            reals(0.0, HIGH_US), FLAG, ANY, reals(-1e12, 1e12))),
-    ProcessReport: ("pr", (TEXT, real(0.0, 1e9), real(0.0, 1e9), real(0.0, 1e9), ANY, ANY, ANY, ANY)),
+    PlantTelemetry: ("pt", (STEPS, Q_VARS, VOLTS, PUS, flags(), STEP, STEP, COUNT, LATENCIES, FLAG, ANY, Q_VARS)),
+    ProcessReport: ("pr", (TEXT, real(0.0, 1e9, unit="s"), real(0.0, 1e9, unit="s"), real(0.0, 1e9, unit="MiB"), ANY,
+                           ANY, ANY, ANY)),
     TopologyReport: ("tr", (ANY,)),
     LinkChanges: ("lk", (STEP, ANY)),
     LinkPlan: ("lp", (ANY,)),
@@ -528,6 +530,59 @@ def decode(raw: bytes, expected: type[M] | tuple[type[M], ...], sender: str | No
     if sender is not None and getattr(msg, "agent", sender) != sender:
         return None, WRONG_SENDER
     return msg, None
+
+
+ROUTES: tuple[tuple[str, str, str], ...] = (
+    # (key under voltswarm/<run-id>/, from → to, what it carries): docs/wire.md
+    ("meas", "plant → agents", "`Hello` until every agent has answered; then `Meas` (grid) or `Tick` (no plant) of "
+     "every step k"),
+    ("meas/stop", "plant → agents", "`Stop` at the end"),
+    ("to/plant/sp/<agent>", "agent → plant", "`Ready` (the answer to `Hello`); `SetPoint` of every step k"),
+    ("to/agent-<i>/state/<j>", "agent j → agent i", "`State` x(k) of agent j at every communication step, for its "
+     "neighbour i"),
+    ("to/agent-<i>/links", "topology → agent i", "`LinkPlan` (once), then `LinkChanges` windows; `LinkSync` for an "
+     "agent that starts late (restarted, resumed, or after the topology controller restarted)"),
+    ("to/topology/join/<agent>", "agent → topology", "`Ready`: an agent that starts late asks for its link states"),
+    ("to/<component>/ctl", "coordinator → component", "`Go` and `Halt` (to the plant); `Bye` (to everyone)"),
+    ("to/launcher/fault", "plant → launcher", "`FaultRequest`: a scripted fault's operation at step k"),
+    ("to/plant/fault", "launcher → plant", "`FaultDone`"),
+    ("to/topology/clock", "plant → topology", "`Clock` every so many steps"),
+    ("to/topology/sync", "plant → topology", "`Clock` of the step at which a restarted topology controller is back"),
+    ("to/topology/end, to/recorder/end", "plant", "`Stop` at the end"),
+    ("to/recorder/agent/<agent>", "agent → recorder", "`AgentTelemetry` batches of trace rows; `AgentReport` at the "
+     "end (a zenoh-ext advanced publisher: the recorder recovers what it missed)"),
+    ("to/recorder/plant", "plant → recorder", "`PlantTelemetry` batches of trace rows (advanced publisher)"),
+    ("to/recorder/topology", "topology → recorder", "`TopologyReport` at the end (advanced publisher)"),
+    ("to/recorder/process/<component>", "every component → recorder", "`ProcessReport` at the end (advanced "
+     "publisher)"),
+    ("config/<component>", "coordinator (queryable)", "`Config`, the answer to a query; an error reply (text) when the "
+     "run has no such component"),
+    ("alive/<component>", "every component", "its liveliness token (coordinator, plant, topology, agent-<id>)"),
+)
+"""Who publishes what on which key."""
+
+JOIN: tuple[str, ...] = (
+    "Open a Zenoh session (peer mode) that connects to the coordinator's endpoint, and in a secure run presents the "
+    "component's certificate (docs/security.md).",
+    "Query `config/<component>` until the coordinator answers (a `Config` with the component's configuration); "
+    "an error reply says why it refuses (a wrong id or run id).",
+    "Declare the subscriptions (an agent: `meas`, `meas/stop` and `to/agent-<i>/**`) and the publishers, and wait "
+    "until each publisher has a subscriber.",
+    "Watch `alive/coordinator`: a component whose coordinator is gone for 10 s stops.",
+    "An agent answers every `Hello` on `meas` with `Ready` on `to/plant/sp/<agent>`; the plant server says `Hello` "
+    "until every agent has answered, and the topology controller sends each agent its `LinkPlan` and first "
+    "`LinkChanges`.",
+    "Declare the liveliness token `alive/<component>`. The coordinator sends `Go` (on `to/plant/ctl`) once every "
+    "token is there, and the plant server begins step 0.",
+    "Every step k (lockstep): the plant publishes `Meas(k)` (or `Tick(k)`); each agent waits for it, for every "
+    "neighbour state due at k and for the link states of step k, steps its controller, answers `SetPoint(k)`, and "
+    "at a communication step sends `State` x(k+1) to each neighbour; the plant integrates once it has every set "
+    "point. At the trace period the agent and the plant batch their trace rows to the recorder.",
+    "At the end the plant publishes `Stop` (`meas/stop`, `to/recorder/end`, `to/topology/end`); each component "
+    "sends its last telemetry (`final` true), its report and its `ProcessReport`, waits at most 10 s for `Bye` on "
+    "`to/<component>/ctl`, and closes its session (its token goes).",
+)
+"""How a component joins a run and leaves it, in order."""
 
 
 class Keys:

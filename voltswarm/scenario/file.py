@@ -24,7 +24,7 @@ from voltswarm.errors import ScenarioError
 from voltswarm.scenario import faults
 from voltswarm.scenario.checks import Parsed, check
 from voltswarm.scenario.limits import MAX_AGENTS, MAX_DELAY_S, MIN_CONTROL_PERIOD_S
-from voltswarm.schema import Field, Problem, check_table, join, table_list
+from voltswarm.schema import Field, Problem, check_table, declaration_problems, join, table_list
 from voltswarm.timebase import steps_at_least
 
 if TYPE_CHECKING:
@@ -355,6 +355,10 @@ def _law_params(ctrl: dict[str, Any], base_dir: Path | None, problems: list[Prob
         found = lawplugins.find(ctrl["law"], str(base_dir.resolve()) if base_dir is not None else "")
     except lawplugins.PluginError as exc:
         problems.append(Problem("controller.law", str(exc)))
+        del ctrl["params"]
+        return
+    if bad := declaration_problems(found.cls.PARAMS):
+        problems += [Problem("controller.law", f"law {found.name!r}: PARAMS: {why}") for why in bad]
         del ctrl["params"]
         return
     before = len(problems)
