@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from functools import cache
+from pathlib import Path
 from typing import Any
 
 import msgpack
@@ -427,3 +428,15 @@ def test_the_protocol_page_covers_every_message_and_every_reason():
         for field, kind in zip(cls._fields, kinds, strict=True):
             if kind[0] in ("real", "reals") and field not in ("rho",):
                 assert kind[4], f"{cls.__name__}.{field} has no unit"
+
+
+def test_the_agent_configuration_the_protocol_page_describes_is_what_the_coordinator_serves():
+    from voltswarm.components import config as cc
+    from voltswarm.engines.swarm.configs import components
+    from voltswarm.scenario.plan import load_plan
+
+    plan = load_plan(Path(__file__).resolve().parents[2] / "scenarios/di-ring-paper.toml")
+    data = cc.to_data(components(plan, "lockstep")["agent-4"])
+    assert set(data) == set(cc.AGENT_DATA)
+    assert set(data["controller"]) == set(cc.CONTROLLER_DATA) and set(data["channel"]) == set(cc.CHANNEL_DATA)
+    assert set(data["controller"]["law"]) == {"name", "folder", "params"}

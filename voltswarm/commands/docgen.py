@@ -185,6 +185,12 @@ def wire_reference() -> str:
         "`topology/controller.py`). The Zenoh side (peer sessions, endpoints, TLS, the publishers' QoS) is in\n"
         "docs/swarm.md, The bus; what the receivers check beyond each field's range (steps against the run plan,\n"
         "faults, stops and link states the plan does not have) in docs/swarm.md, Keys and messages.\n\n"
+        "examples/foreign-agent/agent.py is an agent written against this page alone (zenoh and msgpack, no import of "
+        "voltswarm): it joins a lockstep double-integrator run by the several-shells route (docs/swarm.md, "
+        "Components started by hand) as one of its agents, with the paper's law. The run's trace is then the "
+        "in-process engine's byte for byte, not only to rounding: it does voltswarm's arithmetic, operation for "
+        "operation and in the same order (tests/integration/test_foreign_agent.py runs it, also with delays that are "
+        "no multiple of the communication period, expiring samples and ten law steps a period).\n\n"
         f"**Encoding.** Every message is one msgpack array `[{w.VERSION}, TYPE, field, ...]`: the schema version "
         f"(now {w.VERSION}), the message's type (a string, below) and all its fields in the order below, none left "
         "out. Strings are msgpack str, numbers float64 or integers (a number field takes an integer too), maps have "
@@ -211,10 +217,30 @@ def wire_reference() -> str:
         else:
             rows.append("No fields: the array is `[VERSION, TYPE]`.")
         parts.append("\n".join(rows) + "\n")
+    from voltswarm.components import config as cc
+
+    def table(title: str, rows: dict[str, str]) -> str:
+        return (f"### {title}\n\n| key | holds |\n|---|---|\n"
+                + "".join(f"| `{k}` | {v} |\n" for k, v in rows.items()) + "\n")
+
+    agent = ("## An agent's configuration\n\n"
+             "What `config/agent-<id>` answers (`Config.data`), a msgpack map:\n\n"
+             + table("agent", cc.AGENT_DATA) + table("controller", cc.CONTROLLER_DATA)
+             + table("channel (also the `LinkPlan`)", cc.CHANNEL_DATA)
+             + "### What an agent does with its channel\n\n"
+             "A `State` a neighbour sent at step s on directed link l is due at s + delay_steps[l]. At each step k "
+             "the agent applies the link changes with step ≤ k, then delivers every pending state due by k, link "
+             "by link in increasing link index and, on a link, by send step: a state on a link that is down at k is "
+             "dropped, a lost one (a draw) too, else it is delivered and becomes the held sample if it was sent "
+             "after the one held. a_ij(k) is 1 (times the noise draw, if any) while the link is up and its held "
+             "sample arrived at most hold_steps ago, else 0. The law then steps on the held samples and weights, "
+             "the sums Σ a_ij (x_i − x_j) taken in increasing link index. In lockstep, step k waits for every "
+             "state due at it (a communication step s = k − delay_steps[l] ≥ 0) and for link states past k (a "
+             "`LinkChanges` horizon > k). examples/foreign-agent/agent.py does all of this in 300 lines.\n\n")
     tail = ("## Rejection reasons\n\n"
             "What a receiver counts a message it drops under (summary.json `comm.rejected_by`):\n\n"
             "| reason | meaning |\n|---|---|\n" + "".join(f"| `{r}` | {w.REASON_TEXT[r]} |\n" for r in w.REASONS))
-    return head + "\n".join(parts) + "\n" + tail
+    return head + "\n".join(parts) + "\n" + agent + tail
 
 
 PAGES = {"case-format.md": case_format, "scenario-reference.md": scenario_reference,

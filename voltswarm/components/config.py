@@ -139,6 +139,40 @@ def controller_data(c: ControllerConfig) -> Data:
             "tracker": _plain(c.tracker) if c.tracker else None, "hold_isolated": c.hold_isolated}
 
 
+AGENT_DATA = {  # what each key of an agent's `Config.data` holds (docs/wire.md is generated from these)
+    "id": "the agent's id", "index": "its position in the run's order: its entry in the plant's `Meas` lists",
+    "n_agents": "how many agents the run has", "controller": "its controller (the table below)",
+    "senders": "the ids of its neighbours that send to it (its incoming links, in increasing sender index)",
+    "receivers": "the ids of the neighbours it sends its `State` to", "trace_every": "a trace row every this many "
+    "steps (at k % trace_every == 0)", "trace_batch": "rows to an `AgentTelemetry` message",
+    "n_steps": "the run's steps: its `Stop` with reason end comes at k = n_steps", "grid": "whether the plant is a "
+    "grid (then `Meas`, else `Tick`)", "clock": "lockstep or realtime", "faults": "the run's scripted process faults "
+    "[target, action, k, k_back]", "start_k": "0, or for a restarted agent the step of its restart",
+    "q0_var": "a restarted agent: its IIDG's Q at step 0 (var), else null",
+    "links": "the plan's changes [k, directed link, up] of its incoming links: the topology controller sends these",
+    "channel": "the channel model (the table below); its `LinkPlan` carries the same",
+}
+CONTROLLER_DATA = {
+    "law": "{name, folder, params}: the law's name (as `voltswarm laws` lists it), the folder its module imports "
+           "from (a module:Class law), its parameters", "dt": "the control period (s)",
+    "k_activation": "the first step at which the law acts (before it, the state stays)",
+    "pinned": "whether the agent sees the reference (a leader)", "pin_weight": "ι of a pinned agent",
+    "leader": "a grid leader's PI {kp, ki, out_min, out_max}, else null", "v_ref_pu": "the pilot voltage reference",
+    "reference": "a double-integrator leader's reference profile, else null",
+    "tracker": "a grid agent's realization x1 → V_n (docs/controllers.md), else null",
+    "hold_isolated": "grid: an agent with no live link holds its V_n",
+}
+CHANNEL_DATA = {
+    "ids": "the agents' ids in the run's order", "edges": "the undirected edges [i, j], i < j, sorted: directed link l "
+    "< E is edges[l][0] → edges[l][1], link E + l is edges[l][1] → edges[l][0]", "dt": "the control period (s)",
+    "key": "the seed of the loss and noise draws", "delay_steps": "each directed link's delay (steps)",
+    "comm_period": "c: agents send their `State` at the steps k with k % c == 0", "loss_probability": "each packet's "
+    "probability to be lost (a counter-based draw: topology/draws.py)", "noise": "relative noise on a_ij (a draw per "
+    "link and communication period)", "hold_steps": "a delivered sample counts this many steps after it arrived (null: "
+    "until a newer one)",
+}
+
+
 def to_data(cfg: PlantServerConfig | AgentNodeConfig | TopologyConfig) -> Data:
     """The plain-data form of a component configuration."""
     if isinstance(cfg, PlantServerConfig):
