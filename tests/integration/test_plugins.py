@@ -14,6 +14,8 @@ from voltswarm.engines import RunControl, inprocess
 from voltswarm.results.sinks import RunRecorder
 from voltswarm.scenario.plan import load_plan
 
+ROOT = Path(__file__).resolve().parents[2]
+
 
 def test_a_module_class_law_in_the_scenarios_folder_runs_on_the_swarm_with_the_inprocess_trace(tmp_path: Path):
     path = plugin_scenario(tmp_path, "paper-s2.toml", module="satlaw_swarm")
@@ -62,3 +64,19 @@ def test_voltswarm_laws_lists_a_plugin_with_its_parameters_and_a_bad_one_is_exit
     assert out.returncode == 2 and "controller.law: law 'satlaw_unloadable:Saturated': importing module " \
         "'satlaw_unloadable' failed: ModuleNotFoundError" in out.stderr, out.stderr
     assert not (tmp_path / "run").exists()  # nothing ran
+
+
+def test_the_tutorials_law_runs_as_written_and_compare_takes_it_beside_a_built_in_law(tmp_path: Path):
+    """docs/your-own-law.md: its module, copied as it stands, beside a copy of paper-s2 naming it: paper-s2's
+    expectations hold (the page says so), and `voltswarm compare --laws mylaw:FiniteTime,safeguarded` runs both."""
+    doc = (ROOT / "docs/your-own-law.md").read_text()
+    (tmp_path / "mylaw.py").write_text(re.findall(r"```python\n(.*?)```", doc, re.S)[0])
+    text = (ROOT / "scenarios/paper-s2.toml").read_text().replace('law = "safeguarded"', 'law = "mylaw:FiniteTime"')
+    (tmp_path / "my.toml").write_text(text)
+    out = cli("run", str(tmp_path / "my.toml"), "--engine", "inprocess", "--out", str(tmp_path / "run"), "-q")
+    assert out.returncode == 0, out.stdout + out.stderr
+    out = cli("compare", str(tmp_path / "my.toml"), "--laws", "mylaw:FiniteTime,safeguarded", "--set",
+              "scenario.duration_s=1", "--set", "expect=[]", "--out", str(tmp_path / "cmp"), "--json")
+    assert out.returncode == 0, out.stdout + out.stderr
+    rows = json.loads(out.stdout)["rows"]
+    assert [r["variant"] for r in rows] == [["controller.law=mylaw:FiniteTime"], ["controller.law=safeguarded"]]

@@ -101,6 +101,7 @@ def test_a_bad_plugin_is_a_scenario_error_that_names_it_and_what_is_wrong(source
     with pytest.raises(ScenarioError) as err:
         load_plan(path)
     assert "controller.law" in str(err.value) and text.replace("satlaw", module) in str(err.value), str(err.value)
+    assert err.value.exit_code == 2
 
 
 def test_a_law_module_found_nowhere_says_where_to_put_it(tmp_path: Path):
