@@ -59,6 +59,8 @@ def test_voltswarm_laws_lists_a_plugin_with_its_parameters_and_a_bad_one_is_exit
     assert "params.u_max (float pu/s², > 0, default 5.0): bound of the input" in out.stdout
     assert "safeguarded: " in out.stdout and "from entry point safeguarded of voltswarm" in out.stdout
     assert "params.deadzone (float pu/s², ≥ 0, default 0.05)" in out.stdout
+    out = cli("laws", "satlaw_listed:Saturated", "--markdown", cwd=tmp_path)
+    assert out.returncode == 0 and "| `u_max` | float | pu/s² | > 0 | `5.0` | bound of the input |" in out.stdout
     bad = plugin_scenario(tmp_path, "paper-s2.toml", module="satlaw_unloadable", source="import no_such_dependency\n")
     out = cli("run", str(bad), "--out", str(tmp_path / "run"))
     assert out.returncode == 2 and "controller.law: law 'satlaw_unloadable:Saturated': importing module " \

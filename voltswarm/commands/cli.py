@@ -53,7 +53,7 @@ def _cases(args: argparse.Namespace) -> int:
 def _laws(args: argparse.Namespace) -> int:
     from voltswarm import lawplugins
     from voltswarm.errors import InputError
-    from voltswarm.schema import REQUIRED, declaration_problems
+    from voltswarm.schema import REQUIRED, declaration_problems, reference_markdown
 
     try:
         found = [lawplugins.find(n, os.getcwd()) for n in (args.law or lawplugins.names())]  # module:Class from here
@@ -62,6 +62,9 @@ def _laws(args: argparse.Namespace) -> int:
     for f in found:
         if bad := declaration_problems(f.cls.PARAMS):
             raise InputError("laws", f"law {f.name!r}: PARAMS: {'; '.join(bad)}")
+        if args.markdown:  # the reference table the docs have for the built-in laws
+            print(reference_markdown(f"[controller.params] of law = \"{f.name}\"", f.cls.PARAMS))
+            continue
         doc = (f.cls.__doc__ or "").strip().splitlines()
         print(f"{f.name}: {doc[0] if doc else f.cls.__qualname__}")
         print(f"  from {f.origin}")
@@ -249,6 +252,8 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
                        "and its parameters (the keys of [controller.params]). A law given as package.module:Class "
                        "is listed when named: `voltswarm laws mypkg.laws:MyLaw` (docs/your-own-law.md).")
     p.add_argument("law", nargs="*", metavar="LAW", help="only these (a name or package.module:Class)")
+    p.add_argument("--markdown", action="store_true", help="print each law's parameters as the Markdown reference "
+                   "table of docs/scenario-reference.md (for your law's own docs)")
     p.set_defaults(func=_laws)
 
     p = sub.add_parser("bench", help="benchmarks measured against a baseline in the same call",
