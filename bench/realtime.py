@@ -35,6 +35,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from voltswarm import scenarios as shipped_scenarios
 from voltswarm.bench.bare import AGENT_LOOPS
 from voltswarm.bench.swarm import REPO_SCENARIOS, bare_priority, di_scenario, periods_of, ring_sizes
 from voltswarm.commands.run import rt_priority_argument, scheduling_of
@@ -137,7 +138,7 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p = parser or argparse.ArgumentParser(prog="voltswarm bench realtime", description=__doc__,
                                           formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", type=Path, default=REPO_SCENARIOS / "paper-s2.toml",
-                   help="the grid scenario (default scenarios/paper-s2.toml of this clone)")
+                   help="the grid scenario: a .toml file or a shipped scenario's name (default paper-s2)")
     p.add_argument("--periods", default="default,0.001",
                    help="control periods (s) of the grid scenario's runs; default: the scenario's own (default,0.001)")
     p.add_argument("--rings", default="16,24,32,48,64",
@@ -171,8 +172,10 @@ def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) 
         print("error: --rings takes ring sizes ≥ 3 like 16,32,64; --ring-periods numbers; --runs ≥ 1; --seconds > 0",
               file=sys.stderr)
         return 2
+    args.scenario = shipped_scenarios.resolve(args.scenario) or args.scenario
     if not args.scenario.is_file():
-        print(f"error: --scenario {args.scenario}: no such file (give a grid scenario file)", file=sys.stderr)
+        print(f"error: --scenario {args.scenario}: no such file or shipped scenario (give a grid scenario file, or a "
+              "name `voltswarm scenarios` lists)", file=sys.stderr)
         return 2
     res = run(args.scenario, periods, args.seconds, rings, tuple(p for p in ring_periods if p is not None), args.runs,
               args.secure, scheduling_of(args, realtime=True), args.agent_loop)

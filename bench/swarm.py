@@ -33,13 +33,14 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from voltswarm import scenarios as shipped_scenarios
 from voltswarm.bench.bare import AGENT_LOOPS
 from voltswarm.commands.run import rt_priority_argument, scheduling_of
 from voltswarm.runtime.rtsched import NORMAL, Scheduling
 
 DI_DT = 1e-3
 DI_COMM_EVERY = 10
-REPO_SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
+REPO_SCENARIOS = shipped_scenarios.DIR  # the shipped scenarios (package data)
 
 
 def di_scenario(n: int, seconds: float, folder: Path, dt: float = DI_DT, comm_every: int = DI_COMM_EVERY) -> Path:
@@ -170,7 +171,7 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p = parser or argparse.ArgumentParser(prog="voltswarm bench swarm", description=__doc__,
                                           formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", type=Path, default=REPO_SCENARIOS / "paper-s2.toml",
-                   help="the grid scenario (default scenarios/paper-s2.toml of this clone)")
+                   help="the grid scenario: a .toml file or a shipped scenario's name (default paper-s2)")
     p.add_argument("--periods", default="default,0.001",
                    help="control periods (s) of the grid scenario's runs; default: the scenario's own (default,0.001)")
     p.add_argument("--seconds", type=float, default=4.0, help="simulated seconds per grid run (default 4)")
@@ -218,8 +219,10 @@ def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) 
         print("error: --agents takes ring sizes ≥ 2 like 4,8,16; --runs ≥ 1; --seconds and --di-seconds > 0",
               file=sys.stderr)
         return 2
+    args.scenario = shipped_scenarios.resolve(args.scenario) or args.scenario
     if not args.scenario.is_file():
-        print(f"error: --scenario {args.scenario}: no such file (give a grid scenario file)", file=sys.stderr)
+        print(f"error: --scenario {args.scenario}: no such file or shipped scenario (give a grid scenario file, or a "
+              "name `voltswarm scenarios` lists)", file=sys.stderr)
         return 2
     try:
         periods = periods_of(args.periods)

@@ -209,7 +209,7 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p = parser or argparse.ArgumentParser(prog="voltswarm bench threads", description=__doc__,
                                           formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", type=Path, default=REPO_SCENARIOS / "paper-s2.toml",
-                   help="the grid scenario (default scenarios/paper-s2.toml of this clone)")
+                   help="the grid scenario: a .toml file or a shipped scenario's name (default paper-s2)")
     p.add_argument("--period", default="default", help="control period in s, or default: the scenario's own")
     p.add_argument("--window", type=float, default=5.0, help="seconds each run is sampled (default 5)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")

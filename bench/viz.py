@@ -23,6 +23,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from voltswarm import scenarios as shipped_scenarios
 from voltswarm.bench.swarm import REPO_SCENARIOS
 
 
@@ -63,7 +64,7 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p = parser or argparse.ArgumentParser(prog="voltswarm bench viz", description=__doc__,
                                           formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", type=Path, default=REPO_SCENARIOS / "paper-s2.toml",
-                   help="the scenario (default scenarios/paper-s2.toml of this clone)")
+                   help="the scenario: a .toml file or a shipped scenario's name (default paper-s2)")
     p.add_argument("--seconds", type=float, default=4.0, help="simulated seconds per run (default 4)")
     p.add_argument("--runs", type=int, default=3, help="runs with and without; the median is reported (default 3)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
@@ -76,8 +77,9 @@ def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) 
     if args.runs < 1 or not args.seconds > 0:
         print("error: --runs must be ≥ 1 and --seconds > 0", file=sys.stderr)
         return 2
+    args.scenario = shipped_scenarios.resolve(args.scenario) or args.scenario
     if not args.scenario.is_file():
-        print(f"error: --scenario {args.scenario}: no such file", file=sys.stderr)
+        print(f"error: --scenario {args.scenario}: no such file or shipped scenario", file=sys.stderr)
         return 2
     res = run(args.scenario, args.seconds, args.runs)
     if args.json:

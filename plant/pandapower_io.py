@@ -11,7 +11,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from voltswarm.errors import CaseError
+from voltswarm.errors import CaseError, pandapower_module
 from voltswarm.plant.case import IIDG_FIELDS, Case, Iidg, case_from_dict
 from voltswarm.schema import Problem
 from voltswarm.timebase import V_PER_KV, VA_PER_MVA
@@ -75,7 +75,7 @@ def to_pandapower(case: Case, injections: Injections | None = None) -> Any:
     which pandapower applies to the line capacitances only, and every reactance scaled here (line
     x_ohm_per_km, transformer and coupling vk, the loads' shunt P and Q).
     """
-    import pandapower as pp
+    pp: Any = pandapower_module("to_pandapower")
 
     f_hz = case.f_hz if injections is None or injections.f_hz is None else injections.f_hz
     ratio = f_hz / case.f_hz

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from voltswarm.errors import RunError
+from voltswarm.errors import RunError, pandapower_module
 from voltswarm.plant.case import Case
 from voltswarm.plant.pandapower_io import Injections, lv_bus_name, to_pandapower
 from voltswarm.plant.simulator import Plant
@@ -86,8 +86,9 @@ class Report:
 
 
 def validate(case: Case, settle_s: float = 1.0, dt: float = 1e-3) -> Report:
-    """Run `case` to steady state, then compare every bus with pandapower's power flow."""
-    import pandapower as pp
+    """Run `case` to steady state, then compare every bus with pandapower's power flow (an extra: InputError if it
+    is not installed)."""
+    pp: Any = pandapower_module("voltswarm validate")
 
     plant = Plant(case)
     x0 = plant.x.copy()

@@ -19,6 +19,7 @@ dashboard does. Exit 0, 2 on bad input (a missing or malformed file, named with 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import math
 import textwrap
@@ -63,20 +64,23 @@ class Trace:
 def read_trace(path: Path, ids: tuple[str, ...] = ()) -> Trace:
     """Read a trace.csv (docs/output-reference.md); `ids` the agents in order (from summary.json), else from
     the header."""
-    import pandas as pd
-
     if not path.is_file():
         raise InputError(str(path), "no such file; give the directory of a run (its --out), which holds trace.csv")
     try:
-        df = pd.read_csv(path, dtype=np.float64, na_values=[""], keep_default_na=False)
-    except (ValueError, pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        with path.open(newline="", encoding="utf-8") as fh:
+            reader = csv.reader(fh)
+            names = next(reader, [])
+            rows = [[float(v) if v != "" else math.nan for v in row] for row in reader if row]
+    except (ValueError, csv.Error, UnicodeDecodeError) as exc:
         raise InputError(str(path), f"not a trace.csv of voltswarm ({str(exc).splitlines()[0]}); run the scenario "
                           "again to write it") from None
-    names = [str(c) for c in df.columns]
+    if any(len(r) != len(names) for r in rows):
+        raise InputError(str(path), "a row has not as many values as the header: not a whole trace.csv of voltswarm "
+                          "(run the scenario again to write it)")
     if names[:3] != ["t", "v_pilot_pu", "dq_ref"]:
         raise InputError(str(path), f"its header starts {', '.join(names[:3])}, not t, v_pilot_pu, dq_ref: not a "
                           "trace.csv of voltswarm")
-    if df.empty:
+    if not rows:
         raise InputError(str(path), "has a header but no sample: the run stopped before its first trace row")
     found = tuple(n[3:] for n in names if n.startswith("x1_"))
     ids = ids or found
@@ -90,7 +94,8 @@ def read_trace(path: Path, ids: tuple[str, ...] = ()) -> Trace:
             if pair is None:
                 raise InputError(str(path), f"column {n} names no link between the run's agents")
             links.append(pair)
-    cols = {n: df[n].to_numpy(dtype=np.float64) for n in names}
+    table = np.array(rows, dtype=np.float64).reshape(len(rows), len(names))
+    cols = {n: table[:, i] for i, n in enumerate(names)}
     return Trace(cols["t"], cols, tuple(ids), tuple(links))
 
 

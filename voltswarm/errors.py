@@ -73,3 +73,12 @@ class RunError(VoltswarmError):
 
 EXIT_LAW_FAILED = 4  # a swarm component's exit status when its law failed: its launcher says so and exits 3
 LAW_FAILED = "its law failed:"  # how such a component's log says it, before the law's own words
+
+
+def pandapower_module(what: str) -> object:
+    """pandapower, imported for `what`; InputError saying how to install it when it is not (it is an extra)."""
+    try:
+        import pandapower
+    except ModuleNotFoundError:
+        raise InputError(what, "needs pandapower, an optional dependency: pip install 'voltswarm[pandapower]'") from None
+    return pandapower

@@ -20,3 +20,17 @@ def test_an_error_raised_in_a_pool_worker_reaches_the_parent_as_it_was(exc: Exce
     with pytest.raises(type(exc)) as got:
         workers.starmap(_raise, [(exc,)])
     assert str(got.value) == str(exc)
+
+
+def test_a_command_that_needs_pandapower_says_how_to_install_it_when_it_is_missing(monkeypatch):
+    import sys
+
+    import pytest
+
+    from voltswarm.errors import InputError, pandapower_module
+
+    monkeypatch.setitem(sys.modules, "pandapower", None)  # as if not installed
+    with pytest.raises(InputError, match=r"voltswarm validate: needs pandapower, an optional dependency: pip install "
+                                         r"'voltswarm\[pandapower\]'") as err:
+        pandapower_module("voltswarm validate")
+    assert err.value.exit_code == 2

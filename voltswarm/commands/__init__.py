@@ -3,5 +3,5 @@
 
 Imports: voltswarm.agents, voltswarm.plant, voltswarm.topology, voltswarm.scenario, voltswarm.results,
 voltswarm.runtime, voltswarm.components, voltswarm.engines, voltswarm.soak, voltswarm.analysis, voltswarm.viz,
-voltswarm.bench.
+voltswarm.bench, voltswarm.scenarios.
 """

@@ -79,6 +79,25 @@ def _laws(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _scenarios(args: argparse.Namespace) -> int:
+    from voltswarm import scenarios
+    from voltswarm.errors import InputError
+
+    if args.action == "show":
+        path = scenarios.path_of(args.name or "")
+        if path is None:
+            hint = f" (did you mean {hit!r}?)" if args.name and (hit := scenarios.closest(args.name)) else ""
+            raise InputError("scenarios show", f"no shipped scenario {args.name!r}{hint}; `voltswarm scenarios` lists "
+                             "them")
+        sys.stdout.write(path.read_text(encoding="utf-8"))
+        return EXIT_OK
+    names = scenarios.names()
+    width = max(map(len, names))
+    for name in names:
+        print(f"{name:<{width}}  {scenarios.description(name)}")
+    return EXIT_OK
+
+
 def _certs(args: argparse.Namespace) -> int:
     from voltswarm.errors import InputError
     from voltswarm.runtime import security, wire
@@ -246,6 +265,14 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("-v", "--verbose", action="store_true", help="also print each case's description and notes")
     p.set_defaults(func=_cases)
 
+    p = sub.add_parser("scenarios", help="list the shipped scenarios, or print one to copy and edit",
+                       description="List the scenarios shipped with voltswarm, with the first sentence of each one's "
+                       "description; every command that takes a scenario takes one of these names as well as a "
+                       ".toml file. `voltswarm scenarios show paper-s2 > my.toml` gives you a copy to edit.")
+    p.add_argument("action", nargs="?", choices=["show"], help="show NAME: print that scenario's file")
+    p.add_argument("name", nargs="?", metavar="NAME", help="the scenario to show")
+    p.set_defaults(func=_scenarios)
+
     p = sub.add_parser("laws", help="list the control laws found (built-in and plugins) with their parameters",
                        description="List every law a scenario can name as controller.law: the built-in ones and "
                        "those installed packages register (entry-point group voltswarm.laws), where each comes from, "
@@ -284,6 +311,9 @@ def main(argv: list[str] | None = None) -> int:
     except VoltswarmError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return exc.exit_code
+    except BrokenPipeError:  # the reader went away (`voltswarm scenarios | head`): nothing more to say
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
     except KeyboardInterrupt:
         run = (argv or [])[:1] == ["run"]
         print("interrupted before the run started; nothing was written" if run else "interrupted", file=sys.stderr)

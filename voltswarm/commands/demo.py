@@ -20,11 +20,12 @@ import os
 import sys
 from pathlib import Path
 
+from voltswarm import scenarios as shipped_scenarios
 from voltswarm.commands import run as runcmd
 from voltswarm.engines import CLOCKS
 from voltswarm.results.sinks import RECORDING
 
-SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "demo.toml"
+SCENARIO = shipped_scenarios.DIR / "demo.toml"
 PANELS = {  # where to look, by the event's first words
     "load": "the pilot-bus voltage drops (panel 'pilot-bus voltage'); the IIDGs' ΔQ jump under droop",
     "secondary": "x1 follows the leader's reference and the pilot voltage returns to V_ref",
@@ -73,9 +74,9 @@ def story(path: Path, overrides: list[str] | None = None) -> list[str]:
 
 
 def main(args: argparse.Namespace) -> int:
-    if not SCENARIO.is_file():
-        print(f"error: the demo's scenario {SCENARIO} is missing; run voltswarm from a clone of the repository "
-              "(pip install -e .)", file=sys.stderr)
+    if not SCENARIO.is_file():  # package data: missing only from a broken install
+        print(f"error: the demo's scenario {SCENARIO} is missing: voltswarm is not whole; install it again",
+              file=sys.stderr)
         return 2
     viz = args.viz or default_viz()
     print("voltswarm demo: secondary voltage control of the islanded CIGRE MV feeder by four inverter controllers, "

@@ -41,7 +41,8 @@ LABELS = {"v_pilot_error_pct": "pilot voltage error", "settling_s": "settling ti
 
 def _scenario_arguments(p: argparse.ArgumentParser) -> None:
     """What `run` and `record` both take: the scenario, its overrides, where the results go, -q."""
-    p.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file (see scenarios/ and docs/scenario-reference.md)")
+    p.add_argument("scenario", metavar="SCENARIO", help="a scenario file (docs/scenario-reference.md), or a shipped "
+                   "scenario's name (`voltswarm scenarios` lists them)")
     p.add_argument("--seed", type=int, default=None, metavar="N", help="override scenario.seed")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="directory for summary.json and trace.csv (default runs/<scenario name>)")

@@ -4,5 +4,5 @@
 hold), `plan` (scenario -> RunPlan), `network` (the `[network]` section as topology objects), `faults` (scripted
 process faults) and `timeline` (the planned events as words). Engines read the plan and never the file.
 
-Imports: voltswarm.agents, voltswarm.plant, voltswarm.topology, voltswarm.results.
+Imports: voltswarm.agents, voltswarm.plant, voltswarm.topology, voltswarm.results, voltswarm.scenarios.
 """

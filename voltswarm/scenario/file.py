@@ -19,6 +19,7 @@ from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
 
 from voltswarm import lawplugins
+from voltswarm import scenarios as shipped_scenarios
 from voltswarm.agents.leader import ReferenceProfile
 from voltswarm.errors import ScenarioError
 from voltswarm.scenario import faults
@@ -324,14 +325,15 @@ def _with_origin(problems: list[Problem], origins: Mapping[str, str]) -> list[Pr
 
 def load_scenario(path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
     """Read, override and validate a scenario file; ScenarioError lists every problem with its key."""
-    p = Path(path)
+    p = shipped_scenarios.resolve(path) or Path(path)  # a file, or a shipped scenario's name (`voltswarm scenarios`)
     if p.is_dir():
         shipped = sorted(q.name for q in p.glob("*.toml"))
         hint = f" (it holds {', '.join(shipped[:20])}{', ...' if len(shipped) > 20 else ''})" if shipped else ""
         raise ScenarioError(str(path), f"is a directory, not a scenario file; give one .toml file in it{hint}")
     if not p.is_file():
-        raise ScenarioError(str(path), "no such scenario file; give the path of a .toml scenario "
-                            "(the shipped ones are in scenarios/)")
+        hint = f" (did you mean {hit!r}?)" if (hit := shipped_scenarios.closest(str(path))) else ""
+        raise ScenarioError(str(path), f"no such scenario file, nor a shipped scenario of that name{hint}; give a "
+                            ".toml file or a name `voltswarm scenarios` lists")
     try:
         data = tomllib.loads(p.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
