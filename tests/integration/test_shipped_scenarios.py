@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_every_scenario_file_of_the_clone_is_a_shipped_scenario_with_a_description():
     files = sorted(p.relative_to(ROOT / "scenarios").with_suffix("").as_posix()
                    for p in (ROOT / "scenarios").rglob("*.toml"))
-    assert scenarios.names() == files and scenarios.DIR == (ROOT / "scenarios").resolve()
+    assert scenarios.names() == files and (ROOT / "scenarios").resolve() == scenarios.DIR
     out = cli("scenarios")
     assert out.returncode == 0 and len(out.stdout.splitlines()) == len(files)
     assert all(scenarios.description(n) and scenarios.description(n) in out.stdout for n in files)
