@@ -126,11 +126,18 @@ def _colours(n: int) -> NDArray[np.float64]:
 def _events(ax: Any, events: list[dict[str, Any]], t_end: float) -> None:
     """A dotted line at each event, numbered at its top when there are few (`_caption` says what they are)."""
     shown = [e for e in events if 0 <= e["t_s"] <= t_end]
+    labels: dict[float, list[str]] = {}  # events at one instant share one line and one label ("2,3")
     for j, e in enumerate(shown, 1):
-        ax.axvline(e["t_s"], color="0.45", linestyle=":", linewidth=0.8, zorder=0)
+        labels.setdefault(float(e["t_s"]), []).append(str(j))
+    near = 0.012 * t_end  # labels closer than this in time are staggered upwards, so that none covers another
+    last_t, level = -math.inf, 0
+    for t, nums in sorted(labels.items()):
+        ax.axvline(t, color="0.45", linestyle=":", linewidth=0.8, zorder=0)
         if len(shown) <= EVENTS_LABELLED_MAX:
-            ax.annotate(str(j), (e["t_s"], 1.0), xycoords=("data", "axes fraction"), fontsize=6, va="bottom",
-                        ha="center", color="0.3", xytext=(0, 1), textcoords="offset points")
+            level = level + 1 if t - last_t < near else 0
+            last_t = t
+            ax.annotate(",".join(nums), (t, 1.0), xycoords=("data", "axes fraction"), fontsize=6, va="bottom",
+                        ha="center", color="0.3", xytext=(0, 1 + 7 * level), textcoords="offset points")
 
 
 def _caption(fig: Any, events: list[dict[str, Any]], t_end: float) -> None:
@@ -158,6 +165,8 @@ def _finish(fig: Any, ax: Any, path: Path, title: str, ylabel: str, events: list
     ax.set_xlabel("time (s)")
     ax.set_ylabel(ylabel)
     ax.set_xlim(0.0, t_end)
+    if ax.get_yscale() == "linear":  # ρ ≈ 10.0017 reads as 10.0017, not as 0.0017 under a "+1e1" offset
+        ax.ticklabel_format(axis="y", useOffset=False)
     if grid:
         ax.grid(True, alpha=0.3)
     _events(ax, events, t_end)
@@ -325,7 +334,10 @@ def markdown(s: dict[str, Any], tr: Trace, figs: list[Path]) -> str:
                   f"dropped, {c.get('rejected', 0)} rejected" + (f" ({_cell(c['rejected_by'])})"
                                                                  if c.get("rejected_by") else "") + "."]
     tm = s.get("timing")
-    if tm:
+    if tm and s.get("clock") == "lockstep":  # no deadline in lockstep: steps wait for every message
+        lines += ["", "## Timing", "", f"{tm.get('steps')} steps in lockstep (no deadlines: each step waits for every "
+                  "message it needs)."]
+    elif tm:
         lat = ", ".join(f"{k} {_cell(v.get('median_us'), 'µs')} median, {_cell(v.get('p99_us'), 'µs')} p99"
                         for k, v in (tm.get("latency_us") or {}).items() if v.get("n"))
         lines += ["", "## Timing", "",

@@ -353,8 +353,8 @@ def test_the_readme_several_shells_example_works_as_written(tmp_path: Path):
     port, run_id = swarm_engine.free_port(), f"readme-{os.getpid()}"
     procs = []
     for i, line in enumerate(lines):
-        line = line.replace("7447", str(port)).replace("--run-id demo", f"--run-id {run_id}")
-        line = line.replace("runs/demo", str(tmp_path / "runs/demo"))
+        line = line.replace("7447", str(port)).replace("--run-id shells", f"--run-id {run_id}")
+        line = line.replace("runs/shells", str(tmp_path / "runs/shells"))
         argv = [sys.executable, "-m", "voltswarm", *line.split()[1:]]
         procs.append(subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
         if i == 0:
@@ -367,9 +367,9 @@ def test_the_readme_several_shells_example_works_as_written(tmp_path: Path):
                 p.kill()
     assert [p.returncode for p in procs] == [0] * len(procs), results
     assert "PASS" in results[0][0]
-    scenario = ROOT / next(w for w in lines[0].split() if w.endswith(".toml"))
+    scenario = ROOT / "scenarios" / f"{lines[0].split()[2]}.toml"  # a shipped scenario's name
     ref = _reference(scenario, float(load_scenario(scenario).meta["duration_s"]), tmp_path / "inprocess")
-    assert (tmp_path / "runs/demo/trace.csv").read_bytes() == ref
+    assert (tmp_path / "runs/shells/trace.csv").read_bytes() == ref
 
 
 # -- 5. the benches run and report their baselines --------------------------------------------------------------

@@ -346,8 +346,13 @@ def start(args: ShellArgs, name: str, from_data: Callable[[Any], Any],
     wire data into its typed config), `make` it (it declares and waits for its subscribers), watch the
     coordinator, announce `alive/<name>`, and run it under `serve`; the exit status."""
 
+    who = label or name
+    where = ", ".join(args.bus.connect) or "its peers"
+
     def work(bus: Bus, stopper: Stopper) -> int:
         keys = wire.Keys(args.run_id)
+        print(f"{who}: waiting for the coordinator of run {args.run_id} at {where} (at most {args.timeout_s:g} s)",
+              file=sys.stderr, flush=True)
         cfg = from_data(fetch_config(bus, keys, name, args.timeout_s).data)
         clock = getattr(cfg, "clock", args.clock)
         if clock != args.clock:
@@ -358,6 +363,10 @@ def start(args: ShellArgs, name: str, from_data: Callable[[Any], Any],
         gc.collect()
         gc.freeze()  # what the start made is never scanned again: no collection in the loop walks the libraries' objects
         bus.announce(keys.alive(name))
-        return component.run()
+        print(f"{who}: joined run {args.run_id} as {name} (its coordinator answered at {where})", file=sys.stderr,
+              flush=True)
+        code = component.run()
+        print(f"{who}: left run {args.run_id}" + ("" if code == 0 else f" (exit {code})"), file=sys.stderr, flush=True)
+        return code
 
-    return serve(work, args, label or name)
+    return serve(work, args, who)
