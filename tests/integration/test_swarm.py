@@ -1,5 +1,5 @@
 """The swarm engine: the in-process engine's traces bit for bit, a rogue peer on the run's keys, signals to the
-launcher, components that die or never come up, and the several-shells example of the README."""
+launcher, components that die or never come up, and the several-shells example of docs/cli.md."""
 
 from __future__ import annotations
 
@@ -332,22 +332,22 @@ def test_a_component_that_fails_at_start_is_named_with_exit_3(fault: str, code: 
     assert (tmp_path / "out/summary.json").exists()
 
 
-# -- 4. the README's several-shells example ----------------------------------------------------------------------
+# -- 4. the several-shells example of docs/cli.md ----------------------------------------------------------------------
 
 
 def _readme_shells() -> list[str]:
-    """The command lines of the README's several-shells example (its first ```sh block after that heading)."""
-    text = (ROOT / "README.md").read_text()
-    part = text[text.index("### Several shells"):]
+    """The command lines of the several-shells example of docs/cli.md (its first ```sh block after that heading)."""
+    text = (ROOT / "docs/cli.md").read_text()
+    part = text[text.index("## Several shells"):]
     block = part[part.index("```sh") + 5:]
     block = block[:block.index("```")]
     return [ln.split("#")[0].strip() for ln in block.splitlines() if ln.strip().startswith("voltswarm ")]
 
 
 @pytest.mark.slow
-def test_the_readme_several_shells_example_works_as_written(tmp_path: Path):
+def test_the_several_shells_example_works_as_written(tmp_path: Path):
     """Each command of the example in its own process from the clone's root, as in separate shells; the port
-    and run id are this test's own (so that runs can overlap), the rest is the README's text."""
+    and run id are this test's own (so that runs can overlap), the rest is the page's text."""
     lines = _readme_shells()
     assert lines[0].startswith("voltswarm record ") and len(lines) >= 7
     port, run_id = swarm_engine.free_port(), f"readme-{os.getpid()}"

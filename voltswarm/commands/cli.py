@@ -294,6 +294,22 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+def _shipped_names(args: argparse.Namespace) -> None:
+    """A scenario argument that names a shipped scenario (and is no file here) becomes that scenario's file, for
+    every command alike (`voltswarm scenarios`)."""
+    from voltswarm import scenarios
+
+    def one(v: object) -> object:
+        if isinstance(v, str | Path) and not Path(v).exists() and (p := scenarios.path_of(str(v))) is not None:
+            return p if isinstance(v, Path) else str(p)
+        return v
+
+    if hasattr(args, "scenario"):
+        args.scenario = one(args.scenario)
+    if isinstance(getattr(args, "scenarios", None), list):
+        args.scenarios = [one(v) for v in args.scenarios]
+
+
 def _term_as_interrupt(_sig: int, _frame: object) -> None:
     raise KeyboardInterrupt
 
@@ -302,6 +318,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         argv = sys.argv[1:] if argv is None else argv
         args = build_parser(argv[0] if argv else None).parse_args(argv)
+        _shipped_names(args)
         if args.command in TOOLS:  # SIGTERM stops a tool as Ctrl-C does (run and the components handle it themselves)
             signal.signal(signal.SIGTERM, _term_as_interrupt)
         code: int = args.func(args)
