@@ -277,6 +277,25 @@ def _component_pid(launcher: int, component: str, children_of: Callable[[int], d
     return None
 
 
+def _paused_for_3_s(proc: subprocess.Popen[str], out: Path, find: Callable[[], int | None], group: bool
+                    ) -> tuple[str, str, float, float, float]:
+    """Once the run's trace is past 2 s, SIGSTOP the process find() gives (its process group if `group`) for 3 s,
+    then wait for the run's end: (stdout, stderr, when it was paused, the trace's time then, when the run ended)."""
+    try:
+        pid, t_rows = _when_past(proc, out, 2.0, find)
+        t_stop = time.monotonic()
+        signal_it = os.killpg if group else os.kill
+        signal_it(pid, signal.SIGSTOP)
+        time.sleep(3.0)
+        signal_it(pid, signal.SIGCONT)
+        stdout, stderr = proc.communicate(timeout=120)
+        return stdout, stderr, t_stop, t_rows, time.monotonic()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("component", ["topology", "agent-3"])
 def test_an_unscripted_pause_in_real_time_ends_as_a_run_not_as_a_hang(component: str, tmp_path: Path, children_of):
@@ -286,18 +305,8 @@ def test_an_unscripted_pause_in_real_time_ends_as_a_run_not_as_a_hang(component:
     out = tmp_path / "run"
     seconds = 8.0
     proc = _realtime_s2(seconds, out)
-    try:
-        pid, t_rows = _when_past(proc, out, 2.0, lambda: _component_pid(proc.pid, component, children_of))
-        t_stop = time.monotonic()
-        os.killpg(pid, signal.SIGSTOP)
-        time.sleep(3.0)
-        os.killpg(pid, signal.SIGCONT)
-        stdout, stderr = proc.communicate(timeout=120)
-        ended = time.monotonic()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    stdout, stderr, t_stop, t_rows, ended = _paused_for_3_s(
+        proc, out, lambda: _component_pid(proc.pid, component, children_of), group=True)
     assert proc.returncode in (0, 1), stdout + stderr
     s = json.loads((out / "summary.json").read_text())
     assert s["completed"] and s["stop"] == "end", s
@@ -314,16 +323,7 @@ def test_rows_a_paused_launcher_missed_in_real_time_are_recovered_not_written_em
     out = tmp_path / "run"
     seconds = 8.0
     proc = _realtime_s2(seconds, out)
-    try:
-        _when_past(proc, out, 2.0, lambda: proc.pid)
-        os.kill(proc.pid, signal.SIGSTOP)  # the launcher alone: its children go on
-        time.sleep(3.0)
-        os.kill(proc.pid, signal.SIGCONT)
-        stdout, stderr = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    stdout, stderr, *_ = _paused_for_3_s(proc, out, lambda: proc.pid, group=False)  # the launcher alone
     assert proc.returncode in (0, 1), stdout + stderr
     s = json.loads((out / "summary.json").read_text())
     assert s["completed"] and s["stop"] == "end" and s["security"].startswith("mutual TLS"), s
