@@ -165,8 +165,9 @@ def _finish(fig: Any, ax: Any, path: Path, title: str, ylabel: str, events: list
     ax.set_xlabel("time (s)")
     ax.set_ylabel(ylabel)
     ax.set_xlim(0.0, t_end)
-    if ax.get_yscale() == "linear":  # ρ ≈ 10.0017 reads as 10.0017, not as 0.0017 under a "+1e1" offset
-        ax.ticklabel_format(axis="y", useOffset=False)
+    fmt = ax.yaxis.get_major_formatter()
+    if hasattr(fmt, "set_useOffset"):  # a plain number axis: ρ ≈ 10.0017 reads as such, not as 0.0017 under "+1e1"
+        fmt.set_useOffset(False)
     if grid:
         ax.grid(True, alpha=0.3)
     _events(ax, events, t_end)
