@@ -35,7 +35,6 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from voltswarm import scenarios as shipped_scenarios
 from voltswarm.bench.bare import AGENT_LOOPS
 from voltswarm.bench.swarm import REPO_SCENARIOS, bare_priority, di_scenario, periods_of, ring_sizes
 from voltswarm.commands.run import rt_priority_argument, scheduling_of
@@ -172,7 +171,6 @@ def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) 
         print("error: --rings takes ring sizes ≥ 3 like 16,32,64; --ring-periods numbers; --runs ≥ 1; --seconds > 0",
               file=sys.stderr)
         return 2
-    args.scenario = shipped_scenarios.resolve(args.scenario) or args.scenario
     if not args.scenario.is_file():
         print(f"error: --scenario {args.scenario}: no such file or shipped scenario (give a grid scenario file, or a "
               "name `voltswarm scenarios` lists)", file=sys.stderr)

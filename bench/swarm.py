@@ -219,7 +219,6 @@ def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) 
         print("error: --agents takes ring sizes ≥ 2 like 4,8,16; --runs ≥ 1; --seconds and --di-seconds > 0",
               file=sys.stderr)
         return 2
-    args.scenario = shipped_scenarios.resolve(args.scenario) or args.scenario
     if not args.scenario.is_file():
         print(f"error: --scenario {args.scenario}: no such file or shipped scenario (give a grid scenario file, or a "
               "name `voltswarm scenarios` lists)", file=sys.stderr)

@@ -23,7 +23,6 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from voltswarm import scenarios as shipped_scenarios
 from voltswarm.bench.swarm import REPO_SCENARIOS
 
 
@@ -77,7 +76,6 @@ def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) 
     if args.runs < 1 or not args.seconds > 0:
         print("error: --runs must be ≥ 1 and --seconds > 0", file=sys.stderr)
         return 2
-    args.scenario = shipped_scenarios.resolve(args.scenario) or args.scenario
     if not args.scenario.is_file():
         print(f"error: --scenario {args.scenario}: no such file or shipped scenario", file=sys.stderr)
         return 2
