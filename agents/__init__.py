@@ -3,7 +3,7 @@
 `riccati` (the gain design, eq. 30), `consensus` (states, neighbour views, ζ̄, the exact
 double-integrator step), `laws` (paper, safeguarded, fixed, dapi, droop), `leader` (the PI giving
 x_r, the reference profile), `realization` (x1 -> V_n) and `controller` (one agent's control step,
-or N agents' with one vectorized law step). See docs/controllers.md.
+or N agents' with one vectorized law step). See docs/concepts/controllers.md.
 
 Imports: nothing beyond the leaves (pure: no zenoh, rerun or asyncio, no file I/O), except the process shell
 node.py, which says what it imports.

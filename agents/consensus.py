@@ -2,7 +2,7 @@
 
 Units. The agent state is x = [x1, x2] with x1 = ΔQ/α in per unit (α in var per pu, so x1 = 1 means
 a change of α var) and x2 = dx1/dt in pu/s; the input u = dx2/dt is in pu/s². Per unit is a choice
-that matters: the adaptive law is not scale-invariant (docs/adaptive-law.md §2).
+that matters: the adaptive law is not scale-invariant (docs/notes/adaptive-law.md §2).
 
 Two views of the same information, one computation. `NeighbourView` is what one agent i receives
 in a step: samples x_j as delivered by the channel layer (already delayed or held), weights a_ij,

@@ -18,7 +18,7 @@ sampled loop (the safeguarded cap, the fixed gain's stability product) is a boun
 controller keeps the internal dynamics of a 1 ms one and only hears and acts every dt.
 
 Signals: v_i = BᵀPζ̄_i = k1·ζ̄_i,1 + k2·ζ̄_i,2 in pu/s² (K = BᵀP = [k1, k2]); ρ is dimensionless,
-so ρ̇ = v² is in pu²/s⁴ per s: the adaptation speed depends on the units of x (docs/adaptive-law.md).
+so ρ̇ = v² is in pu²/s⁴ per s: the adaptation speed depends on the units of x (docs/notes/adaptive-law.md).
 """
 
 from __future__ import annotations
@@ -134,7 +134,7 @@ def terms_of_one(x1: float, x2: float, samples: Sequence[Sequence[float]], weigh
 
 
 class Law(Protocol):
-    """What the engines need from a law (docs/your-own-law.md). `secondary` False means no secondary control at
+    """What the engines need from a law (docs/concepts/your-own-law.md). `secondary` False means no secondary control at
     all: the caller keeps V_n at its pre-activation value instead of running the realization. `PARAMS` declares
     the parameters `from_params` takes (the scenario's `[controller.params]`, checked against them first)."""
 
@@ -314,7 +314,7 @@ class PaperLaw(_GainLaw):
     """Eq. (29) exactly: ρ̇ = (BᵀPζ̄)², u = −ρ·BᵀPζ̄, ρ(0) = rho0 ≥ 0. No safeguard of any kind.
 
     The reference a researcher reproduces. In discrete time it diverges under fast link switching
-    (docs/adaptive-law.md §3); an agent that loses all its links gets u = 0 and drifts on its last velocity.
+    (docs/notes/adaptive-law.md §3); an agent that loses all its links gets u = 0 and drifts on its last velocity.
     """
 
     name: ClassVar[str] = "paper"
@@ -348,7 +348,7 @@ class PaperLaw(_GainLaw):
 
 @dataclass(frozen=True)
 class SafeguardedLaw(_GainLaw):
-    """Eq. (29) with four safeguards (docs/adaptive-law.md §3); the default law.
+    """Eq. (29) with four safeguards (docs/notes/adaptive-law.md §3); the default law.
 
     1. ζ̄_i is divided by the local weight sum s_i = Σ_j a_ij + ι_i when s_i > 0, so the eigenvalues
        of the normalized L̄ lie in (0, 2] whatever the degree, weights and graph size: the sampled
@@ -367,8 +367,8 @@ class SafeguardedLaw(_GainLaw):
        times at h = dt/n (exact zero-order-hold steps of the double integrator, the neighbours' samples and the
        reference held as the channel holds them), and the cap, the damping check and ρ's update use h. A 20 ms
        controller then has the internal dynamics of a 1 ms one and only hears and acts at dt; the cap no longer
-       shrinks as 1/dt (docs/adaptive-law.md, "Control periods"). At dt ≤ substep_s it is the one-step law.
-    rho0 defaults to 10 (docs/adaptive-law.md §3): fast from the first step, and below ρ_max = 41.7 at h = 1 ms.
+       shrinks as 1/dt (docs/notes/adaptive-law.md, "Control periods"). At dt ≤ substep_s it is the one-step law.
+    rho0 defaults to 10 (docs/notes/adaptive-law.md §3): fast from the first step, and below ρ_max = 41.7 at h = 1 ms.
     """
 
     name: ClassVar[str] = "safeguarded"

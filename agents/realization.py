@@ -1,4 +1,4 @@
-"""From the agent's virtual state x1 to the inverter's voltage set point V_n (docs/controllers.md).
+"""From the agent's virtual state x1 to the inverter's voltage set point V_n (docs/concepts/controllers.md).
 
 The consensus runs on each agent's reference model (a software double integrator); the inverter is
 made to follow it by a local tracker, never by closing the fast consensus loop through the plant:

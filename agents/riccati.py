@@ -7,7 +7,7 @@ x = [x1, x2] (x1 = ΔQ/α in pu, x2 its rate in pu/s). With R = 1 the ARE
 
 has a closed form for diagonal M = diag(q1, q2): Bᵀ P = [√q1, √(q2 + 2√q1)]. Conversely any
 K = [k1, k2] with k1 > 0 and k2² > 2·k1 is the LQR gain of M = diag(k1², k2² − 2·k1)
-(docs/adaptive-law.md §1).
+(docs/notes/adaptive-law.md §1).
 
 Default design K = [60, 12], i.e. M = diag(3600, 24): a graph mode of gain c = ρλ has the closed-loop
 polynomial s² + c·k2·s + c·k1, whose slow root tends to −k1/k2 = −5 s⁻¹ as ρ grows, so the swarm

@@ -21,7 +21,7 @@ process's CPU together over the wall time of the steps.
 the same exchange. `thread` (default): blocking FIFO receives, as voltswarm's agents do. `asyncio`: the
 step loop is a coroutine; a callback in Zenoh's network thread (`Callback(indirect=False)`) appends each
 payload to a deque and wakes the event loop only when it waits. `asyncio-queue`: the callback hands every
-message to an `asyncio.Queue` (`call_soon_threadsafe`). docs/decisions.md has what they cost.
+message to an `asyncio.Queue` (`call_soon_threadsafe`). docs/concepts/decisions.md has what they cost.
 
 `echo`: the other end of `Pinger`: a round trip between two processes (publish, the other answers at
 once), and a one-way flood it counts; the raw counterpart of voltswarm's bus in `bench bus`.

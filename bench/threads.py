@@ -12,7 +12,7 @@ receiving and sending threads). The steps per second of each run (the swarm's fr
 start; the bare exchange's from its own count) turn rates into per-step figures. What the swarm's interpreter
 threads spend beyond the bare exchange's is voltswarm's Python on the step's path (validation, the link layer,
 the controller, telemetry); what its Zenoh threads spend beyond theirs is the same messages on caches that the
-Python has just used (docs/results-realtime.md).
+Python has just used (docs/results/realtime.md).
 """
 
 from __future__ import annotations
@@ -34,7 +34,8 @@ from voltswarm.bench.swarm import REPO_SCENARIOS
 
 SETTLE_S = 8.0  # s after the swarm's launch when its window begins: its start (processes, sessions) is over
 BARE_SETTLE_S = 4.0
-ZENOH_THREADS = ("rx-", "tx-", "app-", "acc-", "net-")  # Zenoh's runtime threads' names (docs/notes.md, The bus)
+# Zenoh's runtime threads' names (docs/notes/implementation.md, The bus)
+ZENOH_THREADS = ("rx-", "tx-", "app-", "acc-", "net-")
 ROLES = ("plant", "agent", "topology", "launcher")
 
 

@@ -1,6 +1,6 @@
 """Case files: the network and its inverters as validated, typed, frozen data.
 
-A case is a TOML file (format: docs/case-format.md, generated from the declarations below). Units are
+A case is a TOML file (format: docs/reference/case-format.md, generated from the declarations below). Units are
 SI unless the key says otherwise; voltages of IIDGs are line-to-line RMS volts. Built-in cases live in
 plant/cases/ and are loaded by name (`load_case("cigre-mv")`).
 """

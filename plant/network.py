@@ -3,7 +3,7 @@
 Lines are π models, transformers series impedances at nominal ratio, loads constant series impedances;
 every reactance and susceptance is evaluated at the frequency ω the network phasors rotate with (the
 common frame): inductive reactances and shunt susceptances ωC scale with ω, capacitive load reactances
-with 1/ω, resistances do not change (see docs/plant.md). Per-unit on the case's power base and each
+with 1/ω, resistances do not change (see docs/concepts/plant.md). Per-unit on the case's power base and each
 bus's vn_kv.
 
 Conventions: dq quantities are power-invariant, so |v_dq| is the line-to-line RMS voltage and
@@ -132,7 +132,7 @@ class Reduction:
 
     The frequency-independent parts (the in-service branches and loads over the energized buses, the IIDG
     columns) are gathered once; `at(w)` builds Y(ω) from them and solves it for the IIDG columns in one
-    compiled call (its cost: docs/plant.md, Following the frequency).
+    compiled call (its cost: docs/concepts/plant.md, Following the frequency).
     """
 
     def __init__(self, net: Network, br_on: Bool, loads: Loads, alive: Bool, w: float) -> None:

@@ -133,7 +133,7 @@ class Server(shell.Component):
             if time.monotonic() > deadline:
                 missing = ", ".join(f"agent-{a}" for a in self.ids if a in agents and a not in ready)
                 raise BusError(f"{missing} did not answer the plant server within {timeout_s:g} s: the plant cannot "
-                               "reach them (no transport between the two sessions); see docs/swarm.md")
+                               "reach them (no transport between the two sessions); see docs/concepts/swarm.md")
             self.meas.put(hello)
             until = time.monotonic() + 0.02
             while (got := self.box.poll(max(0.0, until - time.monotonic()))) is not None:
@@ -341,7 +341,7 @@ class Server(shell.Component):
     def _rehearse(self, pacer: Pacer) -> None:
         """Real time, until step 0 begins: a Hello every control period, which every agent answers (Ready, not
         counted), so that the exchange runs at the run's pace before it counts: after an idle lead the first
-        steps' hops are slower and miss their deadlines (docs/swarm.md, Real-time scheduling)."""
+        steps' hops are slower and miss their deadlines (docs/concepts/swarm.md, Real-time scheduling)."""
         hello = wire.encode(wire.Hello())
         k = -round(START_LEAD_S / self.cfg.dt)
         while k < -1:

@@ -36,7 +36,7 @@ _EPS_T = 1e-9
 _SETTLE_CHUNK = 1e-2  # s, the period at which `settle` re-reduces the network at the frequency
 W_TOL = 1e-3
 """rad/s: the network is re-reduced when the frame frequency has moved further than this from the
-frequency of its last reduction (checked once per `advance`); see docs/plant.md."""
+frequency of its last reduction (checked once per `advance`); see docs/concepts/plant.md."""
 
 
 @dataclass(frozen=True)

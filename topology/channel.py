@@ -449,7 +449,7 @@ class Receiver:
     """One agent's link layer: `receive` messages in any order, then `advance(k, up)` every step.
 
     Its per-link state is kept in Python lists: an agent process steps one receiver with two or three links
-    every control period, where each numpy call on so few numbers costs more than the arithmetic (docs/swarm.md,
+    every control period, where each numpy call on so few numbers costs more than the arithmetic (docs/concepts/swarm.md,
     Speed).
     """
 

@@ -62,7 +62,7 @@ class Trace:
 
 
 def read_trace(path: Path, ids: tuple[str, ...] = ()) -> Trace:
-    """Read a trace.csv (docs/output-reference.md); `ids` the agents in order (from summary.json), else from
+    """Read a trace.csv (docs/reference/output.md); `ids` the agents in order (from summary.json), else from
     the header."""
     if not path.is_file():
         raise InputError(str(path), "no such file; give the directory of a run (its --out), which holds trace.csv")

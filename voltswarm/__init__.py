@@ -1,7 +1,7 @@
 """voltswarm: a runtime and testbed for distributed secondary voltage control of inverter-based microgrids.
 
-The modules directly in this package are its leaves (errors, schema, timebase): they import nothing of the
-project, so every layer may use them. The layers, from the bottom up: the pure cores (agents, plant,
+The modules directly in this package are its leaves (errors, lawplugins, provenance, schema, timebase): they
+import nothing of the project, so every layer may use them. The layers, from the bottom up: the pure cores (agents, plant,
 topology), scenario, results, runtime, components, engines, soak and analysis, viz, commands, bench; each
 subpackage's docstring says what it holds and, on its `Imports:` line, what it may import
 (tests/unit/test_layering.py checks it).

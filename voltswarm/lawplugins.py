@@ -3,7 +3,7 @@ class named `package.module:Class` (importable, or a module in the scenario's fo
 nothing of the project (the laws it finds are imported by name), so the scenario layer, the engines and every swarm
 agent process find a law the same way, by the same name.
 
-A law class implements the protocol of docs/your-own-law.md (`voltswarm.agents.laws.LawBase` gives all but its
+A law class implements the protocol of docs/concepts/your-own-law.md (`voltswarm.agents.laws.LawBase` gives all but its
 step): `PARAMS`, a tuple of `voltswarm.schema.Field` (its parameters, declared once: the scenario's
 `[controller.params]` is checked against them, `voltswarm laws` and the docs list them), `from_params`, and the
 methods of `REQUIRED`. A name that finds nothing, a module that does not import and a class that lacks part of
@@ -76,7 +76,7 @@ def find(name: str, folder: str = "") -> Found:
         if name not in eps:
             known = ", ".join(names())
             raise PluginError(f"no law {name!r}{_hint(name)}; the laws are {known}, or a class as "
-                              "package.module:Class (docs/your-own-law.md); `voltswarm laws` lists them")
+                              "package.module:Class (docs/concepts/your-own-law.md); `voltswarm laws` lists them")
         ep = eps[name]
         try:
             cls = ep.load()
@@ -122,7 +122,7 @@ def _import(name: str, module: str, attr: str, folder: str) -> type:
 
 
 def check_protocol(name: str, cls: Any) -> None:
-    """PluginError naming the first part of the protocol `cls` lacks (docs/your-own-law.md)."""
+    """PluginError naming the first part of the protocol `cls` lacks (docs/concepts/your-own-law.md)."""
     missing = [m for m in REQUIRED if not callable(getattr(cls, m, None))]
     if missing:
         raise PluginError(f"law {name!r} ({cls.__module__}.{cls.__qualname__}) has no method {missing[0]}"
@@ -131,7 +131,7 @@ def check_protocol(name: str, cls: Any) -> None:
     if (getattr(cls.step_one, "__qualname__", "") == "LawBase.step_one"
             and getattr(getattr(cls, "_update1", None), "__qualname__", "") == "LawBase._update1"):
         raise PluginError(f"law {name!r} ({cls.__module__}.{cls.__qualname__}) has no method step_one: write it "
-                          "(docs/your-own-law.md)")
+                          "(docs/concepts/your-own-law.md)")
     if not dataclasses.is_dataclass(cls):
         raise PluginError(f"law {name!r}: make {cls.__qualname__} a dataclass (@dataclass(frozen=True)) whose fields "
                           "are its parameters: each swarm agent rebuilds it from them")

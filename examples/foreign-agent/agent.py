@@ -1,4 +1,4 @@
-"""One agent of a voltswarm run, written against docs/wire.md alone: zenoh and msgpack, no import of voltswarm.
+"""One agent of a voltswarm run, written against docs/reference/wire.md alone: zenoh and msgpack, no import of voltswarm.
 
 It follows a double-integrator run in lockstep as one of its agents, with the paper's law (eq. 29: v = BᵀPζ̄,
 u = −ρ·v, ρ̇ = v², the double integrator stepped exactly with u held), on a channel of per-link delays, a
@@ -29,7 +29,7 @@ import time
 import msgpack
 import zenoh
 
-VERSION = 6  # docs/wire.md: the schema version
+VERSION = 6  # docs/reference/wire.md: the schema version
 DIVERGED = 1e6
 
 
@@ -84,7 +84,7 @@ class Agent:
         self.inbox.put((key[len(self.root) + 1:], sample.payload.to_bytes()))
 
     def _config(self, timeout_s: float) -> dict:
-        """Ask the coordinator for this agent's configuration (docs/wire.md, Joining: step 2)."""
+        """Ask the coordinator for this agent's configuration (docs/reference/wire.md, Joining: step 2)."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             for reply in self.session.get(f"{self.root}/config/{self.name}", timeout=1.0):
@@ -115,7 +115,7 @@ class Agent:
         sub = float(p["substep_s"])
         self.nsub = 1 if sub <= 0.0 or self.dt <= sub else math.ceil(self.dt / sub - 1e-9)
         ids, edges = ch["ids"], ch["edges"]
-        sender = [e[0] for e in edges] + [e[1] for e in edges]  # directed links: i → j, then j → i (docs/wire.md)
+        sender = [e[0] for e in edges] + [e[1] for e in edges]  # directed links: i → j, then j → i (docs/reference/wire.md)
         receiver = [e[1] for e in edges] + [e[0] for e in edges]
         me = ids.index(self.id)
         self.links = [lk for lk in range(len(sender)) if receiver[lk] == me]  # increasing link = sender index

@@ -21,7 +21,7 @@ from voltswarm.viz.dashboard import colours
 
 ROOT = Path(__file__).resolve().parents[2]
 CHROMIUM = shutil.which("chromium")
-SHOT = ROOT / "docs/dashboard-browser.png"  # the picture docs/dashboard.md shows (written by this test)
+SHOT = ROOT / "docs/concepts/dashboard-browser.png"  # the picture docs/concepts/dashboard.md shows (written by this test)
 
 
 def _agent_pixels(png: Path, tol: int = 40) -> list[int]:

@@ -1,5 +1,5 @@
 """A controller designed for its sampling period: the same scenario at a 1 ms and at a 10-20 ms control period
-gives the same behaviour, within the tolerances docs/adaptive-law.md ("Control periods") states and its table
+gives the same behaviour, within the tolerances docs/notes/adaptive-law.md ("Control periods") states and its table
 shows for every shipped paper scenario: settling within 10 % or two control periods plus one trace period;
 spread, pilot error and overshoot within 10 % or 0.05 percentage points, whichever is larger; every expectation
 passing. A subset of that table, in-process, with messages every max(dt, 10 ms) and a trace row every 20 ms."""

@@ -64,7 +64,7 @@ def test_the_fault_scenario_passes_in_lockstep_with_the_same_bytes_every_run(run
     for run in ("a", "b")[:runs]:
         for _attempt in range(2):
             out = cli("run", str(FAULTS), "--out", str(tmp_path / run), "-q")
-            # a known, not yet fixed failure (docs/swarm.md, Process faults): once in about 30 lockstep runs the
+            # a known, not yet fixed failure (docs/concepts/swarm.md, Process faults): once in about 30 lockstep runs the
             # recorder waits for a row of agent 4 from the step of its pause and the run ends with exit 3 after
             # 60 s; one retry
             if out.returncode == 0 or "no progress for 60 s" not in out.stderr:
@@ -96,7 +96,7 @@ def test_the_fault_scenario_passes_in_real_time(tmp_path: Path):
         pytest.skip(not_held(floor, "the fault scenario in real time"))
     for _retry in range(2):
         out = cli("run", str(FAULTS), "--clock", "realtime", "--out", str(tmp_path), "-q")
-        # a known, not yet fixed failure (docs/swarm.md, Process faults): now and then the agent resumed after
+        # a known, not yet fixed failure (docs/concepts/swarm.md, Process faults): now and then the agent resumed after
         # its 2 s pause never hears the plant server again and the run ends with exit 3 after 60 s; one retry
         if out.returncode == 0 or "no progress for 60 s" not in out.stderr:
             break

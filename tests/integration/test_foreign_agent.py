@@ -1,4 +1,4 @@
-"""An agent written against docs/wire.md alone (examples/foreign-agent/agent.py: zenoh and msgpack, no import of
+"""An agent written against docs/reference/wire.md alone (examples/foreign-agent/agent.py: zenoh and msgpack, no import of
 voltswarm) joins a lockstep run by the several-shells route as one of its agents; the run's trace is the
 in-process engine's byte for byte (its arithmetic is voltswarm's, in the same order)."""
 

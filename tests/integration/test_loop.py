@@ -1,4 +1,4 @@
-"""`voltswarm loop`: the linearized leader loop predicts what the nonlinear runs do (docs/controllers.md)."""
+"""`voltswarm loop`: the linearized leader loop predicts what the nonlinear runs do (docs/concepts/controllers.md)."""
 
 from __future__ import annotations
 

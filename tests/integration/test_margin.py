@@ -1,5 +1,5 @@
 """`voltswarm margin`: the delay margin it reports is where a plain `voltswarm run` with the same delay and the
-same criteria stops holding, and on paper-s2 the leader's proportional gain buys margin (docs/controllers.md)."""
+same criteria stops holding, and on paper-s2 the leader's proportional gain buys margin (docs/concepts/controllers.md)."""
 
 from __future__ import annotations
 

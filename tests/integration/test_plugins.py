@@ -69,9 +69,9 @@ def test_voltswarm_laws_lists_a_plugin_with_its_parameters_and_a_bad_one_is_exit
 
 
 def test_the_tutorials_law_runs_as_written_and_compare_takes_it_beside_a_built_in_law(tmp_path: Path):
-    """docs/your-own-law.md: its module, copied as it stands, beside a copy of paper-s2 naming it: paper-s2's
+    """docs/concepts/your-own-law.md: its module, copied as it stands, beside a copy of paper-s2 naming it: paper-s2's
     expectations hold (the page says so), and `voltswarm compare --laws mylaw:FiniteTime,safeguarded` runs both."""
-    doc = (ROOT / "docs/your-own-law.md").read_text()
+    doc = (ROOT / "docs/concepts/your-own-law.md").read_text()
     (tmp_path / "mylaw.py").write_text(re.findall(r"```python\n(.*?)```", doc, re.S)[0])
     text = (ROOT / "scenarios/paper-s2.toml").read_text().replace('law = "safeguarded"', 'law = "mylaw:FiniteTime"')
     (tmp_path / "my.toml").write_text(text)

@@ -303,7 +303,7 @@ def test_scripted_faults_run_the_same_with_secure_links(certs: Path, tmp_path: P
 
 
 def test_an_operators_own_ca_made_with_openssl_as_documented_runs_a_secure_swarm(tmp_path: Path):
-    """docs/security.md, "Your own CA": the CA and every component's certificate made by OpenSSL, not by us."""
+    """docs/concepts/security.md, "Your own CA": the CA and every component's certificate made by OpenSSL, not by us."""
     d = tmp_path / "own"
     d.mkdir(mode=0o700)
 
@@ -313,7 +313,7 @@ def test_an_operators_own_ca_made_with_openssl_as_documented_runs_a_secure_swarm
 
     sh("openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -subj '/CN=feeder CA' -days 2 "
        "-keyout ca.key -out ca.pem -addext basicConstraints=critical,CA:TRUE -addext keyUsage=critical,keyCertSign")
-    for n in security.component_names(["1", "2", "3", "4"]):  # the commands of docs/security.md, for each name
+    for n in security.component_names(["1", "2", "3", "4"]):  # the commands of docs/concepts/security.md, for each name
         sh(f"openssl req -new -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -subj '/CN={n}' -keyout {n}.key "
            f"-out {n}.csr && openssl x509 -req -in {n}.csr -CA ca.pem -CAkey ca.key -days 30 -out {n}.pem -extfile "
            f"<(printf 'basicConstraints=critical,CA:FALSE\\nextendedKeyUsage=serverAuth,clientAuth\\n"

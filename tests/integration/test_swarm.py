@@ -1,5 +1,5 @@
 """The swarm engine: the in-process engine's traces bit for bit, a rogue peer on the run's keys, signals to the
-launcher, components that die or never come up, and the several-shells example of docs/cli.md."""
+launcher, components that die or never come up, and the several-shells example of docs/reference/cli.md."""
 
 from __future__ import annotations
 
@@ -332,12 +332,13 @@ def test_a_component_that_fails_at_start_is_named_with_exit_3(fault: str, code: 
     assert (tmp_path / "out/summary.json").exists()
 
 
-# -- 4. the several-shells example of docs/cli.md ----------------------------------------------------------------------
+# -- 4. the several-shells example of docs/reference/cli.md ---------------------------------------------------------
 
 
 def _readme_shells() -> list[str]:
-    """The command lines of the several-shells example of docs/cli.md (its first ```sh block after that heading)."""
-    text = (ROOT / "docs/cli.md").read_text()
+    """The command lines of the several-shells example of docs/reference/cli.md (its first ```sh block after that
+    heading)."""
+    text = (ROOT / "docs/reference/cli.md").read_text()
     part = text[text.index("## Several shells"):]
     block = part[part.index("```sh") + 5:]
     block = block[:block.index("```")]

@@ -162,7 +162,8 @@ def test_safeguarded_ring_converges_with_20ms_delays():
 
 
 def test_paper_law_reproduces_small_step_overshoot_of_notes():
-    trace, _ = simulate_ring(PaperLaw(), 0.01, 1.0)  # docs/adaptive-law.md §2: a step of 0.01 overshoots (29 % on the ring)
+    # docs/notes/adaptive-law.md §2: a step of 0.01 overshoots (29 % on the ring)
+    trace, _ = simulate_ring(PaperLaw(), 0.01, 1.0)
     assert 0.2 < np.max(trace) / 0.01 - 1.0 < 0.5
 
 
@@ -213,7 +214,7 @@ def simulate_switching(law, seed, seconds, n=20):
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_paper_law_diverges_under_fast_switching_where_safeguarded_survives(seed):
-    # docs/adaptive-law.md §3; here K = [60, 12], ρ(0) = 1, dt = 1 ms, and it diverges within 0.25-0.4 s
+    # docs/notes/adaptive-law.md §3; here K = [60, 12], ρ(0) = 1, dt = 1 ms, and it diverges within 0.25-0.4 s
     diverged_at, _, _, _ = simulate_switching(PaperLaw(gain=(60.0, 12.0), rho0=1.0), seed, 1.0)
     assert diverged_at is not None and diverged_at < 0.8
     safe = SafeguardedLaw()

@@ -1,15 +1,34 @@
-"""Every page the README and the docs point to exists: markdown links relative to their page, and the
-`docs/...`, `examples/...` and `scenarios/...` paths named in the text relative to the repository."""
+"""Every page the README, the docs and the code point to exists: markdown links relative to their page, the
+`docs/...`, `examples/...` and `scenarios/...` paths named in a page's text, and the `docs/...` paths the code
+names (docstrings, comments, messages) relative to the repository."""
 
 from __future__ import annotations
 
 import re
+import subprocess
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+PATH = re.compile(r"(?<![\w/.])((?:docs|examples|scenarios)/[\w./<>*\[\]-]*[\w>*\]])")
+
+
+def _code() -> list[Path]:
+    """The project's tracked source files (a clean clone has no others); without git, every .py under the root."""
+    try:
+        names = subprocess.run(["git", "-C", str(ROOT), "ls-files"], capture_output=True, text=True, check=True,
+                               timeout=30).stdout.split()
+        files = [ROOT / n for n in names]
+    except (OSError, subprocess.SubprocessError):
+        files = [p for p in ROOT.rglob("*.py") if ".venv" not in p.parts]
+    return sorted(p for p in files if p.suffix in (".py", ".toml") or p.name == "run")
+
+
+def _missing_paths(text: str, only: str = "") -> list[str]:
+    return [t for t in PATH.findall(text) if t.startswith(only) and not any(c in t for c in "<*[")
+            and not (ROOT / t).exists()]
 
 
 @pytest.mark.parametrize("page", PAGES, ids=[str(p.relative_to(ROOT)) for p in PAGES])
@@ -21,7 +40,13 @@ def test_what_a_page_points_to_exists(page: Path):
             continue
         if not (page.parent / target.split("#")[0]).exists():
             missing.append(target)
-    for target in re.findall(r"(?<![\w/.])((?:docs|examples|scenarios)/[\w./<>*\[\]-]*[\w>*\]])", text):
-        if not any(c in target for c in "<*[") and not (ROOT / target).exists():  # not a pattern
-            missing.append(target)
+    missing += _missing_paths(text)
     assert missing == [], f"{page.relative_to(ROOT)} points to what is not there: {sorted(set(missing))}"
+
+
+def test_the_docs_pages_the_code_names_exist():
+    files = _code()
+    assert any(p.name == "laws.py" for p in files)  # the walk found the code
+    missing = {f"{p.relative_to(ROOT)}: {t}" for p in files
+               for t in _missing_paths(p.read_text(encoding="utf-8"), only="docs/")}
+    assert missing == set(), f"the code names pages that are not there: {sorted(missing)}"

@@ -110,7 +110,8 @@ def test_the_walk_finds_the_modules():
     assert {"voltswarm.scenario.plan", "voltswarm.agents.controller", "voltswarm.engines.inprocess",
             "voltswarm.topology.channel", "voltswarm.plant.simulator", "voltswarm.runtime.wire"} <= set(MODULES)
     assert {"voltswarm.agents.node", "voltswarm.plant.server", "voltswarm.topology.controller"} == SHELLS
-    assert {"voltswarm.errors", "voltswarm.lawplugins", "voltswarm.schema", "voltswarm.timebase"} == LEAVES
+    assert {"voltswarm.errors", "voltswarm.lawplugins", "voltswarm.provenance", "voltswarm.schema",
+            "voltswarm.timebase"} == LEAVES
 
 
 def test_every_subpackage_says_what_it_may_import():

@@ -418,7 +418,7 @@ def test_component_names():
 
 
 def test_the_protocol_page_covers_every_message_and_every_reason():
-    """docs/wire.md is generated from ROUTES, JOIN, SCHEMA and REASON_TEXT: every message type rides on a key it
+    """docs/reference/wire.md is generated from ROUTES, JOIN, SCHEMA and REASON_TEXT: every message type rides on a key it
     names, every field has a unit where it is a physical number, and every rejection reason is explained."""
     said = " ".join(what for _, _, what in wire.ROUTES)
     assert [cls.__name__ for cls in wire.SCHEMA if f"`{cls.__name__}`" not in said] == []

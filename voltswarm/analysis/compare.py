@@ -13,7 +13,7 @@ seed) and DIR/compare-traces.png (the pilot voltage, or the agents' mean x1 on t
 seed 0 under each variant). The table gives, per scenario and variant: the expectations' verdict (with
 seeds, in how many runs they all held), settling, the error at the end (grid: the pilot's; double
 integrator: the largest agent's), the sharing spread, the overshoot and the largest ρ, each as the mean ±
-the standard deviation over the seeds (the metrics' definitions: docs/output-reference.md); --wide prints
+the standard deviation over the seeds (the metrics' definitions: docs/reference/output.md); --wide prints
 it as one row per scenario and a column per variant. Exit 0 when
 every run completed (whatever its verdict), 2 on bad input, 3 when a run could not complete.
 """
@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from voltswarm import lawplugins
+from voltswarm import lawplugins, provenance
 from voltswarm.analysis import workers
 from voltswarm.analysis.margin import combinations
 from voltswarm.errors import InputError, RunError, ScenarioError
@@ -180,7 +180,7 @@ def long(rows: list[Row]) -> tuple[list[str], list[list[str]]]:
 
 def markdown(rows: list[Row], command: str) -> str:
     note = (f"Made by `{command}`. Mean ± standard deviation over the seeds; error at the end: the pilot voltage's "
-            "(grid) or the largest agent's (double integrator); definitions in docs/output-reference.md.")
+            "(grid) or the largest agent's (double integrator); definitions in docs/reference/output.md.")
     return "\n".join([note, "", *markdown_table(*long(rows))]) + "\n"
 
 
@@ -355,6 +355,7 @@ def _variants(args: argparse.Namespace) -> list[tuple[str, ...]]:
 
 
 def main(args: argparse.Namespace) -> int:
+    import shlex
     import sys
 
     from voltswarm.results.sinks import write_json
@@ -379,8 +380,10 @@ def main(args: argparse.Namespace) -> int:
             from None
     runs: list[Run] = workers.starmap(run_one, jobs)
     rows = rows_of(runs)
-    command = "voltswarm compare " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["compare"] else "voltswarm compare"
-    (args.out / "compare.md").write_text(markdown(rows, command) + "\n" + markdown_wide(rows), encoding="utf-8")
+    command = shlex.join(["voltswarm", *sys.argv[1:]]) if sys.argv[1:2] == ["compare"] else "voltswarm compare"
+    stamp = provenance.stamp(command)
+    (args.out / "compare.md").write_text(stamp + "\n\n" + markdown(rows, command) + "\n" + markdown_wide(rows),
+                                         encoding="utf-8")
     doc = {"command": command, "columns": dict(COLUMNS),
            "rows": [{"scenario": r.scenario, "variant": list(r.variant), "verdict": r.verdict().replace("**", ""),
                      "stats": {m: asdict(s) for m, s in r.stats.items()}, "runs": [asdict(x) for x in r.runs]}
@@ -392,6 +395,7 @@ def main(args: argparse.Namespace) -> int:
         print(json.dumps(doc, indent=2))
     else:
         if args.markdown:
+            print(stamp + "\n")
             print(markdown_wide(rows) if args.wide else markdown(rows, command), end="")
         else:
             print(text_table(rows, args.wide), end="")

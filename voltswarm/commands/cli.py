@@ -10,6 +10,7 @@ import argparse
 import importlib
 import json
 import os
+import shlex
 import signal
 import sys
 import traceback
@@ -31,6 +32,9 @@ def _validate(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report.to_json(), indent=2))
     else:
+        from voltswarm import provenance
+
+        print(provenance.stamp(shlex.join(["voltswarm", *sys.argv[1:]])))
         print(report.table())
     return EXIT_OK if report.passed else EXIT_FAILED
 
@@ -118,7 +122,7 @@ def _certs(args: argparse.Namespace) -> int:
     security.make_certs(args.dir, names, days=args.days)
     print(f"{args.dir}: a run CA (ca.pem; its key ca.key) and a certificate and key for {', '.join(names)}, valid "
           f"{args.days} days; keys are readable by their owner only. Give each host ca.pem, every <name>.pem and "
-          "the keys of the components it runs; keep ca.key elsewhere (docs/security.md)")
+          "the keys of the components it runs; keep ca.key elsewhere (docs/concepts/security.md)")
     return EXIT_OK
 
 
@@ -139,6 +143,10 @@ BENCHES = {
 
 
 def _bench(args: argparse.Namespace) -> int:
+    if not getattr(args, "json", False):  # the stamp a table pasted into docs/results/ carries
+        from voltswarm import provenance
+
+        print(provenance.stamp(shlex.join(["voltswarm", *sys.argv[1:]])), flush=True)
     code: int = importlib.import_module(BENCHES[args.what][0]).main(args=args)
     return code
 
@@ -181,7 +189,7 @@ def _bus_arguments(p: argparse.ArgumentParser) -> None:
                    "restart, so the restart does not wait for the interpreter and the imports)")
     p.add_argument("--rt-priority", type=int, default=None, metavar="N",
                    help="run this process under Linux's real-time scheduling (SCHED_FIFO) at priority N (default: "
-                   "normal priority; `voltswarm run` gives the plant server 21, the others 20; docs/swarm.md)")
+                   "normal priority; `voltswarm run` gives the plant server 21, the others 20; docs/concepts/swarm.md)")
     from voltswarm.runtime.security import secure_arguments
 
     secure_arguments(p, "the run's certificate directory: ca.pem, every component's <name>.pem and this "
@@ -277,10 +285,10 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
                        description="List every law a scenario can name as controller.law: the built-in ones and "
                        "those installed packages register (entry-point group voltswarm.laws), where each comes from, "
                        "and its parameters (the keys of [controller.params]). A law given as package.module:Class "
-                       "is listed when named: `voltswarm laws mypkg.laws:MyLaw` (docs/your-own-law.md).")
+                       "is listed when named: `voltswarm laws mypkg.laws:MyLaw` (docs/concepts/your-own-law.md).")
     p.add_argument("law", nargs="*", metavar="LAW", help="only these (a name or package.module:Class)")
     p.add_argument("--markdown", action="store_true", help="print each law's parameters as the Markdown reference "
-                   "table of docs/scenario-reference.md (for your law's own docs)")
+                   "table of docs/reference/scenario.md (for your law's own docs)")
     p.set_defaults(func=_laws)
 
     p = sub.add_parser("bench", help="benchmarks measured against a baseline in the same call",

@@ -54,7 +54,7 @@ def scenario_reference() -> str:
         "message naming every problem with its key path. `--set key.path=VALUE` overrides one key (VALUE is a\n"
         "TOML value, or a bare string) and is checked like the file; an integer segment indexes an array of\n"
         "tables (`--set agents.3.leader=true`). Keys with a default may be omitted. The shipped scenarios are in\n"
-        "scenarios/; what a run writes is in docs/output-reference.md.\n\n"
+        "scenarios/; what a run writes is in docs/reference/output.md.\n\n"
         "Time: every time in a scenario takes effect at the first control step k with k·dt ≥ t (to within 1e-6\n"
         "of a step), dt = `controller.control_period_s`; delays and dwell times round up to whole steps, and\n"
         "the communication and trace periods must be whole multiples of dt.\n\n"
@@ -74,7 +74,7 @@ def scenario_reference() -> str:
         reference_markdown("[[network.delay]]", s.LINK_DELAY_FIELDS),
         reference_markdown("[[network.events]]", s.LINK_EVENT_FIELDS),
         reference_markdown("[[expect]]", s.EXPECT_FIELDS),
-        reference_markdown("[[faults]] (swarm engine only: what they do is in docs/swarm.md, Process faults)",
+        reference_markdown("[[faults]] (swarm engine only: what they do is in docs/concepts/swarm.md, Process faults)",
                            s.FAULT_FIELDS),
         limits_markdown(),
     ]
@@ -123,8 +123,8 @@ def output_reference() -> str:
         "Both are written while the run goes: trace.csv grows by a row per trace sample and is flushed at least\n"
         f"every {sinks.FLUSH_EVERY_S:g} s of simulated time, and summary.json is rewritten then too (atomically, with\n"
         "`stop` = \"running\"), so an interrupted, failed or killed run still leaves both, readable. With `--viz` a\n"
-        "third, `recording.rrd`, holds the dashboard's Rerun recording of the run (docs/dashboard.md); a run without\n"
-        "one removes a recording an earlier run left in the directory.\n\n"
+        "third, `recording.rrd`, holds the dashboard's Rerun recording of the run (docs/concepts/dashboard.md); a run\n"
+        "without one removes a recording an earlier run left in the directory.\n\n"
         "## trace.csv\n\n"
         "One row per sample, header first. Per agent i (in the scenario's order) six columns, then one per\n"
         "undirected link of the communication graph. Numbers have 12 significant digits; an empty cell is a\n"
@@ -183,10 +183,10 @@ def wire_reference() -> str:
         "Everything the processes of a run say to each other, so that a component can be written in any language\n"
         "with a Zenoh binding and a msgpack library (examples of voltswarm's own: `agents/node.py`, `plant/server.py`,\n"
         "`topology/controller.py`). The Zenoh side (peer sessions, endpoints, TLS, the publishers' QoS) is in\n"
-        "docs/swarm.md, The bus; what the receivers check beyond each field's range (steps against the run plan,\n"
-        "faults, stops and link states the plan does not have) in docs/swarm.md, Keys and messages.\n\n"
+        "docs/concepts/swarm.md, The bus; what the receivers check beyond each field's range (steps against the run plan,\n"
+        "faults, stops and link states the plan does not have) in docs/concepts/swarm.md, Keys and messages.\n\n"
         "examples/foreign-agent/agent.py is an agent written against this page alone (zenoh and msgpack, no import of "
-        "voltswarm): it joins a lockstep double-integrator run by the several-shells route (docs/swarm.md, "
+        "voltswarm): it joins a lockstep double-integrator run by the several-shells route (docs/concepts/swarm.md, "
         "Components started by hand) as one of its agents, with the paper's law. The run's trace is then the "
         "in-process engine's byte for byte, not only to rounding: it does voltswarm's arithmetic, operation for "
         "operation and in the same order (tests/integration/test_foreign_agent.py runs it, also with delays that are "
@@ -243,8 +243,8 @@ def wire_reference() -> str:
     return head + "\n".join(parts) + "\n" + agent + tail
 
 
-PAGES = {"case-format.md": case_format, "scenario-reference.md": scenario_reference,
-         "output-reference.md": output_reference, "wire.md": wire_reference}
+PAGES = {"reference/case-format.md": case_format, "reference/scenario.md": scenario_reference,
+         "reference/output.md": output_reference, "reference/wire.md": wire_reference}
 
 
 def main(argv: list[str] | None = None) -> int:

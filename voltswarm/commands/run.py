@@ -41,7 +41,7 @@ LABELS = {"v_pilot_error_pct": "pilot voltage error", "settling_s": "settling ti
 
 def _scenario_arguments(p: argparse.ArgumentParser) -> None:
     """What `run` and `record` both take: the scenario, its overrides, where the results go, -q."""
-    p.add_argument("scenario", metavar="SCENARIO", help="a scenario file (docs/scenario-reference.md), or a shipped "
+    p.add_argument("scenario", metavar="SCENARIO", help="a scenario file (docs/reference/scenario.md), or a shipped "
                    "scenario's name (`voltswarm scenarios` lists them)")
     p.add_argument("--seed", type=int, default=None, metavar="N", help="override scenario.seed")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
@@ -78,7 +78,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--insecure", action="store_true",
                    help="swarm: plain TCP and no access control, instead of the default mutual TLS; any local process "
                    "can then put on the run's keys, though never make it do what its plan does not have "
-                   "(docs/security.md)")
+                   "(docs/concepts/security.md)")
 
 
 def rt_priority_argument(p: argparse.ArgumentParser, prefix: str = "") -> None:
@@ -88,7 +88,7 @@ def rt_priority_argument(p: argparse.ArgumentParser, prefix: str = "") -> None:
                    f"Linux's real-time scheduling (SCHED_FIFO), the launcher at N too; auto (default): in real time at "
                    f"{rtsched.DEFAULT} where this user may, else at normal priority with a note saying how to allow it, "
                    "and normal priority in lockstep; off: normal priority "
-                   "(docs/swarm.md, Real-time scheduling)")
+                   "(docs/concepts/swarm.md, Real-time scheduling)")
 
 
 def scheduling_of(args: argparse.Namespace, realtime: bool) -> rtsched.Scheduling:
@@ -227,7 +227,7 @@ def _engine_of(args: argparse.Namespace) -> Engine:
             cores = os.cpu_count() or 1
             if len(plan.ids) > PROCESSES_PER_CORE * cores and not args.quiet:
                 print(f"note: {len(plan.ids)} agent processes on {cores} cores run far slower than real time "
-                      "(docs/swarm.md, Speed); --engine inprocess runs the same plan in one process, with the "
+                      "(docs/concepts/swarm.md, Speed); --engine inprocess runs the same plan in one process, with the "
                       "same trace", file=sys.stderr)
             return swarm.run(plan, sinks, control, args.clock, startup_timeout_s=timeout, secure=secure,
                              certs=args.certs, scheduling=scheduling, on_crash=args.on_crash or "continue")

@@ -59,8 +59,8 @@ DEFAULTS: dict[str, Any] = {
     "link_every": 30.0, "link_down": (1.0, 5.0), "grace": 2.0, "rss_tol": 10.0, "rejoin_within": 1.0,
     "rejoin_tol": 1.0, "sample_every": 5.0}
 RESTART_ROOM_S = 3.0  # a kill is over this long after its restart: room for its new process to come up (one standing
-# by from the kill is up well within it; docs/swarm.md, Soak with churn); the churn also ends this long before the run,
-# plus the grace time
+# by from the kill is up well within it; docs/concepts/swarm.md, Soak with churn); the churn also ends this long before
+# the run, plus the grace time
 MAX_SAMPLES = 2000  # per process: --sample-every grows with the run beyond this
 # the kinds of the scenario's own expectations that bound a whole run, whatever the churn; the others (spread and ratio
 # at the end, settling and other metrics since the last disturbance, rejoin of the last kill) are the windows' to judge
@@ -672,7 +672,7 @@ def _prepare(args: argparse.Namespace) -> tuple[Setup, RunPlan, Judging, Path]:
     if not judging.judges_anything:
         raise InputError(str(args.scenario), "has no expectation a soak can judge its windows by: give it a band or "
                          "spread expectation (grid), a ratio, or a settling_s/final_error_pct metric (double "
-                         "integrator); see docs/swarm.md, Soak")
+                         "integrator); see docs/concepts/swarm.md, Soak")
     return su, plan, judging, out
 
 

@@ -139,7 +139,7 @@ def controller_data(c: ControllerConfig) -> Data:
             "tracker": _plain(c.tracker) if c.tracker else None, "hold_isolated": c.hold_isolated}
 
 
-AGENT_DATA = {  # what each key of an agent's `Config.data` holds (docs/wire.md is generated from these)
+AGENT_DATA = {  # what each key of an agent's `Config.data` holds (docs/reference/wire.md is generated from these)
     "id": "the agent's id", "index": "its position in the run's order: its entry in the plant's `Meas` lists",
     "n_agents": "how many agents the run has", "controller": "its controller (the table below)",
     "senders": "the ids of its neighbours that send to it (its incoming links, in increasing sender index)",
@@ -159,7 +159,7 @@ CONTROLLER_DATA = {
     "pinned": "whether the agent sees the reference (a leader)", "pin_weight": "ι of a pinned agent",
     "leader": "a grid leader's PI {kp, ki, out_min, out_max}, else null", "v_ref_pu": "the pilot voltage reference",
     "reference": "a double-integrator leader's reference profile, else null",
-    "tracker": "a grid agent's realization x1 → V_n (docs/controllers.md), else null",
+    "tracker": "a grid agent's realization x1 → V_n (docs/concepts/controllers.md), else null",
     "hold_isolated": "grid: an agent with no live link holds its V_n",
 }
 CHANNEL_DATA = {

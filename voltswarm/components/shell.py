@@ -8,7 +8,7 @@ liveliness token: the coordinator starts the run once every token is there.
 
 It runs its loop in a worker thread on blocking receives, the cheapest hand-over from Zenoh measured, while the
 main thread waits and takes the signals (an asyncio loop cost the agents more CPU per step:
-docs/decisions.md, 1). SIGINT, SIGTERM, the coordinator's token disappearing and the parent process dying (Linux:
+docs/concepts/decisions.md, 1). SIGINT, SIGTERM, the coordinator's token disappearing and the parent process dying (Linux:
 PR_SET_PDEATHSIG, turned into SIGTERM) all put a `quit` message into the loop's mailboxes, so the loop ends at once
 and the session is closed on every path.
 """
@@ -245,7 +245,7 @@ def serve(work: Callable[[Bus, Stopper], int], args: ShellArgs, name: str) -> in
     """Run `work(bus, stopper)` in a worker thread, with the session always closed and SIGINT and SIGTERM turned into
     a stop; the exit status is work's, 2 when the coordinator refused it (a wrong --id or --run-id), 3 when it could
     not join (no session, no coordinator, no peers). The main thread only waits and takes the signals: the worker
-    may be blocked inside Zenoh, where no Python signal handler can run (docs/decisions.md, 1)."""
+    may be blocked inside Zenoh, where no Python signal handler can run (docs/concepts/decisions.md, 1)."""
     die_with_parent()
     if args.standby and not wait_for_go(name):
         return 0

@@ -2,7 +2,7 @@
 
 `MetricsAccumulator` takes the trace samples as the engine produces them and keeps only running
 extremes, per-agent settling marks and the samples of the last 0.2 s, so a run of any duration costs
-the same memory. The definitions are those of `voltswarm.results.summary.Metrics` (docs/output-reference.md).
+the same memory. The definitions are those of `voltswarm.results.summary.Metrics` (docs/reference/output.md).
 Times are compared as control-step indices (`voltswarm.timebase`), never as floats.
 
 Expectations of a run that did not complete (interrupted, crashed) are judged only where the part
@@ -29,7 +29,7 @@ DI_BAND_PCT = 2.0  # double integrator: settled within 2 % of the step
 
 @dataclass(frozen=True)
 class Expectation:
-    """One `[[expect]]` of the scenario (docs/scenario-reference.md); k_after is after_s as a step."""
+    """One `[[expect]]` of the scenario (docs/reference/scenario.md); k_after is after_s as a step."""
 
     name: str
     kind: str

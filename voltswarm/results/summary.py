@@ -1,6 +1,6 @@
 """What a run reports: summary.json as typed objects, each field declared once with its unit and meaning.
 
-The output reference (docs/output-reference.md) is generated from these declarations and from the
+The output reference (docs/reference/output.md) is generated from these declarations and from the
 trace columns in `voltswarm.results.sinks`. `Summary.to_json()` is exactly what summary.json holds.
 """
 
@@ -30,7 +30,7 @@ def doc(text: str, unit: str = "", **default: Any) -> Any:
 
 @dataclass(frozen=True)
 class Metrics:
-    """The run's metrics, computed from the trace samples (definitions in docs/output-reference.md)."""
+    """The run's metrics, computed from the trace samples (definitions in docs/reference/output.md)."""
 
     v_ref_pu: float | None = doc("pilot voltage reference V_ref (grid; null on the double integrator)", "pu")
     v_pilot_final_pu: float | None = doc("pilot voltage at the last sample", "pu")
@@ -105,14 +105,14 @@ class CommSummary:
     rejected: int = doc("messages a receiver dropped because they were malformed, of another version or type, "
                         "from a sender that is not who the key says, not finite, out of range, stale, from the "
                         "future, duplicated, unplanned or not its sender's role to send (swarm engine)")
-    rejected_by: dict[str, int] = doc("the same by reason: {reason: count}, the reasons listed in docs/swarm.md")
+    rejected_by: dict[str, int] = doc("the same by reason: {reason: count}, the reasons listed in docs/concepts/swarm.md")
 
     def rejected_warning(self) -> str:
         """What summary.json's warnings say of a run in which messages were rejected."""
         by = ", ".join(f"{n} {reason}" for reason, n in sorted(self.rejected_by.items()))
         return (f"{self.rejected} message{'s were' if self.rejected != 1 else ' was'} rejected ({by}): something on the "
                 "bus sent what this run did not plan or a component cannot send; nothing of it was taken (summary.json "
-                "comm.rejected_by; docs/swarm.md, Keys and messages)")
+                "comm.rejected_by; docs/concepts/swarm.md, Keys and messages)")
 
 
 @dataclass(frozen=True)
@@ -156,7 +156,7 @@ class TimingSummary:
                                       "and the sinks included, from the go to the stop")
     memory_mib: dict[str, float] = doc("per component: the peak resident memory of its process", "MiB")
     scheduling: str = doc("how the components were scheduled: SCHED_FIFO and their real-time priorities, or normal "
-                          "and why (run --rt-priority; docs/swarm.md, Real-time scheduling)", default="")
+                          "and why (run --rt-priority; docs/concepts/swarm.md, Real-time scheduling)", default="")
     load_avg: tuple[float, ...] = doc("the machine's load averages over 1, 5 and 15 minutes at the end of the run (the "
                                       "runnable processes, this run's included; compare with cpus)", default=())
     cpus: int = doc("the processors this machine has", default=0)
@@ -174,7 +174,7 @@ class TimingSummary:
         """What summary.json's warnings say of an overloaded run."""
         return (f"{self.deadline_miss_pct:.0f} % of the deadlines were missed: this machine did not run the swarm in "
                 "real time, so the expectations judged a controller whose set points mostly came too late; run it in "
-                "lockstep, or where fewer processes share the cores (docs/swarm.md, Real-time scheduling)")
+                "lockstep, or where fewer processes share the cores (docs/concepts/swarm.md, Real-time scheduling)")
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ Sessions are peers (no broker): they listen on 127.0.0.1 only unless told otherw
 the OS pick), multicast scouting is off, and they find each other by gossip from the endpoints given to
 `connect` (in a local swarm, the coordinator's). The gossip autoconnect strategy
 `{"peer": {"to_router": "always", "to_peer": "greater-zid"}}` makes the mesh complete (the default can leave
-pairs of a large mesh that never exchange data: docs/swarm.md, The bus). The transport lease is 1 s in real time,
+pairs of a large mesh that never exchange data: docs/concepts/swarm.md, The bus). The transport lease is 1 s in real time,
 so a hung peer is seen gone within about that, and 30 s in lockstep, whose steps wait for every peer anyway: there a
 peer starved of CPU or paused keeps its transports and loses no message (`voltswarm.runtime.timeouts`).
 
@@ -13,7 +13,7 @@ on a key prefix with a FIFO channel, so that a sample goes from Zenoh's receivin
 blocking `recv` (which releases the GIL while it waits) with no Python thread in between: one hand-over
 per message, the cheapest path from Zenoh to Python. A reader that wants only the newest message (an agent's
 measurements in real time) uses a ring instead: an unread sample keeps its receive buffer resident, so a ring
-bounds what a reader that falls behind holds, and it receives as fast as the FIFO (docs/notes.md, The bus).
+bounds what a reader that falls behind holds, and it receives as fast as the FIFO (docs/notes/implementation.md, The bus).
 Once a backlog is read, glibc keeps its pages until the process's trimming thread gives them back
 (`voltswarm.runtime.heap`, started with the first bus). `Mailbox.wake` puts a session-local signal into it
 (to stop the loop from another thread): its key suffix starts with `LOCAL` and it carries the mailbox's random
@@ -27,7 +27,7 @@ Zenoh's threads: two receiving threads per process, which also run the acceptor'
 (`ZENOH_RUNTIME`, unless the environment sets it). With Zenoh's default runtimes (separate acceptor and network
 threads as well) every message wakes two or three threads, and a thread's wake-up is the dearest part of a
 message on a small virtual machine; with a single receiving thread, closing the transport to a peer whose lease
-expired (a hung process) holds every other peer's messages for 20-40 ms (docs/notes.md, The bus).
+expired (a hung process) holds every other peer's messages for 20-40 ms (docs/notes/implementation.md, The bus).
 
 Per topic, how a publisher sends (`Topic`):
 - LOCKSTEP (meas, set points, states, links, control): congestion control BLOCK, reliable, express. In
@@ -38,7 +38,7 @@ Per topic, how a publisher sends (`Topic`):
   agent) must not stall its senders; the receivers count what they miss.
 - TELEMETRY (to the recorder): BLOCK and reliable (every trace row must arrive), and express too: a
   non-express batch waits in its sender's queue, and one queued when its process is SIGSTOPped is lost with
-  the transport when the lease expires (docs/swarm.md, The bus); the rows are already batched, 10 to a
+  the transport when the lease expires (docs/concepts/swarm.md, The bus); the rows are already batched, 10 to a
   message, so express costs one send per batch. Its publishers are zenoh-ext's advanced ones
   (`RecordedPublisher`): each keeps its last TELEMETRY_CACHE messages and numbers them, and the recorder's
   subscriptions (`subscribe(..., recover=True)`) ask for those they missed, seen from a gap in the numbers or

@@ -3,7 +3,7 @@
 Zenoh keeps a received message in its receive buffer until the message is read. When a process falls behind
 (an overloaded real-time step, a burst of states), the backlog is read a moment later and freed, but glibc keeps
 the freed pages: without the trimming, a process's resident memory stays at the largest backlog it ever had, and
-a long run can fail its memory bound on that alone (docs/swarm.md, Soak with churn: Found by soaking). Unlike
+a long run can fail its memory bound on that alone (docs/concepts/swarm.md, Soak with churn: Found by soaking). Unlike
 glibc's own trimming of the top of a heap, `malloc_trim` also gives back the free pages inside the heaps of every
 thread's arena; once a second, because a call that finds nothing to give back costs next to nothing.
 

@@ -4,7 +4,7 @@ A real-time step is a chain of wake-ups: the plant server's measurement wakes ev
 set point wakes the plant server, all within one control period. Under Linux's default time-sharing
 policy a woken thread may wait behind whatever else runs on its core; under SCHED_FIFO it takes the core
 from every normal thread at once, and runs until it waits again, so that a small machine shared by the
-whole swarm misses far fewer deadlines (docs/swarm.md, Real-time scheduling, has the figures).
+whole swarm misses far fewer deadlines (docs/concepts/swarm.md, Real-time scheduling, has the figures).
 
 Priorities: the plant server runs at the base priority + 1 (it paces every step and must not wait for
 an agent); the agents, the topology controller and, for the run, the launcher with its recorder at the

@@ -320,6 +320,6 @@ def secure_arguments(p: argparse.ArgumentParser, certs_help: str, default_on: bo
     """--secure and --certs, for run, record, soak, the router and the component commands (`default_on`: a command
     that is secure unless told --insecure, where --secure stays accepted)."""
     p.add_argument("--secure", action="store_true", help="mutual TLS on every link (tls/ endpoints only) and access "
-                   "control: each component may put only on its own keys (docs/security.md)"
+                   "control: each component may put only on its own keys (docs/concepts/security.md)"
                    + ("; the default, --insecure turns it off" if default_on else ""))
     p.add_argument("--certs", type=Path, default=None, metavar="DIR", help=certs_help)

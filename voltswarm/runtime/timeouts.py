@@ -13,7 +13,7 @@ within about a second, and a component back from a pause this long knows its pee
 BLOCK_CLOSE_US = 500_000
 """Real time: a BLOCK message that cannot be queued to a peer for this long (that peer stopped reading) closes the
 transport to it: Zenoh's default (5 s) holds up the sending thread, which also sends the keep-alives, long enough for
-the other peers' leases to expire (docs/swarm.md, Process faults: What Zenoh needed)."""
+the other peers' leases to expire (docs/concepts/swarm.md, Process faults: What Zenoh needed)."""
 LOCKSTEP_LEASE_MS = 30_000
 """Lockstep: every step waits for every component anyway, so a peer is dropped only after this long without a word:
 a process starved of CPU or paused for seconds keeps its transports and loses no message (with the real-time lease

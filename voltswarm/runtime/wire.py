@@ -12,7 +12,7 @@ the receiver's state (a stale, future or duplicate step) are the receiver's, wit
 Keys live under one namespace per run, `voltswarm/<run-id>/...` (`Keys`), so two runs on one host never
 see each other's traffic. A component reads what is addressed to it, `to/<component>/...`; the key
 names the sender where there is one, and the message must agree. Who publishes what on which key is `ROUTES`,
-how a component joins a run `JOIN`, what each rejection reason means `REASON_TEXT`: docs/wire.md is generated
+how a component joins a run `JOIN`, what each rejection reason means `REASON_TEXT`: docs/reference/wire.md is generated
 from them and from `SCHEMA` (`python -m voltswarm.commands.docgen`), the protocol a component written in any
 language speaks.
 """
@@ -75,7 +75,7 @@ NS = ("ns",)  # a wall-clock time in integer nanoseconds since the Unix epoch (t
 
 
 def real(lo: float, hi: float, finite: bool = True, unit: str = "") -> tuple[Any, ...]:
-    """A float field in [lo, hi] (finite unless finite=False), in `unit` (docs/wire.md)."""
+    """A float field in [lo, hi] (finite unless finite=False), in `unit` (docs/reference/wire.md)."""
     return ("real", lo, hi, finite, unit)
 
 
@@ -533,7 +533,7 @@ def decode(raw: bytes, expected: type[M] | tuple[type[M], ...], sender: str | No
 
 
 ROUTES: tuple[tuple[str, str, str], ...] = (
-    # (key under voltswarm/<run-id>/, from → to, what it carries): docs/wire.md
+    # (key under voltswarm/<run-id>/, from → to, what it carries): docs/reference/wire.md
     ("meas", "plant → agents", "`Hello` until every agent has answered; then `Meas` (grid) or `Tick` (no plant) of "
      "every step k"),
     ("meas/stop", "plant → agents", "`Stop` at the end"),
@@ -563,7 +563,7 @@ ROUTES: tuple[tuple[str, str, str], ...] = (
 
 JOIN: tuple[str, ...] = (
     "Open a Zenoh session (peer mode) that connects to the coordinator's endpoint, and in a secure run presents the "
-    "component's certificate (docs/security.md).",
+    "component's certificate (docs/concepts/security.md).",
     "Query `config/<component>` until the coordinator answers (a `Config` with the component's configuration); "
     "an error reply says why it refuses (a wrong id or run id).",
     "Declare the subscriptions (an agent: `meas`, `meas/stop` and `to/agent-<i>/**`) and the publishers, and wait "

@@ -1,4 +1,4 @@
-"""Scenario files: what to run, as validated data (format: docs/scenario-reference.md, generated).
+"""Scenario files: what to run, as validated data (format: docs/reference/scenario.md, generated).
 
 `load_scenario(path, overrides)` reads a TOML scenario, applies `--set key.path=value` overrides,
 checks every key against its declaration here and every cross-reference, dependency and size limit
@@ -35,7 +35,7 @@ MOVED_TO_PARAMS = {"gain": "gain", "m": "m", "rho0": "rho0", "rho_cap_c": "rho_c
                    "damping": "damping", "substep_s": "substep_s", "k_fixed": "k", "normalize": "normalize",
                    "dapi_ka": "k_a", "dapi_kp": "k_p"}  # [controller] keys of old scenario files: now the law's own
 PERIOD_FLOOR_S = 0.01  # an absent trace or communication period: the shortest multiple of dt at least this long
-# an absent control period, per plant model (docs/adaptive-law.md, "Control periods": why these)
+# an absent control period, per plant model (docs/notes/adaptive-law.md, "Control periods": why these)
 DEFAULT_CONTROL_PERIOD_S = {"grid": 0.01, "double-integrator": 0.001}
 GRID_EVENT_KINDS = ("load_step", "load_off", "line_trip", "line_reclose", "iidg_trip")
 LINK_EVENT_KINDS = ("toggle", "link_down", "agent_down", "random_links", "random_graph")
@@ -88,7 +88,7 @@ GRID_EVENT_FIELDS = (
 )
 CONTROLLER_FIELDS = (
     Field("law", str, "", "secondary control law: a name `voltswarm laws` lists (paper, safeguarded, fixed, dapi, "
-          "droop and those of installed plugins) or a class as package.module:Class (docs/your-own-law.md)",
+          "droop and those of installed plugins) or a class as package.module:Class (docs/concepts/your-own-law.md)",
           default="safeguarded"),
     Field("params", "table", "", "the law's parameters, checked against those it declares (below for the built-in "
           "laws; `voltswarm laws` lists every law's)", default={}),
@@ -110,8 +110,8 @@ CONTROLLER_FIELDS = (
 )
 LEADER_FIELDS = (
     Field("v_ref_pu", float, "pu", "pilot voltage reference V_ref", default=1.0, **_pos()),
-    Field("kp", float, "pu/pu", "PI proportional gain: x1_ref per pu of V_ref − V_pilot (docs/controllers.md: why it "
-          "is proportional-dominant, and `voltswarm loop` to check it on your island)", default=3.0, lo=0),
+    Field("kp", float, "pu/pu", "PI proportional gain: x1_ref per pu of V_ref − V_pilot (docs/concepts/controllers.md: why "
+          "it is proportional-dominant, and `voltswarm loop` to check it on your island)", default=3.0, lo=0),
     Field("ki", float, "1/s", "PI integral gain (kp/ki = 3 s: slower than the group's delayed response)",
           default=1.0, lo=0),
     Field("out_min", float, "pu", "lower limit of x1_ref (anti-windup clamp)", default=-1.0),
@@ -119,7 +119,7 @@ LEADER_FIELDS = (
 )
 TRACKER_FIELDS = (
     Field("kp", float, "", "PI gain on the Q error (var per var)", default=0.2, lo=0),
-    Field("ki", float, "1/s", "PI integral gain (docs/controllers.md: 2 s⁻¹ keeps the trackers of 16 IIDGs on a "
+    Field("ki", float, "1/s", "PI integral gain (docs/concepts/controllers.md: 2 s⁻¹ keeps the trackers of 16 IIDGs on a "
           "well-connected graph stable)", default=2.0, lo=0),
     Field("vn_limit_pct", float, "%", "V_n limits ± this much around the IIDG's nominal voltage", default=10.0,
           **_pos()),

@@ -1,7 +1,7 @@
 """What one run on one machine can hold: bounds checked before a run starts.
 
 A scenario beyond one of these exits with status 2 and a message naming the key and the limit
-(docs/scenario-reference.md lists them). They keep every run's memory bounded before anything is
+(docs/reference/scenario.md lists them). They keep every run's memory bounded before anything is
 allocated; a run's memory does not grow with its duration (the trace is streamed to disk).
 A leaf module: it imports nothing of the project.
 """

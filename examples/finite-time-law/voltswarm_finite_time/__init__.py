@@ -3,7 +3,7 @@ u = −k1·sig(y)^a1 − k2·sig(ẏ)^a2, sig(v)^a = sign(v)·|v|^a, a1 = a2/(2 
 "Continuous finite-time stabilization of the translational and rotational double integrators", IEEE TAC 43(5),
 1998), applied to each agent's normalized disagreement ζ̄/s with its neighbours and the leader's reference. With
 a2 = 1 it is the linear consensus u = −(k1·ζ̄1 + k2·ζ̄2)/s. Registered as the law `finite-time` (entry point of
-group voltswarm.laws); docs/your-own-law.md of voltswarm walks through it.
+group voltswarm.laws); docs/concepts/your-own-law.md of voltswarm walks through it.
 """
 
 from __future__ import annotations

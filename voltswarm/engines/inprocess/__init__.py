@@ -233,7 +233,7 @@ def law_failure(plan: RunPlan, exc: LawFailure, k: int) -> RunError:
     """The RunError (exit 3) of a law that failed at step k: the law by its scenario name, the agent, the method."""
     who = f"agent {plan.ids[exc.agent]}" if exc.agent is not None else "an agent"
     return RunError(f"law {lawplugins.name_of(type(plan.law))!r}", f"{who}: its {exc} at t = {k * plan.dt:g} s; the run "
-                    "stopped there (the trace holds the rows before): fix the law (docs/your-own-law.md)")
+                    "stopped there (the trace holds the rows before): fix the law (docs/concepts/your-own-law.md)")
 
 
 def _loop(plan: RunPlan, sim: Simulation, control: RunControl, emit: Callable[[Sample], None], wall0: float) -> str:

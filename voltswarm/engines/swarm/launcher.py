@@ -79,7 +79,7 @@ class Children:
 
     def stand_by(self, name: str) -> None:
         """Start the next process of a component just killed, with its command line and --standby: it loads
-        (interpreter and imports: docs/swarm.md, Process faults) during the outage, at the normal policy
+        (interpreter and imports: docs/concepts/swarm.md, Process faults) during the outage, at the normal policy
         (`rtsched.children_at_normal`: its imports must not take a core from the running swarm), and waits for
         `restart`, which raises it."""
         with rtsched.children_at_normal():
@@ -121,7 +121,7 @@ class Children:
                     said = next((ln for ln in reversed(self.tail(c).splitlines()) if LAW_FAILED in ln), "")
                     raise RunError(c.name, f"{LAW_FAILED} {said.partition(LAW_FAILED)[2].strip()} (its log: {c.log}); "
                                    "the run stopped there (the trace holds the rows before): fix the law "
-                                   "(docs/your-own-law.md)")
+                                   "(docs/concepts/your-own-law.md)")
                 if not survivable(c.name):
                     raise RunError(c.name, f"exited with status {code}; its last lines ({c.log}):\n{self.tail(c)}")
                 c.killed = True

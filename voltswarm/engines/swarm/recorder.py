@@ -139,7 +139,7 @@ class Recorder:
     def abandon_restarts(self) -> list[str]:
         """The run is over (the plant's final report is in): an agent restarted whose new process has sent no row
         never ran a step of it (it came up after the plant's stop, or not at all: a restart late in a run on an
-        overloaded machine; docs/swarm.md, Soak with churn). Its rows from its restart on are written empty and no
+        overloaded machine; docs/concepts/swarm.md, Soak with churn). Its rows from its restart on are written empty and no
         final report is awaited from it, so that the run still completes. Their names."""
         names = []
         for agent, o in self.out.items():
