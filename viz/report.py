@@ -88,9 +88,12 @@ def read_trace(path: Path, ids: tuple[str, ...] = ()) -> Trace:
     if missing:
         raise InputError(str(path), f"has no column {missing[0]} of the run's agents: it belongs to another run")
     links = []
+    known = set(ids)
     for n in names:
-        if n.startswith("link_"):
-            pair = next(((a, b) for a in ids for b in ids if n == f"link_{a}_{b}"), None)
+        if n.startswith("link_"):  # link_<a>_<b>; an id may hold '_', so try every split (not every pair of ids)
+            rest = n[5:]
+            pair = next(((rest[:i], rest[i + 1:]) for i, c in enumerate(rest)
+                         if c == "_" and rest[:i] in known and rest[i + 1:] in known), None)
             if pair is None:
                 raise InputError(str(path), f"column {n} names no link between the run's agents")
             links.append(pair)

@@ -55,3 +55,20 @@ def _summary() -> dict:
 def _trace() -> report.Trace:
     t = np.array([0.0, 0.01])
     return report.Trace(t, {"t": t}, ("1",), ())
+
+
+def test_a_trace_of_many_agents_reads_its_links_by_name_in_linear_time(tmp_path: Path):
+    """The links of a 1000-agent run (thousands of link columns) are found by splitting each column's name,
+    not by trying every pair of ids (10⁶ per column: minutes for `voltswarm compare` on the scale family); an
+    id may itself hold '_'."""
+    import time
+
+    ids = [f"a_{i}" for i in range(1000)]
+    links = [(ids[i], ids[(i + 1) % 1000]) for i in range(1000)] + [(ids[(i + 1) % 1000], ids[i]) for i in range(1000)]
+    names = ["t", "v_pilot_pu", "dq_ref", *(f"x1_{a}" for a in ids), *(f"link_{a}_{b}" for a, b in links)]
+    row = ",".join(["0.0", "", "1.0", *("0.5" for _ in ids), *("1" for _ in links)])
+    (tmp_path / "trace.csv").write_text(",".join(names) + "\n" + row + "\n" + row + "\n", encoding="utf-8")
+    t0 = time.process_time()
+    tr = report.read_trace(tmp_path / "trace.csv")
+    assert time.process_time() - t0 < 5.0  # pairs of ids: about 2·10⁹ comparisons, far beyond
+    assert tr.links == tuple(links) and tr.ids == tuple(ids)

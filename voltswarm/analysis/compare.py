@@ -178,9 +178,9 @@ def long(rows: list[Row]) -> tuple[list[str], list[list[str]]]:
     return ["scenario", "variant", "verdict", *(h for _, h in COLUMNS)], [r.cells() for r in rows]
 
 
-def markdown(rows: list[Row], command: str) -> str:
-    note = (f"Made by `{command}`. Mean ± standard deviation over the seeds; error at the end: the pilot voltage's "
-            "(grid) or the largest agent's (double integrator); definitions in docs/reference/output.md.")
+def markdown(rows: list[Row]) -> str:
+    note = ("Mean ± standard deviation over the seeds; error at the end: the pilot voltage's (grid) or the largest "
+            "agent's (double integrator); definitions in docs/reference/output.md.")
     return "\n".join([note, "", *markdown_table(*long(rows))]) + "\n"
 
 
@@ -382,7 +382,7 @@ def main(args: argparse.Namespace) -> int:
     rows = rows_of(runs)
     command = shlex.join(["voltswarm", *sys.argv[1:]]) if sys.argv[1:2] == ["compare"] else "voltswarm compare"
     stamp = provenance.stamp(command)
-    (args.out / "compare.md").write_text(stamp + "\n\n" + markdown(rows, command) + "\n" + markdown_wide(rows),
+    (args.out / "compare.md").write_text(stamp + "\n\n" + markdown(rows) + "\n" + markdown_wide(rows),
                                          encoding="utf-8")
     doc = {"command": command, "columns": dict(COLUMNS),
            "rows": [{"scenario": r.scenario, "variant": list(r.variant), "verdict": r.verdict().replace("**", ""),
@@ -396,7 +396,7 @@ def main(args: argparse.Namespace) -> int:
     else:
         if args.markdown:
             print(stamp + "\n")
-            print(markdown_wide(rows) if args.wide else markdown(rows, command), end="")
+            print(markdown_wide(rows) if args.wide else markdown(rows), end="")
         else:
             print(text_table(rows, args.wide), end="")
         sys.stdout.flush()

@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import copy
 import math
+import shlex
 import sys
 import time
 import tomllib
@@ -42,6 +43,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from voltswarm import provenance
 from voltswarm.errors import InputError, RunError
 from voltswarm.results.summary import markdown_table
 from voltswarm.runtime.timeouts import STARTUP_S
@@ -362,6 +364,7 @@ class Outcome:
     stop: str  # running, end, diverged, interrupted, error
     error: str | None
     command: str
+    stamp: str  # when, at which commit, on which machine, by which command (voltswarm.provenance)
 
     def processes(self) -> list[dict[str, Any]]:
         return [{"name": x.name, "life": x.life, "pid": x.pid, "memory": memory_verdict(x, self.su.warmup_s,
@@ -451,7 +454,7 @@ class Outcome:
                                 for e in su.events]}
         timing = s["timing"] if s is not None else None
         return {
-            "command": self.command, "scenario": su.name, "source": str(su.source), "seed": su.seed,
+            "command": self.command, "stamp": self.stamp, "scenario": su.name, "source": str(su.source), "seed": su.seed,
             "hours": su.duration_s / 3600.0, "duration_s": su.duration_s, "window_s": su.window_s,
             "judge_from_s": self.judging.judge_from_s, "grace_s": su.grace_s, "warmup_s": su.warmup_s,
             "rss_tol_pct": su.rss_tol_pct, "sample_every_s": su.sample_every_s,
@@ -488,7 +491,7 @@ def _f(v: float | None, digits: int = 3) -> str:
 def markdown(doc: dict[str, Any]) -> str:
     """soak.md: the verdict, the criteria, the churn, the windows, the processes, the rejoins."""
     lines = [f"# Soak of {doc['scenario']}: {doc['verdict'].upper()}", "",
-             f"`{doc['command']}`", "",
+             doc.get("stamp") or f"`{doc['command']}`", "",
              f"{doc['hours']:g} h ({doc['duration_s']:g} s) on the swarm in real time, seed {doc['seed']}; reached "
              f"{doc['sim_s']:.1f} s ({doc['stop']}). Windows of {doc['window_s']:g} s, judged from "
              f"{doc['judge_from_s']:g} s (after the warm-up: the scenario's own story and its settling), not within "
@@ -711,7 +714,7 @@ def _main(args: argparse.Namespace, control: RunControl) -> int:
     if control.stop is not None:
         print(f"interrupted ({control.stop}) before the soak started; nothing was run", file=sys.stderr)
         return 130
-    command = "voltswarm soak " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["soak"] else "voltswarm soak"
+    command = shlex.join(["voltswarm", *sys.argv[1:]]) if sys.argv[1:2] == ["soak"] else "voltswarm soak"
     n_win = n_windows(su.duration_s, su.window_s)
     if not args.quiet:
         _announce(su, out, n_win)
@@ -726,7 +729,7 @@ def _main(args: argparse.Namespace, control: RunControl) -> int:
 
     judge = WindowJudge(plan, judging, on_window)
     watch.sim_s = lambda: judge.sim_s
-    outcome = Outcome(su, judging, judge, watch, None, "running", None, command)
+    outcome = Outcome(su, judging, judge, watch, None, "running", None, command, provenance.stamp(command))
     box.append(outcome)
     t0 = time.monotonic()
     watch.start()
