@@ -1,26 +1,80 @@
-"""Validation of the plant against an independent reference: pandapower's Newton–Raphson power flow.
+"""Validation of the plant against independent references: pandapower's Newton–Raphson power flow, and for a
+case that has one, a published steady state (`REFERENCES`: ORNL GridKit's solution of Pogaku's microgrid).
 
 The plant is run to its steady state; the IIDGs' terminal P and Q become pandapower sgens (one IIDG is
 the ext_grid at the plant's terminal voltage, the angle reference) on `to_pandapower(case)`, exported at
 the plant's frequency (the droop moves it off f_hz). If the dynamic model and its network are right,
-every bus voltage magnitude and angle agree.
+every bus voltage magnitude and angle agree, and each IIDG's P, Q and v_od agree with the published solution.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from voltswarm.errors import RunError, pandapower_module
-from voltswarm.plant.case import Case
+from voltswarm.plant.case import Case, Load
 from voltswarm.plant.pandapower_io import Injections, lv_bus_name, to_pandapower
 from voltswarm.plant.simulator import Plant
 from voltswarm.timebase import VAR_PER_MVAR, W_PER_MW
 
 VM_TOL_PCT = 0.1
 VA_TOL_DEG = 0.1
+REF_TOL_PCT = 0.1  # against a published steady state: each IIDG's P, Q and v_od
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A published steady state of a case, per IIDG in the case's order: active and reactive power (W, var) and
+    the d-axis output voltage v_od (V); `bus_resistor_ohm` the virtual resistor from every bus to ground that the
+    reference's model has and the case leaves out (0: none)."""
+
+    source: str
+    p_w: tuple[float, ...]
+    q_var: tuple[float, ...]
+    v_od: tuple[float, ...]
+    bus_resistor_ohm: float = 0.0
+
+
+REFERENCES = {
+    "pogaku-4dg": Reference(
+        "ORNL GridKit's MATLAB solution of Pogaku's microgrid (dynamic RL lines and loads, t = 1 s)",
+        p_w=(22975.43, 22975.80, 17277.76, 17277.24), q_var=(12753.12, 8742.03, 16493.65, 9182.39),
+        v_od=(363.4209, 368.6354, 355.2597, 366.2262), bus_resistor_ohm=10e3),
+}
+
+
+@dataclass(frozen=True)
+class RefRow:
+    """The largest relative error (%) of P, Q and v_od over the IIDGs, as the case is (`with_resistors` False) or
+    with the reference's bus resistors added as loads."""
+
+    with_resistors: bool
+    p_pct: float
+    q_pct: float
+    v_od_pct: float
+
+
+def against_reference(case: Case, ref: Reference) -> tuple[RefRow, ...]:
+    """Each IIDG's P, Q and v_od at the case's initial steady state against `ref`: as the case is, and, if the
+    reference has bus resistors, with them added as constant-impedance loads at the buses' nominal voltage."""
+    from voltswarm.plant.simulator import Plant
+
+    def row(c: Case, with_resistors: bool) -> RefRow:
+        m = Plant(c).measure()
+        err = [float(np.max(np.abs(np.asarray(got) / np.asarray(want) - 1.0))) * 100.0
+               for got, want in ((m.p_w, ref.p_w), (m.q_var, ref.q_var), (m.v_od, ref.v_od))]
+        return RefRow(with_resistors, *err)
+
+    rows = [row(case, False)]
+    if ref.bus_resistor_ohm > 0:
+        extra = tuple(Load(f"reference resistor {b.name}", b.name, (b.vn_kv * 1e3) ** 2 / ref.bus_resistor_ohm / 1e6,
+                           0.0) for b in case.buses)  # MW at the bus's nominal voltage
+        rows.append(row(dataclasses.replace(case, loads=case.loads + extra), True))
+    return tuple(rows)
 
 
 @dataclass(frozen=True)
@@ -48,6 +102,8 @@ class Report:
     p_slack_plant_mw: float
     p_slack_pp_mw: float
     notes: tuple[str, ...] = field(default=())
+    reference: Reference | None = None
+    ref_rows: tuple[RefRow, ...] = ()
 
     @property
     def max_vm_error_pct(self) -> float:
@@ -59,7 +115,8 @@ class Report:
 
     @property
     def passed(self) -> bool:
-        return self.max_vm_error_pct <= VM_TOL_PCT and self.max_va_error_deg <= VA_TOL_DEG
+        return (self.max_vm_error_pct <= VM_TOL_PCT and self.max_va_error_deg <= VA_TOL_DEG
+                and all(max(r.p_pct, r.q_pct, r.v_od_pct) <= REF_TOL_PCT for r in self.ref_rows))
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -70,6 +127,9 @@ class Report:
             "buses": [{"bus": r.bus, "vm_plant_pu": r.vm_plant_pu, "vm_pandapower_pu": r.vm_pp_pu,
                        "va_plant_deg": r.va_plant_deg, "va_pandapower_deg": r.va_pp_deg,
                        "vm_error_pct": r.vm_error_pct, "va_error_deg": r.va_error_deg} for r in self.rows],
+            "reference": None if self.reference is None else {
+                "source": self.reference.source, "tol_pct": REF_TOL_PCT,
+                "rows": [dataclasses.asdict(r) for r in self.ref_rows]},
         }
 
     def table(self) -> str:
@@ -81,7 +141,14 @@ class Report:
         verdict = "PASS" if self.passed else "FAIL"
         lines.append(f"max |ΔV| {self.max_vm_error_pct:.2e} % (tol {VM_TOL_PCT}), max |Δθ| "
                      f"{self.max_va_error_deg:.2e} ° (tol {VA_TOL_DEG}); slack P plant {self.p_slack_plant_mw:.6f} "
-                     f"MW, pandapower {self.p_slack_pp_mw:.6f} MW; {verdict}")
+                     f"MW, pandapower {self.p_slack_pp_mw:.6f} MW")
+        if self.reference is not None:
+            lines.append(f"each IIDG's P, Q, v_od vs {self.reference.source}: largest error (tol {REF_TOL_PCT} %)")
+            for r in self.ref_rows:
+                what = (f"with its {self.reference.bus_resistor_ohm / 1e3:g} kΩ bus resistors added"
+                        if r.with_resistors else "the case as it is")
+                lines.append(f"  {what:<36} P {r.p_pct:.4f} %   Q {r.q_pct:.4f} %   v_od {r.v_od_pct:.5f} %")
+        lines.append(verdict)
         return "\n".join(lines)
 
 
@@ -121,5 +188,7 @@ def validate(case: Case, settle_s: float = 1.0, dt: float = 1e-3) -> Report:
         i = by_name[lv_bus_name(g)]
         rows.append(BusRow(lv_bus_name(g), float(abs(vo[k])) / g.vn_v, float(net.res_bus.vm_pu[i]),
                            float(np.degrees(np.angle(vo[k]))), float(net.res_bus.va_degree[i])))
+    published = REFERENCES.get(case.name)
     return Report(case=case.name, rows=tuple(rows), drift=drift, p_slack_plant_mw=float(m.p_inst[ref]) / W_PER_MW,
-                  p_slack_pp_mw=float(net.res_ext_grid.p_mw.iloc[0]))
+                  p_slack_pp_mw=float(net.res_ext_grid.p_mw.iloc[0]), reference=published,
+                  ref_rows=() if published is None else against_reference(case, published))

@@ -32,6 +32,11 @@ def test_validate_against_pandapower(case: str):
 def test_validate_table_and_exit_status(tmp_path: Path):
     out = run("validate", "pogaku-4dg")
     assert out.returncode == 0 and "PASS" in out.stdout and "Bus 3" in out.stdout
+    assert out.stdout.startswith("Measured ") and " · reproduce: `voltswarm validate pogaku-4dg`" in out.stdout
+    assert "vs ORNL GridKit's" in out.stdout  # pogaku-4dg has a published steady state beside pandapower's flow
+    rep = json.loads(run("validate", "pogaku-4dg", "--json").stdout)["reference"]
+    assert rep["tol_pct"] == 0.1 and len(rep["rows"]) == 2
+    assert all(max(r["p_pct"], r["q_pct"], r["v_od_pct"]) <= 0.1 for r in rep["rows"])
     bad = tmp_path / "bad.toml"
     bad.write_text('[case]\nname = "x"\nf_hz = 50.0\npilot_bus = "B"\n[[bus]]\nname = "B"\nvn_kv = "20"\n')
     out = run("validate", str(bad))

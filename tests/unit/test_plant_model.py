@@ -14,6 +14,7 @@ from voltswarm.plant.case import Case, Load, load_case
 from voltswarm.plant.events import IidgTrip, LineSwitch, LoadStep
 from voltswarm.plant.simulator import Plant
 from voltswarm.plant.steady import polish
+from voltswarm.plant.validate import REFERENCES, against_reference
 
 DT = 1e-3
 CIGRE_8 = "cigre-mv-8iidg"
@@ -135,21 +136,22 @@ def test_paper_scenario_1_droop_alone(cigre: Case):
 
 def test_pogaku_matches_gridkit_reference(pogaku: Case):
     """Independent reference: ORNL GridKit's MATLAB solution of Pogaku's microgrid (dynamic RL lines and
-    loads, 10 kΩ virtual bus resistors, t = 1 s). With our network at the actual frequency the agreement
-    is 0.065 % on P (the 51 W of the virtual resistors, which the case leaves out), 0.01 % on Q and
-    0.001 % on v_od: tolerance 0.1 %. With the resistors added as loads: 0.002 %, 0.009 %, 0.0004 %."""
-    ref_p = [22975.43, 22975.80, 17277.76, 17277.24]
-    ref_q = [12753.12, 8742.03, 16493.65, 9182.39]
-    ref_vod = [363.4209, 368.6354, 355.2597, 366.2262]
+    loads, 10 kΩ virtual bus resistors, t = 1 s; its figures in plant.validate.REFERENCES). With our network at the
+    actual frequency the agreement is 0.065 % on P (the 51 W of the virtual resistors, which the case leaves out),
+    0.01 % on Q and 0.001 % on v_od: tolerance 0.1 %. With the resistors added as loads: 0.002 %, 0.009 %,
+    0.0004 %."""
+    ref = REFERENCES["pogaku-4dg"]
     m = Plant(pogaku).measure()
-    assert m.p_w == pytest.approx(ref_p, rel=1e-3)
-    assert m.q_var == pytest.approx(ref_q, rel=1e-3)
-    assert m.v_od == pytest.approx(ref_vod, rel=1e-3)
+    assert m.p_w == pytest.approx(ref.p_w, rel=1e-3)
+    assert m.q_var == pytest.approx(ref.q_var, rel=1e-3)
+    assert m.v_od == pytest.approx(ref.v_od, rel=1e-3)
     assert m.omega[0] == pytest.approx(311.9996, rel=1e-4)
     resistors = tuple(Load(f"GridKit R {b.name}", b.name, 380.0**2 / 10e3 / 1e6, 0.0) for b in pogaku.buses)
     m = Plant(dataclasses.replace(pogaku, loads=pogaku.loads + resistors)).measure()
-    for got, ref in ((m.p_w, ref_p), (m.q_var, ref_q), (m.v_od, ref_vod)):
-        assert got == pytest.approx(ref, rel=2e-4)
+    for got, want in ((m.p_w, ref.p_w), (m.q_var, ref.q_var), (m.v_od, ref.v_od)):
+        assert got == pytest.approx(want, rel=2e-4)
+    as_is, with_r = against_reference(pogaku, ref)  # what `voltswarm validate pogaku-4dg` prints: the same figures
+    assert max(as_is.p_pct, as_is.q_pct, as_is.v_od_pct) < 0.1 and max(with_r.p_pct, with_r.q_pct) < 0.02
     assert m.omega[0] == pytest.approx(311.9996, rel=1e-6)
 
 

@@ -355,7 +355,6 @@ def _variants(args: argparse.Namespace) -> list[tuple[str, ...]]:
 
 
 def main(args: argparse.Namespace) -> int:
-    import shlex
     import sys
 
     from voltswarm.results.sinks import write_json
@@ -380,7 +379,7 @@ def main(args: argparse.Namespace) -> int:
             from None
     runs: list[Run] = workers.starmap(run_one, jobs)
     rows = rows_of(runs)
-    command = shlex.join(["voltswarm", *sys.argv[1:]]) if sys.argv[1:2] == ["compare"] else "voltswarm compare"
+    command = getattr(args, "command_line", "voltswarm compare")
     stamp = provenance.stamp(command)
     (args.out / "compare.md").write_text(stamp + "\n\n" + markdown(rows) + "\n" + markdown_wide(rows),
                                          encoding="utf-8")

@@ -34,7 +34,7 @@ def _validate(args: argparse.Namespace) -> int:
     else:
         from voltswarm import provenance
 
-        print(provenance.stamp(shlex.join(["voltswarm", *sys.argv[1:]])))
+        print(provenance.stamp(args.command_line))
         print(report.table())
     return EXIT_OK if report.passed else EXIT_FAILED
 
@@ -146,7 +146,7 @@ def _bench(args: argparse.Namespace) -> int:
     if not getattr(args, "json", False):  # the stamp a table pasted into docs/results/ carries
         from voltswarm import provenance
 
-        print(provenance.stamp(shlex.join(["voltswarm", *sys.argv[1:]])), flush=True)
+        print(provenance.stamp(args.command_line), flush=True)
     code: int = importlib.import_module(BENCHES[args.what][0]).main(args=args)
     return code
 
@@ -326,6 +326,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         argv = sys.argv[1:] if argv is None else argv
         args = build_parser(argv[0] if argv else None).parse_args(argv)
+        args.command_line = shlex.join(["voltswarm", *argv])  # as typed: the stamp of a measurement names it
         _shipped_names(args)
         if args.command in TOOLS:  # SIGTERM stops a tool as Ctrl-C does (run and the components handle it themselves)
             signal.signal(signal.SIGTERM, _term_as_interrupt)

@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import copy
 import math
-import shlex
 import sys
 import time
 import tomllib
@@ -714,7 +713,7 @@ def _main(args: argparse.Namespace, control: RunControl) -> int:
     if control.stop is not None:
         print(f"interrupted ({control.stop}) before the soak started; nothing was run", file=sys.stderr)
         return 130
-    command = shlex.join(["voltswarm", *sys.argv[1:]]) if sys.argv[1:2] == ["soak"] else "voltswarm soak"
+    command = getattr(args, "command_line", "voltswarm soak")
     n_win = n_windows(su.duration_s, su.window_s)
     if not args.quiet:
         _announce(su, out, n_win)
