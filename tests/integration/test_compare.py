@@ -99,3 +99,14 @@ def test_a_scenario_with_process_faults_is_refused(tmp_path: Path):
     out = _cli("compare", str(ROOT / "scenarios/paper-s2.toml"), str(ROOT / "scenarios/faults.toml"), "--out",
                str(tmp_path / "c"))
     assert out.returncode == 2 and "[[faults]]" in out.stderr, out.stderr
+
+
+def test_a_failed_metric_names_the_metric_in_the_wide_table(tmp_path: Path):
+    """A cell of `--wide` says which metric failed and its value, not only "metric": di-ring cut to 0.5 s never
+    settles (its first expectation: settling_s ≤ 1.5 s); in 5 s it settles in 1.02 s."""
+    out = _cli("compare", "di-ring", "--vary", "scenario.duration_s=5,0.5", "--wide", "--markdown",
+               "--out", str(tmp_path / "c"))
+    assert out.returncode == 0, out.stderr
+    rows = [line for line in out.stdout.splitlines() if line.startswith("| di-ring")]
+    assert rows == ["| di-ring | 1.02 s | **fail** (settling_s none) |"], out.stdout
+    assert out.stdout.startswith("Measured ") and "· reproduce: `voltswarm compare di-ring --vary" in out.stdout

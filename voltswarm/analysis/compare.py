@@ -87,8 +87,11 @@ def run_one(path: Path, variant: tuple[str, ...], base: tuple[str, ...], seed: i
     failed = next((e for e in s.expect if not e.passed), None)
     value = failed.value if failed is not None and isinstance(failed.value, int | float) else None
     passed = (failed is None) if s.completed else None
+    kind = failed.kind if failed else None
+    if failed is not None and kind == "metric":  # name the metric: "settling_s = none (limit ≤ 19.9 s)"
+        kind = failed.text.split(" = ")[0] + ("" if value is not None else " none")
     return Run(path.stem, variant, seed, str(out), passed, failed.name if failed else None,
-               failed.kind if failed else None, float(value) if value is not None else None,
+               kind, float(value) if value is not None else None,
                failed.unit if failed else "", s.stop, plan.grid is not None, s.to_json()["metrics"])
 
 
