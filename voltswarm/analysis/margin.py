@@ -24,6 +24,7 @@ import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from voltswarm import provenance
 from voltswarm.analysis import workers
 from voltswarm.errors import ScenarioError
 
@@ -178,6 +179,7 @@ def main(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps([asdict(r) for r in results], indent=2))
         return 0
+    print(provenance.stamp(getattr(args, "command_line", "voltswarm margin")))
     held = (f"pilot within ±{crit.band_pct:g} % over the last {crit.tail_s:g} s" if grid else
             f"final error within {crit.band_pct:g} %")
     print(f"delay margin of {args.scenario}: every link delayed by τ, {crit.duration_s:g} s runs, held = {held} and "
