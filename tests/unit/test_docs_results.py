@@ -107,3 +107,19 @@ def test_each_stamp_names_a_commit_of_ours_and_a_command_that_runs(page: Path):
                 except SystemExit:
                     bad.append(f"{cmd}: {err.getvalue().strip().splitlines()[-1]}")
     assert bad == [], f"{page.relative_to(ROOT)}: {bad}"
+
+
+REFERENCE = [ROOT / "README.md", *sorted((ROOT / "docs" / "reference").glob("*.md"))]
+HASH = re.compile(r"(?<![\w/.-])(?=[0-9a-f]*[a-f])(?=[0-9a-f]*\d)[0-9a-f]{7,40}(?![\w/.-])")
+
+
+@pytest.mark.parametrize("page", REFERENCE, ids=[str(p.relative_to(ROOT)) for p in REFERENCE])
+def test_the_readme_and_the_reference_name_no_commit(page: Path):
+    """The README and the reference pages say what is, not when or at which commit it was measured: that is
+    for docs/results/ and docs/notes/."""
+    found = HASH.findall(page.read_text(encoding="utf-8"))
+    assert found == [], f"{page.relative_to(ROOT)} names commits {found}: move the figure to docs/results/"
+
+
+def test_the_commit_rule_sees_a_hash_and_not_a_number():
+    assert HASH.findall("at 6b1660e, 2147483647 steps, sha 0x1f, f6664e5") == ["6b1660e", "f6664e5"]
