@@ -144,10 +144,10 @@ class Report:
                      f"MW, pandapower {self.p_slack_pp_mw:.6f} MW")
         if self.reference is not None:
             lines.append(f"each IIDG's P, Q, v_od vs {self.reference.source}: largest error (tol {REF_TOL_PCT} %)")
-            for r in self.ref_rows:
+            for e in self.ref_rows:
                 what = (f"with its {self.reference.bus_resistor_ohm / 1e3:g} kΩ bus resistors added"
-                        if r.with_resistors else "the case as it is")
-                lines.append(f"  {what:<36} P {r.p_pct:.4f} %   Q {r.q_pct:.4f} %   v_od {r.v_od_pct:.5f} %")
+                        if e.with_resistors else "the case as it is")
+                lines.append(f"  {what:<36} P {e.p_pct:.4f} %   Q {e.q_pct:.4f} %   v_od {e.v_od_pct:.5f} %")
         lines.append(verdict)
         return "\n".join(lines)
 
