@@ -26,6 +26,23 @@ def _code() -> list[Path]:
     return sorted(p for p in files if p.suffix in (".py", ".toml") or p.name == "run")
 
 
+def _anchors(page: Path) -> set[str]:
+    """The anchors GitHub gives a page's headings: lower case, punctuation but '-' and '_' dropped, spaces to
+    '-', a repeated one numbered."""
+    seen: dict[str, int] = {}
+    out = set()
+    fenced = False
+    for line in page.read_text(encoding="utf-8").splitlines():
+        fenced ^= line.startswith("```")
+        m = None if fenced else re.match(r"#{1,6} (.+)", line)
+        if m:
+            slug = re.sub(r"[^\w\- ]", "", m.group(1).strip().lower()).replace(" ", "-")
+            n = seen.get(slug, 0)
+            seen[slug] = n + 1
+            out.add(slug if n == 0 else f"{slug}-{n}")
+    return out
+
+
 def _missing_paths(text: str, only: str = "") -> list[str]:
     return [t for t in PATH.findall(text) if t.startswith(only) and not any(c in t for c in "<*[")
             and not (ROOT / t).exists()]
@@ -38,8 +55,12 @@ def test_what_a_page_points_to_exists(page: Path):
     for target in re.findall(r"\]\(([^)\s]+)\)", text):
         if target.startswith(("http://", "https://", "#", "mailto:")):
             continue
-        if not (page.parent / target.split("#")[0]).exists():
+        path, _, anchor = target.partition("#")
+        dest = page.parent / path if path else page
+        if not dest.exists():
             missing.append(target)
+        elif anchor and dest.suffix == ".md" and anchor not in _anchors(dest):
+            missing.append(target)  # a section that is not (or no longer) there
     missing += _missing_paths(text)
     assert missing == [], f"{page.relative_to(ROOT)} points to what is not there: {sorted(set(missing))}"
 
@@ -50,3 +71,10 @@ def test_the_docs_pages_the_code_names_exist():
     missing = {f"{p.relative_to(ROOT)}: {t}" for p in files
                for t in _missing_paths(p.read_text(encoding="utf-8"), only="docs/")}
     assert missing == set(), f"the code names pages that are not there: {sorted(missing)}"
+
+
+def test_anchors_follow_githubs_rule(tmp_path: Path):
+    page = tmp_path / "p.md"
+    page.write_text("# A page\n\n## What `--secure` does\n\n```sh\n# not a heading\n```\n\n## What `--secure` does\n"
+                    "### The channel (`topology.channel`)\n", encoding="utf-8")
+    assert _anchors(page) == {"a-page", "what---secure-does", "what---secure-does-1", "the-channel-topologychannel"}
