@@ -237,8 +237,8 @@ def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) 
     print(f"lockstep swarm on this host, medians of {res['runs']} rounds; rtf = simulated s / wall s after the start;\n"
           f"scheduling: {res['scheduling']}; the bare agents' loop: {res['bare_agent_loop']}")
     for g in res["grid"]:
-        print(f"{res['scenario']}: {g['agents']} agents, dt {g['dt_s'] * 1e3:g} ms, states every {g['comm_every']} "
-              "steps")
+        print(f"{Path(res['scenario']).stem}: {g['agents']} agents, dt {g['dt_s'] * 1e3:g} ms, states every "
+              f"{g['comm_every']} steps")
         print(f"  swarm       rtf {g['swarm']:6.2f}   agent CPU {g['swarm_cpu_us']:5.0f} µs/step   (start {g['start']:.1f} "
               "s)")
         if "secure" in g:

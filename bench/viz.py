@@ -2,7 +2,7 @@
 
     voltswarm bench viz [--scenario scenarios/paper-s2.toml] [--seconds 4] [--runs 3] [--json]
 
-The scenario (default paper-s2: four grid agents at a 1 ms control period) runs on the swarm in real time
+The scenario (default paper-s2: four grid agents at its 10 ms control period) runs on the swarm in real time
 as `voltswarm run`, once with `--viz save` (the dashboard streaming every sample to recording.rrd: the
 same sink work as a live viewer, without a viewer process) and once with `--viz none`, alternately, --runs
 times each. CPU is the user + system time of the launcher and every process it started (their rusage,
