@@ -84,12 +84,13 @@ def run_one(path: Path, variant: tuple[str, ...], base: tuple[str, ...], seed: i
     plan = load_plan(path, overrides)
     out.mkdir(parents=True, exist_ok=True)
     s = ENGINES["inprocess"].run(plan, [RunRecorder(out)], RunControl(), "lockstep")
-    failed = next((e for e in s.expect if not e.passed), None)
+    i = next((i for i, e in enumerate(s.expect) if not e.passed), None)  # the first failed, in the plan's order
+    failed = None if i is None else s.expect[i]
     value = failed.value if failed is not None and isinstance(failed.value, int | float) else None
     passed = (failed is None) if s.completed else None
     kind = failed.kind if failed else None
-    if failed is not None and kind == "metric":  # name the metric: "settling_s = none (limit ≤ 19.9 s)"
-        kind = failed.text.split(" = ")[0] + ("" if value is not None else " none")
+    if i is not None and kind == "metric":  # name the metric, and say when it has no value (never settled)
+        kind = plan.expect[i].metric + ("" if value is not None else " none")
     return Run(path.stem, variant, seed, str(out), passed, failed.name if failed else None,
                kind, float(value) if value is not None else None,
                failed.unit if failed else "", s.stop, plan.grid is not None, s.to_json()["metrics"])

@@ -490,7 +490,7 @@ def _f(v: float | None, digits: int = 3) -> str:
 def markdown(doc: dict[str, Any]) -> str:
     """soak.md: the verdict, the criteria, the churn, the windows, the processes, the rejoins."""
     lines = [f"# Soak of {doc['scenario']}: {doc['verdict'].upper()}", "",
-             doc.get("stamp") or f"`{doc['command']}`", "",
+             doc["stamp"], "",
              f"{doc['hours']:g} h ({doc['duration_s']:g} s) on the swarm in real time, seed {doc['seed']}; reached "
              f"{doc['sim_s']:.1f} s ({doc['stop']}). Windows of {doc['window_s']:g} s, judged from "
              f"{doc['judge_from_s']:g} s (after the warm-up: the scenario's own story and its settling), not within "
