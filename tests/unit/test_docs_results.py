@@ -55,7 +55,13 @@ def figures(text: str) -> list[tuple[int, str, re.Match[str] | None]]:
 
 
 def _commit_exists(sha: str) -> bool | None:
+    """Whether the repository has this commit; None where it cannot tell (no git, not a clone, or a shallow
+    clone, which lacks the older commits)."""
     try:
+        shallow = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--is-shallow-repository"],
+                                 capture_output=True, text=True, timeout=30)
+        if shallow.returncode != 0 or shallow.stdout.strip() != "false":
+            return None
         r = subprocess.run(["git", "-C", str(ROOT), "cat-file", "-e", f"{sha}^{{commit}}"], capture_output=True,
                            timeout=30)
     except (OSError, subprocess.SubprocessError):
