@@ -61,7 +61,6 @@ class RefRow:
 def against_reference(case: Case, ref: Reference) -> tuple[RefRow, ...]:
     """Each IIDG's P, Q and v_od at the case's initial steady state against `ref`: as the case is, and, if the
     reference has bus resistors, with them added as constant-impedance loads at the buses' nominal voltage."""
-    from voltswarm.plant.simulator import Plant
 
     def row(c: Case, with_resistors: bool) -> RefRow:
         m = Plant(c).measure()

@@ -16,7 +16,7 @@ import sys
 import traceback
 from pathlib import Path
 
-from voltswarm import __version__
+from voltswarm import __version__, provenance
 from voltswarm.errors import VoltswarmError
 from voltswarm.runtime.timeouts import STARTUP_S
 
@@ -32,8 +32,6 @@ def _validate(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report.to_json(), indent=2))
     else:
-        from voltswarm import provenance
-
         print(provenance.stamp(args.command_line))
         print(report.table())
     return EXIT_OK if report.passed else EXIT_FAILED
@@ -144,8 +142,6 @@ BENCHES = {
 
 def _bench(args: argparse.Namespace) -> int:
     if not getattr(args, "json", False):  # the stamp a table pasted into docs/results/ carries
-        from voltswarm import provenance
-
         print(provenance.stamp(args.command_line), flush=True)
     code: int = importlib.import_module(BENCHES[args.what][0]).main(args=args)
     return code
