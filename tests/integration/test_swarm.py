@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import ctypes
 import json
 import math
 import os
@@ -516,6 +517,31 @@ def test_a_burst_of_signals_to_a_component_still_ends_it():
                 proc.wait()
 
 
+@pytest.mark.parametrize("sig", [pytest.param(signal.SIGTERM, id="SIGTERM"),
+                                 pytest.param(signal.SIGINT, id="SIGINT", marks=pytest.mark.slow)])
+def test_a_signal_that_one_of_zenohs_threads_takes_still_stops_a_component_at_once(sig: signal.Signals):
+    """A signal to the process (its launcher's death, PR_SET_PDEATHSIG; a terminal's Ctrl-C) goes to any one of its
+    threads: given to one of Zenoh's, it must stop the component as it does when the main thread takes it (it used
+    to wait until the coordinator had been gone 10 s: a component outlived its SIGKILLed launcher, seen in CI)."""
+    proc = subprocess.Popen([sys.executable, "-m", "voltswarm", "agent", "--id", "1", "--run-id",
+                             f"thread-{os.getpid()}", "--timeout", "30"], stderr=subprocess.PIPE, text=True)
+    try:
+        _until(lambda: _sockets(proc.pid) > 0 and _waiting(proc.pid), proc)  # its session open, its main thread waiting
+        zenoh = [t for t in Path(f"/proc/{proc.pid}/task").iterdir()
+                 if (t / "comm").read_text().strip().startswith(("rx-", "tx-", "app-", "net-", "acc-"))]
+        assert zenoh, [(t / "comm").read_text() for t in Path(f"/proc/{proc.pid}/task").iterdir()]
+        t0 = time.monotonic()
+        tgkill = ctypes.CDLL(None, use_errno=True).syscall
+        assert tgkill(234, proc.pid, int(zenoh[0].name), int(sig)) == 0, ctypes.get_errno()  # SYS_tgkill, x86_64
+        _, err = proc.communicate(timeout=20)
+        assert proc.returncode == 0 and "Traceback" not in err, err
+        assert time.monotonic() - t0 < 5.0, err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
 def _until(ready: Callable[[], bool], proc: subprocess.Popen[str], within_s: float = 60.0) -> None:
     """Wait for a readiness marker of a process that must still be running."""
     deadline = time.monotonic() + within_s
@@ -525,13 +551,22 @@ def _until(ready: Callable[[], bool], proc: subprocess.Popen[str], within_s: flo
 
 
 def _reading_stdin(pid: int) -> bool:
-    """Whether process pid's main thread is blocked reading its standard input (Linux: /proc/PID/syscall gives
-    the system call, 0 for read, and its first argument, the file descriptor)."""
+    """Whether process pid's main thread is blocked waiting for its standard input (Linux: /proc/PID/syscall gives
+    the system call, select or pselect6, which a component standing by waits in for its stdin or a signal)."""
     try:
         call = Path(f"/proc/{pid}/syscall").read_text().split()
     except OSError:
         return False
-    return len(call) > 1 and call[0] == "0" and int(call[1], 16) == 0
+    return len(call) > 1 and call[0] in ("23", "270")
+
+
+def _waiting(pid: int) -> bool:
+    """Whether process pid's main thread is blocked in a wait (futex, select or pselect6: /proc/PID/syscall)."""
+    try:
+        call = Path(f"/proc/{pid}/syscall").read_text().split()
+    except OSError:
+        return False
+    return bool(call) and call[0] in ("202", "23", "270")
 
 
 def _sockets(pid: int) -> int:

@@ -10,7 +10,8 @@ It runs its loop in a worker thread on blocking receives, the cheapest hand-over
 main thread waits and takes the signals (an asyncio loop cost the agents more CPU per step:
 docs/concepts/decisions.md, 1). SIGINT, SIGTERM, the coordinator's token disappearing and the parent process dying (Linux:
 PR_SET_PDEATHSIG, turned into SIGTERM) all put a `quit` message into the loop's mailboxes, so the loop ends at once
-and the session is closed on every path.
+and the session is closed on every path; the main thread waits on a pipe every signal writes to, so that it hears a
+signal one of Zenoh's threads took (`voltswarm.runtime.lifetime.SignalWake`).
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ from voltswarm.runtime.bus import (
     opened,
 )
 from voltswarm.runtime.latency import Histogram
-from voltswarm.runtime.lifetime import die_with_parent
+from voltswarm.runtime.lifetime import SignalWake, die_with_parent
 from voltswarm.runtime.security import Identity
 from voltswarm.runtime.timeouts import COORDINATOR_GRACE_S, LINGER_S, TIMEOUT_MAX_S
 
@@ -230,6 +231,9 @@ def wait_for_go(name: str) -> bool:
 
     old = {sig: signal.signal(sig, stop) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
+        with SignalWake() as wake:
+            while not wake.wait([sys.stdin.fileno()]):  # a signal taken by another thread wakes it too (SignalWake)
+                pass
         line = sys.stdin.buffer.readline()
     except Quit:
         return False
@@ -256,7 +260,7 @@ def serve(work: Callable[[Bus, Stopper], int], args: ShellArgs, name: str) -> in
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda s, _frame: stopper.stop(signal.Signals(s).name))
     try:
-        with opened(args.bus) as bus:
+        with SignalWake() as wake, opened(args.bus) as bus:
             stopper.attach(bus)
             outcome: list[int | BaseException] = []
 
@@ -265,10 +269,14 @@ def serve(work: Callable[[Bus, Stopper], int], args: ShellArgs, name: str) -> in
                     outcome.append(work(bus, stopper))
                 except BaseException as exc:  # handed to the main thread
                     outcome.append(exc)
+                finally:
+                    wake.poke()
 
             worker = threading.Thread(target=loop, name=name)
             worker.start()
-            worker.join()  # a signal interrupts the wait, runs its handler, and the wait goes on
+            while not outcome:  # a signal, whichever thread took it, wakes the wait and its handler runs
+                wake.wait()
+            worker.join()
     except BusError as exc:  # opening the session
         print(f"error: {name}: {exc}", file=sys.stderr)
         return 3
