@@ -7,7 +7,12 @@ Sign: e = V_ref − V_pilot. A pilot voltage below V_ref (e > 0) asks for more r
 x1_ref increases with positive kp, ki. (Eq. 19 writes K_p(V_pilot − V_ref), i.e. negative gains
 in the paper's convention; the behaviour is the same.)
 
-Discretization at the leader's period dt (s): forward Euler on the integrator, I += dt·ki·e.
+Discretization at the leader's period dt (s): the pilot voltage is measured at the start of a period and the
+output is held over it, so the error the PI acts on is the one predicted for the period's middle,
+ê_k = e_k + (e_k − e_{k−1})/2 (e_k itself at the first step): the held output is then the continuous PI's
+average over the period, and I += dt·ki·ê is its integral, exact for an error that changes linearly (second
+order, Adams–Bashforth). Acting on e_k alone lags the continuous PI by half a period, which at 20 ms added up to
+0.1 percentage points of overshoot with delayed links (docs/notes/adaptive-law.md, 6).
 Anti-windup by clamping (conditional integration): while e pushes the output beyond a limit the
 integrator moves at most up to where the output reaches it, never further, and I itself is kept
 within [out_min, out_max]. So the integrator is bounded by the output range whatever the error
@@ -31,11 +36,13 @@ from .consensus import check_dt, clamp
 
 
 class LeaderState(NamedTuple):
-    """Integrator I and output x1_ref (both pu of x1); saturated = +1 at out_max, −1 at out_min, else 0."""
+    """Integrator I and output x1_ref (both pu of x1); saturated = +1 at out_max, −1 at out_min, else 0; the
+    last step's voltage error e_prev (pu; NaN before the first step)."""
 
     integral: float = 0.0
     x1_ref: float = 0.0
     saturated: int = 0
+    e_prev: float = math.nan
 
     @property
     def x_ref(self) -> NDArray[np.float64]:
@@ -76,6 +83,9 @@ class LeaderPI:
         e = float(v_ref_pu) - float(v_pilot_pu)
         if not math.isfinite(e):
             raise ValueError(f"voltage error not finite (V_ref = {v_ref_pu!r}, V_pilot = {v_pilot_pu!r})")
+        e_now = e
+        if not math.isnan(state.e_prev):  # the error predicted for the middle of the period it is held over
+            e += 0.5 * (e - state.e_prev)
         integral = state.integral + dt * self.ki * e
         # integrate at most up to where the output reaches the limit, never further out
         high = max(state.integral, self.out_max - self.kp * e)
@@ -86,7 +96,7 @@ class LeaderPI:
         integral = clamp(integral, self.out_min, self.out_max)
         y = self.kp * e + integral
         sat = 1 if held_high or y >= self.out_max else (-1 if held_low or y <= self.out_min else 0)
-        return LeaderState(integral, clamp(y, self.out_min, self.out_max), sat)
+        return LeaderState(integral, clamp(y, self.out_min, self.out_max), sat, e_now)
 
 
 @dataclass(frozen=True)

@@ -15,22 +15,26 @@ from voltswarm.scenario.plan import load_plan
 
 ROOT = Path(__file__).resolve().parents[2]
 TRACE_S = 0.02
-CASES = [("paper-s2", 0.02), ("paper-s3", 0.01), ("paper-s4-delay-100", 0.02), ("paper-s2-delay-100", 0.01)]
+CASES = [("paper-s2", 0.01, ()), ("paper-s3", 0.01, ()), ("paper-s2-delay-100", 0.02, ()),
+         ("paper-s4-delay-100", 0.02, ()),
+         # at 20 ms the control cannot start at 0.55 s but at 0.56 s: from the same instant, paper-s2 keeps it too
+         ("paper-s2", 0.02, ("controller.activation_s=0.56",))]
 
 
-def _metrics(name: str, dt: float) -> tuple[bool, dict[str, float | None]]:
+def _metrics(name: str, dt: float, sets: tuple[str, ...] = ()) -> tuple[bool, dict[str, float | None]]:
     plan = load_plan(ROOT / f"scenarios/{name}.toml", [f"controller.control_period_s={dt}",
-                                                        f"scenario.trace_period_s={TRACE_S}"])
+                                                        f"scenario.trace_period_s={TRACE_S}", *sets])
     s = inprocess.run(plan, [], RunControl())
     m = s.metrics
     return s.passed, {"settling_s": m.settling_s, "v_pilot_error_pct": m.v_pilot_error_pct,
                       "sharing_spread_pct": m.sharing_spread_pct, "overshoot_pct": m.overshoot_pct}
 
 
-@pytest.mark.parametrize(("name", "dt"), CASES, ids=[f"{n}-{round(d * 1e3)}ms" for n, d in CASES])
-def test_a_longer_control_period_keeps_the_1ms_behaviour(name: str, dt: float) -> None:
-    ok_ref, ref = _metrics(name, 0.001)
-    ok, got = _metrics(name, dt)
+@pytest.mark.parametrize(("name", "dt", "sets"), CASES,
+                         ids=[f"{n}-{round(d * 1e3)}ms{'-from-0.56s' if s else ''}" for n, d, s in CASES])
+def test_a_longer_control_period_keeps_the_1ms_behaviour(name: str, dt: float, sets: tuple[str, ...]) -> None:
+    ok_ref, ref = _metrics(name, 0.001, sets)
+    ok, got = _metrics(name, dt, sets)
     assert ok_ref and ok, (ref, got)
     s0, s1 = ref["settling_s"], got["settling_s"]
     assert s0 is not None and s1 is not None

@@ -1,4 +1,4 @@
-"""The leader's PI: sign, plain PI when unsaturated, clamping anti-windup."""
+"""The leader's PI: sign, a sampled-data PI when unsaturated, clamping anti-windup."""
 
 import numpy as np
 import pytest
@@ -16,15 +16,30 @@ def test_pilot_below_reference_raises_x1_ref():
     assert pi.step(pi.init(), 1.0, 1.02, DT).x1_ref < 0.0
 
 
-def test_unsaturated_leader_is_a_plain_forward_euler_pi():
+def test_unsaturated_leader_is_a_pi_on_the_error_predicted_for_the_middle_of_its_period():
     pi = LeaderPI(kp=0.5, ki=4.0, out_min=-10.0, out_max=10.0)
     errors = np.sin(np.linspace(0, 6, 400)) * 0.03
     state = pi.init()
     for e in errors:
         state = pi.step(state, 1.0, 1.0 - e, DT)
-    assert state.integral == pytest.approx(4.0 * DT * errors.sum(), rel=1e-12)
-    assert state.x1_ref == pytest.approx(0.5 * errors[-1] + 4.0 * DT * errors.sum(), rel=1e-12)
+    held = np.concatenate([errors[:1], 1.5 * errors[1:] - 0.5 * errors[:-1]])  # e_k + (e_k − e_{k−1})/2
+    assert state.integral == pytest.approx(4.0 * DT * held.sum(), rel=1e-12)
+    assert state.x1_ref == pytest.approx(0.5 * held[-1] + 4.0 * DT * held.sum(), rel=1e-12)
     assert state.saturated == 0
+
+
+@pytest.mark.parametrize("dt", [1e-3, 1e-2, 2e-2])
+def test_the_integral_of_an_error_ramp_is_the_continuous_pis(dt: float):
+    """A sampled PI at any period: for an error growing linearly, e(t) = a·t, measured at the start of each period
+    and acted on over it, the integrator holds ki·∫e dt exactly, but for the first period (acted on with e(0), half
+    a period early). Acting on e_k alone (forward Euler) lags by ki·a·t·dt/2, a fraction dt/t of it."""
+    a, ki, n = 0.02, 3.0, round(1.0 / dt)
+    pi = LeaderPI(kp=0.0, ki=ki, out_min=-10.0, out_max=10.0)
+    state = pi.init()
+    for k in range(n):
+        state = pi.step(state, 1.0, 1.0 - a * k * dt, dt)
+    exact = ki * a * (n * dt) ** 2 / 2
+    assert state.integral == pytest.approx(exact - ki * a * dt ** 2 / 2, rel=1e-9)
 
 
 def test_anti_windup_bounds_the_integrator_and_releases_at_once():
