@@ -72,8 +72,8 @@ def not_held(calibration: dict[str, float], what: str) -> str:
             f"{calibration['sp_p99_us']:.0f} µs")
 
 
-CPU_BUDGET = 3.0  # an agent's CPU per step at most this many times a bare-exchange agent's: about 1.7 when calm, up
-# to 2.7 seen in a fresh clone with the other test worker running beside it; an agent twice as costly still fails.
+CPU_BUDGET = 3.0  # an agent's CPU per step at most this many times a bare-exchange agent's: about 1.7 when calm, 2.7
+# seen once in CI in a noisy hour; a gross regression fails, a subtler one is for `voltswarm bench` to show.
 # ... at the period it was measured at: 1 ms, one law step a period and states every 10th step. At the 10 ms default
 # (ten law steps, states and a trace row every step) the agents cost 2.3-2.6 times the bare exchange's: the cost
 # issue 26 has still to take out (docs/results/realtime.md), not yet a budget.
