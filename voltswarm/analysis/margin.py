@@ -182,7 +182,7 @@ def main(args: argparse.Namespace) -> int:
     print(provenance.stamp(getattr(args, "command_line", "voltswarm margin")))
     held = (f"pilot within ±{crit.band_pct:g} % over the last {crit.tail_s:g} s" if grid else
             f"final error within {crit.band_pct:g} %")
-    print(f"delay margin of {args.scenario}: every link delayed by τ, {crit.duration_s:g} s runs, held = {held} and "
+    print(f"delay margin of {plan.scenario}: every link delayed by τ, {crit.duration_s:g} s runs, held = {held} and "
           f"spread ≤ {crit.spread_pct:g} % (search to {args.resolution * 1e3:g} ms, up to {args.max_delay:g} s)")
     for r in results:
         what = " ".join(r.overrides[len(base):]) or "(as the scenario is)"
