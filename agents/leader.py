@@ -11,8 +11,8 @@ Discretization at the leader's period dt (s): the pilot voltage is measured at t
 output is held over it, so the error the PI acts on is the one predicted for the period's middle,
 ê_k = e_k + (e_k − e_{k−1})/2 (e_k itself at the first step): the held output is then the continuous PI's
 average over the period, and I += dt·ki·ê is its integral, exact for an error that changes linearly (second
-order, Adams–Bashforth). Acting on e_k alone lags the continuous PI by half a period, which at 20 ms added up to
-0.1 percentage points of overshoot with delayed links (docs/notes/adaptive-law.md, 6).
+order, Adams–Bashforth). Acting on e_k alone lags the continuous PI by half a period, which costs phase in a loop
+whose margin the links' delays already spend (docs/notes/adaptive-law.md, 6).
 Anti-windup by clamping (conditional integration): while e pushes the output beyond a limit the
 integrator moves at most up to where the output reaches it, never further, and I itself is kept
 within [out_min, out_max]. So the integrator is bounded by the output range whatever the error

@@ -26,10 +26,10 @@ class SignalWake:
 
     A signal sent to the process (PR_SET_PDEATHSIG's SIGTERM, a terminal's Ctrl-C) goes to any one thread that does
     not block it, one of Zenoh's as well, and then does not interrupt the main thread's blocking wait: the Python
-    handler, which only the main thread runs, waited for that wait to end by itself (seen: a component outliving
-    its SIGKILLed launcher by the coordinator's 10 s grace, once in about 80 kills). Python's C handler writes to
-    `signal.set_wakeup_fd` on whichever thread it runs, and the main thread runs the Python handler as soon as
-    `wait` returns. Main thread only, as a context manager."""
+    handler, which only the main thread runs, would wait for that wait to end by itself (a component outlived its
+    SIGKILLed launcher so: docs/notes/implementation.md). Python's C handler writes to `signal.set_wakeup_fd` on
+    whichever thread it runs, and the main thread runs the Python handler as soon as `wait` returns. Main thread
+    only, as a context manager."""
 
     def __init__(self) -> None:
         self.r, self.w = os.pipe()
@@ -52,9 +52,9 @@ class SignalWake:
             os.write(self.w, b"\0")
 
     def wait(self, also: Sequence[int] = ()) -> list[int]:
-        """Block until a signal comes, `poke` is called or one of the file descriptors `also` is readable; those of
-        `also` that are.
-        The signals' Python handlers run when this returns (or inside it, if the main thread took the signal)."""
+        """Block until a signal comes, `poke` is called or one of the file descriptors `also` is readable; return
+        those of `also` that are. The signals' Python handlers run when this returns (or inside it, if the main
+        thread took the signal)."""
         ready = select.select([self.r, *also], [], [])[0]
         if self.r in ready:
             with contextlib.suppress(BlockingIOError):
