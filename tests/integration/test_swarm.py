@@ -550,23 +550,24 @@ def _until(ready: Callable[[], bool], proc: subprocess.Popen[str], within_s: flo
         time.sleep(0.02)
 
 
-def _reading_stdin(pid: int) -> bool:
-    """Whether process pid's main thread is blocked waiting for its standard input (Linux: /proc/PID/syscall gives
-    the system call, select or pselect6, which a component standing by waits in for its stdin or a signal)."""
+def _syscall(pid: int) -> str | None:
+    """The system call process pid's main thread is in (Linux: /proc/PID/syscall), None if it cannot be read."""
     try:
         call = Path(f"/proc/{pid}/syscall").read_text().split()
     except OSError:
-        return False
-    return len(call) > 1 and call[0] in ("23", "270")
+        return None
+    return call[0] if call else None
+
+
+def _reading_stdin(pid: int) -> bool:
+    """Whether process pid's main thread is blocked waiting for its standard input: in select or pselect6, which a
+    component standing by waits in for its stdin or a signal."""
+    return _syscall(pid) in ("23", "270")
 
 
 def _waiting(pid: int) -> bool:
-    """Whether process pid's main thread is blocked in a wait (futex, select or pselect6: /proc/PID/syscall)."""
-    try:
-        call = Path(f"/proc/{pid}/syscall").read_text().split()
-    except OSError:
-        return False
-    return bool(call) and call[0] in ("202", "23", "270")
+    """Whether process pid's main thread is blocked in a wait (futex, select or pselect6)."""
+    return _syscall(pid) in ("202", "23", "270")
 
 
 def _sockets(pid: int) -> int:
