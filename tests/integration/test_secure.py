@@ -271,6 +271,49 @@ def test_a_secure_run_keeps_out_peers_without_a_certificate_and_holds_agent_2s_t
     assert intruders.outsider_peers == {"no certificate": 0, "another CA's agent-2": 0, "plain TCP": 0}
 
 
+def test_a_holder_of_agent_2s_key_that_joins_a_busy_run_reads_nothing_meant_for_another(certs: Path):
+    """A publisher sends to a peer that just joined before it knows that peer's subscriptions: each sender's own
+    egress rules must keep those first messages from a peer not allowed to read them (ingress rules alone let a
+    few through). Agent 4 streams its state to agent 3, which keeps receiving it (the control)."""
+    run_id, port, root = f"egress-{os.getpid()}", swarm_engine.free_port(), f"voltswarm/egress-{os.getpid()}/"
+
+    def session(name: str, listen: str, connect: tuple[str, ...]) -> Any:
+        return zenoh.open(BusConfig(listen=(listen,), connect=connect, identity=security.identity(certs, name),
+                                    run_id=run_id, lockstep=False).zenoh_config())
+
+    sender = session("agent-4", f"tls/127.0.0.1:{port}", ())
+    receiver = session("agent-3", "tls/127.0.0.1:0", (f"tls/127.0.0.1:{port}",))
+    received = Counter[str]()
+    receiver.declare_subscriber(root + "to/agent-3/**", lambda _s: received.update(["agent-3"]))
+    publisher = sender.declare_publisher(root + "to/agent-3/state/4", express=True)
+    stop = threading.Event()
+
+    def stream() -> None:
+        while not stop.is_set():
+            publisher.put(b"state")
+            time.sleep(0.0005)
+
+    streamer = threading.Thread(target=stream, daemon=True)
+    streamer.start()
+    leaks = []
+    try:
+        for _ in range(20):
+            rogue = zenoh.open(_peer_config(port, run_id, security.identity(certs, "agent-2"), certs / "ca.pem"))
+            before = received["agent-3"]
+            got = Counter[str]()
+            rogue.declare_subscriber(root + "**", lambda s, got=got: got.update([str(s.key_expr)]))
+            time.sleep(0.3)
+            rogue.close()  # type: ignore[no-untyped-call]
+            leaks.append(dict(got))
+            assert received["agent-3"] > before, "agent 3 stopped receiving agent 4's state"
+    finally:
+        stop.set()
+        streamer.join(5)
+        for s in (receiver, sender):
+            s.close()  # type: ignore[no-untyped-call]
+    assert leaks == [{}] * 20
+
+
 @pytest.mark.realtime
 def test_paper_s2_holds_in_real_time_with_secure_links(tmp_path: Path):
     """A throwaway set of certificates, made for the run and deleted after it; judged after a calibration."""

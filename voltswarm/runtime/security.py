@@ -12,8 +12,9 @@ no key of a throwaway set is ever written to disk, whatever becomes of the launc
 Every Zenoh link is TLS with mutual authentication (a peer without a certificate of the CA is refused).
 The server name is not checked against the address (peers find each other by address, through gossip):
 what a peer may do is decided by its certificate's common name alone, through `access_control`, which
-every component of a run applies to what it receives from each peer (ingress): agent i may put only its
-set point (to/plant/sp/i), its state to its neighbours (to/agent-*/state/i), its own reports and its
+every component of a run applies to what it receives from each peer (ingress) and to what it sends to each
+(egress: a peer is sent only what it may subscribe to, even before its subscriptions are known): agent i may
+put only its set point (to/plant/sp/i), its state to its neighbours (to/agent-*/state/i), its own reports and its
 join request, and subscribe only to the measurements and its own mailbox; the plant server only the
 measurements, the clock and its reports; the topology controller only link commands and its report; the
 coordinator only the run's control messages and the configurations. Everything else is denied and never
@@ -252,7 +253,7 @@ def missing(identity_: Identity, names: Iterable[str]) -> list[str]:
 def _grants(root: str, name: str) -> dict[str, list[str]]:
     """{Zenoh ACL message: key expressions} that component `name` may send (as seen by the one receiving it)."""
     if name == ROUTER:  # it forwards every component's messages, having applied these same rules to their senders
-        return {m: [f"{root}/**"] for m in _EVERYTHING}
+        return {m: [f"{root}/**", f"{root}/**/{ADV}/**"] for m in _EVERYTHING}
     to, common = f"{root}/to", {"liveliness_token": [f"{root}/alive/{name}"],
                                 "declare_liveliness_subscriber": [f"{root}/alive/**"],
                                 "liveliness_query": [f"{root}/alive/**"]}
@@ -288,22 +289,40 @@ def _recorded(grants: dict[str, list[str]], *keys: str) -> dict[str, list[str]]:
 
 def access_control(run_id: str, roster: Sequence[str]) -> dict[str, Any]:
     """Zenoh's `access_control` configuration of a run (the same for every component): default deny; what each
-    component of the roster may send, by its certificate's common name; and any of them may be sent anything of
-    the run (the receiver's own rules decide what it takes)."""
+    component of the roster may send, by its certificate's common name (ingress); and what each may be sent
+    (egress): only puts on keys it may subscribe to, queries to keys it may answer and replies on keys it may read.
+    Egress is needed as well: a publisher sends to a peer that just joined before it knows that peer's
+    subscriptions, so ingress rules alone let a holder of agent i's key read a few messages meant for others."""
     root = f"voltswarm/{run_id}"
-    rules: list[dict[str, Any]] = [{"id": "out", "messages": _EVERYTHING, "flows": ["egress"], "permission": "allow",
-                                    "key_exprs": [f"{root}/**", f"{root}/**/{ADV}/**"]}]
-    subjects: list[dict[str, Any]] = [{"id": "run", "cert_common_names": list(roster)}]
-    policies: list[dict[str, Any]] = [{"rules": ["out"], "subjects": ["run"]}]
+    rules: list[dict[str, Any]] = []
+    subjects: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
     for i, name in enumerate(roster):
         ids = []
-        for message, keys in _grants(root, name).items():
-            ids.append(f"c{i}-{message}")
-            rules.append({"id": ids[-1], "messages": [message], "flows": ["ingress"], "permission": "allow",
-                          "key_exprs": keys})
+        for flow, allowed in (("ingress", _grants(root, name)), ("egress", _receives(root, name))):
+            for message, keys in allowed.items():
+                if not keys:
+                    continue
+                ids.append(f"c{i}-{flow}-{message}")
+                rules.append({"id": ids[-1], "messages": [message], "flows": [flow], "permission": "allow",
+                              "key_exprs": keys})
         subjects.append({"id": f"c{i}", "cert_common_names": [name]})
         policies.append({"rules": ids, "subjects": [f"c{i}"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+
+
+def _receives(root: str, name: str) -> dict[str, list[str]]:
+    """{Zenoh ACL message: key expressions} component `name` may be sent: the puts it may subscribe to, queries
+    to the keys its queryables answer, replies on whatever it may read (a cache answers on the keys it recorded,
+    not on the key asked), and every declaration (they carry key expressions, no data, and routing needs them)."""
+    grants = _grants(root, name)
+    if name == ROUTER:
+        return grants
+    run = [f"{root}/**", f"{root}/**/{ADV}/**"]
+    reads = [*grants["declare_subscriber"], *grants.get("query", []), *grants["liveliness_query"]]
+    return {"put": grants["declare_subscriber"], "query": grants.get("declare_queryable", []), "reply": reads,
+            **{m: run for m in ("declare_subscriber", "declare_queryable", "liveliness_token",
+                                "declare_liveliness_subscriber", "liveliness_query")}}
 
 
 def tls_config(identity_: Identity) -> dict[str, Any]:
