@@ -27,6 +27,7 @@ from voltswarm.engines import swarm as swarm_engine
 from voltswarm.results.sinks import RunRecorder
 from voltswarm.runtime import wire
 from voltswarm.runtime.bus import Bus, BusConfig
+from voltswarm.runtime.timeouts import SLOW_START_S
 from voltswarm.scenario.file import load_scenario
 from voltswarm.scenario.plan import load_plan
 from voltswarm.scenario.timeline import timeline
@@ -467,6 +468,29 @@ def test_a_component_with_an_id_the_run_does_not_have_is_told_which_ids_it_has(t
             rec.kill()
             rec.wait()
     assert rec.returncode == 3 and "did not come up within 10 s" in err and "plant" in err, err
+
+
+@pytest.mark.slow
+def test_an_agent_whose_peers_never_subscribe_says_so_in_its_log_before_it_gives_up(tmp_path: Path):
+    """An agent alone with its coordinator: past SLOW_START_S its log names the keys nobody subscribed to and how
+    many peers its session has (one: the coordinator), and at its timeout it exits 3 with the same."""
+    port, run_id = swarm_engine.free_port(), f"alone-{os.getpid()}"
+    rec = subprocess.Popen([sys.executable, "-m", "voltswarm", "record", str(ROOT / "scenarios/di-ring-paper.toml"),
+                            "--run-id", run_id, "--listen", f"tcp/127.0.0.1:{port}", "--out", str(tmp_path / "o"),
+                            "--timeout", "60", "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           start_new_session=True)
+    try:
+        timeout = SLOW_START_S + 2
+        out = program("agent", "--id", "1", "--run-id", run_id, "--connect", f"tcp/127.0.0.1:{port}", "--timeout",
+                      f"{timeout:g}", timeout=120)
+    finally:
+        os.killpg(rec.pid, signal.SIGTERM)
+        rec.communicate(timeout=60)
+    keys = f"voltswarm/{run_id}/to/plant/sp/1, voltswarm/{run_id}/to/agent-2/state/1"
+    assert out.returncode == 3, out.stderr
+    assert f"after {SLOW_START_S:g} s still no subscriber to {keys}" in out.stderr, out.stderr
+    assert f"nobody subscribed within {timeout:g} s to {keys}" in out.stderr, out.stderr
+    assert out.stderr.count("(connected to 1 peer)") == 2, out.stderr
 
 
 @pytest.mark.parametrize(("component", "sig"), [

@@ -50,7 +50,7 @@ from voltswarm.runtime.bus import (
 from voltswarm.runtime.latency import Histogram
 from voltswarm.runtime.lifetime import SignalWake, die_with_parent
 from voltswarm.runtime.security import Identity
-from voltswarm.runtime.timeouts import COORDINATOR_GRACE_S, LINGER_S, TIMEOUT_MAX_S
+from voltswarm.runtime.timeouts import COORDINATOR_GRACE_S, LINGER_S, SLOW_START_S, TIMEOUT_MAX_S
 
 QUIT = LOCAL + "quit"  # the stop signal in a component's mailboxes (session-local: no peer can send it)
 
@@ -163,6 +163,11 @@ class Stopper:
         for box in self.boxes:
             with contextlib.suppress(BusClosed):  # closing already: the loop ends with BusClosed
                 box.wake(QUIT, why.encode())
+
+
+def _peers(bus: Bus) -> str:
+    n = bus.peer_count()
+    return f"connected to {n} peer{'' if n == 1 else 's'}"
 
 
 def fetch_config(bus: Bus, keys: wire.Keys, component: str, timeout_s: float) -> wire.Config:
@@ -307,13 +312,18 @@ class Component:
         self.meter = Meter()
         self.law_label = ""  # an agent's: "law 'NAME': ", for the message of a LawFailure
 
-    @staticmethod
-    def wait_subscribed(bus: Bus, pubs: Sequence[Publisher], timeout_s: float, who: str) -> None:
+    def wait_subscribed(self, bus: Bus, pubs: Sequence[Publisher], timeout_s: float, who: str) -> None:
         """Block until each publisher has a subscriber, so that nothing is published into the void; BusError naming
-        the keys nobody subscribed to and `who` should have."""
-        unmatched = bus.wait_matched(list(pubs), timeout_s)
+        the keys nobody subscribed to and `who` should have. A wait past SLOW_START_S is said in the log with the
+        keys still waited for and how many peers the session has (few: the mesh is not formed)."""
+        unmatched = bus.wait_matched(list(pubs), min(timeout_s, SLOW_START_S))
+        if unmatched and timeout_s > SLOW_START_S:
+            print(f"{self.name}: after {SLOW_START_S:g} s still no subscriber to {', '.join(unmatched)} "
+                  f"({_peers(bus)})", file=sys.stderr, flush=True)
+            unmatched = bus.wait_matched(list(pubs), timeout_s - SLOW_START_S)
         if unmatched:
-            raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)}: are {who} up?")
+            raise BusError(f"nobody subscribed within {timeout_s:g} s to {', '.join(unmatched)} ({_peers(bus)}): "
+                           f"are {who} up?")
 
     def _reject(self, reason: str) -> None:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1

@@ -290,6 +290,11 @@ class Bus:
                 time.sleep(0.005)
         return [str(p.key_expr) for p in pending]
 
+    def peer_count(self) -> int:
+        """How many peers (and routers) this session has a transport to."""
+        info = self.session.info
+        return len(list(info.peers_zid())) + len(list(info.routers_zid()))
+
     def wait_unmatched(self, publishers: Sequence[Publisher], timeout_s: float) -> bool:
         """Wait until one of the publishers has no matching subscriber any more; whether one lost them within
         timeout_s. A process back from a SIGSTOP longer than the lease still sees its peers until its session

@@ -26,6 +26,9 @@ LOCKSTEP_BLOCK_CLOSE_US = 30_000_000
 STARTUP_S = 60.0
 """How long the processes of a local run may take to come up (`voltswarm run --timeout`, and a component's wait for
 its coordinator and peers): an interpreter start, the imports and the mesh, with room for a loaded machine."""
+SLOW_START_S = 15.0
+"""A component still waiting this long for its peers' subscribers says so in its log, with the keys and its peer
+count: a start on a calm machine takes a few seconds, and the launcher's own message comes only at STARTUP_S."""
 RECORD_STARTUP_S = 600.0
 """The same for `voltswarm record`, whose components a person starts by hand in other shells or on other hosts."""
 TIMEOUT_MAX_S = 3600.0
