@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import os
 import re
+import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -36,6 +37,18 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     if drop:
         config.hook.pytest_deselected(items=drop)
         items[:] = keep
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _own_tmpdir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """Every temporary file of the tests and of the processes they start (the launcher's component logs, which a
+    failed or SIGKILLed run keeps) under pytest's own base directory, which pytest prunes, not in /tmp."""
+    d = tmp_path_factory.mktemp("tmp")
+    old, tempfile.tempdir = tempfile.tempdir, str(d)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("TMPDIR", str(d))
+        yield
+    tempfile.tempdir = old
 
 
 @pytest.fixture(scope="session")

@@ -9,6 +9,7 @@ import ctypes
 import json
 import math
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -332,6 +333,12 @@ def test_a_component_that_fails_at_start_is_named_with_exit_3(fault: str, code: 
         assert "agent 2 fails to start" in out.stderr  # its last lines are shown
     assert took < 6 + 15
     assert (tmp_path / "out/summary.json").exists()
+    said = re.search(r"the components' logs are in (\S+?);", out.stderr)  # kept, and the error says where
+    assert said is not None, out.stderr
+    assert sorted(p.name for p in Path(said[1]).iterdir()) == [*(f"agent-{i}.log" for i in "1234"), "plant.log",
+                                                              "topology.log"]
+    if fault == "dies":
+        assert "agent 2 fails to start" in (Path(said[1]) / "agent-2.log").read_text()
 
 
 # -- 4. the several-shells example of docs/reference/cli.md ---------------------------------------------------------

@@ -183,11 +183,21 @@ def _coordinate(plan: RunPlan, sinks: Sequence[Sink], control: RunControl, clock
         coord.close()
     for s in sinks:
         s.on_end(summary)
-    if failure is None and logs is not None:
-        shutil.rmtree(logs, ignore_errors=True)
+    failure = _logs_after(failure, logs)
     if failure is not None:
         raise failure
     return summary
+
+
+def _logs_after(failure: BaseException | None, logs: Path | None) -> BaseException | None:
+    """The components' logs of a run that went well are deleted; a failed run keeps them, and its error says where."""
+    if logs is None:
+        return failure
+    if failure is None:
+        shutil.rmtree(logs, ignore_errors=True)
+    elif isinstance(failure, RunError):
+        return RunError(failure.component, f"{failure.message}; the components' logs are in {logs}")
+    return failure
 
 
 def _with_crashes(summary: Summary, crashes: list[Crash], failure: BaseException | None

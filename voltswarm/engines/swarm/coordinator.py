@@ -174,7 +174,7 @@ class Coordinator:
             also = f" ({', '.join(waiting)} started but waited for their peers)" if waiting else ""
             return f"{', '.join(never)} did not come up within {timeout_s:g} s{also}"
         return (f"{', '.join(waiting)} started but were not ready within {timeout_s:g} s (each waits until its "
-                "peers have subscribed); see their logs")
+                "peers have subscribed)")
 
     def restart_config(self, name: str, k: int) -> None:
         """Serve a component restarted at step k its configuration: its restart step, and an agent's Q0 (the IIDG's
