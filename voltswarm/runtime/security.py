@@ -314,7 +314,8 @@ def access_control(run_id: str, roster: Sequence[str]) -> dict[str, Any]:
 def _receives(root: str, name: str) -> dict[str, list[str]]:
     """{Zenoh ACL message: key expressions} component `name` may be sent: the puts it may subscribe to, queries
     to the keys its queryables answer, replies on whatever it may read (a cache answers on the keys it recorded,
-    not on the key asked), and every declaration (they carry key expressions, no data, and routing needs them)."""
+    not on the key asked), and every declaration and liveliness query of the run (they carry key expressions, no
+    data, and routing needs them)."""
     grants = _grants(root, name)
     if name == ROUTER:
         return grants
