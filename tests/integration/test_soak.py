@@ -207,7 +207,9 @@ def _check_processes(soak: dict, launcher: int, seen: dict[int, str],
     for p in procs:
         s = p["samples"]
         assert s["cpu_s"] == sorted(s["cpu_s"]) and s["wall_s"] == sorted(s["wall_s"])
-        assert all(5 < v < 4000 for v in s["rss_mib"]), p["name"]
+        # a life's first sample may come in the first milliseconds after its exec, before Python has loaded (VmRSS
+        # then under 1 MiB); every later one is of a Python process that has imported voltswarm
+        assert all(0 < v < 4000 for v in s["rss_mib"]) and all(v > 5 for v in s["rss_mib"][1:]), (p["name"], s)
 
 
 def _watcher(seen: dict[int, str], rss: dict[int, list[tuple[float, int]]], pid: list[int]) -> Callable[[int], None]:
