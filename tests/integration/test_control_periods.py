@@ -15,10 +15,16 @@ from voltswarm.scenario.plan import load_plan
 
 ROOT = Path(__file__).resolve().parents[2]
 TRACE_S = 0.02
-CASES = [("paper-s2", 0.01, ()), ("paper-s3", 0.01, ()), ("paper-s2-delay-100", 0.02, ()),
-         ("paper-s4-delay-100", 0.02, ()),
+# stress-8 on a network whose events fall on every period's grid: no graph redraws (its 5-50 ms dwells are shorter
+# than a 20 ms controller samples), one 60 ms delay (a whole number of periods), no loss or weight noise, and
+# messages every 20 ms in both runs (docs/notes/adaptive-law.md, 6: what the period changes in the stress scenarios)
+ON_THE_GRID = ("network.events=[]", "network.delay_s=0.06", "network.delay_max_s=0.06", "network.loss=0",
+               "network.weight_noise_pct=0", "controller.comm_period_s=0.02")
+CASES = [("paper-s2", 0.01, (), ""), ("paper-s3", 0.01, (), ""), ("paper-s2-delay-100", 0.02, (), ""),
+         ("paper-s4-delay-100", 0.02, (), ""),
          # at 20 ms the control cannot start at 0.55 s but at 0.56 s: from the same instant, paper-s2 keeps it too
-         ("paper-s2", 0.02, ("controller.activation_s=0.56",))]
+         ("paper-s2", 0.02, ("controller.activation_s=0.56",), "-from-0.56s"),
+         ("stress-8", 0.02, ON_THE_GRID, "-network-on-the-grid")]
 
 
 def _metrics(name: str, dt: float, sets: tuple[str, ...] = ()) -> tuple[bool, dict[str, float | None]]:
@@ -30,8 +36,8 @@ def _metrics(name: str, dt: float, sets: tuple[str, ...] = ()) -> tuple[bool, di
                       "sharing_spread_pct": m.sharing_spread_pct, "overshoot_pct": m.overshoot_pct}
 
 
-@pytest.mark.parametrize(("name", "dt", "sets"), CASES,
-                         ids=[f"{n}-{round(d * 1e3)}ms{'-from-0.56s' if s else ''}" for n, d, s in CASES])
+@pytest.mark.parametrize(("name", "dt", "sets"), [c[:3] for c in CASES],
+                         ids=[f"{n}-{round(d * 1e3)}ms{tag}" for n, d, _, tag in CASES])
 def test_a_longer_control_period_keeps_the_1ms_behaviour(name: str, dt: float, sets: tuple[str, ...]) -> None:
     ok_ref, ref = _metrics(name, 0.001, sets)
     ok, got = _metrics(name, dt, sets)
