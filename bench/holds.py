@@ -16,8 +16,10 @@ as many agents, the same period and message period, as long) under the same cond
 Reported for every run: the swarm's deadline misses (% of agent-steps, a set point not at the plant before the next
 step begins), its exit status (0: every expectation held), the machine's 1-minute load at its end and, for a run
 that missed more than 0.1 %, when (the three worst batches of its summary's timing.missed_at), and the bare
-exchange's misses: a run that misses where its bare exchange also missed met the machine, not the swarm. The
-figures are the runs' own; nothing is judged here.
+exchange's misses: a run that misses where its bare exchange also missed met the machine, not the swarm. Below
+each row, the share of the machine's CPU time the hypervisor took during each run and during its bare exchange (%,
+steal: `voltswarm.runtime.machine`), the other sign of a busy host. The figures are the runs' own; nothing is judged
+here.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ from typing import Any
 
 from voltswarm.bench.realtime import bare
 from voltswarm.bench.swarm import REPO_SCENARIOS
-from voltswarm.runtime import rtsched
+from voltswarm.runtime import machine, rtsched
 
 CONDITIONS = ("default", "hogs", "off")
 VIEWED = {"demo"}  # run as `voltswarm demo` runs them: with the dashboard saved
@@ -86,6 +88,7 @@ def _swarm_run(path: Path, condition: str, out: Path) -> dict[str, Any]:
         t = s["timing"]
         return {"exit": p.returncode, "miss_pct": float(t["deadline_miss_pct"]), "misses": int(t["deadline_misses"]),
                 "load": float(t["load_avg"][0]) if t.get("load_avg") else None, "scheduling": t.get("scheduling"),
+                "steal_pct": t.get("steal_pct"),
                 "missed_at": t.get("missed_at", [])}
     except (OSError, ValueError, KeyError, TypeError) as exc:
         return {"exit": p.returncode, "miss_pct": None, "error": f"no timing in its summary ({exc}); "
@@ -117,8 +120,10 @@ def run(scenarios: list[Path], runs: int = 5, conditions: tuple[str, ...] = COND
                     for p in scenarios:
                         n, dt, comm, seconds = shapes[p]
                         sw = _swarm_run(p, c, Path(tmp) / f"{r}-{c}-{p.stem}")
+                        t0 = machine.cpu_ticks()
                         b = bare(n, seconds, dt, comm, schedules[c])
-                        res["scenarios"][p.stem][c].append({"swarm": sw, "bare_miss_pct": b["miss_pct"]})
+                        res["scenarios"][p.stem][c].append({"swarm": sw, "bare_miss_pct": b["miss_pct"],
+                                                            "bare_steal_pct": machine.steal_pct(t0, machine.cpu_ticks())})
                 finally:
                     _end(beside)
     return res
@@ -135,6 +140,10 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--hogs", type=int, default=2, help="CPU-bound processes beside the runs of `hogs` (default 2)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     return p
+
+
+def _steal(x: float | None) -> str:
+    return "  ?" if x is None else f"{x:3.0f}"
 
 
 def _pct(x: float | None) -> str:
@@ -174,6 +183,9 @@ def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) 
             bares = " ".join(_pct(x["bare_miss_pct"]) for x in rows)
             exits = ",".join(str(x["swarm"]["exit"]) for x in rows)
             print(f"  {name:<16} swarm {swarm}   bare {bares}   exit {exits}")
+            steal = " ".join(_steal(x["swarm"].get("steal_pct")) for x in rows)
+            steal_bare = " ".join(_steal(x["bare_steal_pct"]) for x in rows)
+            print(f"  {'':<16} steal {steal}   bare {steal_bare}")
             for r, x in enumerate(rows, 1):
                 if "error" in x["swarm"]:
                     print(f"    run {r}: {x['swarm']['error']}")

@@ -19,7 +19,9 @@ their two ring neighbours at the communication period, without waiting for them.
 plant model, no validation, no telemetry. Reported: deadline misses (% of agent-steps), the set point
 latency agent → plant (median and p99, µs), and the CPU of every process of the run over its steps (the
 swarm's launcher, which holds the coordinator and the recorder, included), with the ratio swarm / bare; for
-the swarm also the largest peak memory of one process. Each line is the median of --runs rounds. --secure:
+the swarm also the largest peak memory of one process, and for both the share of the machine's CPU time the
+hypervisor took meanwhile (steal, where known: `voltswarm.runtime.machine`). Each line is the median of --runs
+rounds. --secure:
 the grid scenario also with `--secure` (mutual TLS and access control, a throwaway set of certificates), in
 the same rounds. --agent-loop: how the bare exchange's agents wait for their messages (`bench.bare`).
 """
@@ -38,6 +40,7 @@ from typing import Any
 from voltswarm.bench.bare import AGENT_LOOPS
 from voltswarm.bench.swarm import REPO_SCENARIOS, bare_priority, di_scenario, periods_of, ring_sizes
 from voltswarm.commands.run import rt_priority_argument, scheduling_of
+from voltswarm.runtime import machine
 from voltswarm.runtime.rtsched import NORMAL, Scheduling
 
 HELD_PCT = 1.0  # a ring is held when the swarm missed at most this share of its deadlines (%)
@@ -61,7 +64,7 @@ def _swarm(path: Path, seconds: float, scheduling: Scheduling, secure: bool = Fa
     return {"miss_pct": t.deadline_miss_pct, "sp_p50_us": t.latency_us["sp"].median_us or 0.0,
             "sp_p99_us": t.latency_us["sp"].p99_us or 0.0, "meas_p99_us": t.latency_us["meas"].p99_us or 0.0,
             "rss_mib_max": max(t.memory_mib.values()), "cpu_cores": sum(t.cpu_share.values()),
-            "start_s": s.startup_s, "failed": 0.0}
+            "start_s": s.startup_s, "failed": 0.0, **({"steal_pct": t.steal_pct} if t.steal_pct is not None else {})}
 
 
 def bare(n: int, seconds: float, dt: float, comm_every: int, scheduling: Scheduling, agent_loop: str = "thread"
@@ -70,12 +73,15 @@ def bare(n: int, seconds: float, dt: float, comm_every: int, scheduling: Schedul
     latencies (µs) and agents' CPU per step, as `bench.bare` reports them (its numbers only)."""
     from voltswarm.engines.swarm import free_port
 
+    t0 = machine.cpu_ticks()
     out = subprocess.run([sys.executable, "-m", "voltswarm.bench.bare", "plant", "--agents", str(n), "--steps",
                           str(round(seconds / dt)), "--comm-every", str(comm_every), "--port", str(free_port()),
                           "--period-s", repr(dt), "--agent-loop", agent_loop, *bare_priority(scheduling)],
                          capture_output=True, text=True, timeout=900, check=True)
     r: dict[str, Any] = json.loads(out.stdout.strip().splitlines()[-1])
-    return {k: float(v) for k, v in r.items() if isinstance(v, int | float)}
+    steal = machine.steal_pct(t0, machine.cpu_ticks())
+    return {**{k: float(v) for k, v in r.items() if isinstance(v, int | float)},
+            **({"steal_pct": steal} if steal is not None else {})}
 
 
 def _plan_shape(path: Path, dt: float | None) -> tuple[int, float, int]:
@@ -153,6 +159,11 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     return p
 
 
+def _steal(x: dict[str, Any]) -> str:
+    """The hypervisor's share of the CPU time during the run(s), where known (`voltswarm.runtime.machine`)."""
+    return f"   steal {x['steal_pct']:.0f} %" if "steal_pct" in x else ""
+
+
 def _ms(dt: float) -> str:
     return f"dt {dt * 1e3:g} ms"
 
@@ -197,10 +208,11 @@ def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) 
             else:
                 print(f"  {label} misses {sw['miss_pct']:6.2f} %   set point p50 {sw['sp_p50_us']:7.0f} µs  p99 "
                       f"{sw['sp_p99_us']:7.0f} µs   CPU {sw['cpu_cores']:.2f} cores ({sw['cpu_cores'] / b['cpu_cores']:.2f}"
-                      f" × bare)   largest process {sw['rss_mib_max']:.0f} MiB   (start {sw['start_s']:.1f} s)")
+                      f" × bare)   largest process {sw['rss_mib_max']:.0f} MiB   (start {sw['start_s']:.1f} s)"
+                      + _steal(sw))
         print(f"  bare   misses {b['miss_pct']:6.2f} %   set point p50 {b['sp_p50_us']:7.0f} µs  p99 "
               f"{b['sp_p99_us']:7.0f} µs   CPU {b['cpu_cores']:.2f} cores   agent CPU {b['agent_cpu_us_per_step']:.0f} "
-              "µs/step")
+              "µs/step" + _steal(b))
     for ring in res["rings"]:
         held = ring["largest_held"]
         print(f"double integrators on a ring, {_ms(ring['dt_s'])}, states every step: largest ring held at "

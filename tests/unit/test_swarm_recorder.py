@@ -18,7 +18,7 @@ from voltswarm.engines.swarm.recorder import Recorder
 from voltswarm.results.metrics import Sample
 from voltswarm.results.sinks import LatencyBatch, Timing, TimingBatch
 from voltswarm.results.summary import MISSED_AT_MAX
-from voltswarm.runtime import latency, wire
+from voltswarm.runtime import latency, machine, wire
 from voltswarm.scenario.plan import load_plan
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -395,3 +395,39 @@ def test_an_agent_restarted_too_late_to_run_a_step_is_not_awaited_once_the_run_i
     assert rows.ks == [0, every, 2 * every, k_stop]
     i = plan.ids.index(hit)
     assert [r[i] == 1.0 for r in rows.rho] == [True, False, False, False]
+
+
+@pytest.mark.parametrize(("stolen", "shown"), [(0, False), (4, False), (230, True)])
+def test_a_run_whose_host_took_the_cpu_says_how_much(stolen, shown, tmp_path, monkeypatch):
+    """timing.steal_pct is the hypervisor's share of the CPU ticks from the go to the end (Δsteal / Δtotal); the
+    report names it from 1 % on, and an overloaded run's warning from 5 % on (a busy host, not the swarm)."""
+    plan = load_plan(ROOT / "scenarios/di-ring.toml")
+    ids = plan.ids
+    rec = Recorder(plan, [Rows()])
+    rec.ticks_at_go = machine.CpuTicks(steal=500, total=10_000)
+    monkeypatch.setattr(machine, "cpu_ticks", lambda: machine.CpuTicks(steal=500 + stolen, total=11_000))
+    rec.stop(wire.encode(wire.Stop(1000, "interrupted")))
+    rec.process_report("plant", _proc("plant", misses=dict.fromkeys(ids, 600)))  # 60 %: overloaded
+    s = rec.summary(outcome.head(plan, "swarm", "realtime"), "end", None, 5.0)
+    assert s.timing is not None and s.timing.steal_pct == pytest.approx(stolen / 10)  # of 1000 ticks
+    text = report(s, tmp_path)
+    assert (f", {stolen / 10:.0f} % of the CPU time taken by the hypervisor (steal)" in text) == shown, text
+    assert (f"the hypervisor took {stolen / 10:.0f} % of the CPU time meanwhile" in s.warnings[0]) == shown
+
+
+def test_the_steal_share_is_read_from_proc_stat(tmp_path):
+    """machine.cpu_ticks reads the `cpu` line of /proc/stat (the eighth number is steal); anything else is None,
+    never a guess."""
+    stat = tmp_path / "stat"
+    stat.write_text("cpu  100 5 50 800 10 0 5 30 0 0\ncpu0 50 2 25 400 5 0 2 15 0 0\n")
+    assert machine.cpu_ticks(stat) == machine.CpuTicks(steal=30, total=1000)
+    assert machine.steal_pct(machine.CpuTicks(30, 1000), machine.CpuTicks(90, 1300)) == pytest.approx(20.0)
+    assert machine.steal_pct(machine.CpuTicks(30, 1000), machine.CpuTicks(30, 1000)) is None  # no time passed
+    assert machine.steal_pct(None, machine.CpuTicks(30, 1000)) is None
+    for bad in ("intr 1 2 3\n", "cpu 1 2 x 4 5 6 7 8\n", "cpu 1 2 3\n", ""):
+        stat.write_text(bad)
+        assert machine.cpu_ticks(stat) is None, bad
+    assert machine.cpu_ticks(tmp_path / "absent") is None
+    if Path("/proc/stat").exists():  # this machine's own: its total grows
+        a = machine.cpu_ticks()
+        assert a is not None and 0 <= a.steal <= a.total

@@ -330,6 +330,9 @@ def _run_and_report(args: argparse.Namespace, control: RunControl, engine: Engin
     return 0 if summary.passed else 1
 
 
+STEAL_SHOWN_PCT = 1.0  # a run's report names the hypervisor's share of the CPU time from this much on (%)
+
+
 def deadlines(t: TimingSummary, dt: float) -> str:
     """A real-time run's deadline misses at its control period dt (s), its set-point latency and the machine's load,
     as a person reads them (the plant server counts the misses of every agent of the run: none counted means its
@@ -346,6 +349,8 @@ def deadlines(t: TimingSummary, dt: float) -> str:
         text += f"; the most in t = {a:.2f}–{b:.2f} s ({n}; summary.json: timing.missed_at)"
     if t.load_avg:
         text += f"; machine load {t.load_avg[0]:.1f} (1-minute average) on {t.cpus} cores"
+    if t.steal_pct is not None and t.steal_pct >= STEAL_SHOWN_PCT:
+        text += f", {t.steal_pct:.0f} % of the CPU time taken by the hypervisor (steal)"
     return text
 
 

@@ -20,6 +20,7 @@ STOP_REASONS = {
     "run killed outright leaves it so)",
 }
 OVERLOADED_PCT = 50.0  # a real-time run (or a soak's window) that missed more of its deadlines was not run in real time
+STEAL_WARN_PCT = 5.0  # an overloaded run's warning names the hypervisor's share of the CPU time from this much on (%)
 MISSED_AT_MAX = 50  # the batches with misses summary.json lists (`TimingSummary.missed_at`)
 
 
@@ -160,6 +161,9 @@ class TimingSummary:
     load_avg: tuple[float, ...] = doc("the machine's load averages over 1, 5 and 15 minutes at the end of the run (the "
                                       "runnable processes, this run's included; compare with cpus)", default=())
     cpus: int = doc("the processors this machine has", default=0)
+    steal_pct: float | None = doc("the share of all CPUs' time from the start of the run to its end that the "
+                                  "hypervisor gave to other guests (Linux's steal time: a thread ready to run had "
+                                  "no CPU); 0 on bare metal, null where not known", "%", default=None)
     missed_at: tuple[tuple[float, float, int], ...] = doc(
         "when the deadlines were missed: [from, to, misses] for each telemetry batch of the plant server (trace rows "
         f"sent together) with a miss, in time order; the {MISSED_AT_MAX} with the most misses if more", "s, s, count",
@@ -174,7 +178,9 @@ class TimingSummary:
         """What summary.json's warnings say of an overloaded run."""
         return (f"{self.deadline_miss_pct:.0f} % of the deadlines were missed: this machine did not run the swarm in "
                 "real time, so the expectations judged a controller whose set points mostly came too late; run it in "
-                "lockstep, or where fewer processes share the cores (docs/concepts/swarm.md, Real-time scheduling)")
+                "lockstep, or where fewer processes share the cores (docs/concepts/swarm.md, Real-time scheduling)"
+                + (f"; the hypervisor took {self.steal_pct:.0f} % of the CPU time meanwhile (steal): a virtual "
+                   "machine's host was busy" if self.steal_pct is not None and self.steal_pct >= STEAL_WARN_PCT else ""))
 
 
 @dataclass(frozen=True)

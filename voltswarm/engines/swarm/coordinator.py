@@ -20,7 +20,7 @@ from voltswarm.engines.swarm.configs import components
 from voltswarm.engines.swarm.recorder import Recorder
 from voltswarm.errors import RunError
 from voltswarm.results.sinks import Sink
-from voltswarm.runtime import wire
+from voltswarm.runtime import machine, wire
 from voltswarm.runtime.bus import Bus, BusConfig, Inbox
 from voltswarm.runtime.clock import LOCKSTEP
 from voltswarm.scenario import faults
@@ -196,6 +196,7 @@ class Coordinator:
             raise RunError("swarm", "the plant server does not listen for the start")
         self.ctl.put(wire.encode(wire.Go()))
         self.go_at = time.monotonic()
+        self.recorder.ticks_at_go = machine.cpu_ticks()
 
     def bye(self) -> None:
         """Everything is recorded: the components may leave."""

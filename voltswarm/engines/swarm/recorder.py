@@ -38,7 +38,7 @@ from voltswarm.engines.outcome import GridRefs
 from voltswarm.results.metrics import MetricsAccumulator, Sample
 from voltswarm.results.sinks import LatencyBatch, Sink, TimingBatch
 from voltswarm.results.summary import MISSED_AT_MAX, CommSummary, LatencySummary, Summary, TimingSummary
-from voltswarm.runtime import latency, wire
+from voltswarm.runtime import latency, machine, wire
 from voltswarm.scenario import faults
 from voltswarm.scenario.plan import RunPlan
 
@@ -108,6 +108,7 @@ class Recorder:
         # the agents' latency figures by the last trace row of their batch: [[meas], [state]] per agent's batch
         self.lat_pool: dict[int, list[tuple[list[float], list[float]]]] = {}
         self.lat_to = -1  # the row of the last LatencyBatch out
+        self.ticks_at_go: machine.CpuTicks | None = None  # the machine's CPU ticks when the run was started
 
     # -- process faults ------------------------------------------------------------------------------
 
@@ -531,6 +532,7 @@ class Recorder:
             cpu_share={c: p.cpu_s / p.wall_s if p.wall_s > 0 else 0.0 for c, p in sorted(self.procs.items())},
             memory_mib={c: p.rss_mib for c, p in sorted(self.procs.items())},
             load_avg=tuple(round(v, 2) for v in os.getloadavg()), cpus=os.cpu_count() or 0,
+            steal_pct=machine.steal_pct(self.ticks_at_go, machine.cpu_ticks()),
             missed_at=tuple(sorted((a, b, n) for n, _, a, b in self.missed_in)))
 
     def comm(self) -> CommSummary:
