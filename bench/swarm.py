@@ -18,14 +18,17 @@ drifts hit all alike. The ratio swarm / bare is what voltswarm's shells, control
 validation and telemetry cost on top of the messages. --secure: the grid scenario also on the swarm with
 `--secure` (mutual TLS, access control), in the same rounds; the ratio secure / swarm is what they cost.
 Each run's agent CPU per step (µs, the mean over its agents; for the swarm from each agent's CPU share
-over the run after the start) is reported next to its speed. --agent-loop: how the bare exchange's agents
-wait for their messages (`bench.bare`), to price a receive style on the same exchange.
+over the run after the start) is reported next to its speed, and so is the share of the machine's CPU time the
+hypervisor took during it (steal, `voltswarm.runtime.machine`): a round whose host was busy is slower for both.
+--agent-loop: how the bare exchange's agents wait for their messages (`bench.bare`), to price a receive style on
+the same exchange.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import subprocess
 import sys
@@ -36,6 +39,7 @@ from typing import Any
 from voltswarm import scenarios as shipped_scenarios
 from voltswarm.bench.bare import AGENT_LOOPS
 from voltswarm.commands.run import rt_priority_argument, scheduling_of
+from voltswarm.runtime import machine
 from voltswarm.runtime.rtsched import NORMAL, Scheduling
 
 DI_DT = 1e-3
@@ -72,9 +76,10 @@ graph = "ring"
 
 
 def _engine_rtf(path: Path, seconds: float, engine: str, scheduling: Scheduling, secure: bool = False,
-                dt: float | None = None) -> tuple[float, float, float]:
-    """(rtf after the start, start in s, agent CPU per step in µs: 0 in process) of one run (secure: the swarm
-    with --secure; dt: at this control period, None: the scenario's own)."""
+                dt: float | None = None) -> tuple[float, float, float, float]:
+    """(rtf after the start, start in s, agent CPU per step in µs: 0 in process, the host's steal in %: NaN in
+    process or where not known) of one run (secure: the swarm with --secure; dt: at this control period, None: the
+    scenario's own)."""
     from voltswarm.engines import ENGINES, RunControl, swarm
     from voltswarm.scenario.plan import load_plan
 
@@ -84,11 +89,13 @@ def _engine_rtf(path: Path, seconds: float, engine: str, scheduling: Scheduling,
          else ENGINES[engine].run(plan, [], RunControl(), "lockstep"))
     if s.stop != "end":
         raise RuntimeError(f"bench swarm: the {engine} run of {path.name} stopped early ({s.stop}: {s.error})")
-    cpu = 0.0
+    cpu, steal = 0.0, math.nan
+    if s.timing is not None and s.timing.steal_pct is not None:
+        steal = s.timing.steal_pct
     if s.timing is not None and s.timing.steps:
         shares = [v for c, v in s.timing.cpu_share.items() if c.startswith("agent")]
         cpu = statistics.fmean(shares) * (s.wall_s - s.startup_s) / s.timing.steps * 1e6 if shares else 0.0
-    return s.sim_s / (s.wall_s - s.startup_s), s.startup_s, cpu
+    return s.sim_s / (s.wall_s - s.startup_s), s.startup_s, cpu, steal
 
 
 def bare_priority(scheduling: Scheduling) -> list[str]:
@@ -97,16 +104,18 @@ def bare_priority(scheduling: Scheduling) -> list[str]:
 
 
 def _bare_rtf(n: int, steps: int, comm_every: int, dt: float, scheduling: Scheduling, agent_loop: str = "thread"
-              ) -> tuple[float, float]:
-    """(rtf, agent CPU per step in µs) of one bare exchange."""
+              ) -> tuple[float, float, float]:
+    """(rtf, agent CPU per step in µs, the host's steal in %: NaN where not known) of one bare exchange."""
     from voltswarm.engines.swarm import free_port
 
+    t0 = machine.cpu_ticks()
     out = subprocess.run([sys.executable, "-m", "voltswarm.bench.bare", "plant", "--agents", str(n), "--steps",
                           str(steps), "--comm-every", str(comm_every), "--port", str(free_port()),
                           "--agent-loop", agent_loop, *bare_priority(scheduling)],
                          capture_output=True, text=True, timeout=600, check=True)
     r = json.loads(out.stdout.strip().splitlines()[-1])
-    return float(r["steps_per_s"]) * dt, float(r["agent_cpu_us_per_step"])
+    steal = machine.steal_pct(t0, machine.cpu_ticks())
+    return float(r["steps_per_s"]) * dt, float(r["agent_cpu_us_per_step"]), math.nan if steal is None else steal
 
 
 def run(scenario: Path, seconds: float = 4.0, agents: tuple[int, ...] = (4, 8, 16), runs: int = 3,
@@ -119,37 +128,42 @@ def run(scenario: Path, seconds: float = 4.0, agents: tuple[int, ...] = (4, 8, 1
         plan = load_plan(scenario, [f"scenario.duration_s={seconds}", "expect=[]",
                                     *([f"controller.control_period_s={dt!r}"] if dt is not None else [])])
         shapes.append((dt, len(plan.ids), plan.dt, plan.channel.comm_period))
-    grid_keys = ("swarm", "start", "inprocess", "bare", "swarm_cpu_us", "bare_cpu_us",
+    grid_keys = ("swarm", "start", "inprocess", "bare", "swarm_cpu_us", "bare_cpu_us", "swarm_steal", "bare_steal",
                  *(("secure", "secure_start") if secure else ()))
     grids: list[dict[str, list[float]]] = [{k: [] for k in grid_keys} for _ in shapes]
     rows: dict[str, dict[str, list[float]]] = {}
     for a in agents:
-        rows[f"di-{a}"] = {"swarm": [], "start": [], "bare": [], "swarm_cpu_us": [], "bare_cpu_us": []}
+        rows[f"di-{a}"] = {"swarm": [], "start": [], "bare": [], "swarm_cpu_us": [], "bare_cpu_us": [], "swarm_steal": [],
+                           "bare_steal": []}
     with tempfile.TemporaryDirectory(prefix="voltswarm-bench-") as tmp:
         di = {a: di_scenario(a, di_seconds, Path(tmp)) for a in agents}
         for _ in range(runs):
             for (dt, n, step, comm), g in zip(shapes, grids, strict=True):
-                rtf, start, cpu = _engine_rtf(scenario, seconds, "swarm", scheduling, dt=dt)
+                rtf, start, cpu, steal = _engine_rtf(scenario, seconds, "swarm", scheduling, dt=dt)
                 g["swarm"].append(rtf)
                 g["start"].append(start)
                 g["swarm_cpu_us"].append(cpu)
+                g["swarm_steal"].append(steal)
                 g["inprocess"].append(_engine_rtf(scenario, seconds, "inprocess", scheduling, dt=dt)[0])
                 if secure:
-                    rtf, start, _ = _engine_rtf(scenario, seconds, "swarm", scheduling, secure=True, dt=dt)
+                    rtf, start, _, _ = _engine_rtf(scenario, seconds, "swarm", scheduling, secure=True, dt=dt)
                     g["secure"].append(rtf)
                     g["secure_start"].append(start)
-                rtf, cpu = _bare_rtf(n, round(seconds / step), comm, step, scheduling, agent_loop)
+                rtf, cpu, steal = _bare_rtf(n, round(seconds / step), comm, step, scheduling, agent_loop)
                 g["bare"].append(rtf)
                 g["bare_cpu_us"].append(cpu)
+                g["bare_steal"].append(steal)
             for a, path in di.items():
                 r = rows[f"di-{a}"]
-                rtf, start, cpu = _engine_rtf(path, di_seconds, "swarm", scheduling)
+                rtf, start, cpu, steal = _engine_rtf(path, di_seconds, "swarm", scheduling)
                 r["swarm"].append(rtf)
                 r["start"].append(start)
                 r["swarm_cpu_us"].append(cpu)
-                rtf, cpu = _bare_rtf(a, round(di_seconds / DI_DT), DI_COMM_EVERY, DI_DT, scheduling, agent_loop)
+                r["swarm_steal"].append(steal)
+                rtf, cpu, steal = _bare_rtf(a, round(di_seconds / DI_DT), DI_COMM_EVERY, DI_DT, scheduling, agent_loop)
                 r["bare"].append(rtf)
                 r["bare_cpu_us"].append(cpu)
+                r["bare_steal"].append(steal)
     res: dict[str, Any] = {"scenario": str(scenario), "seconds": seconds, "runs": runs, "di_seconds": di_seconds,
                            "scheduling": scheduling.describe(), "bare_agent_loop": agent_loop, "grid": []}
     for (_, n, step, comm), g in zip(shapes, grids, strict=True):
@@ -240,19 +254,24 @@ def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) 
         print(f"{Path(res['scenario']).stem}: {g['agents']} agents, dt {g['dt_s'] * 1e3:g} ms, states every "
               f"{g['comm_every']} steps")
         print(f"  swarm       rtf {g['swarm']:6.2f}   agent CPU {g['swarm_cpu_us']:5.0f} µs/step   (start {g['start']:.1f} "
-              "s)")
+              f"s)   steal {_pct(g['swarm_steal'])}")
         if "secure" in g:
             print(f"  secure      rtf {g['secure']:6.2f}   (start {g['secure_start']:.1f} s)   secure / swarm "
                   f"{g['secure_over_swarm']:.2f}")
         print(f"  in-process  rtf {g['inprocess']:6.2f}")
         print(f"  bare        rtf {g['bare']:6.2f}   agent CPU {g['bare_cpu_us']:5.0f} µs/step   swarm / bare "
-              f"{g['swarm_over_bare']:.2f}")
+              f"{g['swarm_over_bare']:.2f}   steal {_pct(g['bare_steal'])}")
     for a in agents:
         r = res[f"di-{a}"]
         print(f"double integrators, ring of {a:>2}, dt 1 ms: swarm rtf {r['swarm']:6.2f} (start {r['start']:.1f} s, agent "
               f"CPU {r['swarm_cpu_us']:.0f} µs/step)   bare rtf {r['bare']:6.2f} (agent CPU {r['bare_cpu_us']:.0f} µs/step)"
-              f"   swarm / bare {r['swarm_over_bare']:.2f}")
+              f"   swarm / bare {r['swarm_over_bare']:.2f}   steal {_pct(r['swarm_steal'])} / {_pct(r['bare_steal'])}")
     return 0
+
+
+def _pct(steal: float) -> str:
+    """The host's share of the CPU time (%, `voltswarm.runtime.machine`), '?' where it is not known."""
+    return "?" if math.isnan(steal) else f"{steal:.0f} %"
 
 
 if __name__ == "__main__":
