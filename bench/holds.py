@@ -142,6 +142,11 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     return p
 
 
+def _stolen(w: list[float | None]) -> str:
+    """A missed batch's steal (%), as its summary's missed_at gives it (absent in a summary from before it did)."""
+    return f", steal {w[0]:.0f} %" if w and w[0] is not None else ""
+
+
 def _steal(x: float | None) -> str:
     return "  ?" if x is None else f"{x:3.0f}"
 
@@ -191,7 +196,8 @@ def main(argv: list[str] | None = None, args: argparse.Namespace | None = None) 
                     print(f"    run {r}: {x['swarm']['error']}")
                 elif x["swarm"]["miss_pct"] > SHOWN_PCT and x["swarm"]["missed_at"]:
                     worst = sorted(x["swarm"]["missed_at"], key=lambda w: -w[2])[:3]
-                    print(f"    run {r}: most in " + ", ".join(f"t = {a:.2f}–{b:.2f} s ({n})" for a, b, n in worst))
+                    print(f"    run {r}: most in " + ", ".join(f"t = {a:.2f}–{b:.2f} s ({n}{_stolen(w)})"
+                                                           for a, b, n, *w in worst))
     return 0
 
 

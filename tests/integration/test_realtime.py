@@ -182,7 +182,10 @@ def test_bench_holds_runs_each_scenario_under_each_condition_beside_its_bare_exc
         # the whole scenario ran as a user runs it, under the condition's scheduling, its expectations judged
         assert sw["exit"] in (0, 1) and 0 <= sw["miss_pct"] <= 100 and 0 <= rows[0]["bare_miss_pct"] <= 100, sw
         assert sw["scheduling"] == res["conditions"][condition], sw
-        assert sum(n for _, _, n in sw["missed_at"]) == sw["misses"], sw  # when, for every miss (fewer than 50 batches)
+        assert sum(w[2] for w in sw["missed_at"]) == sw["misses"], sw  # when, for every miss (fewer than 50 batches)
+        # the host's share of the CPU time, over the run, over each missed batch and over the bare exchange (Linux)
+        assert 0 <= sw["steal_pct"] <= 100 and 0 <= rows[0]["bare_steal_pct"] <= 100, rows
+        assert all(w[3] is not None and 0 <= w[3] <= 100 for w in sw["missed_at"]), sw
     hogs = [p for p in Path("/proc").iterdir() if p.name.isdigit() and b"voltswarm-bench-hog-" in _cmdline(p)]
     assert not hogs, hogs
 

@@ -287,11 +287,11 @@ def test_the_summary_says_when_the_deadlines_were_missed_and_keeps_the_worst_bat
     rec.plant_report(_plant(100, 200, 3, [1.0, 2.0]))
     rec.plant_report(_plant(200, 300, 4 * 100 + 1, [1.0, 2.0]))  # more misses than agent-steps: rejected
     rec.plant_report(_plant(200, 300, 9, [1.0, 2.0]))
-    assert rec.timing().missed_at == ((100 * dt, 200 * dt, 3), (200 * dt, 300 * dt, 9))
+    assert [w[:3] for w in rec.timing().missed_at] == [(100 * dt, 200 * dt, 3), (200 * dt, 300 * dt, 9)]
     for j in range(MISSED_AT_MAX):  # as many again, one miss each: the two above are the ones kept first
         rec.plant_report(_plant(300 + 10 * j, 310 + 10 * j, 1, [1.0, 2.0]))
     kept = rec.timing().missed_at
-    assert len(kept) == MISSED_AT_MAX and kept[:2] == ((100 * dt, 200 * dt, 3), (200 * dt, 300 * dt, 9))
+    assert len(kept) == MISSED_AT_MAX and [w[:3] for w in kept[:2]] == [(100 * dt, 200 * dt, 3), (200 * dt, 300 * dt, 9)]
     assert [w[0] for w in kept] == sorted(w[0] for w in kept) and kept[-1][0] == pytest.approx((300 + 10 * 47) * dt)
     rec.stop(wire.encode(wire.Stop(800, "interrupted")))
     rec.process_report("plant", _proc("plant", misses=dict.fromkeys(plan.ids, 1)))
@@ -431,3 +431,25 @@ def test_the_steal_share_is_read_from_proc_stat(tmp_path):
     if Path("/proc/stat").exists():  # this machine's own: its total grows
         a = machine.cpu_ticks()
         assert a is not None and 0 <= a.steal <= a.total
+
+
+def test_a_missed_batch_says_how_much_of_the_cpu_the_host_took_meanwhile(tmp_path, monkeypatch):
+    """Each missed_at batch carries the host's steal between its arrival and the previous batch's (the first: since
+    the go), and the report's worst batch names it from 1 % on."""
+    plan = load_plan(ROOT / "scenarios/di-ring.toml")
+    rec = Recorder(plan, [Rows()])
+    dt = plan.dt
+    readings = iter([machine.CpuTicks(10, 1000), machine.CpuTicks(10, 1200), machine.CpuTicks(70, 1400),
+                     machine.CpuTicks(70, 1500)])  # the batches' three, then the run's end (timing())
+    monkeypatch.setattr(machine, "cpu_ticks", lambda: next(readings))
+    rec.ticks_at_go = machine.CpuTicks(0, 800)
+    rec.plant_report(_plant(0, 100, 2, [1.0, 2.0]))  # 10 of 200 ticks since the go: 5 %
+    rec.plant_report(_plant(100, 200, 0, []))  # none missed: listed nowhere, its reading still the next one's start
+    rec.plant_report(_plant(200, 300, 9, [1.0, 2.0]))  # 60 of 200: 30 %
+    assert rec.timing().missed_at == ((0.0, 100 * dt, 2, 5.0), (200 * dt, 300 * dt, 9, 30.0))
+    rec.stop(wire.encode(wire.Stop(300, "interrupted")))
+    rec.process_report("plant", _proc("plant", misses=dict.fromkeys(plan.ids, 1)))
+    monkeypatch.setattr(machine, "cpu_ticks", lambda: None)  # the run's own share: not known here
+    text = report(rec.summary(outcome.head(plan, "swarm", "realtime"), "end", None, 5.0), tmp_path)
+    assert (f"the most in t = {200 * dt:.2f}–{300 * dt:.2f} s (9, the hypervisor taking 30 % of the CPU time; "
+            "summary.json: timing.missed_at)") in text, text

@@ -345,8 +345,10 @@ def deadlines(t: TimingSummary, dt: float) -> str:
     if sp is not None and sp.median_us is not None and sp.p99_us is not None:
         text += f", set points in {sp.median_us:.0f} µs median, {sp.p99_us:.0f} µs p99"
     if t.missed_at:
-        a, b, n = max(t.missed_at, key=lambda w: w[2])
-        text += f"; the most in t = {a:.2f}–{b:.2f} s ({n}; summary.json: timing.missed_at)"
+        a, b, n, steal = max(t.missed_at, key=lambda w: w[2])
+        host = (f", the hypervisor taking {steal:.0f} % of the CPU time"
+                if steal is not None and steal >= STEAL_SHOWN_PCT else "")
+        text += f"; the most in t = {a:.2f}–{b:.2f} s ({n}{host}; summary.json: timing.missed_at)"
     if t.load_avg:
         text += f"; machine load {t.load_avg[0]:.1f} (1-minute average) on {t.cpus} cores"
     if t.steal_pct is not None and t.steal_pct >= STEAL_SHOWN_PCT:

@@ -164,10 +164,12 @@ class TimingSummary:
     steal_pct: float | None = doc("the share of all CPUs' time from the start of the run to its end that the "
                                   "hypervisor gave to other guests (Linux's steal time: a thread ready to run had "
                                   "no CPU); 0 on bare metal, null where not known", "%", default=None)
-    missed_at: tuple[tuple[float, float, int], ...] = doc(
-        "when the deadlines were missed: [from, to, misses] for each telemetry batch of the plant server (trace rows "
-        f"sent together) with a miss, in time order; the {MISSED_AT_MAX} with the most misses if more", "s, s, count",
-        default=())
+    missed_at: tuple[tuple[float, float, int, float | None], ...] = doc(
+        "when the deadlines were missed: [from, to, misses, steal] for each telemetry batch of the plant server "
+        "(trace rows sent together) with a miss, in time order; the {MISSED_AT_MAX} with the most misses if more. "
+        "steal: the share of the CPU time the hypervisor took between this batch's arrival at the launcher and the "
+        "previous one's (about the batch's steps; null where not known)".replace("{MISSED_AT_MAX}", str(MISSED_AT_MAX)),
+        "s, s, count, %", default=())
 
     @property
     def overloaded(self) -> bool:

@@ -104,11 +104,12 @@ class Recorder:
         self.timing_to = 0  # the end of the steps of the plant's timing batches so far
         # the MISSED_AT_MAX batches with the most misses so far, a min-heap of (misses, −arrival, from s, to s): bounded,
         # so that hours of a soak keep no more; of batches with as many misses the earlier stay
-        self.missed_in: list[tuple[int, int, float, float]] = []
+        self.missed_in: list[tuple[int, int, float, float, float | None]] = []
         # the agents' latency figures by the last trace row of their batch: [[meas], [state]] per agent's batch
         self.lat_pool: dict[int, list[tuple[list[float], list[float]]]] = {}
         self.lat_to = -1  # the row of the last LatencyBatch out
         self.ticks_at_go: machine.CpuTicks | None = None  # the machine's CPU ticks when the run was started
+        self.ticks_at_batch: machine.CpuTicks | None = None  # ... when the plant's last timing batch came
 
     # -- process faults ------------------------------------------------------------------------------
 
@@ -360,8 +361,12 @@ class Recorder:
         if m.misses > slots or (m.sp_latency_us and m.sp_latency_us[0] > m.sp_latency_us[1]):
             return wire.OUT_OF_RANGE
         self.timing_to = m.k_to
+        ticks = machine.cpu_ticks()  # the host's steal since the last batch came: over about this batch's steps
+        steal = machine.steal_pct(self.ticks_at_batch or self.ticks_at_go, ticks)
+        self.ticks_at_batch = ticks
         if m.misses:
-            entry = (m.misses, -m.k_from, m.k_from * self.plan.dt, m.k_to * self.plan.dt)
+            entry = (m.misses, -m.k_from, m.k_from * self.plan.dt, m.k_to * self.plan.dt,
+                     None if steal is None else round(steal, 1))
             if len(self.missed_in) < MISSED_AT_MAX:
                 heapq.heappush(self.missed_in, entry)
             elif entry > self.missed_in[0]:
@@ -533,7 +538,7 @@ class Recorder:
             memory_mib={c: p.rss_mib for c, p in sorted(self.procs.items())},
             load_avg=tuple(round(v, 2) for v in os.getloadavg()), cpus=os.cpu_count() or 0,
             steal_pct=machine.steal_pct(self.ticks_at_go, machine.cpu_ticks()),
-            missed_at=tuple(sorted((a, b, n) for n, _, a, b in self.missed_in)))
+            missed_at=tuple(sorted((a, b, n, st) for n, _, a, b, st in self.missed_in)))
 
     def comm(self) -> CommSummary:
         by: dict[str, int] = dict(self.rejected)
