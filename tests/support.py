@@ -50,15 +50,21 @@ def program(*args: str, timeout: float = 600, cwd: Path | str | None = None,
 
 
 CALIBRATION_MISS_PCT = 5.0  # a machine whose bare exchange misses more than this cannot hold the period
+CALIBRATION_TRIES = 3  # a busy moment (the other tests of the tier beside, the host) passes: measured again
 
 
 def calibrate(agents: int, dt: float, comm_every: int, seconds: float = 2.0) -> dict[str, float]:
     """The machine's floor for a real-time test, measured now: the bare zenoh-python exchange of `agents` agents at
-    period `dt` (`voltswarm bench realtime`'s baseline), with the scheduling a real-time run gets by default."""
+    period `dt` (`voltswarm bench realtime`'s baseline), with the scheduling a real-time run gets by default; the
+    first of CALIBRATION_TRIES that held the period, else the last, with `tries` the number made."""
     from voltswarm.bench.realtime import bare
     from voltswarm.runtime import rtsched
 
-    return bare(agents, seconds, dt, comm_every, rtsched.resolve(rtsched.AUTO, realtime=True)[0])
+    for n in range(1, CALIBRATION_TRIES + 1):
+        floor = {**bare(agents, seconds, dt, comm_every, rtsched.resolve(rtsched.AUTO, realtime=True)[0]), "tries": n}
+        if held(floor):
+            break
+    return floor
 
 
 def held(calibration: dict[str, float]) -> bool:
@@ -67,9 +73,10 @@ def held(calibration: dict[str, float]) -> bool:
 
 def not_held(calibration: dict[str, float], what: str) -> str:
     """The skip reason of a real-time test whose calibration shows the machine could not hold the period."""
+    steal = f", the host taking {calibration['steal_pct']:.0f} % of the CPU" if "steal_pct" in calibration else ""
     return (f"{what}: not judged: the machine could not hold the period now; its bare exchange missed "
-            f"{calibration['miss_pct']:.1f} % of its deadlines (more than {CALIBRATION_MISS_PCT:g} %), set point p99 "
-            f"{calibration['sp_p99_us']:.0f} µs")
+            f"{calibration['miss_pct']:.1f} % of its deadlines (more than {CALIBRATION_MISS_PCT:g} %) in the last of "
+            f"{calibration.get('tries', 1):.0f} tries, set point p99 {calibration['sp_p99_us']:.0f} µs{steal}")
 
 
 CPU_BUDGET = 3.0  # an agent's CPU per step at most this many times a bare-exchange agent's: about 1.7 when calm, 2.7
