@@ -19,7 +19,7 @@ validation and telemetry cost on top of the messages. --secure: the grid scenari
 `--secure` (mutual TLS, access control), in the same rounds; the ratio secure / swarm is what they cost.
 Each run's agent CPU per step (µs, the mean over its agents; for the swarm from each agent's CPU share
 over the run after the start) is reported next to its speed, and so is the share of the machine's CPU time the
-hypervisor took during it (steal, `voltswarm.runtime.machine`): a round whose host was busy is slower for both.
+hypervisor gave to others during it (steal, `voltswarm.runtime.machine`): a round that loses CPU so is slower for both.
 --agent-loop: how the bare exchange's agents wait for their messages (`bench.bare`), to price a receive style on
 the same exchange.
 """

@@ -3,7 +3,7 @@
 On a virtual machine the host can take a virtual CPU away while a thread of the run is ready on it; Linux counts that
 time as *steal* in /proc/stat. A real-time step that loses its core so misses its deadline whatever its scheduling
 policy, so a run's report gives the share of CPU time stolen beside its misses: a run that missed while the host
-took much of the CPU met the machine, not the swarm. Bare metal steals nothing (0 %); where /proc/stat is absent
+took much of the CPU met the machine, not the swarm. Bare metal steals nothing; where /proc/stat is absent
 (not Linux) the share is not known (None).
 """
 
