@@ -36,7 +36,7 @@ from typing import Any
 
 from voltswarm.bench.realtime import bare
 from voltswarm.bench.swarm import REPO_SCENARIOS
-from voltswarm.runtime import machine, rtsched
+from voltswarm.runtime import rtsched
 
 CONDITIONS = ("default", "hogs", "off")
 VIEWED = {"demo"}  # run as `voltswarm demo` runs them: with the dashboard saved
@@ -120,10 +120,9 @@ def run(scenarios: list[Path], runs: int = 5, conditions: tuple[str, ...] = COND
                     for p in scenarios:
                         n, dt, comm, seconds = shapes[p]
                         sw = _swarm_run(p, c, Path(tmp) / f"{r}-{c}-{p.stem}")
-                        t0 = machine.cpu_ticks()
                         b = bare(n, seconds, dt, comm, schedules[c])
                         res["scenarios"][p.stem][c].append({"swarm": sw, "bare_miss_pct": b["miss_pct"],
-                                                            "bare_steal_pct": machine.steal_pct(t0, machine.cpu_ticks())})
+                                                            "bare_steal_pct": b.get("steal_pct")})
                 finally:
                     _end(beside)
     return res

@@ -20,10 +20,10 @@ plant model, no validation, no telemetry. Reported: deadline misses (% of agent-
 latency agent → plant (median and p99, µs), and the CPU of every process of the run over its steps (the
 swarm's launcher, which holds the coordinator and the recorder, included), with the ratio swarm / bare; for
 the swarm also the largest peak memory of one process, and for both the share of the machine's CPU time the
-hypervisor gave to others meanwhile (steal, where known: `voltswarm.runtime.machine`). Each line is the median of --runs
-rounds. --secure:
-the grid scenario also with `--secure` (mutual TLS and access control, a throwaway set of certificates), in
-the same rounds. --agent-loop: how the bare exchange's agents wait for their messages (`bench.bare`).
+hypervisor gave to others meanwhile (steal, where known: `voltswarm.runtime.machine`). Each line is the median
+of --runs rounds. --secure: the grid scenario also with `--secure` (mutual TLS and access control, a throwaway
+set of certificates), in the same rounds. --agent-loop: how the bare exchange's agents wait for their messages
+(`bench.bare`).
 """
 
 from __future__ import annotations

@@ -166,9 +166,9 @@ class TimingSummary:
                                   "no CPU); 0 on bare metal, null where not known", "%", default=None)
     missed_at: tuple[tuple[float, float, int, float | None], ...] = doc(
         "when the deadlines were missed: [from, to, misses, steal] for each telemetry batch of the plant server "
-        "(trace rows sent together) with a miss, in time order; the {MISSED_AT_MAX} with the most misses if more. "
+        f"(trace rows sent together) with a miss, in time order; the {MISSED_AT_MAX} with the most misses if more. "
         "steal: the share of the CPU time the hypervisor took between this batch's arrival at the launcher and the "
-        "previous one's (about the batch's steps; null where not known)".replace("{MISSED_AT_MAX}", str(MISSED_AT_MAX)),
+        "previous one's (about the batch's steps; null where not known)",
         "s, s, count, %", default=())
 
     @property
