@@ -168,7 +168,8 @@ class TimingSummary:
         "when the deadlines were missed: [from, to, misses, steal] for each telemetry batch of the plant server "
         f"(trace rows sent together) with a miss, in time order; the {MISSED_AT_MAX} with the most misses if more. "
         "steal: the share of the CPU time the hypervisor took between this batch's arrival at the launcher and the "
-        "previous one's (about the batch's steps; null where not known)",
+        "previous one's (about the batch's steps; null where not known: no /proc/stat, or no clock tick between the "
+        "two arrivals, the launcher having taken them one right after the other)",
         "s, s, count, %", default=())
 
     @property
