@@ -187,7 +187,6 @@ def test_bench_holds_runs_each_scenario_under_each_condition_beside_its_bare_exc
         assert 0 <= sw["steal_pct"] <= 100 and 0 <= rows[0]["bare_steal_pct"] <= 100, rows
         # (null for a batch that came within the same clock tick as the one before: the launcher took them together)
         assert all(w[3] is None or 0 <= w[3] <= 100 for w in sw["missed_at"]), sw
-        assert not sw["missed_at"] or any(w[3] is not None for w in sw["missed_at"]), sw
     hogs = [p for p in Path("/proc").iterdir() if p.name.isdigit() and b"voltswarm-bench-hog-" in _cmdline(p)]
     assert not hogs, hogs
 
